@@ -1,0 +1,227 @@
+"""Crash-safe episode writer: one typed MCAP log per episode.
+
+* zstd chunks of 128 KiB, so a random frame lookup decompresses little and a crash loses at most one chunk;
+* per-channel sequence numbers and per-channel monotonic log times (checked on write);
+* written under `<name>.partial` and renamed when finished; SIGINT/SIGTERM (see `recorder.signals`) unwind
+  through `close()`, so an interrupted recording is still a valid, complete file;
+* the episode metadata is written at close (outcome is often known only then) both as a typed message on
+  `/episode/meta` and as an MCAP metadata record, so `vptwin index` can read it from the summary alone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from google.protobuf.message import Message
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+from schemas import messages as m
+from schemas import topics
+from schemas.records import METADATA_RECORD, EpisodeMeta, SeedParams
+from vptwin_rt.errors import SchemaError, VPTwinError
+
+CHUNK_SIZE = 128 * 1024
+LIBRARY = "vptwin-rt/0.1"
+PROFILE = "vptwin"
+PARTIAL_SUFFIX = ".partial"
+
+
+def partial_path(path: Path) -> Path:
+    return path.with_name(path.name + PARTIAL_SUFFIX)
+
+
+class EpisodeWriter:
+    """Write one episode. Use as a context manager; `meta` may be edited until `close()`."""
+
+    def __init__(self, path: str | os.PathLike, meta: EpisodeMeta, *, chunk_size: int = CHUNK_SIZE,
+                 overwrite: bool = False) -> None:
+        self.path = Path(path)
+        self.meta = meta
+        if self.path.exists() and not overwrite:
+            raise VPTwinError(f"{self.path}: already exists (pass overwrite=True / --overwrite to replace it)")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = partial_path(self.path)
+        self._file = open(self._tmp, "wb")
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=chunk_size)
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._schema_ids: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self._last_time: dict[str, int] = {}
+        self._frame_shape: tuple[int, int] | None = None
+        self._first_time: int | None = None
+        self._closed = False
+
+    # -- typed helpers -------------------------------------------------------------------------------------
+    def add_frame(self, t_ns: int, rgb: np.ndarray) -> None:
+        """A real camera frame (HxWx3 uint8)."""
+        self.add_image(topics.CAMERA, t_ns, rgb)
+
+    def add_action(self, t_ns: int, action: np.ndarray) -> None:
+        self._write(topics.ACTION, t_ns, _joint_states(t_ns, action, topics.ACTION.name))
+
+    def add_joint_state(self, t_ns: int, q: np.ndarray) -> None:
+        self._write(topics.JOINT_STATE, t_ns, _joint_states(t_ns, q, topics.JOINT_STATE.name))
+
+    def add_object_poses(self, t_ns: int, names: list[str], positions: np.ndarray, quats_wxyz: np.ndarray,
+                         *, seed: int | None = None) -> None:
+        topic = topics.OBJECT_POSES if seed is None else topics.seed_object_poses(seed)
+        self._write(topic, t_ns, _frame_transforms(t_ns, names, positions, quats_wxyz, topic.name))
+
+    def add_seed_frame(self, k: int, t_ns: int, rgb: np.ndarray, params: SeedParams | None = None) -> None:
+        """A frame of simulation rollout seed k; pass `params` with the seed's first frame."""
+        topic = topics.seed_camera(k)
+        if topic.name not in self._channels:
+            if params is None:
+                raise SchemaError(f"{topic.name}: the first frame of seed {k} must carry its SeedParams")
+            if params.seed != k:
+                raise SchemaError(f"{topic.name}: SeedParams.seed is {params.seed}, expected {k}")
+            info = json.dumps({"physics": params.physics, "perturbation_axis": params.perturbation_axis,
+                               "perturbation_mm": params.perturbation_mm, "setting": params.setting},
+                              sort_keys=True)
+            self._channel(topic, {"seed": str(k), "params": info})
+            self._write(topics.seed_rollout(k), t_ns, params.to_proto(t_ns))
+        self.add_image(topic, t_ns, rgb)
+
+    def add_prediction_frame(self, name: str, t_ns: int, rgb: np.ndarray,
+                             info: m.PredictionInfo | None = None) -> None:
+        """A frame predicted by model run `name`; pass `info` with the first frame."""
+        topic = topics.prediction_camera(name)
+        if topic.name not in self._channels:
+            if info is None:
+                raise SchemaError(f"{topic.name}: the first predicted frame must carry its PredictionInfo")
+            self._channel(topic, {"model_id": info.model_id, "checkpoint_hash": info.checkpoint_hash})
+            info.timestamp.FromNanoseconds(int(t_ns))
+            self._write(topics.prediction_info(name), t_ns, info)
+        self.add_image(topic, t_ns, rgb)
+
+    def add_image(self, topic: topics.Topic, t_ns: int, rgb: np.ndarray) -> None:
+        rgb = np.asarray(rgb)
+        if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise SchemaError(f"{topic.name}: expected an HxWx3 uint8 frame, got {rgb.dtype} {rgb.shape}")
+        if self._frame_shape is None:
+            self._frame_shape = rgb.shape[:2]
+        elif rgb.shape[:2] != self._frame_shape:
+            raise SchemaError(f"{topic.name}: frame size {rgb.shape[1]}x{rgb.shape[0]} differs from the log's "
+                              f"{self._frame_shape[1]}x{self._frame_shape[0]}")
+        height, width = rgb.shape[:2]
+        msg = m.RawImage(timestamp=m.timestamp(t_ns), frame_id="third_view", width=width, height=height,
+                         encoding="rgb8", step=width * 3, data=np.ascontiguousarray(rgb).tobytes())
+        self._write(topic, t_ns, msg)
+
+    def add_message(self, topic: topics.Topic, t_ns: int, msg: Message) -> None:
+        """Any registered typed record (plans, verdicts, trial outcomes...)."""
+        if not isinstance(msg, topic.schema):
+            raise SchemaError(f"{topic.name}: expected {topic.schema_name}, got {type(msg).__name__}")
+        self._write(topic, t_ns, msg)
+
+    def attach(self, name: str, media_type: str, data: bytes, t_ns: int = 0) -> None:
+        self._writer.add_attachment(create_time=t_ns, log_time=t_ns, name=name, media_type=media_type, data=data)
+
+    # -- lifecycle -----------------------------------------------------------------------------------------
+    def close(self, *, interrupted: str = "") -> Path:
+        """Finish the file (summary, footer) and move it to its final name."""
+        if self._closed:
+            return self.path
+        if self._frame_shape is not None and not (self.meta.width and self.meta.height):
+            self.meta.height, self.meta.width = self._frame_shape
+        if interrupted:
+            self.meta.provenance["interrupted"] = interrupted
+        t_meta = self._first_time or 0
+        self._write(topics.EPISODE_META, t_meta, self.meta.to_proto(t_meta), check_order=False)
+        self._writer.add_metadata(METADATA_RECORD, self.meta.to_strings())
+        self._closed = True
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        os.replace(self._tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Finish the partial file without publishing it (it stays as `<name>.partial` for inspection)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+    def __enter__(self) -> EpisodeWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        elif issubclass(exc_type, KeyboardInterrupt):
+            self.close(interrupted="SIGINT/SIGTERM")
+        else:
+            self.abort()
+
+    # -- internals -----------------------------------------------------------------------------------------
+    def _channel(self, topic: topics.Topic, extra: dict[str, str] | None = None) -> int:
+        if topic.name in self._channels:
+            return self._channels[topic.name]
+        schema_name = topic.schema_name
+        if schema_name not in self._schema_ids:
+            self._schema_ids[schema_name] = self._writer.register_schema(
+                name=schema_name, encoding=SchemaEncoding.Protobuf, data=m.file_descriptor_set(topic.schema))
+        metadata = {"units": topic.units} if topic.units else {}
+        if topic.rate_hz:
+            metadata["rate_hz"] = f"{topic.rate_hz:g}"
+        metadata.update(extra or {})
+        channel_id = self._writer.register_channel(topic=topic.name, message_encoding=MessageEncoding.Protobuf,
+                                                   schema_id=self._schema_ids[schema_name], metadata=metadata)
+        self._channels[topic.name] = channel_id
+        self._sequence[topic.name] = 0
+        return channel_id
+
+    def _write(self, topic: topics.Topic, t_ns: int, msg: Message, *, check_order: bool = True) -> None:
+        if self._closed:
+            raise VPTwinError(f"{self.path}: writer is closed")
+        t_ns = int(t_ns)
+        if t_ns < 0:
+            raise SchemaError(f"{topic.name}: log time {t_ns} is negative")
+        last = self._last_time.get(topic.name)
+        if check_order and last is not None and t_ns < last:
+            raise SchemaError(f"{topic.name}: log time {t_ns} goes back from {last}")
+        channel_id = self._channel(topic)
+        self._writer.add_message(channel_id, log_time=t_ns, data=msg.SerializeToString(), publish_time=t_ns,
+                                 sequence=self._sequence[topic.name])
+        self._sequence[topic.name] += 1
+        self._last_time[topic.name] = t_ns
+        if self._first_time is None or t_ns < self._first_time:
+            self._first_time = t_ns
+
+
+def _joint_states(t_ns: int, values: Any, where: str) -> m.JointStates:
+    vec = np.asarray(values, dtype=np.float64).reshape(-1)
+    if vec.shape != (topics.ACTION_DIM,):
+        raise SchemaError(f"{where}: expected {topics.ACTION_DIM} joint values, got shape {np.shape(values)}")
+    if not np.all(np.isfinite(vec)):
+        bad = [topics.JOINT_NAMES[i] for i in np.flatnonzero(~np.isfinite(vec))]
+        raise SchemaError(f"{where}: non-finite values for {', '.join(bad)}")
+    return m.JointStates(timestamp=m.timestamp(t_ns),
+                         joints=[m.JointState(name=n, position=float(v)) for n, v in zip(topics.JOINT_NAMES, vec)])
+
+
+def _frame_transforms(t_ns: int, names: list[str], positions: np.ndarray, quats: np.ndarray,
+                      where: str) -> m.FrameTransforms:
+    pos = np.asarray(positions, dtype=np.float64).reshape(len(names), 3)
+    quat = np.asarray(quats, dtype=np.float64).reshape(len(names), 4)
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))):
+        raise SchemaError(f"{where}: non-finite object pose")
+    ts = m.timestamp(t_ns)
+    transforms = [
+        m.FrameTransform(timestamp=ts, parent_frame_id="table", child_frame_id=name,
+                         translation=m.Vector3(x=p[0], y=p[1], z=p[2]),
+                         rotation=m.Quaternion(w=q[0], x=q[1], y=q[2], z=q[3]))
+        for name, p, q in zip(names, pos, quat)
+    ]
+    return m.FrameTransforms(transforms=transforms)

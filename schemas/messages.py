@@ -1,0 +1,200 @@
+"""Protobuf message classes for every channel, standard Foxglove schemas first, our `vptwin.v1.*` for the rest.
+
+The `vptwin.v1` messages are described here in Python (no protoc step); `file_descriptor_set(cls)` gives the
+bytes MCAP stores as the schema, so Foxglove, Rerun and `mcap_protobuf` can decode our files without our code.
+"""
+
+from __future__ import annotations
+
+from google.protobuf import descriptor_pb2, descriptor_pool, timestamp_pb2
+from google.protobuf.message import Message
+from google.protobuf.message_factory import GetMessageClass
+
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.JointState_pb2 import JointState
+from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+
+_F = descriptor_pb2.FieldDescriptorProto
+_SCALARS = {
+    "string": _F.TYPE_STRING,
+    "bool": _F.TYPE_BOOL,
+    "double": _F.TYPE_DOUBLE,
+    "float": _F.TYPE_FLOAT,
+    "int32": _F.TYPE_INT32,
+    "int64": _F.TYPE_INT64,
+    "uint32": _F.TYPE_UINT32,
+}
+
+# name -> [(field, type, repeated?)]. Field numbers follow list order: append only, never reorder (v1 is frozen
+# once released; a breaking change gets `vptwin.v2`). "map" fields are map<string,string> (JSON inside values).
+_V1_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
+    "EpisodeMeta": [
+        ("timestamp", "timestamp", False),
+        ("episode_id", "string", False),
+        ("family", "string", False),
+        ("variant", "string", False),
+        ("placement", "string", False),
+        ("split", "string", False),
+        ("setting", "string", False),
+        ("outcome", "string", False),
+        ("failure_mode", "string", False),
+        ("fps", "double", False),
+        ("width", "uint32", False),
+        ("height", "uint32", False),
+        ("seed", "int64", False),
+        ("source_episode", "string", False),
+        ("provenance", "map", False),
+    ],
+    # One per seed channel k: what that simulation rollout was sampled with.
+    "SeedRollout": [
+        ("timestamp", "timestamp", False),
+        ("seed", "int32", False),
+        ("setting", "string", False),
+        ("physics", "map", False),  # parameter name -> value as text (JSON number or string)
+        ("perturbation_axis", "string", False),  # "", "+x", "-x", "+y", "-y"
+        ("perturbation_mm", "double", False),
+        ("twin_usd", "string", False),  # content address (sha256) of the authored USD
+    ],
+    # Once per prediction stream: which model made the frames on the sibling image topic.
+    "PredictionInfo": [
+        ("timestamp", "timestamp", False),
+        ("name", "string", False),
+        ("model_id", "string", False),
+        ("checkpoint_hash", "string", False),
+        ("context_k", "int32", False),
+        ("start_frame", "int32", False),
+        ("source_episode", "string", False),
+        ("source_sha256", "string", False),
+        ("predictor_spec", "string", False),
+        ("options", "map", False),
+    ],
+    "SymbolicPlan": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("substage", "int32", False),
+        ("round", "int32", False),
+        ("steps", "string", True),
+        ("rationale", "string", False),
+    ],
+    # A 14-D action chunk, row-major (frames x 14); `joint_names` gives the column order.
+    "ActionChunk": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("substage", "int32", False),
+        ("round", "int32", False),
+        ("joint_names", "string", True),
+        ("values", "float", True),
+        ("frames", "uint32", False),
+        ("fps", "double", False),
+    ],
+    "JudgeVerdict": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("substage", "int32", False),
+        ("round", "int32", False),
+        ("b_sim", "bool", False),
+        ("b_vp", "bool", False),
+        ("accepted", "bool", False),
+        ("feedback", "string", False),
+        ("backend_id", "string", False),
+    ],
+    "TrialOutcome": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("planner", "string", False),
+        ("accepted", "bool", False),
+        ("executed_success", "bool", False),
+        ("rounds", "int32", False),
+        ("failure_mode", "string", False),
+    ],
+}
+
+PACKAGE = "vptwin.v1"
+
+
+def _build_v1_file() -> descriptor_pb2.FileDescriptorProto:
+    fdp = descriptor_pb2.FileDescriptorProto(
+        name="vptwin/v1/records.proto",
+        package=PACKAGE,
+        syntax="proto3",
+        dependency=["google/protobuf/timestamp.proto"],
+    )
+    for message_name, fields in _V1_MESSAGES.items():
+        msg = fdp.message_type.add(name=message_name)
+        for number, (field, kind, repeated) in enumerate(fields, start=1):
+            label = _F.LABEL_REPEATED if repeated else _F.LABEL_OPTIONAL
+            if kind == "timestamp":
+                msg.field.add(name=field, number=number, label=label, type=_F.TYPE_MESSAGE,
+                              type_name=".google.protobuf.Timestamp")
+            elif kind == "map":
+                entry_name = "".join(p.capitalize() for p in field.split("_")) + "Entry"
+                entry = msg.nested_type.add(name=entry_name)
+                entry.options.map_entry = True
+                entry.field.add(name="key", number=1, label=_F.LABEL_OPTIONAL, type=_F.TYPE_STRING)
+                entry.field.add(name="value", number=2, label=_F.LABEL_OPTIONAL, type=_F.TYPE_STRING)
+                msg.field.add(name=field, number=number, label=_F.LABEL_REPEATED, type=_F.TYPE_MESSAGE,
+                              type_name=f".{PACKAGE}.{message_name}.{entry_name}")
+            else:
+                msg.field.add(name=field, number=number, label=label, type=_SCALARS[kind])
+    return fdp
+
+
+def _register_v1() -> dict[str, type[Message]]:
+    pool = descriptor_pool.Default()
+    try:
+        pool.FindFileByName("vptwin/v1/records.proto")
+    except KeyError:
+        pool.Add(_build_v1_file())
+    return {name: GetMessageClass(pool.FindMessageTypeByName(f"{PACKAGE}.{name}")) for name in _V1_MESSAGES}
+
+
+_V1 = _register_v1()
+EpisodeMetaMsg = _V1["EpisodeMeta"]
+SeedRollout = _V1["SeedRollout"]
+PredictionInfo = _V1["PredictionInfo"]
+SymbolicPlan = _V1["SymbolicPlan"]
+ActionChunk = _V1["ActionChunk"]
+JudgeVerdict = _V1["JudgeVerdict"]
+TrialOutcome = _V1["TrialOutcome"]
+
+# Every message class a channel may carry, by its full schema name.
+BY_SCHEMA_NAME: dict[str, type[Message]] = {
+    cls.DESCRIPTOR.full_name: cls
+    for cls in (RawImage, JointStates, FrameTransforms, *_V1.values())
+}
+
+
+def file_descriptor_set(cls: type[Message]) -> bytes:
+    """Serialized FileDescriptorSet of the message's file and everything it imports (dependencies first)."""
+    fds = descriptor_pb2.FileDescriptorSet()
+    seen: set[str] = set()
+
+    def add(file_descriptor) -> None:
+        if file_descriptor.name in seen:
+            return
+        seen.add(file_descriptor.name)
+        for dep in file_descriptor.dependencies:
+            add(dep)
+        proto = descriptor_pb2.FileDescriptorProto()
+        file_descriptor.CopyToProto(proto)
+        fds.file.append(proto)
+
+    add(cls.DESCRIPTOR.file)
+    return fds.SerializeToString()
+
+
+def timestamp(t_ns: int) -> timestamp_pb2.Timestamp:
+    ts = timestamp_pb2.Timestamp()
+    ts.FromNanoseconds(int(t_ns))
+    return ts
+
+
+__all__ = [
+    "RawImage", "JointStates", "JointState", "FrameTransforms", "FrameTransform", "Vector3", "Quaternion", "EpisodeMetaMsg", "SeedRollout", "PredictionInfo",
+    "SymbolicPlan", "ActionChunk", "JudgeVerdict", "TrialOutcome", "BY_SCHEMA_NAME", "file_descriptor_set",
+    "timestamp",
+]

@@ -1,0 +1,127 @@
+"""The topic registry: the only place a topic string is spelled.
+
+Every channel of a VPTwin log is one `Topic`: its name, the schema (message class) it carries, units and
+nominal rate. Families of topics indexed by a seed `k` or a prediction name are built by the functions below,
+and `classify(name)` maps any topic string back to its registry entry.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from google.protobuf.message import Message
+
+from schemas import messages as m
+
+FPS = 15.0  # frames and actions per second (the paper's control and camera rate)
+
+JOINT_NAMES: tuple[str, ...] = (
+    *(f"left_joint{i}" for i in range(1, 7)), "left_gripper",
+    *(f"right_joint{i}" for i in range(1, 7)), "right_gripper",
+)
+JOINT_UNITS = "rad (joints), m (gripper opening)"
+ACTION_DIM = len(JOINT_NAMES)
+NUM_SEEDS = 10  # rollout seeds per episode (success: 0..9; failure context: 1..10)
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    schema: type[Message]
+    description: str
+    units: str = ""
+    rate_hz: float | None = None  # None: once per log, or irregular
+
+    @property
+    def schema_name(self) -> str:
+        return self.schema.DESCRIPTOR.full_name
+
+
+CAMERA = Topic("/camera/third_view/image", m.RawImage, "real third-view camera frames, lossless rgb8", "rgb8", FPS)
+ACTION = Topic("/robot/action", m.JointStates, "14-D joint position targets sent to the robot", JOINT_UNITS, FPS)
+JOINT_STATE = Topic("/robot/joint_state", m.JointStates, "14-D measured joint state", JOINT_UNITS, FPS)
+OBJECT_POSES = Topic("/world/object_poses", m.FrameTransforms,
+                     "object poses in the table frame (simulated worlds only)", "m, unit quaternion", FPS)
+EPISODE_META = Topic("/episode/meta", m.EpisodeMetaMsg, "episode metadata (also an MCAP metadata record)")
+PLAN = Topic("/planner/plan", m.SymbolicPlan, "symbolic plan proposed for a substage")
+ACTION_CHUNK = Topic("/planner/action_chunk", m.ActionChunk, "14-D action chunk proposed for a substage",
+                     JOINT_UNITS)
+VERDICT = Topic("/planner/verdict", m.JudgeVerdict, "judge verdict on a proposal (b_sim, b_vp, feedback)")
+TRIAL_OUTCOME = Topic("/planner/trial_outcome", m.TrialOutcome, "planning trial: accepted vs executed outcome")
+
+STATIC_TOPICS: tuple[Topic, ...] = (CAMERA, ACTION, JOINT_STATE, OBJECT_POSES, EPISODE_META, PLAN, ACTION_CHUNK,
+                                    VERDICT, TRIAL_OUTCOME)
+
+_SEED_CAMERA = "/sim/seed/{k}/image"
+_SEED_INFO = "/sim/seed/{k}/rollout"
+_SEED_POSES = "/sim/seed/{k}/object_poses"
+_PRED_CAMERA = "/prediction/{name}/image"
+_PRED_INFO = "/prediction/{name}/info"
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+
+
+def seed_camera(k: int) -> Topic:
+    return Topic(_SEED_CAMERA.format(k=int(k)), m.RawImage, f"simulation rollout seed {k} frames", "rgb8", FPS)
+
+
+def seed_rollout(k: int) -> Topic:
+    return Topic(_SEED_INFO.format(k=int(k)), m.SeedRollout, f"physics and placement perturbation of seed {k}")
+
+
+def seed_object_poses(k: int) -> Topic:
+    return Topic(_SEED_POSES.format(k=int(k)), m.FrameTransforms, f"object poses in rollout seed {k}",
+                 "m, unit quaternion", FPS)
+
+
+def check_name(name: str) -> str:
+    if not _NAME_RE.match(name):
+        raise ValueError(f"prediction name {name!r} must be letters, digits, '_', '-', '.'")
+    return name
+
+
+def prediction_camera(name: str) -> Topic:
+    return Topic(_PRED_CAMERA.format(name=check_name(name)), m.RawImage, f"frames predicted by {name}", "rgb8", FPS)
+
+
+def prediction_info(name: str) -> Topic:
+    return Topic(_PRED_INFO.format(name=check_name(name)), m.PredictionInfo, f"model behind prediction {name}")
+
+
+def _pattern(template: str, group: str, body: str) -> re.Pattern:
+    return re.compile("^" + re.escape(template).replace(re.escape("{" + group + "}"), f"(?P<{group}>{body})") + "$")
+
+
+_FAMILIES = (
+    (_pattern(_SEED_CAMERA, "k", r"\d+"), lambda g: seed_camera(int(g["k"]))),
+    (_pattern(_SEED_INFO, "k", r"\d+"), lambda g: seed_rollout(int(g["k"]))),
+    (_pattern(_SEED_POSES, "k", r"\d+"), lambda g: seed_object_poses(int(g["k"]))),
+    (_pattern(_PRED_CAMERA, "name", r"[^/]+"), lambda g: prediction_camera(g["name"])),
+    (_pattern(_PRED_INFO, "name", r"[^/]+"), lambda g: prediction_info(g["name"])),
+)
+
+
+def classify(name: str) -> Topic | None:
+    """The registry entry for a topic string, or None when the topic is not ours."""
+    for topic in STATIC_TOPICS:
+        if topic.name == name:
+            return topic
+    for pattern, make in _FAMILIES:
+        match = pattern.match(name)
+        if match:
+            return make(match.groupdict())
+    return None
+
+
+def seed_of(name: str) -> int | None:
+    """The seed index k of a seed topic, else None."""
+    for pattern, _ in _FAMILIES[:3]:
+        match = pattern.match(name)
+        if match:
+            return int(match["k"])
+    return None
+
+
+def prediction_name_of(name: str) -> str | None:
+    match = _FAMILIES[3][0].match(name) or _FAMILIES[4][0].match(name)
+    return match["name"] if match else None

@@ -1,0 +1,75 @@
+"""`vptwin` — the one command-line entry point. Each verb is a thin shell over a library call.
+
+Every verb registers itself with `@verb(...)`; its handler takes the parsed args and returns an exit code.
+User errors (`VPTwinError`) print one line `vptwin <verb>: <message>` on stderr and exit 1, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+
+from vptwin_rt.errors import VPTwinError
+
+_VERBS: list[tuple[tuple[str, ...], str, Callable[[argparse.ArgumentParser], None], Callable]] = []
+
+
+def verb(*path: str, help: str, args: Callable[[argparse.ArgumentParser], None] = lambda p: None):
+    """Register a handler for `vptwin PATH...`; `args` adds the verb's arguments to its parser."""
+
+    def register(fn: Callable[[argparse.Namespace], int]):
+        _VERBS.append((path, help, args, fn))
+        return fn
+
+    return register
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vptwin", description=__doc__.splitlines()[0])
+    subparsers = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+    groups: dict[str, argparse._SubParsersAction] = {}
+    for path, help_text, add_args, fn in _VERBS:
+        parent = subparsers
+        for depth, name in enumerate(path[:-1]):
+            key = " ".join(path[: depth + 1])
+            if key not in groups:
+                group = parent.add_parser(name, help=f"{name} commands")
+                groups[key] = group.add_subparsers(dest=f"verb_{depth + 1}", required=True, metavar="VERB")
+            parent = groups[key]
+        sub = parent.add_parser(path[-1], help=help_text, description=help_text)
+        add_args(sub)
+        sub.set_defaults(handler=fn, verb_name=" ".join(path))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    _load_verbs()
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except VPTwinError as exc:
+        print(f"vptwin {args.verb_name}: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"vptwin {args.verb_name}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _load_verbs() -> None:
+    """Import the modules that define verbs (each registers itself on import)."""
+    import importlib
+
+    for module in _VERB_MODULES:
+        importlib.import_module(module)
+
+
+# One line per module that defines verbs. Keep in the order they appear in `vptwin --help`.
+_VERB_MODULES: list[str] = [
+    "vptwin_rt.verbs.log",
+]
+
+
+if __name__ == "__main__":
+    sys.exit(main())

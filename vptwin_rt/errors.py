@@ -1,0 +1,17 @@
+"""Error types a caller can catch; the CLI turns each into one clear line and exit code 1."""
+
+
+class VPTwinError(Exception):
+    """A user-facing problem: bad input, a missing file, a wrong shape. str(e) is the whole message."""
+
+
+class LogFormatError(VPTwinError):
+    """A file is not a readable VPTwin MCAP log (random bytes, truncated, foreign, empty)."""
+
+
+class SchemaError(VPTwinError):
+    """A message does not match its channel's schema or the log's invariants."""
+
+
+class MissingWeightsError(VPTwinError):
+    """Pretrained weights a metric needs are not on disk (they are never downloaded)."""

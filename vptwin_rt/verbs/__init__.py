@@ -1,0 +1,1 @@
+"""CLI verb definitions: thin shells over library calls, one module per area."""
