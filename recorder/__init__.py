@@ -3,4 +3,4 @@
 from recorder.signals import graceful_termination
 from recorder.writer import CHUNK_SIZE, EpisodeWriter, partial_path
 
-__all__ = ["EpisodeWriter", "graceful_termination", "partial_path", "CHUNK_SIZE"]
+__all__ = ["CHUNK_SIZE", "EpisodeWriter", "graceful_termination", "partial_path"]

@@ -1,4 +1,10 @@
-"""Make SIGTERM unwind like Ctrl-C, so open writers finish their files (Python's default SIGTERM does not)."""
+"""Make SIGINT/SIGTERM unwind as KeyboardInterrupt at a safe point, so open writers finish their files.
+
+Python's default SIGTERM kills the process without unwinding (as bad as SIGKILL), and a KeyboardInterrupt
+raised inside the MCAP writer's own flush leaves it unable to finish. Inside `graceful_termination()` both
+signals raise KeyboardInterrupt, except while a writer is inside `critical()`: then the interrupt is raised
+as soon as that write is complete.
+"""
 
 from __future__ import annotations
 
@@ -7,19 +13,38 @@ import signal
 import threading
 from collections.abc import Iterator
 
+_state = {"depth": 0, "pending": None}
 
-def _raise_interrupt(signum, frame):  # noqa: ARG001 - signal handler signature
-    raise KeyboardInterrupt(f"signal {signum}")
+
+def _handler(signum, frame):
+    if _state["depth"]:
+        _state["pending"] = signum
+    else:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+
+@contextlib.contextmanager
+def critical() -> Iterator[None]:
+    """A region a signal must not cut in half (one message write, the file finish)."""
+    _state["depth"] += 1
+    try:
+        yield
+    finally:
+        _state["depth"] -= 1
+        if not _state["depth"] and _state["pending"] is not None:
+            signum, _state["pending"] = _state["pending"], None
+            raise KeyboardInterrupt(f"signal {signum}")
 
 
 @contextlib.contextmanager
 def graceful_termination() -> Iterator[None]:
-    """Within this block SIGTERM raises KeyboardInterrupt (as SIGINT already does). Main thread only."""
+    """Within this block SIGINT and SIGTERM raise KeyboardInterrupt between writes. Main thread only."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    previous = {s: signal.signal(s, _handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)

@@ -20,9 +20,10 @@ from google.protobuf.message import Message
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
+from recorder.signals import critical
 from schemas import messages as m
 from schemas import topics
-from schemas.records import METADATA_RECORD, EpisodeMeta, SeedParams
+from schemas.records import METADATA_RECORD, START_METADATA_RECORD, EpisodeMeta, SeedParams
 from vptwin_rt.errors import SchemaError, VPTwinError
 
 CHUNK_SIZE = 128 * 1024
@@ -49,6 +50,8 @@ class EpisodeWriter:
         self._file = open(self._tmp, "wb")
         self._writer = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=chunk_size)
         self._writer.start(profile=PROFILE, library=LIBRARY)
+        # What is known at the start, so `vptwin log recover` can rebuild the metadata after a crash.
+        self._writer.add_metadata(START_METADATA_RECORD, meta.to_strings())
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
@@ -121,7 +124,8 @@ class EpisodeWriter:
         self._write(topic, t_ns, msg)
 
     def attach(self, name: str, media_type: str, data: bytes, t_ns: int = 0) -> None:
-        self._writer.add_attachment(create_time=t_ns, log_time=t_ns, name=name, media_type=media_type, data=data)
+        with critical():
+            self._writer.add_attachment(create_time=t_ns, log_time=t_ns, name=name, media_type=media_type, data=data)
 
     # -- lifecycle -----------------------------------------------------------------------------------------
     def close(self, *, interrupted: str = "") -> Path:
@@ -133,14 +137,15 @@ class EpisodeWriter:
         if interrupted:
             self.meta.provenance["interrupted"] = interrupted
         t_meta = self._first_time or 0
-        self._write(topics.EPISODE_META, t_meta, self.meta.to_proto(t_meta), check_order=False)
-        self._writer.add_metadata(METADATA_RECORD, self.meta.to_strings())
-        self._closed = True
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
-        os.replace(self._tmp, self.path)
+        with critical():
+            self._write(topics.EPISODE_META, t_meta, self.meta.to_proto(t_meta), check_order=False)
+            self._writer.add_metadata(METADATA_RECORD, self.meta.to_strings())
+            self._closed = True
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+            os.replace(self._tmp, self.path)
         return self.path
 
     def abort(self) -> None:
@@ -191,9 +196,11 @@ class EpisodeWriter:
         last = self._last_time.get(topic.name)
         if check_order and last is not None and t_ns < last:
             raise SchemaError(f"{topic.name}: log time {t_ns} goes back from {last}")
-        channel_id = self._channel(topic)
-        self._writer.add_message(channel_id, log_time=t_ns, data=msg.SerializeToString(), publish_time=t_ns,
-                                 sequence=self._sequence[topic.name])
+        data = msg.SerializeToString()
+        with critical():
+            channel_id = self._channel(topic)
+            self._writer.add_message(channel_id, log_time=t_ns, data=data, publish_time=t_ns,
+                                     sequence=self._sequence[topic.name])
         self._sequence[topic.name] += 1
         self._last_time[topic.name] = t_ns
         if self._first_time is None or t_ns < self._first_time:

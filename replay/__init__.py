@@ -2,4 +2,4 @@
 
 from replay.log import EpisodeLog, Window, expand_logs, iter_episodes, open_log
 
-__all__ = ["EpisodeLog", "Window", "open_log", "iter_episodes", "expand_logs"]
+__all__ = ["EpisodeLog", "Window", "expand_logs", "iter_episodes", "open_log"]

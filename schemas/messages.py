@@ -6,10 +6,6 @@ bytes MCAP stores as the schema, so Foxglove, Rerun and `mcap_protobuf` can deco
 
 from __future__ import annotations
 
-from google.protobuf import descriptor_pb2, descriptor_pool, timestamp_pb2
-from google.protobuf.message import Message
-from google.protobuf.message_factory import GetMessageClass
-
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.JointState_pb2 import JointState
@@ -17,6 +13,9 @@ from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf import descriptor_pb2, descriptor_pool, timestamp_pb2
+from google.protobuf.message import Message
+from google.protobuf.message_factory import GetMessageClass
 
 _F = descriptor_pb2.FieldDescriptorProto
 _SCALARS = {
@@ -194,7 +193,21 @@ def timestamp(t_ns: int) -> timestamp_pb2.Timestamp:
 
 
 __all__ = [
-    "RawImage", "JointStates", "JointState", "FrameTransforms", "FrameTransform", "Vector3", "Quaternion", "EpisodeMetaMsg", "SeedRollout", "PredictionInfo",
-    "SymbolicPlan", "ActionChunk", "JudgeVerdict", "TrialOutcome", "BY_SCHEMA_NAME", "file_descriptor_set",
+    "BY_SCHEMA_NAME",
+    "ActionChunk",
+    "EpisodeMetaMsg",
+    "FrameTransform",
+    "FrameTransforms",
+    "JointState",
+    "JointStates",
+    "JudgeVerdict",
+    "PredictionInfo",
+    "Quaternion",
+    "RawImage",
+    "SeedRollout",
+    "SymbolicPlan",
+    "TrialOutcome",
+    "Vector3",
+    "file_descriptor_set",
     "timestamp",
 ]

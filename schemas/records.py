@@ -14,7 +14,8 @@ SETTINGS: tuple[str, ...] = ("measured-catalog", "vlm-authored")
 SPLITS: tuple[str, ...] = ("train", "val", "test", "")
 OUTCOMES: tuple[str, ...] = ("success", "failure", "")
 
-METADATA_RECORD = "vptwin.episode"  # name of the MCAP metadata record mirroring EpisodeMeta
+METADATA_RECORD = "vptwin.episode"  # name of the MCAP metadata record mirroring EpisodeMeta (written at close)
+START_METADATA_RECORD = "vptwin.episode.start"  # the same, as known when recording started (for recovery)
 
 
 @dataclass

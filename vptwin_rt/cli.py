@@ -52,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     except VPTwinError as exc:
         print(f"vptwin {args.verb_name}: {exc}", file=sys.stderr)
         return 1
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print(f"vptwin {args.verb_name}: interrupted", file=sys.stderr)
         return 130
@@ -68,6 +71,9 @@ def _load_verbs() -> None:
 # One line per module that defines verbs. Keep in the order they appear in `vptwin --help`.
 _VERB_MODULES: list[str] = [
     "vptwin_rt.verbs.log",
+    "vptwin_rt.verbs.bus",
+    "vptwin_rt.verbs.view",
+    "vptwin_rt.verbs.data",
 ]
 
 

@@ -1,0 +1,71 @@
+"""Publish logged episodes onto the bus, at their recorded pace or faster (`vptwin bus play`)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import zenoh
+
+from replay.log import EpisodeLog
+from schemas import topics
+from vptwin_rt.bus.session import key_for, wait_until
+
+
+class BusPublisher:
+    """Publishes registry-typed protobuf messages under one bus session name."""
+
+    def __init__(self, session: zenoh.Session, name: str) -> None:
+        self._session, self._name = session, name
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._seq: dict[str, int] = {}
+
+    def publisher(self, topic_name: str, schema_name: str) -> zenoh.Publisher:
+        if topic_name not in self._publishers:
+            self._publishers[topic_name] = self._session.declare_publisher(
+                key_for(self._name, topic_name),
+                encoding=zenoh.Encoding.APPLICATION_PROTOBUF.with_schema(schema_name),
+                congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+            self._seq[topic_name] = 0
+        return self._publishers[topic_name]
+
+    def put(self, topic_name: str, schema_name: str, t_ns: int, payload: bytes, phase: str = "") -> None:
+        pub = self.publisher(topic_name, schema_name)
+        attachment = {"t": int(t_ns), "seq": self._seq[topic_name]}
+        if phase:
+            attachment["phase"] = phase
+        pub.put(payload, attachment=json.dumps(attachment).encode())
+        self._seq[topic_name] += 1
+
+    def wait_for_subscriber(self, timeout_s: float) -> None:
+        pub = self.publisher(topics.EPISODE_META.name, topics.EPISODE_META.schema_name)
+        wait_until(lambda: pub.matching_status.matching, timeout_s, "a bus subscriber (e.g. `vptwin bus record`)")
+
+    def close(self) -> None:
+        for pub in self._publishers.values():
+            pub.undeclare()
+        self._publishers.clear()
+
+
+def play_log(publisher: BusPublisher, path: Path, *, rate: float = 1.0) -> int:
+    """Publish one episode; `rate` 1.0 is real time, 0 as fast as possible. Returns messages sent."""
+    with EpisodeLog(path) as log:
+        meta_topic = topics.EPISODE_META
+        first = log.summary.statistics.message_start_time if log.summary.statistics else 0
+        publisher.put(meta_topic.name, meta_topic.schema_name, first, log.meta.to_proto(first).SerializeToString(),
+                      phase="start")
+        names = [t for t in log.topic_names if t != meta_topic.name and topics.classify(t) is not None]
+        start_wall = time.monotonic()
+        sent = 0
+        for schema, channel, message in log._reader.iter_messages(topics=names):
+            if rate > 0:
+                delay = (message.log_time - first) / 1e9 / rate - (time.monotonic() - start_wall)
+                if delay > 0:
+                    time.sleep(delay)
+            publisher.put(channel.topic, schema.name, message.log_time, message.data)
+            sent += 1
+        last = log.summary.statistics.message_end_time if log.summary.statistics else first
+        publisher.put(meta_topic.name, meta_topic.schema_name, last, log.meta.to_proto(first).SerializeToString(),
+                      phase="end")
+        return sent + 2

@@ -1,0 +1,77 @@
+"""`vptwin bus play|record`: put logged episodes on the Zenoh bus, and record episodes from it."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from recorder.signals import graceful_termination
+from replay.log import check_mcap_file, expand_logs
+from vptwin_rt.bus.play import BusPublisher, play_log
+from vptwin_rt.bus.record import record_from_bus
+from vptwin_rt.bus.session import DEFAULT_ENDPOINT, open_session
+from vptwin_rt.cli import verb
+from vptwin_rt.errors import VPTwinError
+
+
+def _endpoint_args(p, default_role: str) -> None:
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help=f"endpoint to listen on (default for this verb: {DEFAULT_ENDPOINT})"
+                   if default_role == "listen" else "endpoint to listen on")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help=f"endpoint to connect to (default for this verb: {DEFAULT_ENDPOINT})"
+                   if default_role == "connect" else "endpoint to connect to")
+    p.add_argument("--session", default="default", help="bus session name (key prefix vptwin/<session>/)")
+
+
+def _endpoints(args, default_role: str) -> tuple[list[str], list[str]]:
+    listen, connect = args.listen or [], args.connect or []
+    if not listen and not connect:
+        (listen if default_role == "listen" else connect).append(DEFAULT_ENDPOINT)
+    return listen, connect
+
+
+def _play_args(p) -> None:
+    p.add_argument("logs", nargs="+", help="episode logs or directories")
+    p.add_argument("--rate", type=float, default=1.0, help="1 = recorded pace, 0 = as fast as possible")
+    p.add_argument("--wait", type=float, default=10.0, help="seconds to wait for a subscriber")
+    _endpoint_args(p, "listen")
+
+
+@verb("bus", "play", help="Publish logged episodes onto the Zenoh bus at their recorded pace", args=_play_args)
+def play(args) -> int:
+    paths = expand_logs(args.logs)
+    listen, connect = _endpoints(args, "listen")
+    for path in paths:
+        check_mcap_file(path)
+    with open_session(listen, connect) as session:
+        publisher = BusPublisher(session, args.session)
+        try:
+            publisher.wait_for_subscriber(args.wait)
+            for path in paths:
+                sent = play_log(publisher, path, rate=args.rate)
+                print(f"{path}: published {sent} messages", file=sys.stderr)
+        finally:
+            publisher.close()
+    return 0
+
+
+def _record_args(p) -> None:
+    p.add_argument("--out", required=True, type=Path, help="directory for the recorded episode logs")
+    p.add_argument("--episodes", type=int, default=None, help="stop after this many episodes")
+    p.add_argument("--idle-timeout", type=float, default=30.0, help="stop after this many idle seconds")
+    _endpoint_args(p, "connect")
+
+
+@verb("bus", "record", help="Record episodes published on the Zenoh bus into typed logs", args=_record_args)
+def record(args) -> int:
+    if args.episodes is not None and args.episodes < 1:
+        raise VPTwinError("--episodes must be at least 1")
+    listen, connect = _endpoints(args, "connect")
+    with graceful_termination(), open_session(listen, connect) as session:
+        result = record_from_bus(session, args.session, args.out, episodes=args.episodes,
+                                 idle_timeout_s=args.idle_timeout,
+                                 progress=lambda r: print(f"recorded {r.written[-1]}", file=sys.stderr))
+    print(f"{len(result.written)} episode(s), {result.messages} messages recorded into {args.out}"
+          f"{f', {result.ignored} sample(s) ignored' if result.ignored else ''}")
+    return 0

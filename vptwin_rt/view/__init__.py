@@ -1,0 +1,1 @@
+"""Watching logs and the live bus in Rerun."""
