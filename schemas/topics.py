@@ -17,8 +17,10 @@ from schemas import messages as m
 FPS = 15.0  # frames and actions per second (the paper's control and camera rate)
 
 JOINT_NAMES: tuple[str, ...] = (
-    *(f"left_joint{i}" for i in range(1, 7)), "left_gripper",
-    *(f"right_joint{i}" for i in range(1, 7)), "right_gripper",
+    *(f"left_joint{i}" for i in range(1, 7)),
+    "left_gripper",
+    *(f"right_joint{i}" for i in range(1, 7)),
+    "right_gripper",
 )
 JOINT_UNITS = "rad (joints), m (gripper opening)"
 ACTION_DIM = len(JOINT_NAMES)
@@ -28,6 +30,7 @@ NUM_SEEDS = 10  # rollout seeds per episode (success: 0..9; failure context: 1..
 @dataclass(frozen=True)
 class Topic:
     name: str
+    kind: str  # short registry name, e.g. "camera", "seed_camera" (index tables and docs use it)
     schema: type[Message]
     description: str
     units: str = ""
@@ -38,20 +41,62 @@ class Topic:
         return self.schema.DESCRIPTOR.full_name
 
 
-CAMERA = Topic("/camera/third_view/image", m.RawImage, "real third-view camera frames, lossless rgb8", "rgb8", FPS)
-ACTION = Topic("/robot/action", m.JointStates, "14-D joint position targets sent to the robot", JOINT_UNITS, FPS)
-JOINT_STATE = Topic("/robot/joint_state", m.JointStates, "14-D measured joint state", JOINT_UNITS, FPS)
-OBJECT_POSES = Topic("/world/object_poses", m.FrameTransforms,
-                     "object poses in the table frame (simulated worlds only)", "m, unit quaternion", FPS)
-EPISODE_META = Topic("/episode/meta", m.EpisodeMetaMsg, "episode metadata (also an MCAP metadata record)")
-PLAN = Topic("/planner/plan", m.SymbolicPlan, "symbolic plan proposed for a substage")
-ACTION_CHUNK = Topic("/planner/action_chunk", m.ActionChunk, "14-D action chunk proposed for a substage",
-                     JOINT_UNITS)
-VERDICT = Topic("/planner/verdict", m.JudgeVerdict, "judge verdict on a proposal (b_sim, b_vp, feedback)")
-TRIAL_OUTCOME = Topic("/planner/trial_outcome", m.TrialOutcome, "planning trial: accepted vs executed outcome")
+CAMERA = Topic(
+    "/camera/third_view/image",
+    "camera",
+    m.RawImage,
+    "real third-view camera frames, lossless rgb8",
+    "rgb8",
+    FPS,
+)
+ACTION = Topic(
+    "/robot/action",
+    "action",
+    m.JointStates,
+    "14-D joint position targets sent to the robot",
+    JOINT_UNITS,
+    FPS,
+)
+JOINT_STATE = Topic(
+    "/robot/joint_state", "joint_state", m.JointStates, "14-D measured joint state", JOINT_UNITS, FPS
+)
+OBJECT_POSES = Topic(
+    "/world/object_poses",
+    "object_poses",
+    m.FrameTransforms,
+    "object poses in the table frame (simulated worlds only)",
+    "m, unit quaternion",
+    FPS,
+)
+EPISODE_META = Topic(
+    "/episode/meta", "episode_meta", m.EpisodeMetaMsg, "episode metadata (also an MCAP metadata record)"
+)
+PLAN = Topic("/planner/plan", "plan", m.SymbolicPlan, "symbolic plan proposed for a substage")
+ACTION_CHUNK = Topic(
+    "/planner/action_chunk",
+    "action_chunk",
+    m.ActionChunk,
+    "14-D action chunk proposed for a substage",
+    JOINT_UNITS,
+)
+VERDICT = Topic(
+    "/planner/verdict", "verdict", m.JudgeVerdict, "judge verdict on a proposal (b_sim, b_vp, feedback)"
+)
+TRIAL_OUTCOME = Topic(
+    "/planner/trial_outcome", "trial_outcome", m.TrialOutcome, "planning trial: accepted vs executed outcome"
+)
 
-STATIC_TOPICS: tuple[Topic, ...] = (CAMERA, ACTION, JOINT_STATE, OBJECT_POSES, EPISODE_META, PLAN, ACTION_CHUNK,
-                                    VERDICT, TRIAL_OUTCOME)
+STATIC_TOPICS: tuple[Topic, ...] = (
+    CAMERA,
+    ACTION,
+    JOINT_STATE,
+    OBJECT_POSES,
+    EPISODE_META,
+    PLAN,
+    ACTION_CHUNK,
+    VERDICT,
+    TRIAL_OUTCOME,
+)
 
 _SEED_CAMERA = "/sim/seed/{k}/image"
 _SEED_INFO = "/sim/seed/{k}/rollout"
@@ -62,16 +107,34 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 
 
 def seed_camera(k: int) -> Topic:
-    return Topic(_SEED_CAMERA.format(k=int(k)), m.RawImage, f"simulation rollout seed {k} frames", "rgb8", FPS)
+    return Topic(
+        _SEED_CAMERA.format(k=int(k)),
+        "seed_camera",
+        m.RawImage,
+        f"simulation rollout seed {k} frames",
+        "rgb8",
+        FPS,
+    )
 
 
 def seed_rollout(k: int) -> Topic:
-    return Topic(_SEED_INFO.format(k=int(k)), m.SeedRollout, f"physics and placement perturbation of seed {k}")
+    return Topic(
+        _SEED_INFO.format(k=int(k)),
+        "seed_rollout",
+        m.SeedRollout,
+        f"physics and placement perturbation of seed {k}",
+    )
 
 
 def seed_object_poses(k: int) -> Topic:
-    return Topic(_SEED_POSES.format(k=int(k)), m.FrameTransforms, f"object poses in rollout seed {k}",
-                 "m, unit quaternion", FPS)
+    return Topic(
+        _SEED_POSES.format(k=int(k)),
+        "seed_object_poses",
+        m.FrameTransforms,
+        f"object poses in rollout seed {k}",
+        "m, unit quaternion",
+        FPS,
+    )
 
 
 def check_name(name: str) -> str:
@@ -81,15 +144,29 @@ def check_name(name: str) -> str:
 
 
 def prediction_camera(name: str) -> Topic:
-    return Topic(_PRED_CAMERA.format(name=check_name(name)), m.RawImage, f"frames predicted by {name}", "rgb8", FPS)
+    return Topic(
+        _PRED_CAMERA.format(name=check_name(name)),
+        "prediction_camera",
+        m.RawImage,
+        f"frames predicted by {name}",
+        "rgb8",
+        FPS,
+    )
 
 
 def prediction_info(name: str) -> Topic:
-    return Topic(_PRED_INFO.format(name=check_name(name)), m.PredictionInfo, f"model behind prediction {name}")
+    return Topic(
+        _PRED_INFO.format(name=check_name(name)),
+        "prediction_info",
+        m.PredictionInfo,
+        f"model behind prediction {name}",
+    )
 
 
 def _pattern(template: str, group: str, body: str) -> re.Pattern:
-    return re.compile("^" + re.escape(template).replace(re.escape("{" + group + "}"), f"(?P<{group}>{body})") + "$")
+    return re.compile(
+        "^" + re.escape(template).replace(re.escape("{" + group + "}"), f"(?P<{group}>{body})") + "$"
+    )
 
 
 _FAMILIES = (

@@ -145,3 +145,15 @@ def test_chunks_sized_for_random_access(tmp_path):
     assert len(sizes) > 10
     assert max(sizes[:-1]) <= 256 * 1024 and np.median(sizes) >= 64 * 1024
     assert {c.compression for c in log.summary.chunk_indexes} == {"zstd"}
+
+
+def test_fast_joint_encoding_is_byte_identical_to_protobuf():
+    from recorder.writer import encode_joint_states
+
+    rng = np.random.default_rng(3)
+    for t in (0, 1, 1_000_000_007, 2**62):
+        values = rng.normal(size=14) * 10.0 ** rng.integers(-8, 8)
+        values[3] = 0.0
+        reference = m.JointStates(timestamp=m.timestamp(t), joints=[
+            m.JointState(name=n, position=float(v)) for n, v in zip(topics.JOINT_NAMES, values)])
+        assert encode_joint_states(t, values, "test") == reference.SerializeToString()

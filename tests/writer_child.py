@@ -13,8 +13,7 @@ out, ready = Path(sys.argv[1]), Path(sys.argv[2])
 with graceful_termination(), EpisodeWriter(out, EpisodeMeta("crash", "grasp_cup")) as w:
     i = 0
     while True:
-        w.add_frame(frame_time(i), synthetic_frame(i, 64))
-        w.add_action(frame_time(i), np.full(14, float(i)))
+        w.add_step(frame_time(i), frame=synthetic_frame(i, 64), action=np.full(14, float(i)))
         i += 1
         if i == 200:
             ready.write_text("ok")  # enough frames for several complete chunks

@@ -1,0 +1,348 @@
+"""`vptwin index`: a DuckDB catalogue of logs built from MCAP summaries, never from payloads.
+
+What is read per file: the header (library, profile), the summary (schemas, channels, statistics, chunk
+indexes), the `vptwin.episode` metadata record, and the message-index records after each chunk (log times
+only), which give each channel's exact first/last log time without decompressing a chunk.
+
+Refresh is incremental: a file whose size, mtime and fingerprint match its `files` row is skipped; a changed
+one has all its rows replaced; rows of files that vanished from under an indexed directory are dropped.
+All changes of one run are applied in one transaction, so a reader never sees half an index.
+Tables and columns are described in docs/data.md.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import os
+import struct
+import sys
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import duckdb
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from tqdm import tqdm
+
+from evaluator.sql import connect
+from replay.log import EpisodeLog, expand_logs, open_log
+from schemas import topics
+from schemas.records import EpisodeMeta
+from vptwin_rt.errors import LogFormatError, VPTwinError
+
+FINGERPRINT_SPAN = 64 * 1024  # bytes hashed at each end of a file (the tail holds the MCAP summary)
+_MESSAGE_INDEX_OPCODE = 0x07
+
+SCHEMA_SQL = """
+CREATE TABLE IF NOT EXISTS files (
+    path VARCHAR PRIMARY KEY, size BIGINT, mtime_ns BIGINT, fingerprint VARCHAR, indexed_at TIMESTAMP,
+    library VARCHAR, profile VARCHAR, message_count BIGINT, channel_count INTEGER, chunk_count INTEGER,
+    start_ns BIGINT, end_ns BIGINT, is_vptwin BOOLEAN);
+CREATE TABLE IF NOT EXISTS episodes (
+    path VARCHAR PRIMARY KEY, episode_id VARCHAR, family VARCHAR, variant VARCHAR, placement VARCHAR,
+    split VARCHAR, setting VARCHAR, outcome VARCHAR, failure_mode VARCHAR, fps DOUBLE, width INTEGER,
+    height INTEGER, seed BIGINT, source_episode VARCHAR, provenance JSON, kind VARCHAR, n_frames BIGINT,
+    n_seeds INTEGER, seed_ids INTEGER[], predictions VARCHAR[], duration_s DOUBLE);
+CREATE TABLE IF NOT EXISTS channels (
+    path VARCHAR, topic VARCHAR, schema VARCHAR, schema_encoding VARCHAR, message_encoding VARCHAR,
+    message_count BIGINT, first_ns BIGINT, last_ns BIGINT, metadata JSON, registry_kind VARCHAR,
+    seed INTEGER, prediction VARCHAR, PRIMARY KEY (path, topic));
+"""
+TABLES: tuple[str, ...] = ("files", "episodes", "channels")
+
+def registry_kind(topic: str) -> str:
+    """Which registry entry a topic string is (`foreign` when the registry does not know it)."""
+    entry = topics.classify(topic)
+    return "foreign" if entry is None else entry.kind
+
+
+def log_kind(meta: EpisodeMeta, seed_ids: list[int], predictions: list[str]) -> str:
+    """episode | rollouts | failure | predictions, from the topics present (see docs/data.md)."""
+    if predictions:
+        return "predictions"
+    if seed_ids:
+        return "failure" if (meta.failure_mode or meta.outcome == "failure") else "rollouts"
+    return "episode"
+
+
+def fingerprint(path: Path, size: int) -> str:
+    """blake2b of the size and the first and last 64 KiB: cheap, and any rewrite changes the MCAP summary."""
+    digest = hashlib.blake2b(digest_size=16)
+    digest.update(struct.pack("<Q", size))
+    with open(path, "rb") as f:
+        digest.update(f.read(FINGERPRINT_SPAN))
+        if size > FINGERPRINT_SPAN:
+            f.seek(max(FINGERPRINT_SPAN, size - FINGERPRINT_SPAN))
+            digest.update(f.read())
+    return digest.hexdigest()
+
+
+@dataclass
+class FileRows:
+    """Everything one file contributes to the index."""
+
+    file: tuple
+    episode: tuple | None
+    channels: list[tuple]
+    note: str = ""  # e.g. "not a VPTwin log", printed but not an error
+
+
+@dataclass
+class IndexReport:
+    db: str
+    added: list[str] = field(default_factory=list)
+    updated: list[str] = field(default_factory=list)
+    unchanged: list[str] = field(default_factory=list)
+    removed: list[str] = field(default_factory=list)
+    bad: list[tuple[str, str]] = field(default_factory=list)  # (path, one-line reason)
+    notes: list[tuple[str, str]] = field(default_factory=list)
+
+    def counts(self) -> dict[str, int]:
+        return {k: len(getattr(self, k)) for k in ("added", "updated", "unchanged", "removed", "bad")}
+
+    def summary_line(self) -> str:
+        return f"{self.db}: " + ", ".join(f"{n} {k}" for k, n in self.counts().items())
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "db": self.db,
+            **{k: getattr(self, k) for k in ("added", "updated", "unchanged", "removed")},
+            "bad": [{"path": p, "error": e} for p, e in self.bad],
+            "notes": [{"path": p, "note": n} for p, n in self.notes],
+            "counts": self.counts(),
+        }
+
+
+def _channel_times(path: Path, chunk_indexes: list) -> dict[int, tuple[int, int, int]]:
+    """channel id -> (count, first log time, last log time) from the message-index records after each chunk."""
+    try:
+        return _read_message_indexes(path, chunk_indexes)
+    except struct.error:
+        raise LogFormatError(f"{path}: message index records are truncated or corrupt") from None
+
+
+def _read_message_indexes(path: Path, chunk_indexes: list) -> dict[int, tuple[int, int, int]]:
+    times: dict[int, tuple[int, int, int]] = {}
+    with open(path, "rb") as f:
+        for chunk in chunk_indexes:
+            if not chunk.message_index_length:
+                continue
+            f.seek(chunk.chunk_start_offset + chunk.chunk_length)
+            block = f.read(chunk.message_index_length)
+            pos = 0
+            while pos + 9 <= len(block):
+                opcode, length = struct.unpack_from("<BQ", block, pos)
+                body = block[pos + 9 : pos + 9 + length]
+                pos += 9 + length
+                if opcode != _MESSAGE_INDEX_OPCODE or len(body) < 6:
+                    raise LogFormatError(f"{path}: message index after chunk at {chunk.chunk_start_offset} is corrupt")
+                channel_id, nbytes = struct.unpack_from("<HI", body, 0)
+                entries = struct.iter_unpack("<QQ", body[6 : 6 + nbytes])
+                log_times = [t for t, _ in entries]
+                if not log_times:
+                    continue
+                count, first, last = times.get(channel_id, (0, log_times[0], log_times[0]))
+                times[channel_id] = (count + len(log_times), min(first, min(log_times)), max(last, max(log_times)))
+    return times
+
+
+def _chunk_bounds(chunk_indexes: list) -> dict[int, tuple[int, int]]:
+    """Fallback when a writer skipped message indexes: the time span of the chunks holding each channel."""
+    bounds: dict[int, tuple[int, int]] = {}
+    for chunk in chunk_indexes:
+        for channel_id in chunk.message_index_offsets:
+            lo, hi = bounds.get(channel_id, (chunk.message_start_time, chunk.message_end_time))
+            bounds[channel_id] = (min(lo, chunk.message_start_time), max(hi, chunk.message_end_time))
+    return bounds
+
+
+def read_file_rows(path: Path, size: int, mtime_ns: int, print_: str, indexed_at: dt.datetime) -> FileRows:
+    """Rows for one file from its summary and metadata; raises LogFormatError for an unreadable file."""
+    with open_log(path, require_meta=False) as log:
+        header = _header(path)
+        summary = log.summary
+        stats = summary.statistics
+        chunk_indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+        times = _channel_times(path, chunk_indexes)
+        bounds = {} if times else _chunk_bounds(chunk_indexes)
+        channel_rows = []
+        for channel in sorted(summary.channels.values(), key=lambda c: c.topic):
+            schema = summary.schemas.get(channel.schema_id) if channel.schema_id else None
+            if stats is not None:
+                count = int(stats.channel_message_counts.get(channel.id, 0))
+            else:
+                count = times.get(channel.id, (0, 0, 0))[0]
+            first, last = times[channel.id][1:] if channel.id in times else bounds.get(channel.id, (None, None))
+            channel_rows.append(
+                (
+                    str(path),
+                    channel.topic,
+                    schema.name if schema else "",
+                    schema.encoding if schema else "",
+                    channel.message_encoding,
+                    count,
+                    first,
+                    last,
+                    json.dumps(dict(channel.metadata), sort_keys=True),
+                    registry_kind(channel.topic),
+                    topics.seed_of(channel.topic),
+                    topics.prediction_name_of(channel.topic),
+                )
+            )
+        message_count = int(stats.message_count) if stats is not None else sum(r[5] for r in channel_rows)
+        starts = [r[6] for r in channel_rows if r[6] is not None]
+        ends = [r[7] for r in channel_rows if r[7] is not None]
+        start_ns = int(stats.message_start_time) if stats is not None and message_count else min(starts, default=None)
+        end_ns = int(stats.message_end_time) if stats is not None and message_count else max(ends, default=None)
+        is_vptwin = log.meta_record is not None
+        file_row = (
+            str(path),
+            size,
+            mtime_ns,
+            print_,
+            indexed_at,
+            header[0],
+            header[1],
+            message_count,
+            len(channel_rows),
+            len(chunk_indexes),
+            start_ns,
+            end_ns,
+            is_vptwin,
+        )
+        if not is_vptwin:
+            return FileRows(
+                file_row,
+                None,
+                channel_rows,
+                note="not a VPTwin log (no 'vptwin.episode' metadata): indexed in files/channels only",
+            )
+        return FileRows(file_row, _episode_row(log, path, channel_rows), channel_rows)
+
+
+def _header(path: Path) -> tuple[str, str]:
+    try:
+        with open(path, "rb") as f:
+            header = SeekingReader(f).get_header()
+        return header.library, header.profile
+    except (McapError, ValueError, EOFError, OSError) as exc:
+        raise LogFormatError(f"{path}: unreadable MCAP header ({exc})") from None
+
+
+def _episode_row(log: EpisodeLog, path: Path, channel_rows: list[tuple]) -> tuple:
+    meta = log.meta  # raises LogFormatError on malformed metadata
+    by_topic = {r[1]: r for r in channel_rows}
+    seed_ids = log.seed_ids()
+    predictions = log.prediction_names()
+    camera = by_topic.get(topics.CAMERA.name)
+    n_frames = camera[5] if camera else 0
+    if camera and n_frames and camera[6] is not None:
+        # first to last frame plus one frame period: n_frames / fps for a regular log
+        duration_s = (camera[7] - camera[6]) / 1e9 + (1.0 / meta.fps if meta.fps > 0 else 0.0)
+    else:
+        duration_s = 0.0
+    return (
+        str(path),
+        meta.episode_id,
+        meta.family,
+        meta.variant,
+        meta.placement,
+        meta.split,
+        meta.setting,
+        meta.outcome,
+        meta.failure_mode,
+        meta.fps,
+        meta.width,
+        meta.height,
+        meta.seed,
+        meta.source_episode,
+        json.dumps(meta.provenance, sort_keys=True),
+        log_kind(meta, seed_ids, predictions),
+        n_frames,
+        len(seed_ids),
+        seed_ids,
+        predictions,
+        duration_s,
+    )
+
+
+def _ensure_tables(con: duckdb.DuckDBPyConnection) -> None:
+    con.execute(SCHEMA_SQL)
+
+
+def _delete(con: duckdb.DuckDBPyConnection, paths: Iterable[str]) -> None:
+    paths = list(paths)
+    if not paths:
+        return
+    for table in TABLES:
+        con.execute(f"DELETE FROM {table} WHERE list_contains(?, path)", [paths])
+
+
+def _append(con: duckdb.DuckDBPyConnection, table: str, rows: list[tuple]) -> None:
+    if not rows:
+        return
+    appender = con.appender(table)
+    appender.append_rows(rows)
+    appender.flush()
+
+
+def index_logs(inputs: Iterable[str | os.PathLike], db: str | os.PathLike, *, progress: bool = True) -> IndexReport:
+    """Build or refresh the index in `db` from log files and directories (their *.mcap, recursively)."""
+    inputs = [Path(p) for p in inputs]
+    roots = [p.resolve() for p in inputs if p.is_dir()]
+    candidates = [p.resolve() for p in expand_logs(inputs)]
+    report = IndexReport(db=str(db))
+    con = connect(db, read_only=False)
+    try:
+        _ensure_tables(con)
+        known = {
+            path: (size, mtime, fp)
+            for path, size, mtime, fp in con.execute("SELECT path, size, mtime_ns, fingerprint FROM files").fetchall()
+        }
+        indexed_at = dt.datetime.now(dt.UTC).replace(tzinfo=None)
+        fresh: list[FileRows] = []
+        stale: list[str] = []  # paths whose rows go (changed, bad, or gone)
+        for path in tqdm(candidates, desc="index", unit="file", file=sys.stderr, disable=not progress, leave=False):
+            key = str(path)
+            try:
+                if not path.is_file():
+                    raise LogFormatError(f"{path}: no such file")
+                stat = path.stat()
+                print_ = fingerprint(path, stat.st_size)
+                if known.get(key) == (stat.st_size, stat.st_mtime_ns, print_):
+                    report.unchanged.append(key)
+                    continue
+                rows = read_file_rows(path, stat.st_size, stat.st_mtime_ns, print_, indexed_at)
+            except (VPTwinError, OSError) as exc:
+                report.bad.append((key, str(exc) if isinstance(exc, VPTwinError) else f"{path}: {exc}"))
+                if key in known:
+                    stale.append(key)
+                continue
+            if rows.note:
+                report.notes.append((key, rows.note))
+            (report.updated if key in known else report.added).append(key)
+            if key in known:
+                stale.append(key)
+            fresh.append(rows)
+        seen = {str(p) for p in candidates}
+        for key in known:
+            if key not in seen and any(Path(key).is_relative_to(root) for root in roots) and not Path(key).exists():
+                report.removed.append(key)
+                stale.append(key)
+        con.execute("BEGIN TRANSACTION")
+        try:
+            _delete(con, stale)
+            _append(con, "files", [r.file for r in fresh])
+            _append(con, "episodes", [r.episode for r in fresh if r.episode is not None])
+            _append(con, "channels", [c for r in fresh for c in r.channels])
+            con.execute("COMMIT")
+        except duckdb.Error as exc:
+            con.execute("ROLLBACK")
+            raise VPTwinError(f"{db}: index update failed and was rolled back: {exc}") from None
+    finally:
+        con.close()
+    return report
