@@ -146,7 +146,7 @@ def _write_meta_message(writer: Writer, meta: EpisodeMeta, t_ns: int) -> None:
     schema_id = writer.register_schema(topic.schema_name, SchemaEncoding.Protobuf,
                                        messages.file_descriptor_set(topic.schema))
     channel_id = writer.register_channel(topic.name, MessageEncoding.Protobuf, schema_id, {})
-    writer.add_message(channel_id, t_ns, meta.to_proto(t_ns).SerializeToString(), t_ns, 0)
+    writer.add_message(channel_id, t_ns, meta.to_proto(t_ns).SerializeToString(deterministic=True), t_ns, 0)
 
 
 def _write_metadata(writer: Writer, metadata: list[Metadata], report: RecoveryReport) -> EpisodeMeta | None:

@@ -200,7 +200,7 @@ class EpisodeWriter:
         return channel_id
 
     def _write(self, topic: topics.Topic, t_ns: int, msg: Message, *, check_order: bool = True) -> None:
-        self._write_bytes(topic, t_ns, msg.SerializeToString(), check_order=check_order)
+        self._write_bytes(topic, t_ns, msg.SerializeToString(deterministic=True), check_order=check_order)
 
     def _write_bytes(self, topic: topics.Topic, t_ns: int, data: bytes, *, check_order: bool = True) -> None:
         if self._closed:

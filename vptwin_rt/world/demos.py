@@ -1,0 +1,434 @@
+"""Scripted demonstrations standing in for teleoperation.
+
+A script is a list of `Phase`s: for each arm a Cartesian TCP target (or a joint target, or hold) and a duration.
+`compile_phases` turns them into 15 Hz 14-D joint actions: the Cartesian path is cut into pieces of at most 2 cm
+(orientation slerped), each piece solved by damped-least-squares IK on that arm's Pinocchio model (warm-started
+from the previous piece), and the joint waypoints are played back on a minimum-jerk time profile.
+
+The "operator" sees the objects' true initial poses (as a teleoperator sees the table) and varies naturally:
+phase timing, approach offsets, grasp height, tool pitch, lift height and stroke lengths come from the seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from vptwin_rt.world import ik as ikm
+from vptwin_rt.world import rig
+from vptwin_rt.world.families import Layout, get_family, make_layout, relocation_target
+from vptwin_rt.world.objects import ClothSheet, Cube, Drawer, TowelPack
+from vptwin_rt.world.outcomes import Outcome, PoseTrajectory, check_outcome
+from vptwin_rt.world.proxy_real import ProxyRealWorld
+from vptwin_rt.world.sim import CONTROL_HZ
+
+MAX_CART_STEP = 0.02  # metres between IK solves along a Cartesian path
+OPEN = 0.08
+CLOSED = 0.0
+
+
+@dataclass
+class Target:
+    """A TCP pose (world) with a gripper opening, or a joint configuration `q` (6) with an opening."""
+
+    grip: float
+    pos: np.ndarray | None = None
+    rot: np.ndarray | None = None
+    q: np.ndarray | None = None
+
+
+@dataclass
+class Phase:
+    duration: float
+    left: Target | None = None  # None: hold
+    right: Target | None = None
+    name: str = ""
+
+
+@dataclass
+class _ArmState:
+    q: np.ndarray
+    grip: float
+    pos: np.ndarray
+    rot: np.ndarray
+
+
+def _min_jerk(t: np.ndarray) -> np.ndarray:
+    return 10 * t**3 - 15 * t**4 + 6 * t**5
+
+
+class PlanCompiler:
+    """Phases -> (N, 14) joint-position actions for the rig's two arms."""
+
+    def __init__(self, q14: np.ndarray):
+        self.kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
+        self.state: dict[str, _ArmState] = {}
+        for k, arm in enumerate(rig.ARMS):
+            q = np.asarray(q14[7 * k:7 * k + 6], float)
+            pos, rot = self.kin[arm].fk(q)
+            self.state[arm] = _ArmState(q, float(q14[7 * k + 6]), pos, rot)
+        self.ik_failures: list[str] = []
+
+    def _arm_path(self, arm: str, target: Target | None, phase_name: str) -> tuple[list[np.ndarray], float, float]:
+        """Joint waypoints from the current state to the target, and (grip from, grip to)."""
+        st = self.state[arm]
+        if target is None:
+            return [st.q, st.q], st.grip, st.grip
+        if target.q is not None:
+            q_end = np.asarray(target.q, float)
+            steps = max(2, int(np.ceil(np.abs(q_end - st.q).max() / 0.1)) + 1)
+            qs = [st.q + (q_end - st.q) * s for s in np.linspace(0, 1, steps)]
+            pos, rot = self.kin[arm].fk(q_end)
+        else:
+            pos, rot = np.asarray(target.pos, float), np.asarray(target.rot, float)
+            dist = np.linalg.norm(pos - st.pos)
+            n = max(1, int(np.ceil(dist / MAX_CART_STEP)))
+            slerp = Slerp([0, 1], Rotation.from_matrix(np.stack([st.rot, rot])))
+            qs, q = [st.q], st.q
+            for s in np.linspace(0, 1, n + 1)[1:]:
+                res = ikm.solve(self.kin[arm], slerp([s]).as_matrix()[0], st.pos + s * (pos - st.pos), q)
+                if not res.ok:
+                    self.ik_failures.append(f"{arm}:{phase_name}")
+                q = res.q
+                qs.append(q)
+            if self.ik_failures and self.ik_failures[-1] == f"{arm}:{phase_name}":
+                pos, rot = self.kin[arm].fk(q)  # continue from where the arm actually ends up
+        grip_from = st.grip
+        self.state[arm] = _ArmState(qs[-1], target.grip, pos, rot)
+        return qs, grip_from, target.grip
+
+    def compile(self, phases: list[Phase]) -> np.ndarray:
+        actions = []
+        for ph in phases:
+            n = max(1, int(round(ph.duration * CONTROL_HZ)))
+            t = (np.arange(n) + 1) / n
+            s = _min_jerk(t)
+            cols = []
+            for arm in rig.ARMS:
+                qs, g0, g1 = self._arm_path(arm, ph.left if arm == "left" else ph.right, ph.name)
+                qs = np.asarray(qs)
+                u = np.linspace(0, 1, len(qs))
+                q_t = np.stack([np.interp(s, u, qs[:, j]) for j in range(6)], axis=1)
+                grip = g0 + (g1 - g0) * np.clip(t * 1.5, 0, 1)  # grippers settle in the first 2/3
+                cols.append(np.column_stack([q_t, grip]))
+            actions.append(np.concatenate(cols, axis=1))
+        return np.concatenate(actions)
+
+    def pose(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
+        return self.state[arm].pos.copy(), self.state[arm].rot.copy()
+
+
+# ---- per-family scripts ---------------------------------------------------------------------------------------
+@dataclass
+class Operator:
+    """The seeded source of natural variation."""
+
+    rng: np.random.Generator
+    speed: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.speed = float(self.rng.uniform(0.9, 1.12))
+
+    def t(self, seconds: float) -> float:
+        return seconds * self.speed * float(self.rng.uniform(0.88, 1.12))
+
+    def jitter(self, scale: float) -> float:
+        return float(self.rng.uniform(-scale, scale))
+
+
+def _arm_for(x: float) -> str:
+    return "left" if x < -0.1 else "right"
+
+
+def _heading(arm: str, xy: np.ndarray) -> np.ndarray:
+    h = np.asarray(xy[:2], float) - np.asarray(rig.ARM_BASES[arm][:2])
+    return h / np.linalg.norm(h)
+
+
+def _home(grip: float = 0.06) -> Target:
+    return Target(grip, q=rig.HOME_Q.copy())
+
+
+def _side(arm: str, **kw) -> dict:
+    return {arm: kw.pop("target")} | kw
+
+
+def _pick_pitch(comp: PlanCompiler, arm: str, pos: np.ndarray, heading: np.ndarray, op: Operator,
+                pitches: tuple[int, ...], closing: np.ndarray | None = None) -> float:
+    found = ikm.reachable_pitch(comp.kin[arm], pos, heading, comp.state[arm].q, pitches, closing)
+    base = found[0] if found else float(pitches[0])
+    pitch = base + op.jitter(4.0)
+    if not ikm.solve(comp.kin[arm], ikm.pitched_rotation(heading, pitch, closing), pos, comp.state[arm].q).ok:
+        pitch = base
+    return pitch
+
+
+def script_grasp_cup(layout: Layout, poses: dict[str, np.ndarray], comp: PlanCompiler, op: Operator) -> list[Phase]:
+    c = poses["cup"]
+    arm = _arm_for(c[0])
+    heading = _heading(arm, c)
+    lateral = np.array([-heading[1], heading[0], 0.0])
+    grasp = np.array([c[0], c[1], rig.TABLE_TOP_Z + 0.045 + op.jitter(0.004)])
+    grasp += np.r_[heading, 0] * op.jitter(0.005) + lateral * op.jitter(0.003)
+    pitch = _pick_pitch(comp, arm, grasp, heading, op, (40, 50, 30, 60, 20, 70, 10, 0))
+    rot = ikm.pitched_rotation(heading, pitch)
+    approach = rot[:, 2]
+    pre = grasp - approach * 0.10 + [0, 0, 0.02]
+    lift = grasp + [0, 0, 0.095 + op.jitter(0.015)]
+    place_xy = relocation_target(c[:2]) if layout.variant.endswith("relocate") else c[:2]
+    place = np.r_[place_xy + (grasp[:2] - c[:2]), grasp[2] + 0.004]
+    phases = [
+        Phase(op.t(1.3), **{arm: Target(OPEN, pre, rot)}, name="pre_grasp"),
+        Phase(op.t(0.9), **{arm: Target(OPEN, grasp, rot)}, name="approach"),
+        Phase(op.t(0.5), **{arm: Target(CLOSED, grasp, rot)}, name="close"),
+        Phase(op.t(0.9), **{arm: Target(CLOSED, lift, rot)}, name="lift"),
+        Phase(op.t(0.3), name="hold"),
+    ]
+    if layout.variant.endswith("relocate"):
+        phases.append(Phase(op.t(1.5), **{arm: Target(CLOSED, np.r_[place[:2], lift[2]], rot)}, name="carry"))
+        phases.append(Phase(op.t(0.3), name="steady"))  # let the swing die out before setting the cup down
+    phases += [
+        Phase(op.t(0.9), **{arm: Target(CLOSED, place, rot)}, name="place"),
+        Phase(op.t(0.45), **{arm: Target(OPEN, place, rot)}, name="release"),
+        Phase(op.t(0.5), **{arm: Target(OPEN, place + [0, 0, 0.06], rot)}, name="rise"),
+        Phase(op.t(0.6), **{arm: Target(OPEN, place - approach * 0.10 + [0, 0, 0.08], rot)}, name="retreat"),
+        Phase(op.t(1.0), **{arm: _home()}, name="home"),
+        Phase(0.7, name="settle"),
+    ]
+    return phases
+
+
+def _drawer_open_close(dr: Drawer, comp: PlanCompiler, op: Operator, amount: float,
+                       close_after: bool) -> tuple[list[Phase], list[Phase]]:
+    """Phases of the right arm pulling the knob out by `amount` and (later) pushing the drawer closed."""
+    arm = "right"
+    heading = np.array([0.0, 1.0])
+    knob = dr.knob_world(0.0) + [op.jitter(0.003), op.jitter(0.003), op.jitter(0.003)]
+    pitch = _pick_pitch(comp, arm, knob, heading, op, (30, 40, 20, 50, 10, 60, 0))
+    rot = ikm.pitched_rotation(heading, pitch)
+    approach = rot[:, 2]
+    pre = knob - approach * 0.08 + [0, 0, 0.015]
+    pulled = knob - [0, amount, 0]
+    opening = [
+        Phase(op.t(1.3), **{arm: Target(OPEN, pre, rot)}, name="pre_knob"),
+        Phase(op.t(0.8), **{arm: Target(OPEN, knob, rot)}, name="reach_knob"),
+        Phase(op.t(0.45), **{arm: Target(CLOSED, knob, rot)}, name="grip_knob"),
+        Phase(op.t(1.2), **{arm: Target(CLOSED, pulled, rot)}, name="pull"),
+        Phase(op.t(0.3), name="hold_open"),
+    ]
+    pushed = knob + [0, 0.012, 0]
+    if close_after:
+        closing = [Phase(op.t(1.2), **{arm: Target(CLOSED, pushed, rot)}, name="push")]
+    else:  # let go now, come back later and push
+        opening += [
+            Phase(op.t(0.4), **{arm: Target(OPEN, pulled, rot)}, name="release_knob"),
+            Phase(op.t(0.7), **{arm: Target(OPEN, pulled - approach * 0.08 + [0, 0, 0.06], rot)}, name="clear"),
+        ]
+        closing = [
+            Phase(op.t(1.0), **{arm: Target(CLOSED, pulled - approach * 0.05, rot)}, name="to_knob"),
+            Phase(op.t(1.3), **{arm: Target(CLOSED, pushed, rot)}, name="push"),
+        ]
+    closing += [
+        Phase(op.t(0.4), **{arm: Target(OPEN, pushed, rot)}, name="release"),
+        Phase(op.t(0.7), **{arm: Target(OPEN, pushed - approach * 0.08 + [0, 0, 0.03], rot)}, name="retreat"),
+        Phase(op.t(1.0), **{arm: _home()}, name="home"),
+        Phase(0.7, name="settle"),
+    ]
+    return opening, closing
+
+
+def script_open_close_drawer(layout: Layout, poses, comp: PlanCompiler, op: Operator) -> list[Phase]:
+    opening, closing = _drawer_open_close(layout.object("drawer"), comp, op, 0.115 + op.jitter(0.012), True)
+    return opening + closing
+
+
+def script_place_cube_drawer(layout: Layout, poses, comp: PlanCompiler, op: Operator) -> list[Phase]:
+    dr: Drawer = layout.object("drawer")
+    cube: Cube = layout.object("cube")
+    amount = 0.125 + op.jitter(0.008)
+    opening, closing = _drawer_open_close(dr, comp, op, amount, False)
+    c = poses["cube"]
+    arm = "left" if c[0] < 0 else "right"
+    heading = _heading(arm, c)
+    grasp = np.array([c[0], c[1], rig.TABLE_TOP_Z + cube.edge * 0.5 + op.jitter(0.003)])
+    # the cube arm plans from where it will be once the drawer is open (right arm) or from home (left arm)
+    if arm == "right":
+        comp.compile(opening)  # advance the right arm's state past the opening phases
+    pitch = _pick_pitch(comp, arm, grasp, heading, op, (70, 60, 80, 50, 88, 40))
+    rot = ikm.pitched_rotation(heading, pitch)
+    approach = rot[:, 2]
+    tray_xy = np.array([dr.pos[0] + op.jitter(0.01), dr.pos[1] - dr.depth / 2 - amount / 2 + 0.01])
+    carry_z = rig.TABLE_TOP_Z + dr.height + cube.edge / 2 + 0.05
+    drop = np.r_[tray_xy + (grasp[:2] - c[:2]) * 0, rig.TABLE_TOP_Z + dr.wall + cube.edge / 2 + 0.012]
+    pick = [
+        Phase(op.t(1.2), **{arm: Target(OPEN, grasp - approach * 0.08 + [0, 0, 0.03], rot)}, name="pre_cube"),
+        Phase(op.t(0.8), **{arm: Target(OPEN, grasp, rot)}, name="reach_cube"),
+        Phase(op.t(0.45), **{arm: Target(CLOSED, grasp, rot)}, name="grip_cube"),
+        Phase(op.t(0.8), **{arm: Target(CLOSED, grasp + [0, 0, carry_z - grasp[2]], rot)}, name="lift_cube"),
+        Phase(op.t(1.1), **{arm: Target(CLOSED, np.r_[drop[:2], carry_z], rot)}, name="carry"),
+        Phase(op.t(0.8), **{arm: Target(CLOSED, drop, rot)}, name="lower"),
+        Phase(op.t(0.4), **{arm: Target(OPEN, drop, rot)}, name="drop"),
+        Phase(op.t(0.7), **{arm: Target(OPEN, drop + [0, 0, 0.10], rot)}, name="clear_drawer"),
+    ]
+    if arm == "left":
+        pick.append(Phase(op.t(0.9), left=_home(), name="left_home"))
+    # closing targets are Cartesian, so they start from wherever the right arm is after the pick
+    return opening + pick + closing
+
+
+def script_wipe_table(layout: Layout, poses, comp: PlanCompiler, op: Operator) -> list[Phase]:
+    towel: TowelPack = layout.object("towel")
+    c = poses["towel"]
+    arm = _arm_for(c[0])
+    heading = _heading(arm, c)
+    lateral = np.array([-heading[1], heading[0], 0.0])
+    top = c[2] + towel.size[2] / 2
+    press = np.array([c[0] + op.jitter(0.015), c[1] + op.jitter(0.015), top - 0.008 + op.jitter(0.002)])
+    pitch = _pick_pitch(comp, arm, press, heading, op, (65, 55, 75, 45, 85, 35))
+    rot = ikm.pitched_rotation(heading, pitch)
+    above = press + [0, 0, 0.06]
+    stroke = 0.035 + op.jitter(0.01)
+    phases = [
+        Phase(op.t(1.3), **{arm: Target(CLOSED, above, rot)}, name="above_towel"),
+        Phase(op.t(0.8), **{arm: Target(CLOSED, press, rot)}, name="press"),
+    ]
+    for k in range(2):
+        phases.append(Phase(op.t(0.7), **{arm: Target(CLOSED, press + lateral * stroke, rot)}, name=f"stroke{k}a"))
+        phases.append(Phase(op.t(0.7), **{arm: Target(CLOSED, press - lateral * stroke, rot)}, name=f"stroke{k}b"))
+    phases += [
+        Phase(op.t(0.5), **{arm: Target(CLOSED, press, rot)}, name="center"),
+        Phase(op.t(0.7), **{arm: Target(CLOSED, press + [0, 0, 0.08], rot)}, name="lift_off"),
+        Phase(op.t(1.0), **{arm: _home()}, name="home"),
+        Phase(0.6, name="settle"),
+    ]
+    return phases
+
+
+def script_pickup_cup_cloth(layout: Layout, poses, comp: PlanCompiler, op: Operator) -> list[Phase]:
+    """Side-grasp the covered cup low through the cloth, lift the bundle high and carry it out of view."""
+    c = poses["cup"]
+    arm = _arm_for(c[0])
+    heading = _heading(arm, c)
+    grasp = np.array([c[0], c[1], rig.TABLE_TOP_Z + 0.035 + op.jitter(0.003)]) + np.r_[heading, 0] * op.jitter(0.004)
+    pitch = _pick_pitch(comp, arm, grasp, heading, op, (35, 45, 25, 55, 15, 65))
+    rot = ikm.pitched_rotation(heading, pitch)
+    approach = rot[:, 2]
+    base = np.asarray(rig.ARM_BASES[arm])
+    high = np.r_[c[:2] + (base[:2] - c[:2]) * 0.3, rig.TABLE_TOP_Z + 0.40 + op.jitter(0.02)]
+    away = np.r_[base[0] + np.sign(base[0]) * 0.12, base[1] + 0.30, rig.TABLE_TOP_Z + 0.40]
+    return [
+        Phase(op.t(1.3), **{arm: Target(OPEN, grasp - approach * 0.11 + [0, 0, 0.02], rot)}, name="pre_grasp"),
+        Phase(op.t(1.0), **{arm: Target(OPEN, grasp, rot)}, name="approach"),
+        Phase(op.t(0.6), **{arm: Target(CLOSED, grasp, rot)}, name="close"),
+        Phase(op.t(1.6), **{arm: Target(CLOSED, high, ikm.pitched_rotation(heading, 20))}, name="lift"),
+        Phase(op.t(1.2), **{arm: Target(CLOSED, away, ikm.pitched_rotation(away[:2] - base[:2], 10))}, name="away"),
+        Phase(0.8, name="settle"),
+    ]
+
+
+def script_remove_cloth(layout: Layout, poses, comp: PlanCompiler, op: Operator) -> list[Phase]:
+    """Pinch the cloth's near edge flat on the table, lift it and drag it sideways off the cup."""
+    cloth: ClothSheet = layout.object("cloth")
+    c = poses["cup"]
+    arm = _arm_for(c[0])
+    side = -1.0 if arm == "left" else 1.0
+    wanted = np.array([c[0] + side * 0.10, c[1] - cloth.size[1] / 2 + 0.04])
+    # cloth contacts are per vertex, so pinch where a vertex lies flat on the table (seen in the first poses)
+    flat = [v for n, v in poses.items() if n.startswith("cloth/v") and v[2] < rig.TABLE_TOP_Z + 0.01]
+    vertex = min(flat, key=lambda v: np.linalg.norm(v[:2] - wanted)) if flat else np.r_[wanted, 0]
+    pinch = np.array([vertex[0] + op.jitter(0.004), vertex[1] + op.jitter(0.004), rig.TABLE_TOP_Z + 0.005])
+    heading = _heading(arm, pinch)
+    pitch = _pick_pitch(comp, arm, pinch, heading, op, (80, 70, 88, 60, 50))
+    rot = ikm.pitched_rotation(heading, pitch)
+    shift = cloth.size[0] / 2 + 0.14 + op.jitter(0.02)
+    lifted = pinch + [side * 0.05, 0.0, 0.15]
+    pulled = pinch + [side * shift, 0.0, 0.20]
+    pull_rot = ikm.pitched_rotation(_heading(arm, pulled), 40)
+    return [
+        Phase(op.t(1.3), **{arm: Target(OPEN, pinch + [0, 0, 0.07], rot)}, name="above_edge"),
+        Phase(op.t(0.8), **{arm: Target(OPEN, pinch, rot)}, name="lower"),
+        Phase(op.t(0.6), **{arm: Target(CLOSED, pinch, rot)}, name="pinch"),
+        Phase(op.t(0.8), **{arm: Target(CLOSED, lifted, rot)}, name="lift_edge"),
+        Phase(op.t(1.6), **{arm: Target(CLOSED, pulled, pull_rot)}, name="pull"),
+        Phase(op.t(0.5), **{arm: Target(OPEN, pulled, pull_rot)}, name="release"),
+        Phase(op.t(1.0), **{arm: _home()}, name="home"),
+        Phase(0.8, name="settle"),
+    ]
+
+
+SCRIPTS = {
+    "wipe_table": script_wipe_table,
+    "pickup_cup_cloth": script_pickup_cup_cloth,
+    "remove_cloth": script_remove_cloth,
+    "grasp_cup": script_grasp_cup,
+    "open_close_drawer": script_open_close_drawer,
+    "place_cube_drawer": script_place_cube_drawer,
+}
+
+
+@dataclass
+class DemoEpisode:
+    family: str
+    placement: str
+    variant: str
+    seed: int
+    frames: np.ndarray  # (T, H, W, 3) uint8; frame i is observed before action i
+    actions: np.ndarray  # (T, 14)
+    joint_states: np.ndarray  # (T, 14)
+    times_ns: np.ndarray  # (T,) int64
+    poses: PoseTrajectory
+    outcome: Outcome
+    ik_failures: list[str]
+    true_objects: list
+
+
+def plan_demo(layout: Layout, initial_poses: PoseTrajectory, q14: np.ndarray, seed: int) -> tuple[np.ndarray, list[str]]:
+    """The scripted operator's action sequence (T, 14) for a layout, given the objects' observed first poses."""
+    if layout.family not in SCRIPTS:
+        raise NotImplementedError(f"no scripted demonstration for {layout.family}")
+    op = Operator(np.random.default_rng([0xDE30, seed]))
+    poses = {n: initial_poses.pos[0, i] for i, n in enumerate(initial_poses.names)}
+    comp = PlanCompiler(q14)
+    phases = SCRIPTS[layout.family](layout, poses, comp, op)
+    comp = PlanCompiler(q14)  # scripts may have advanced a compiler while planning; compile from the start
+    return comp.compile(phases), comp.ik_failures
+
+
+def run_demo(family: str, placement: str, variant: str | None = None, seed: int = 0,
+             size: tuple[int, int] | int = 128, world: ProxyRealWorld | None = None,
+             action_hook=None) -> DemoEpisode:
+    """Run one scripted demonstration on the proxy-real world and check its outcome.
+
+    `action_hook(actions) -> actions` may alter the plan (tests use it to execute deliberate failures).
+    """
+    fam = get_family(family)
+    variant = variant or fam.variants[0]
+    size = (size, size) if isinstance(size, int) else tuple(size)
+    layout = make_layout(family, placement, variant)
+    own_world = world is None
+    world = world or ProxyRealWorld(size=size)
+    try:
+        obs = world.reset(layout, seed=seed)
+        first = PoseTrajectory.from_samples([obs.object_poses])
+        actions, failures = plan_demo(layout, first, obs.joint_state, seed)
+        if action_hook is not None:
+            actions = action_hook(actions)
+        frames, states, times, samples = [], [], [], []
+        for a in actions:
+            frames.append(obs.frame)
+            states.append(obs.joint_state)
+            times.append(obs.time_ns)
+            samples.append(obs.object_poses)
+            obs = world.step(a)
+        samples.append(obs.object_poses)  # the state after the last action decides the outcome too
+        poses = PoseTrajectory.from_samples(samples)
+        outcome = check_outcome(family, variant, poses)
+        return DemoEpisode(family, placement, variant, seed, np.stack(frames), np.asarray(actions),
+                           np.stack(states), np.asarray(times, np.int64),
+                           PoseTrajectory(poses.names, poses.pos[:-1], poses.quat[:-1]), outcome, failures,
+                           list(world.true_objects))
+    finally:
+        if own_world:
+            world.close()
