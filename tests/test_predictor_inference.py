@@ -1,0 +1,145 @@
+"""Autoregressive inference mechanics, checked by instrumenting the dynamics step, and context controls."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from vptwin_rt.errors import VPTwinError
+from vptwin_rt.predictor.context import choose_context, conditioning_seeds, cycle_slots
+from vptwin_rt.predictor.inference import rollout_latents
+from vptwin_rt.predictor.interface import PredictionRequest
+from vptwin_rt.predictor.model import VPTwinCore
+from vptwin_rt.predictor.predictors import LearnedPredictor
+from vptwin_rt.predictor.synthetic import micro_config
+
+
+@pytest.fixture(autouse=True)
+def _threads():
+    torch.set_num_threads(1)
+
+
+class RecordingStep:
+    """Stands in for VPTwinCore.dynamics_window: records its inputs, returns a recognisable new window."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, window, t, s, actions, context, anchor):
+        self.calls.append(dict(window=window.clone(), t=t.clone(), s=s.clone(), actions=actions.clone(),
+                               context=None if context is None else context.clone()))
+        out = window.clone()
+        out[:, :-1] = out[:, :-1] * 2.0  # "rewritten" history (renormalisation undoes the scale)
+        out[:, :-1, 0] += 1.0  # ... and this shift survives it
+        out[:, -1] = torch.full_like(out[:, -1], 0.5)
+        return out
+
+
+def _unit(x):
+    return x / (x.norm(dim=2, keepdim=True) + 1e-8)
+
+
+def test_window_mechanics_prefix_growth_noise_indices_rewriting_alignment():
+    config = micro_config(horizon=4, context_slots=2, noise_clip=0.5)
+    model = VPTwinCore(config)
+    observed = _unit(torch.randn(1, 1, 4, 8, 8))
+    total = 8
+    actions = torch.arange(total, dtype=torch.float32)[None, :, None].expand(1, total, 14).contiguous()
+    context = torch.arange(total, dtype=torch.float32)[None, None, :, None, None, None].expand(
+        1, 2, total, 4, 8, 8).contiguous()
+    step = RecordingStep()
+    out = rollout_latents(model, observed, actions, context, total - 1, torch.Generator().manual_seed(0), step)
+    assert out.shape == (1, total - 1, 4, 8, 8)
+
+    lengths = [c["window"].shape[1] for c in step.calls]
+    assert lengths == [2, 3, 4, 4, 4, 4, 4]  # one encoded frame, no padding, prefix grows to H then slides
+    torch.testing.assert_close(step.calls[0]["window"][:, 0], observed[:, 0])
+    for i, call in enumerate(step.calls):
+        length = call["window"].shape[1]
+        frame = i + 1  # frame index of the new slot
+        assert call["t"].tolist() == [[15] * (length - 1) + [999]]
+        assert call["s"].tolist() == [[15] * (length - 1) + [0]]
+        fresh = call["window"][:, -1]
+        assert fresh.abs().max() <= 0.5 + 1e-7 and (fresh.abs() == 0.5).any()  # clipped Gaussian
+        assert fresh.std() > 0.2
+        first = frame - length + 1
+        assert call["actions"][0, :, 0].tolist() == list(range(first, frame + 1))
+        assert call["context"][0, 0, :, 0, 0, 0].tolist() == list(range(first, frame + 1))
+        if i:  # the previous step's rewritten, renormalised window is carried (minus a dropped slot)
+            previous = step.calls[i - 1]
+            expected = _unit(RecordingStep()(previous["window"], previous["t"], previous["s"],
+                                             previous["actions"], previous["context"], None))
+            keep = length - 1
+            torch.testing.assert_close(call["window"][:, :-1], expected[:, -keep:])
+    torch.testing.assert_close(out, _unit(torch.full((1, total - 1, 4, 8, 8), 0.5)))
+
+
+def test_real_dynamics_keeps_history_and_outputs_unit_norm():
+    config = micro_config(horizon=4, context_slots=0)
+    model = VPTwinCore(config).eval()
+    observed = _unit(torch.randn(1, 2, 4, 8, 8))
+    out = rollout_latents(model, observed, torch.zeros(1, 6, 14), None, 4, torch.Generator().manual_seed(1))
+    np.testing.assert_allclose(out.norm(dim=2).numpy(), 1.0, atol=1e-4)  # z / (|z| + 1e-8)
+    # history slots are tagged t = s: the jump leaves them exactly as they were
+    window = _unit(torch.randn(1, 4, 4, 8, 8))
+    t = torch.tensor([[15, 15, 15, 999]])
+    s = torch.tensor([[15, 15, 15, 0]])
+    new = model.dynamics_window(window, t, s, torch.zeros(1, 4, 14), None, None)
+    torch.testing.assert_close(new[:, :3], window[:, :3])
+
+
+def test_cycle_slots_and_context_choice():
+    assert cycle_slots([0, 1, 2], 10) == [0, 1, 2, 0, 1, 2, 0, 1, 2, 0]
+    assert cycle_slots([4], 3) == [4, 4, 4]
+    assert cycle_slots([], 10) == [None] * 10  # k = 0: zero context
+    assert conditioning_seeds(list(range(10)), is_failure=False) == list(range(10))
+    assert conditioning_seeds(list(range(11)), is_failure=True) == list(range(1, 11))
+    assert conditioning_seeds([0, 1, 2], is_failure=True) == [1, 2]  # fewer seeds: the rest are cycled
+    with pytest.raises(VPTwinError):
+        conditioning_seeds([0], is_failure=True)
+    seeds = list(range(10))
+    picked = choose_context(seeds, k=3, eval_seed=1)
+    assert len(set(picked)) == 3 and picked == sorted(picked)
+    assert choose_context(seeds, k=3, eval_seed=1) == picked  # reproducible per evaluation seed
+    assert {tuple(choose_context(seeds, k=3, eval_seed=e)) for e in range(5)} != {tuple(picked)}
+    assert choose_context(seeds, k=0) == []
+    assert choose_context(seeds, only=[0, 1, 2]) == [0, 1, 2]  # "10 -> 3"
+    assert choose_context(seeds, k=2, only=[3, 7, 9], eval_seed=0)[0] in (3, 7, 9)  # failure-only pool
+    with pytest.raises(VPTwinError):
+        choose_context(seeds, k=11)
+    with pytest.raises(VPTwinError):
+        choose_context([0, 1], only=[5])
+
+
+def test_predictor_feeds_k_cycled_seed_clips_and_zeros_for_k0(monkeypatch):
+    config = micro_config(horizon=4, context_slots=10)
+    model = VPTwinCore(config).eval()
+    seen = {}
+
+    def fake_rollout(model, observed, actions, context, n_future, generator):
+        seen["context"] = context
+        return _unit(torch.randn(1, n_future, 4, 8, 8))
+
+    monkeypatch.setattr("vptwin_rt.predictor.predictors.rollout_latents", fake_rollout)
+    rng = np.random.default_rng(0)
+    total = 6
+    seed_frames = np.stack([np.full((total, 32, 32, 3), 20 * k, np.uint8) for k in range(5)])
+    seed_frames += rng.integers(0, 5, seed_frames.shape, dtype=np.uint8)
+    request = PredictionRequest(seed_frames[0, :1].copy(), np.zeros((total, 14), np.float32), seed_frames,
+                                [0, 1, 2, 3, 4], 15.0)
+    predictor = LearnedPredictor(model, "m", "h", context_k=2, context_seed=3)
+    chosen = choose_context([0, 1, 2, 3, 4], 2, 3)
+    frames = predictor.predict(request)
+    assert frames.shape == (total - 1, 32, 32, 3) and frames.dtype == np.uint8
+    ctx = seen["context"][0]
+    assert ctx.shape == (10, total, 4, 8, 8)
+    for slot in range(10):
+        seed = chosen[slot % 2]
+        expected = model.encode(torch.from_numpy(seed_frames[seed]).permute(0, 3, 1, 2).float() / 127.5 - 1)
+        torch.testing.assert_close(ctx[slot], expected)
+    LearnedPredictor(model, "m", "h", context_k=0).predict(request)
+    assert torch.count_nonzero(seen["context"]) == 0
+    with pytest.raises(VPTwinError, match="seed_frames"):
+        LearnedPredictor(model, "m", "h").predict(PredictionRequest(request.context_frames, request.actions,
+                                                                    None, None, 15.0))

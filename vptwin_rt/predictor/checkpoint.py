@@ -1,0 +1,129 @@
+"""Checkpoint directories written by `vptwin train` and read by `load_predictor`.
+
+    DIR/config.json          model config, family, and per stage: steps done, seed, context mode, data hashes
+    DIR/stage1.safetensors   encoder + decoder weights
+    DIR/stage2.safetensors   dynamics weights (with the action normalisation bounds)
+    DIR/stage{1,2}_state.pt  optimizer + RNG state for --resume (plain tensors/containers: weights_only=True)
+Every file is written to a temporary name and renamed, so an interrupted save never leaves a torn file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from vptwin_rt.errors import MissingWeightsError, VPTwinError
+from vptwin_rt.predictor.config import PredictorConfig, config_from_dict
+from vptwin_rt.predictor.model import VPTwinCore
+
+FORMAT = "vptwin-predictor/1"
+CONFIG_FILE = "config.json"
+
+
+def weights_file(stage: int) -> str:
+    return f"stage{stage}.safetensors"
+
+
+def state_file(stage: int) -> str:
+    return f"stage{stage}_state.pt"
+
+
+def _atomic(path: Path, write) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def read_manifest(directory: Path) -> dict:
+    path = Path(directory) / CONFIG_FILE
+    if not path.is_file():
+        raise VPTwinError(f"{directory}: not a predictor checkpoint directory (no {CONFIG_FILE})")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise VPTwinError(f"{path}: unreadable checkpoint config ({exc})") from None
+    if manifest.get("format") != FORMAT:
+        raise VPTwinError(f"{path}: format {manifest.get('format')!r} is not {FORMAT!r}")
+    return manifest
+
+
+def write_manifest(directory: Path, manifest: dict) -> None:
+    text = json.dumps(manifest, indent=2, sort_keys=True)
+    _atomic(Path(directory) / CONFIG_FILE, lambda p: p.write_text(text))
+
+
+def new_manifest(config: PredictorConfig, family: str) -> dict:
+    return {"format": FORMAT, "family": family, "config": config.to_dict(), "stages": {}}
+
+
+def manifest_config(manifest: dict) -> PredictorConfig:
+    return config_from_dict(manifest["config"])
+
+
+def module_state(model: VPTwinCore, stage: int) -> dict[str, torch.Tensor]:
+    modules = {"encoder": model.encoder, "decoder": model.decoder} if stage == 1 else {"dynamics": model.dynamics}
+    return {f"{name}.{k}": v.detach().contiguous() for name, m in modules.items() for k, v in m.state_dict().items()}
+
+
+def save_weights(directory: Path, model: VPTwinCore, stage: int) -> None:
+    tensors = module_state(model, stage)
+    _atomic(Path(directory) / weights_file(stage), lambda p: save_file(tensors, str(p)))
+
+
+def load_weights(directory: Path, model: VPTwinCore, stage: int) -> None:
+    path = Path(directory) / weights_file(stage)
+    if not path.is_file():
+        raise MissingWeightsError(f"{directory}: missing {weights_file(stage)} (train it with "
+                                  f"`vptwin train --stage {stage} --out {directory}`)")
+    try:
+        tensors = load_file(str(path))
+    except Exception as exc:  # safetensors raises its own error types for torn/foreign files
+        raise VPTwinError(f"{path}: unreadable weights ({exc})") from None
+    modules = {"encoder": model.encoder, "decoder": model.decoder} if stage == 1 else {"dynamics": model.dynamics}
+    for name, module in modules.items():
+        prefix = name + "."
+        part = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+        try:
+            module.load_state_dict(part, strict=True)
+        except RuntimeError as exc:
+            first = str(exc).splitlines()[0]
+            raise VPTwinError(f"{path}: weights do not match the config in {CONFIG_FILE} ({first})") from None
+
+
+def save_state(directory: Path, stage: int, optimizer: torch.optim.Optimizer, generator: torch.Generator,
+               step: int) -> None:
+    state = {"optimizer": optimizer.state_dict(), "generator": generator.get_state(),
+             "torch_rng": torch.get_rng_state(), "step": step}
+    _atomic(Path(directory) / state_file(stage), lambda p: torch.save(state, p))
+
+
+def load_state(directory: Path, stage: int) -> dict:
+    path = Path(directory) / state_file(stage)
+    if not path.is_file():
+        raise VPTwinError(f"{directory}: nothing to resume for stage {stage} (no {state_file(stage)})")
+    return torch.load(path, weights_only=True)
+
+
+def checkpoint_hash(directory: Path) -> str:
+    """sha256 over the weights files (stage 1 then stage 2): identifies the exact predictor."""
+    digest = hashlib.sha256()
+    for stage in (1, 2):
+        path = Path(directory) / weights_file(stage)
+        if path.is_file():
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def load_model(directory: Path) -> tuple[VPTwinCore, dict]:
+    """A trained predictor (both stages) from a checkpoint directory, in eval mode."""
+    directory = Path(directory)
+    manifest = read_manifest(directory)
+    model = VPTwinCore(manifest_config(manifest), with_dynamics=True)
+    load_weights(directory, model, 1)
+    load_weights(directory, model, 2)
+    return model.eval(), manifest

@@ -1,0 +1,206 @@
+"""Training data: episodes read from typed logs (or made in memory) -> batches of tensors.
+
+The model never sees where data came from. An `Episode` holds its observation video (what Stage 1
+reconstructs and Stage 2 predicts), its 14-D actions and its conditioning rollouts in slot order:
+  success episode: observation = real camera frames, conditioning = rollout seeds 0..9;
+  synthesized failure (outcome "failure" with a seed-0 channel): observation = the seed-0 render of the
+  perturbed actions, conditioning = seeds 1..10 (seed 0 never conditions).
+With fewer seeds on disk the present ones are cycled over the slots (`context.cycle_slots`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vptwin_rt.errors import VPTwinError
+from vptwin_rt.predictor.config import PredictorConfig
+from vptwin_rt.predictor.context import conditioning_seeds, cycle_slots
+from vptwin_rt.predictor.encoder import to_model_images
+from vptwin_rt.predictor.model import VPTwinCore
+
+
+@dataclass
+class Episode:
+    episode_id: str
+    observation: np.ndarray  # (N, H, W, 3) uint8
+    actions: np.ndarray  # (N, 14) float32
+    conditioning: dict[int, np.ndarray] = field(default_factory=dict)  # seed -> (N, H, W, 3) uint8
+    conditioning_order: list[int] = field(default_factory=list)  # slot order of the seeds above
+    is_failure: bool = False
+    family: str = ""
+
+    def __post_init__(self) -> None:
+        n = len(self.observation)
+        if self.actions.shape != (n, self.actions.shape[-1]) or self.actions.ndim != 2:
+            raise VPTwinError(f"episode {self.episode_id}: {len(self.actions)} actions for {n} frames")
+        for k, clip in self.conditioning.items():
+            if len(clip) != n:
+                raise VPTwinError(f"episode {self.episode_id}: seed {k} has {len(clip)} frames, expected {n}")
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def episodes_sha256(episodes: list[Episode]) -> str:
+    """Fingerprint of in-memory episodes (for runs that do not read files)."""
+    digest = hashlib.sha256()
+    for ep in episodes:
+        digest.update(ep.episode_id.encode())
+        digest.update(np.ascontiguousarray(ep.observation).tobytes())
+        digest.update(np.ascontiguousarray(ep.actions).tobytes())
+        for k in ep.conditioning_order:
+            digest.update(str(k).encode())
+            digest.update(np.ascontiguousarray(ep.conditioning[k]).tobytes())
+    return digest.hexdigest()
+
+
+def episode_from_log(path: str | os.PathLike, with_context: bool = True) -> Episode:
+    """Read one typed log (via `replay.open_log`) into an Episode; raises VPTwinError subclasses on bad logs."""
+    from replay import open_log
+    from schemas import topics
+
+    with open_log(path) as log:
+        meta = log.meta
+        seeds = log.seed_ids()
+        is_failure = meta.outcome == "failure" and 0 in seeds
+        if is_failure:
+            t_obs, observation = log.seed_frames(0)
+        else:
+            if topics.CAMERA.name not in log.channels:
+                raise VPTwinError(f"{path}: no camera channel {topics.CAMERA.name} to train on")
+            t_obs, observation = log.frames()
+        t_act, actions = log.actions()
+        if not np.array_equal(t_obs, t_act):
+            raise VPTwinError(f"{path}: {len(t_act)} actions are not time-aligned with {len(t_obs)} frames")
+        conditioning: dict[int, np.ndarray] = {}
+        order: list[int] = []
+        if with_context:
+            order = conditioning_seeds(seeds, is_failure) if seeds else []
+            for k in order:
+                t_seed, clip = log.seed_frames(k)
+                if not np.array_equal(t_seed, t_obs):
+                    raise VPTwinError(f"{path}: seed {k} frames are not time-aligned with the observation")
+                conditioning[k] = clip
+    return Episode(meta.episode_id, observation, actions, conditioning, order, is_failure, meta.family)
+
+
+def episodes_from_logs(paths: Iterable[str | os.PathLike], family: str, with_context: bool,
+                       failmix: bool) -> tuple[list[Episode], dict[str, str]]:
+    """Episodes of one task family from log files/directories, and {path: sha256} of every log used.
+
+    Without `failmix`, failure episodes are left out (the success-only comparator).
+    """
+    from replay import expand_logs
+
+    paths = expand_logs(paths)
+    if not paths:
+        raise VPTwinError("no .mcap logs found in the given --logs paths")
+    episodes, hashes = [], {}
+    for path in paths:
+        from replay import open_log
+
+        with open_log(path) as log:
+            meta = log.meta
+        if meta.family != family or (meta.outcome == "failure" and not failmix):
+            continue
+        episodes.append(episode_from_log(path, with_context))
+        hashes[str(Path(path))] = file_sha256(path)
+    if not episodes:
+        raise VPTwinError(f"none of the {len(paths)} log(s) is a usable {family!r} episode"
+                          + ("" if failmix else " (failure episodes need --failmix)"))
+    return episodes, hashes
+
+
+class EpisodeSampler:
+    """Seeded sampling of episodes: uniform, or balanced between successes and failures (failmix)."""
+
+    def __init__(self, episodes: list[Episode], min_length: int):
+        self.episodes = [ep for ep in episodes if len(ep.observation) >= min_length]
+        if not self.episodes:
+            raise VPTwinError(f"no episode has the {min_length} frames a training window needs")
+        self.groups = [
+            [i for i, ep in enumerate(self.episodes) if ep.is_failure == failure] for failure in (False, True)
+        ]
+        self.groups = [g for g in self.groups if g]
+
+    def pick(self, generator: torch.Generator) -> int:
+        group = self.groups[int(torch.randint(len(self.groups), (1,), generator=generator))]
+        weights = torch.tensor([len(self.episodes[i].observation) for i in group], dtype=torch.float64)
+        return group[int(torch.multinomial(weights, 1, generator=generator))]
+
+
+class Stage1Data:
+    """Random observation frames (real success frames and seed-0 failure frames; never conditioning seeds)."""
+
+    def __init__(self, episodes: list[Episode], config: PredictorConfig):
+        self.sampler = EpisodeSampler(episodes, 1)
+        self.config = config
+
+    def batch(self, size: int, generator: torch.Generator) -> torch.Tensor:
+        frames = []
+        for _ in range(size):
+            ep = self.sampler.episodes[self.sampler.pick(generator)]
+            frames.append(ep.observation[int(torch.randint(len(ep.observation), (1,), generator=generator))])
+        return to_model_images(torch.from_numpy(np.stack(frames)), self.config.image_size)
+
+
+@torch.no_grad()
+def encode_video(model: VPTwinCore, frames: np.ndarray, batch: int = 64) -> torch.Tensor:
+    """uint8 (N, H, W, 3) -> latents (N, C, h, w) with the (frozen) encoder."""
+    out = []
+    for start in range(0, len(frames), batch):
+        chunk = torch.from_numpy(frames[start : start + batch])
+        out.append(model.encode(to_model_images(chunk, model.config.image_size)))
+    return torch.cat(out)
+
+
+class Stage2Data:
+    """Aligned H-frame windows of cached latents: observation, actions, conditioning clips per slot."""
+
+    def __init__(self, episodes: list[Episode], model: VPTwinCore):
+        config = model.config
+        self.config = config
+        self.sampler = EpisodeSampler(episodes, config.horizon)
+        self.latents, self.actions, self.context = [], [], []
+        for ep in self.sampler.episodes:
+            self.latents.append(encode_video(model, ep.observation))
+            self.actions.append(torch.from_numpy(np.asarray(ep.actions, np.float32)))
+            if config.context_slots:
+                if not ep.conditioning_order:
+                    raise VPTwinError(f"episode {ep.episode_id} has no rollout seeds for the sim-conditioned "
+                                      "model (train with --context none, or add rollouts)")
+                encoded = {k: encode_video(model, ep.conditioning[k]) for k in ep.conditioning_order}
+                slots = cycle_slots(ep.conditioning_order, config.context_slots)
+                self.context.append(torch.stack([encoded[k] for k in slots]))  # (slots, N, C, h, w)
+
+    def action_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        every = torch.cat(self.actions)
+        return every.min(dim=0).values, every.max(dim=0).values
+
+    def batch(self, size: int, generator: torch.Generator, length: int | None = None):
+        """(latents (B, L, C, h, w), actions (B, L, 14), context (B, slots, L, ...) | None, anchor (B, C, h, w))."""
+        length = length or self.config.horizon
+        lat, act, ctx, anchor = [], [], [], []
+        for _ in range(size):
+            i = self.sampler.pick(generator)
+            n = len(self.latents[i])
+            start = int(torch.randint(n - self.config.horizon + 1, (1,), generator=generator))
+            window = slice(start, start + length)
+            lat.append(self.latents[i][window])
+            act.append(self.actions[i][window])
+            anchor.append(self.latents[i][0])
+            if self.context:
+                ctx.append(self.context[i][:, window])
+        return torch.stack(lat), torch.stack(act), (torch.stack(ctx) if ctx else None), torch.stack(anchor)

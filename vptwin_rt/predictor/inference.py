@@ -1,0 +1,55 @@
+"""Autoregressive inference, as Appendix "Autoregressive inference".
+
+Start from the encoded observation(s) without padding; each step appends a standard Gaussian latent clipped to
+[-6, 6] and keeps at most H slots (a shorter prefix until the window holds H). Existing slots carry the
+stabilisation noise index (t = s = 15; they are tagged, not re-noised, as in IWS); F denoises the new slot in
+dyn_infer_steps jumps (one: 999 -> 0). The whole updated window — history latents as rewritten by the jump
+and re-normalised — is carried into the next step. Actions and rollout context use the window's frame indices.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from vptwin_rt.predictor.model import VPTwinCore
+
+# (window, t, s, actions, context, anchor) -> updated window; VPTwinCore.dynamics_window by default.
+DynamicsStep = Callable[..., torch.Tensor]
+
+
+@torch.no_grad()
+def rollout_latents(model: VPTwinCore, observed: torch.Tensor, actions: torch.Tensor, context: torch.Tensor | None,
+                    n_future: int, generator: torch.Generator | None = None,
+                    step: DynamicsStep | None = None) -> torch.Tensor:
+    """observed (B, n, C, h, w) latents of frames 0..n-1; actions (B, n + n_future, 14) for every frame;
+    context (B, slots, n + n_future, C, h, w) or None. Returns latents of frames n..n+n_future-1."""
+    config, schedule = model.config, model.schedule
+    step = step or model.dynamics_window
+    b, n = observed.shape[:2]
+    anchor = observed[:, 0] if config.anchor_first_frame else None
+    window = observed[:, -config.horizon :]
+    predictions = []
+    for frame in range(n, n + n_future):
+        fresh = schedule.noise((b, *observed.shape[2:]), generator).to(observed.device)
+        window = torch.cat([window, fresh[:, None]], dim=1)[:, -config.horizon :]
+        length = window.shape[1]
+        first = frame - length + 1  # frame index of slot 0
+        window_actions = actions[:, first : frame + 1]
+        window_context = context[:, :, first : frame + 1] if context is not None else None
+        history = torch.full((b, length), config.stabilization_level, dtype=torch.long)
+        for t_idx, s_idx in schedule.inference_schedule(config.dyn_infer_steps):
+            t, s = history.clone(), history.clone()
+            t[:, -1], s[:, -1] = t_idx, s_idx
+            window = step(window, t, s, window_actions, window_context, anchor)
+        window = model.renormalize(window)
+        predictions.append(window[:, -1])
+    return torch.stack(predictions, dim=1)
+
+
+@torch.no_grad()
+def decode_latents(model: VPTwinCore, latents: torch.Tensor, generator: torch.Generator | None = None,
+                   batch: int = 16) -> torch.Tensor:
+    """(N, C, h, w) -> (N, 3, S, S) images in [-1, 1], three decoder jumps each, in batches."""
+    return torch.cat([model.decode(chunk, generator) for chunk in latents.split(batch)], dim=0)

@@ -1,0 +1,90 @@
+"""VPTwin-Core: encoder E and consistency decoder D (Stage 1) and dynamics F (Stage 2), with their losses.
+
+The model takes tensors only; where they came from (logs, synthetic scenes) is the dataset module's concern.
+Latent windows are (B, L, C, h, w); rollout context is (B, slots, L, C, h, w); actions are raw (B, L, 14).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from vptwin_rt.predictor.config import PredictorConfig
+from vptwin_rt.predictor.decoder import ConsistencyDecoder
+from vptwin_rt.predictor.dynamics import DynamicsNet
+from vptwin_rt.predictor.encoder import Encoder, normalize_latent
+from vptwin_rt.predictor.schedule import NoiseSchedule
+
+
+class VPTwinCore(nn.Module):
+    def __init__(self, config: PredictorConfig, with_dynamics: bool = True):
+        super().__init__()
+        self.config = config
+        self.schedule = NoiseSchedule(config.timesteps, config.noise_clip)
+        self.encoder = Encoder(config)
+        self.decoder = ConsistencyDecoder(config)
+        self.dynamics = DynamicsNet(config) if with_dynamics else None
+
+    # ---------------------------------------------------------------- Stage 1
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3, S, S) in [-1, 1] -> (B, C, S/4, S/4), unit-norm per pixel."""
+        return self.encoder(images)
+
+    def decode(self, z: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Latents (B, C, h, w) -> images in [-1, 1]: dec_infer_steps deterministic jumps from clipped noise."""
+        size = self.config.image_size
+        x = self.schedule.noise((z.shape[0], 3, size, size), generator).to(z.device)
+        for t_idx, s_idx in self.schedule.inference_schedule(self.config.dec_infer_steps):
+            t = torch.full((z.shape[0],), t_idx, dtype=torch.long, device=z.device)
+            s = torch.full_like(t, s_idx)
+            x = self.schedule.jump(x, self.decoder(x, t, s, z), t, s)
+        return x.clamp(-1, 1)
+
+    def stage1_loss(self, images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """Latent-conditioned denoising: t ~ U{2..T-1}, s ~ U{1..t-1}, same noise for x_t and x_s;
+        MSE(G(x_t, t, s), x_s) + MSE(G(x_s, s, 0), x_0) (the second jump trains landing on clean frames)."""
+        b = images.shape[0]
+        z = self.encode(images)
+        t = torch.randint(2, self.config.timesteps, (b,), generator=generator)
+        s = (torch.rand(b, generator=generator) * (t - 1).float()).long() + 1  # U{1..t-1}
+        eps = self.schedule.noise(images.shape, generator)
+        x_t = self.schedule.add_noise(images, t, eps)
+        x_s = self.schedule.add_noise(images, s, eps)
+        first = F.mse_loss(self.schedule.jump(x_t, self.decoder(x_t, t, s, z), t, s), x_s)
+        zero = torch.zeros_like(s)
+        second = F.mse_loss(self.schedule.jump(x_s, self.decoder(x_s, s, zero, z), s, zero), images)
+        return first + second
+
+    # ---------------------------------------------------------------- Stage 2
+    def dynamics_window(self, x: torch.Tensor, t: torch.Tensor, s: torch.Tensor, actions: torch.Tensor,
+                        context: torch.Tensor | None, anchor: torch.Tensor | None) -> torch.Tensor:
+        """The consistency jump of every slot of a window: G(x, t, s) slot by slot (B, L, C, h, w).
+
+        F's v is defined for the terminal slot; history slots have t = s, where G is the identity.
+        """
+        v = torch.zeros_like(x)
+        v[:, -1] = self.dynamics(x, t, s, actions, context, anchor)
+        return self.schedule.jump(x, v, t, s)
+
+    def stage2_loss(self, latents: torch.Tensor, actions: torch.Tensor, context: torch.Tensor | None,
+                    anchor: torch.Tensor | None, generator: torch.Generator) -> torch.Tensor:
+        """Terminal-only supervision with the uniform-MSE objective.
+
+        History slots j < L-1: t_j = s_j ~ U{1..history_noise_max} (identity jump, zero residual);
+        terminal slot: t = T-1, s = 0, target the clean latent. The MSE is averaged over all slots, so the
+        effective objective is (1/L) ||z_hat - z||^2 on the terminal latent.
+        """
+        b, length = latents.shape[:2]
+        t = torch.randint(1, self.config.history_noise_max + 1, (b, length), generator=generator)
+        t[:, -1] = self.config.timesteps - 1
+        s = t.clone()
+        s[:, -1] = 0
+        eps = self.schedule.noise(latents.shape, generator)
+        x_t = self.schedule.add_noise(latents, t, eps)
+        target = self.schedule.add_noise(latents, s, eps)  # history: = x_t; terminal: clean
+        return F.mse_loss(self.dynamics_window(x_t, t, s, actions, context, anchor), target)
+
+    @staticmethod
+    def renormalize(window: torch.Tensor) -> torch.Tensor:
+        return normalize_latent(window, dim=2)

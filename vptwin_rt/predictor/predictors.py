@@ -1,0 +1,93 @@
+"""The shipped predictors: VPTwin-Core / the action-only baseline (one class, from a checkpoint), and the two
+honest references — copy the last observed frame, and show the raw simulation render of seed 0."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vptwin_rt.errors import VPTwinError
+from vptwin_rt.predictor import checkpoint as ckpt
+from vptwin_rt.predictor.context import choose_context, cycle_slots
+from vptwin_rt.predictor.data import encode_video
+from vptwin_rt.predictor.encoder import to_uint8_frames
+from vptwin_rt.predictor.inference import decode_latents, rollout_latents
+from vptwin_rt.predictor.interface import PredictionRequest
+from vptwin_rt.predictor.model import VPTwinCore
+
+
+class CopyLastPredictor:
+    """Every future frame is the last observed frame (the floor a learned model must clear)."""
+
+    model_id = "copy-last"
+    checkpoint_hash = ""
+    uses_seeds = False
+
+    def predict(self, request: PredictionRequest) -> np.ndarray:
+        request.validate(needs_seeds=False)
+        return np.repeat(request.context_frames[-1:], request.n_frames - request.n_context, axis=0)
+
+
+class SimSeed0Predictor:
+    """The raw render of simulation seed 0 (if the learned model does not beat it, it adds nothing)."""
+
+    model_id = "sim-seed0"
+    checkpoint_hash = ""
+    uses_seeds = True
+
+    def predict(self, request: PredictionRequest) -> np.ndarray:
+        request.validate(needs_seeds=True)
+        if 0 not in request.seed_ids:
+            raise VPTwinError(f"sim-seed0 needs rollout seed 0; the request has seeds {request.seed_ids}")
+        return request.seed_frames[request.seed_ids.index(0), request.n_context :].copy()
+
+
+class LearnedPredictor:
+    """VPTwin-Core (context_slots > 0) or the action-only IWS baseline (context_slots = 0).
+
+    Options: context_k / context_seed / context_ids choose the rollouts shown (see `context.choose_context`;
+    the chosen seeds are cycled over the slots, k = 0 is all-zero context); noise_seed fixes the Gaussian
+    latents, so the same request always gives the same frames.
+    """
+
+    def __init__(self, model: VPTwinCore, model_id: str, checkpoint_hash: str, context_k: int | None = None,
+                 context_seed: int = 0, context_ids: list[int] | None = None, noise_seed: int = 0):
+        self.model = model.eval()
+        self.model_id = model_id
+        self.checkpoint_hash = checkpoint_hash
+        self.uses_seeds = model.config.context_slots > 0
+        self.context_k, self.context_seed, self.context_ids = context_k, context_seed, context_ids
+        self.noise_seed = noise_seed
+
+    @classmethod
+    def from_checkpoint(cls, directory: Path, **options) -> LearnedPredictor:
+        model, manifest = ckpt.load_model(directory)
+        kind = "vptwin-core" if model.config.context_slots else "iws-action-only"
+        return cls(model, f"{kind}:{manifest.get('family', '')}:{directory.name}", ckpt.checkpoint_hash(directory),
+                   **options)
+
+    def slot_seeds(self, request: PredictionRequest) -> list[int | None]:
+        chosen = choose_context(list(request.seed_ids), self.context_k, self.context_seed, self.context_ids)
+        return cycle_slots(chosen, self.model.config.context_slots)
+
+    @torch.no_grad()
+    def predict(self, request: PredictionRequest) -> np.ndarray:
+        request.validate(needs_seeds=self.uses_seeds)
+        model = self.model
+        generator = torch.Generator().manual_seed(self.noise_seed)
+        height, width = request.context_frames.shape[1:3]
+        observed = encode_video(model, request.context_frames)[None]
+        actions = torch.from_numpy(np.asarray(request.actions, np.float32))[None]
+        context = None
+        if self.uses_seeds:
+            slots = self.slot_seeds(request)
+            encoded = {k: encode_video(model, request.seed_frames[request.seed_ids.index(k)])
+                       for k in dict.fromkeys(s for s in slots if s is not None)}
+            zeros = torch.zeros_like(observed[0, :1]).expand(request.n_frames, *observed.shape[2:])
+            context = torch.stack([encoded[k] if k is not None else zeros for k in slots])[None]
+        latents = rollout_latents(model, observed, actions, context, request.n_frames - request.n_context, generator)
+        images = decode_latents(model, latents[0], generator)
+        return to_uint8_frames(images, height, width).numpy()
+

@@ -1,0 +1,175 @@
+"""Training loops for both stages: AdamW, linear warm-up, gradient clipping, FP32, seeded, resumable.
+
+All randomness (batch sampling, noise levels, Gaussian noise) is drawn from one torch.Generator whose state
+is checkpointed with the optimizer, so N steps in one go and N/2 + resume + N/2 give identical weights.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from vptwin_rt.errors import VPTwinError
+from vptwin_rt.predictor import checkpoint as ckpt
+from vptwin_rt.predictor.config import PredictorConfig
+from vptwin_rt.predictor.data import Episode, Stage1Data, Stage2Data
+from vptwin_rt.predictor.model import VPTwinCore
+
+
+@dataclass
+class TrainResult:
+    stage: int
+    out_dir: Path
+    steps_done: int  # total steps of this stage in the checkpoint
+    losses: list[float]  # one per step run in this call
+    seconds: float
+
+    @property
+    def steps_per_second(self) -> float:
+        return len(self.losses) / self.seconds if self.seconds > 0 else 0.0
+
+
+def lr_factor(step: int, config: PredictorConfig, total_steps: int) -> float:
+    """Linear warm-up from warmup_start_factor to 1 over warmup_steps; then constant or cosine to 0."""
+    if step < config.warmup_steps:
+        return config.warmup_start_factor + (1 - config.warmup_start_factor) * step / config.warmup_steps
+    if config.lr_decay == "cosine" and total_steps > config.warmup_steps:
+        progress = (step - config.warmup_steps) / (total_steps - config.warmup_steps)
+        return 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+    return 1.0
+
+
+def make_optimizer(params, config: PredictorConfig) -> torch.optim.AdamW:
+    return torch.optim.AdamW(params, lr=config.lr, betas=config.betas, weight_decay=config.weight_decay)
+
+
+def _loop(stage: int, model: VPTwinCore, params: list[torch.nn.Parameter], loss_fn, out_dir: Path,
+          manifest: dict, total_steps: int, seed: int, resume: bool, data_hashes: dict[str, str],
+          progress: bool) -> TrainResult:
+    config = model.config
+    optimizer = make_optimizer(params, config)
+    generator = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    done = 0
+    if resume:
+        record = manifest["stages"].get(str(stage), {})
+        if record.get("data") != data_hashes:
+            raise VPTwinError(f"{out_dir}: cannot resume stage {stage}: the training data differ from the "
+                              "checkpoint's (see data hashes in config.json)")
+        if record.get("seed") != seed:
+            raise VPTwinError(f"{out_dir}: cannot resume stage {stage} with --seed {seed}: it was trained with "
+                              f"--seed {record.get('seed')}")
+        ckpt.load_weights(out_dir, model, stage)
+        state = ckpt.load_state(out_dir, stage)
+        optimizer.load_state_dict(state["optimizer"])
+        generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        done = int(state["step"])
+
+    def save(step: int) -> None:
+        ckpt.save_weights(out_dir, model, stage)
+        ckpt.save_state(out_dir, stage, optimizer, generator, step)
+        manifest["stages"][str(stage)] = {**manifest["stages"].get(str(stage), {}), "steps": step,
+                                          "total_steps": total_steps, "seed": seed, "data": data_hashes}
+        ckpt.write_manifest(out_dir, manifest)
+
+    model.train()
+    losses: list[float] = []
+    start = time.perf_counter()
+    bar = tqdm(range(done, total_steps), desc=f"stage {stage}", file=sys.stderr, disable=not progress,
+               initial=done, total=total_steps)
+    for step in bar:
+        for group in optimizer.param_groups:
+            group["lr"] = config.lr * lr_factor(step, config, total_steps)
+        loss = loss_fn(generator)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+        optimizer.step()
+        losses.append(float(loss.detach()))
+        if step % 10 == 0:
+            bar.set_postfix(loss=f"{losses[-1]:.4f}")
+        if (step + 1) % config.checkpoint_every == 0 and step + 1 < total_steps:
+            save(step + 1)
+    seconds = time.perf_counter() - start
+    save(max(done, total_steps))
+    model.eval()
+    return TrainResult(stage, out_dir, max(done, total_steps), losses, seconds)
+
+
+def train_stage1(episodes: list[Episode], out_dir: str | Path, config: PredictorConfig, family: str,
+                 steps: int | None = None, seed: int = 0, resume: bool = False,
+                 data_hashes: dict[str, str] | None = None, progress: bool = True) -> TrainResult:
+    """Train E and D to reconstruct the episodes' observation frames; writes stage1.* into out_dir."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if resume:
+        manifest = ckpt.read_manifest(out_dir)
+        config = ckpt.manifest_config(manifest)
+    else:
+        manifest = ckpt.new_manifest(config, family)
+    torch.manual_seed(seed)  # parameter initialisation
+    model = VPTwinCore(config, with_dynamics=False)
+    data = Stage1Data(episodes, config)
+    params = [p for p in model.parameters() if p.requires_grad]
+    return _loop(1, model, params, lambda g: model.stage1_loss(data.batch(config.stage1_batch, g), g),
+                 out_dir, manifest, steps or config.stage1_steps, seed, resume, data_hashes or {}, progress)
+
+
+def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None = None, seed: int = 0,
+                 resume: bool = False, context: str = "sim", context_slots: int | None = None,
+                 anchor: bool | None = None, stage1_from: str | Path | None = None,
+                 data_hashes: dict[str, str] | None = None, progress: bool = True) -> TrainResult:
+    """Train F with E and D frozen (read from out_dir, or copied there from `stage1_from`)."""
+    out_dir = Path(out_dir)
+    if context not in ("sim", "none"):
+        raise VPTwinError(f"--context must be sim or none, not {context!r}")
+    if stage1_from is not None and Path(stage1_from).resolve() != out_dir.resolve():
+        source = ckpt.read_manifest(Path(stage1_from))
+        if not (Path(stage1_from) / ckpt.weights_file(1)).is_file():
+            raise VPTwinError(f"{stage1_from}: no {ckpt.weights_file(1)} to start Stage 2 from")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(Path(stage1_from) / ckpt.weights_file(1), out_dir / ckpt.weights_file(1))
+        manifest = {**source, "stages": {"1": source["stages"].get("1", {})}}
+        ckpt.write_manifest(out_dir, manifest)
+    manifest = ckpt.read_manifest(out_dir) if (out_dir / ckpt.CONFIG_FILE).is_file() else None
+    if manifest is None or "1" not in manifest["stages"]:
+        raise VPTwinError(f"{out_dir}: no Stage-1 checkpoint; run `vptwin train --stage 1 --out {out_dir}` "
+                          "first or pass --stage1 DIR")
+    config = ckpt.manifest_config(manifest)
+    if not resume:
+        slots = 0 if context == "none" else (config.context_slots if context_slots is None else context_slots)
+        if context == "sim" and slots == 0:
+            raise VPTwinError("--context sim needs at least one conditioning slot")
+        config = replace(config, context_slots=slots,
+                         anchor_first_frame=config.anchor_first_frame if anchor is None else anchor)
+        manifest["config"] = config.to_dict()
+        manifest["stages"].pop("2", None)
+    manifest["context"] = "sim" if config.context_slots else "none"
+    torch.manual_seed(seed)
+    model = VPTwinCore(config, with_dynamics=True)
+    ckpt.load_weights(out_dir, model, 1)
+    for p in [*model.encoder.parameters(), *model.decoder.parameters()]:
+        p.requires_grad_(False)
+    model.encoder.eval()
+    model.decoder.eval()
+    data = Stage2Data(episodes, model)
+    model.dynamics.set_action_bounds(*data.action_bounds())
+
+    def loss_fn(generator: torch.Generator) -> torch.Tensor:
+        length = config.horizon
+        if config.short_prefix_prob and float(torch.rand(1, generator=generator)) < config.short_prefix_prob:
+            length = int(torch.randint(2, config.horizon, (1,), generator=generator))
+        latents, actions, ctx, anchor_latent = data.batch(config.stage2_batch, generator, length)
+        return model.stage2_loss(latents, actions, ctx, anchor_latent, generator)
+
+    result = _loop(2, model, list(model.dynamics.parameters()), loss_fn, out_dir, manifest,
+                   steps or config.stage2_steps, seed, resume, data_hashes or {}, progress)
+    return result

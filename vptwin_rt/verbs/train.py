@@ -1,0 +1,70 @@
+"""`vptwin train`: train VPTwin-Core (or its action-only baseline) for one task family from typed logs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from vptwin_rt.cli import verb
+from vptwin_rt.predictor.config import CONFIGS
+
+
+def _args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--stage", type=int, choices=(1, 2), required=True,
+                   help="1: encoder + consistency decoder; 2: dynamics (E, D frozen)")
+    p.add_argument("--family", required=True, help="task family; logs of other families are skipped")
+    p.add_argument("--logs", nargs="+", required=True, help="episode .mcap files or directories of them")
+    p.add_argument("--out", required=True, help="checkpoint directory (stage 2 reads stage 1 from it)")
+    p.add_argument("--context", choices=("sim", "none"), default="sim",
+                   help="stage 2: sim = VPTwin-Core (rollout clips on channels); none = action-only IWS baseline")
+    p.add_argument("--config", choices=tuple(CONFIGS), default="tiny", help="model size (stage 1; default tiny)")
+    p.add_argument("--steps", type=int, help="total steps of this stage (default: the config's)")
+    p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    p.add_argument("--resume", action="store_true", help="continue this stage from its last checkpoint")
+    p.add_argument("--failmix", action="store_true",
+                   help="also train on synthesized failure logs, sampled 50/50 with successes")
+    p.add_argument("--stage1", metavar="DIR", help="stage 2: copy the frozen stage-1 weights from DIR")
+    p.add_argument("--context-slots", type=int, help="stage 2: conditioning slots (default 10; 3 for '3 -> 3')")
+    p.add_argument("--anchor", action="store_true",
+                   help="stage 2: also feed the first observed latent on every slot (not in the paper)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: the tiny nets gain little from more, and on a shared "
+                        "2-core machine extra threads contend badly)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+@verb("train", help="Train the video predictor (stage 1 or 2) for one task family from logs", args=_args)
+def train(args: argparse.Namespace) -> int:
+    from vptwin_rt.errors import VPTwinError
+    from vptwin_rt.predictor.config import make_config
+    from vptwin_rt.predictor.data import episodes_from_logs
+    from vptwin_rt.predictor.training import train_stage1, train_stage2
+
+    if args.steps is not None and args.steps < 1:
+        raise VPTwinError(f"--steps must be at least 1, got {args.steps}")
+    if args.threads < 1:
+        raise VPTwinError(f"--threads must be at least 1, got {args.threads}")
+    import torch
+
+    torch.set_num_threads(args.threads)
+    with_context = args.stage == 2 and args.context == "sim"
+    episodes, hashes = episodes_from_logs(args.logs, args.family, with_context, args.failmix)
+    progress = not args.quiet
+    if args.stage == 1:
+        result = train_stage1(episodes, args.out, make_config(args.config), args.family, args.steps, args.seed,
+                              args.resume, hashes, progress)
+    else:
+        result = train_stage2(episodes, args.out, args.steps, args.seed, args.resume, args.context,
+                              args.context_slots, True if args.anchor else None, args.stage1, hashes, progress)
+    summary = {"stage": result.stage, "out": str(result.out_dir), "steps": result.steps_done,
+               "episodes": len(episodes), "failures": sum(ep.is_failure for ep in episodes),
+               "first_loss": result.losses[0] if result.losses else None,
+               "final_loss": result.losses[-1] if result.losses else None,
+               "steps_per_second": round(result.steps_per_second, 3)}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"stage {result.stage}: {result.steps_done} steps on {len(episodes)} episode(s) -> {result.out_dir}"
+              + (f" (loss {summary['first_loss']:.4f} -> {summary['final_loss']:.4f})" if result.losses else ""))
+    return 0
