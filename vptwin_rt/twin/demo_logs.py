@@ -1,0 +1,52 @@
+"""Write scripted proxy-real demonstrations as episode logs (tests, benchmarks and first-time users of the bank)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from schemas.records import EpisodeMeta
+
+
+def record_demo(path: Path, family: str, placement: str, variant: str | None = None, seed: int = 0,
+                size: int = 64) -> Path:
+    """Run `world.demos.run_demo` and write it with `recorder.EpisodeWriter` (frames, actions, joints, poses)."""
+    from recorder import EpisodeWriter
+    from vptwin_rt.world.demos import run_demo
+
+    ep = run_demo(family, placement, variant, seed=seed, size=size)
+    meta = EpisodeMeta(episode_id=Path(path).name.removesuffix(".mcap"), family=family, variant=ep.variant,
+                       placement=placement, split="train", outcome="success" if ep.outcome.success else "failure",
+                       failure_mode=ep.outcome.failure_mode, seed=seed,
+                       provenance={"source": "proxy-real scripted demo", "outcome.reason": ep.outcome.reason})
+    with EpisodeWriter(path, meta, overwrite=True) as w:
+        for i, t in enumerate(ep.times_ns):
+            w.add_frame(int(t), ep.frames[i])
+            w.add_action(int(t), ep.actions[i])
+            w.add_joint_state(int(t), ep.joint_states[i])
+            w.add_object_poses(int(t), ep.poses.names, ep.poses.pos[i], ep.poses.quat[i])
+    return Path(path)
+
+
+def record_still(path: Path, family: str, placement: str, variant: str | None = None, seed: int = 0,
+                 size: int = 64, frames: int = 8) -> Path:
+    """An episode log of the proxy-real world holding the arms at home (families without a scripted demo)."""
+    from recorder import EpisodeWriter
+    from vptwin_rt.world.families import get_family, make_layout
+    from vptwin_rt.world.proxy_real import ProxyRealWorld
+    from vptwin_rt.world.rig import home_q14
+
+    variant = variant or get_family(family).variants[0]
+    world = ProxyRealWorld(size=(size, size))
+    try:
+        obs = world.reset(make_layout(family, placement, variant), seed=seed)
+        meta = EpisodeMeta(episode_id=Path(path).name.removesuffix(".mcap"), family=family, variant=variant,
+                           placement=placement, seed=seed, provenance={"source": "proxy-real, arms at home"})
+        with EpisodeWriter(path, meta, overwrite=True) as w:
+            for _ in range(frames):
+                w.add_frame(obs.time_ns, obs.frame)
+                w.add_action(obs.time_ns, home_q14())
+                w.add_joint_state(obs.time_ns, obs.joint_state)
+                obs = world.step(home_q14())
+    finally:
+        world.close()
+    return Path(path)
