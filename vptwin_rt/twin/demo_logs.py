@@ -9,22 +9,17 @@ from schemas.records import EpisodeMeta
 
 def record_demo(path: Path, family: str, placement: str, variant: str | None = None, seed: int = 0,
                 size: int = 64) -> Path:
-    """Run `world.demos.run_demo` and write it with `recorder.EpisodeWriter` (frames, actions, joints, poses)."""
-    from recorder import EpisodeWriter
+    """Run `world.demos.run_demo` and write it like `vptwin record` does (frames, actions, joints, poses), whatever
+    its outcome."""
     from vptwin_rt.world.demos import run_demo
+    from vptwin_rt.world.record import write_episode
 
     ep = run_demo(family, placement, variant, seed=seed, size=size)
     meta = EpisodeMeta(episode_id=Path(path).name.removesuffix(".mcap"), family=family, variant=ep.variant,
                        placement=placement, split="train", outcome="success" if ep.outcome.success else "failure",
                        failure_mode=ep.outcome.failure_mode, seed=seed,
                        provenance={"source": "proxy-real scripted demo", "outcome.reason": ep.outcome.reason})
-    with EpisodeWriter(path, meta, overwrite=True) as w:
-        for i, t in enumerate(ep.times_ns):
-            w.add_frame(int(t), ep.frames[i])
-            w.add_action(int(t), ep.actions[i])
-            w.add_joint_state(int(t), ep.joint_states[i])
-            w.add_object_poses(int(t), ep.poses.names, ep.poses.pos[i], ep.poses.quat[i])
-    return Path(path)
+    return write_episode(Path(path), ep, meta)
 
 
 def record_still(path: Path, family: str, placement: str, variant: str | None = None, seed: int = 0,
@@ -43,9 +38,7 @@ def record_still(path: Path, family: str, placement: str, variant: str | None = 
                            placement=placement, seed=seed, provenance={"source": "proxy-real, arms at home"})
         with EpisodeWriter(path, meta, overwrite=True) as w:
             for _ in range(frames):
-                w.add_frame(obs.time_ns, obs.frame)
-                w.add_action(obs.time_ns, home_q14())
-                w.add_joint_state(obs.time_ns, obs.joint_state)
+                w.add_step(obs.time_ns, frame=obs.frame, action=home_q14(), joint_state=obs.joint_state)
                 obs = world.step(home_q14())
     finally:
         world.close()
