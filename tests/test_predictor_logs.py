@@ -24,10 +24,11 @@ def _threads():
     torch.set_num_threads(1)
 
 
-def _write_log(path: Path, index: int, failure: bool, family: str = "grasp_cup") -> None:
-    ep = synthetic_episode(index, frames=6, size=32, seeds=3, failure=failure)
-    meta = EpisodeMeta(episode_id=f"ep{index}", family=family, split="train",
-                       outcome="failure" if failure else "success", width=32, height=32)
+def _write_log(path: Path, index: int, failure: bool, family: str = "grasp_cup", split: str = "train",
+               seeds_count: int = 3, source: str = "") -> None:
+    ep = synthetic_episode(index, frames=6, size=32, seeds=seeds_count, failure=failure)
+    meta = EpisodeMeta(episode_id=f"ep{index}" + ("-rollouts" if source else ""), family=family, split=split,
+                       outcome="failure" if failure else "success", width=32, height=32, source_episode=source)
     seeds = {**({0: ep.observation} if failure else {}), **ep.conditioning}
     with EpisodeWriter(path, meta) as w:
         for i in range(len(ep.actions)):
@@ -89,9 +90,24 @@ def test_cli_user_errors_are_one_line(logs, tmp_path, capsys):
     assert err.startswith("vptwin train:") and "Stage-1" in err and "\n" not in err
     assert main(["train", "--stage", "1", "--family", "remove_cloth", "--logs", str(logs),
                  "--out", str(tmp_path / "x"), "--quiet"]) == 1
-    assert "usable 'remove_cloth' episode" in capsys.readouterr().err
+    assert "'remove_cloth' episode" in capsys.readouterr().err
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file")
     assert main(["train", "--stage", "1", "--family", "grasp_cup", "--logs", str(bad),
                  "--out", str(tmp_path / "y"), "--quiet"]) == 1
     assert "bad.mcap" in capsys.readouterr().err
+
+
+def test_only_the_train_split_and_each_episode_once(tmp_path):
+    _write_log(tmp_path / "rec0.mcap", 0, failure=False, seeds_count=0)  # the recorded episode, no seeds
+    _write_log(tmp_path / "rec0.rollouts.mcap", 0, failure=False, source="ep0")  # its rollout log
+    _write_log(tmp_path / "val1.mcap", 1, failure=False, split="val")
+    _write_log(tmp_path / "rejected2.mcap", 2, failure=False, split="")  # VLM-filter rejected: no split
+    stage1, _ = episodes_from_logs([tmp_path], "grasp_cup", with_context=False, failmix=False)
+    assert [ep.episode_id for ep in stage1] == ["ep0-rollouts"]  # the seeded copy of ep0 wins, once
+    stage2, _ = episodes_from_logs([tmp_path], "grasp_cup", with_context=True, failmix=False)
+    assert [ep.episode_id for ep in stage2] == ["ep0-rollouts"] and stage2[0].conditioning_order == [0, 1, 2]
+    val, _ = episodes_from_logs([tmp_path], "grasp_cup", with_context=True, failmix=False, split="val")
+    assert [ep.episode_id for ep in val] == ["ep1"]
+    every, _ = episodes_from_logs([tmp_path], "grasp_cup", with_context=False, failmix=False, split=None)
+    assert sorted(ep.episode_id for ep in every) == ["ep0-rollouts", "ep1"]

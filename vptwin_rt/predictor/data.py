@@ -97,29 +97,43 @@ def episode_from_log(path: str | os.PathLike, with_context: bool = True) -> Epis
 
 
 def episodes_from_logs(paths: Iterable[str | os.PathLike], family: str, with_context: bool,
-                       failmix: bool) -> tuple[list[Episode], dict[str, str]]:
+                       failmix: bool, split: str | None = "train") -> tuple[list[Episode], dict[str, str]]:
     """Episodes of one task family from log files/directories, and {path: sha256} of every log used.
 
-    Without `failmix`, failure episodes are left out (the success-only comparator).
+    Only episodes of `split` are used (None: every split); episodes without a split — e.g. VLM-authored
+    episodes the success filter rejected — never train. An episode present both as its recorded log and as its
+    rollout log (which repeats the real frames) is used once, from the log with the most rollout seeds; with
+    `with_context`, episodes without any seed channel are left out. Without `failmix`, failure episodes are
+    left out (the success-only comparator).
     """
-    from replay import expand_logs
+    from replay import expand_logs, open_log
 
     paths = expand_logs(paths)
     if not paths:
         raise VPTwinError("no .mcap logs found in the given --logs paths")
-    episodes, hashes = [], {}
+    chosen: dict[str, tuple[int, Path]] = {}
     for path in paths:
-        from replay import open_log
-
         with open_log(path) as log:
-            meta = log.meta
+            meta, n_seeds = log.meta, len(log.seed_ids())
         if meta.family != family or (meta.outcome == "failure" and not failmix):
             continue
+        if not meta.split or (split is not None and meta.split != split):
+            continue
+        if with_context and n_seeds == 0:
+            continue
+        # A failure episode is its own episode; a rollout log stands for the real episode it came from.
+        key = meta.episode_id if meta.outcome == "failure" else (meta.source_episode or meta.episode_id)
+        if key not in chosen or n_seeds > chosen[key][0]:
+            chosen[key] = (n_seeds, Path(path))
+    if not chosen:
+        wanted = f"{split!r}-split " if split else ""
+        raise VPTwinError(f"none of the {len(paths)} log(s) is a usable {wanted}{family!r} episode"
+                          + (" with rollout seeds (run `vptwin rollouts` first)" if with_context else "")
+                          + ("" if failmix else "; failure episodes need --failmix"))
+    episodes, hashes = [], {}
+    for _, path in sorted(chosen.values(), key=lambda item: str(item[1])):
         episodes.append(episode_from_log(path, with_context))
-        hashes[str(Path(path))] = file_sha256(path)
-    if not episodes:
-        raise VPTwinError(f"none of the {len(paths)} log(s) is a usable {family!r} episode"
-                          + ("" if failmix else " (failure episodes need --failmix)"))
+        hashes[str(path)] = file_sha256(path)
     return episodes, hashes
 
 

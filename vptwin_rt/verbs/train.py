@@ -27,6 +27,8 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--context-slots", type=int, help="stage 2: conditioning slots (default 10; 3 for '3 -> 3')")
     p.add_argument("--anchor", action="store_true",
                    help="stage 2: also feed the first observed latent on every slot (not in the paper)")
+    p.add_argument("--split", default="train",
+                   help="train on episodes of this split only (default train; 'any' for every split)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: the tiny nets gain little from more, and on a shared "
                         "2-core machine extra threads contend badly)")
@@ -49,7 +51,8 @@ def train(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     with_context = args.stage == 2 and args.context == "sim"
-    episodes, hashes = episodes_from_logs(args.logs, args.family, with_context, args.failmix)
+    episodes, hashes = episodes_from_logs(args.logs, args.family, with_context, args.failmix,
+                                          None if args.split == "any" else args.split)
     progress = not args.quiet
     if args.stage == 1:
         result = train_stage1(episodes, args.out, make_config(args.config), args.family, args.steps, args.seed,
