@@ -76,6 +76,9 @@ _VERB_MODULES: list[str] = [
     "vptwin_rt.verbs.bus",
     "vptwin_rt.verbs.view",
     "vptwin_rt.verbs.data",
+    "vptwin_rt.verbs.demo",
+    "vptwin_rt.verbs.twin",
+    "vptwin_rt.verbs.evaluate",
 ]
 
 

@@ -1,0 +1,102 @@
+"""`vptwin report`: `report.md` with the paper's tables and PNG plots, from a DB written by `vptwin eval`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from evaluator import tables as T
+from evaluator.sql import connect
+from vptwin_rt.errors import VPTwinError
+
+
+def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str | None = None,
+                 plots: bool = True) -> list[Path]:
+    """Write `out/report.md` (and the plots); return the files written."""
+    con = connect(db, read_only=True)
+    try:
+        names = {r[0] for r in con.execute("SELECT table_name FROM information_schema.tables").fetchall()}
+        if "predictions" not in names or "critic_scores" not in names:
+            raise VPTwinError(f"{db}: no metric tables (run `vptwin eval LOGS --db {db}` first)")
+        models = [r[0] for r in con.execute("SELECT DISTINCT model FROM predictions ORDER BY 1").fetchall()]
+        for given, flag in ((baseline, "--baseline"), (ours, "--ours")):
+            if given and given not in models:
+                raise VPTwinError(f"{flag} {given!r} is not a model in {db} (models: {', '.join(models) or 'none'})")
+        order = T.model_order(models, T.model_ids(con), baseline, ours)
+        out.mkdir(parents=True, exist_ok=True)
+        lines = ["# VPTwin evaluation report", "", f"Database: `{db}`. Models, in column order: "
+                 f"{' / '.join(order) or 'none'}.", ""]
+        written: list[Path] = []
+        if models:
+            main = T.family_scores(con, "p.context_label = '' AND p.start_mode = 'first'")
+            lines += ["## Full-episode video prediction (family-averaged)", "",
+                      "Mean ± std across task families of each family's score (averaged over training and "
+                      "evaluation seeds); bold is the better mean.", ""]
+            lines += T.family_averaged_table(main, order) + [""]
+            lines += ["## Per-family full-episode scores", "",
+                      "Each cell lists the models in column order; pixel metrics are mean ± std over test episodes, "
+                      "FID / FVD pooled over the family. The better value is bold.", ""]
+            lines += T.per_family_table(main, order) + [""]
+            lines += _sample_counts(con) + _skips(con)
+            k_lines = T.context_k_table(con, order)
+            if k_lines:
+                lines += ["## Context-count ablation (k distinct rollouts cycled over the slots)", ""] + k_lines
+            fail_lines = T.fail_context_table(con, order)
+            if fail_lines:
+                lines += ["## Fail-context ablation", "", "B: baseline on the same episodes; C: the model shown "
+                          "only the labelled (failed) rollouts; Δ = C − B. Bold is the better of B and C.", ""]
+                lines += fail_lines + [""]
+            failure_lines = T.failure_episode_table(con, order)
+            if failure_lines:
+                lines += ["## Failure episodes, PSNR (dB)", ""] + failure_lines + [""]
+        critic = T.critic_table(con)
+        if critic:
+            lines += ["## Planner critic agreement", "", "Success = accepted plans that succeeded / trials; "
+                      "precision, recall, F1 as Appendix \"Critic agreement\" (na: undefined).", ""]
+            lines += critic + [""]
+        if plots and models:
+            from evaluator import plots as P
+
+            images = [P.psnr_timeline(con, out, order), P.metric_vs_k(con, out, order)]
+            images += P.frame_strips(con, out, order)
+            images = [p for p in images if p is not None]
+            if images:
+                lines += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in images] + [""]
+            written += images
+    finally:
+        con.close()
+    report = out / "report.md"
+    report.write_text("\n".join(lines) + "\n")
+    return [report, *written]
+
+
+def _sample_counts(con) -> list[str]:
+    rows = con.execute("""
+        SELECT setting, family, model, metric, min(n_real), min(n_fake), any_value(unit), any_value(feature_dim)
+        FROM pooled_metrics WHERE status = 'ok' AND context_label = '' AND start_mode = 'first'
+        GROUP BY ALL ORDER BY ALL""").fetchall()
+    if not rows:
+        return []
+    lines = ["Pooled sample counts (N real / N generated; FID and FVD are biased upward when N < feature dim):", ""]
+    lines += T._header(["Setting", "Family", "Model", "Metric", "N real", "N generated", "unit", "N < dim"])
+    for setting, family, model, metric, n_real, n_fake, unit, dim in rows:
+        lines.append(f"| {T.setting_title(setting)} | {T.family_title(family)} | {model} | {metric.upper()} | "
+                     f"{n_real} | {n_fake} | {unit} | {'yes' if min(n_real, n_fake) < dim else 'no'} |")
+    return lines + [""]
+
+
+def _skips(con) -> list[str]:
+    rows = con.execute("SELECT DISTINCT metric, notes[1] FROM pooled_metrics WHERE status = 'skipped' "
+                       "ORDER BY 1").fetchall()
+    rows += con.execute("SELECT DISTINCT 'lpips', lpips_reason FROM predictions WHERE lpips_status = 'skipped'"
+                        ).fetchall()
+    if not rows:
+        return []
+    lines = ["Skipped metrics (shown as —, never as zeros):", ""]
+    seen = set()
+    for metric, reason in rows:
+        if metric in seen:
+            continue
+        seen.add(metric)
+        short = (reason or "").split(" | ")[0].split(" [")[0]
+        lines.append(f"- {metric.upper()}: {short}")
+    return lines + [""]

@@ -1,0 +1,303 @@
+"""The paper's tables as data, then as Markdown, from the metric tables `vptwin eval` writes.
+
+Aggregation (Appendix "Aggregation and sample counts"): a family's score for a model is the mean over its
+prediction runs (training seeds = names of one model group, and evaluation seeds) of that run's family score —
+the mean over test episodes of each episode's mean (pixel metrics, LPIPS) or the pooled value (FID, FVD).
+The family-averaged table reports mean +- std (sample std, ddof 1) across those family scores. The better
+mean is bold (lower for MSE / LPIPS / FID / FVD, higher for PSNR / SSIM / UIQI).
+
+Main tables use full-episode rollouts from the first frame, the default context pool, and each model's
+largest context k; the ablation tables use the other rows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+METRICS = ("mse", "lpips", "fid", "fvd", "psnr", "ssim", "uiqi")
+LOWER_IS_BETTER = {"mse": True, "lpips": True, "fid": True, "fvd": True, "psnr": False, "ssim": False,
+                   "uiqi": False}
+LABELS = {"mse": "MSE", "lpips": "LPIPS", "fid": "FID", "fvd": "FVD", "psnr": "PSNR", "ssim": "SSIM",
+          "uiqi": "UIQI"}
+DIGITS = {"mse": 3, "lpips": 3, "fid": 1, "fvd": 1, "psnr": 2, "ssim": 3, "uiqi": 3}
+FAMILY_TITLES = {"wipe_table": "Wipe Table", "grasp_cup": "Grasp Cup", "pickup_cup_cloth": "Pickup Cup and Cloth",
+                 "remove_cloth": "Remove Cloth", "open_close_drawer": "Open and Close Drawer",
+                 "place_cube_drawer": "Place Cube into Drawer"}
+PIXEL = ("mse", "lpips", "psnr", "ssim", "uiqi")
+POOLED = ("fid", "fvd")
+
+
+def arrow(metric: str) -> str:
+    return f"{LABELS[metric]} {'↓' if LOWER_IS_BETTER[metric] else '↑'}"
+
+
+def family_title(family: str) -> str:
+    return FAMILY_TITLES.get(family, family)
+
+
+def setting_title(setting: str) -> str:
+    titles = {"measured-catalog": "Measured-catalog", "vlm-authored": "VLM-authored"}
+    return titles.get(setting, setting or "no setting")
+
+
+@dataclass
+class Cell:
+    """A value with its spread; None when the metric was skipped or could not be computed."""
+
+    mean: float | None
+    std: float | None = None
+    bold: bool = False
+
+    def text(self, metric: str, with_std: bool = True, digits: int | None = None) -> str:
+        if self.mean is None:
+            return "—"
+        d = DIGITS[metric] if digits is None else digits
+        body = f"{self.mean:.{d}f}"
+        if with_std and self.std is not None:
+            body += f" ± {self.std:.{d}f}"
+        return f"**{body}**" if self.bold else body
+
+
+@dataclass
+class ScoreSet:
+    """Family scores of one slice of the metric tables: scores[setting][model][family][metric] -> Cell."""
+
+    scores: dict = field(default_factory=lambda: defaultdict(lambda: defaultdict(lambda: defaultdict(dict))))
+    episodes: dict = field(default_factory=lambda: defaultdict(dict))  # setting -> family -> n test episodes
+
+
+def _mean_std(values: list[float]) -> Cell:
+    values = [v for v in values if v is not None and not math.isnan(v)]
+    if not values:
+        return Cell(None)
+    std = float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+    return Cell(float(np.mean(values)), std)
+
+
+def _mark_best(cells: list[Cell], metric: str) -> None:
+    present = [c for c in cells if c.mean is not None]
+    if len(present) < 2:
+        return
+    target = min if LOWER_IS_BETTER[metric] else max
+    best = target(c.mean for c in present)
+    for c in present:
+        c.bold = c.mean == best
+
+
+def model_order(models: list[str], model_ids: dict[str, str], baseline: str | None, ours: str | None) -> list[str]:
+    """Baseline first, ours last (given, or recognised by model id: action-only vs simulation-conditioned)."""
+    baseline = baseline or next((m for m in sorted(models) if model_ids.get(m, "").startswith("iws-action-only")),
+                                None)
+    ours = ours or next((m for m in sorted(models) if model_ids.get(m, "").startswith("vptwin-core")), None)
+    middle = [m for m in sorted(models) if m not in (baseline, ours)]
+    return [m for m in [baseline, *middle, ours] if m in models]
+
+
+def family_scores(con, where: str = "TRUE", params: list | None = None, main: bool = True) -> ScoreSet:
+    """Family scores of the predictions matching `where` (on table `p`); `main`: each model's largest k only."""
+    params = params or []
+    k_filter = ("AND p.context_k = (SELECT max(q.context_k) FROM predictions q WHERE q.model = p.model "
+                "AND q.context_label = '' AND q.start_mode = 'first')") if main else ""
+    pixel = con.execute(f"""
+        SELECT p.setting, p.model, p.family, p.name, p.eval_seed, p.context_k,
+               count(*), {', '.join(f'avg(e.{m}), stddev_samp(e.{m})' for m in PIXEL)}
+        FROM episode_metrics e JOIN predictions p USING (pred_path, name)
+        WHERE e.horizon = 'full' AND {where} {k_filter}
+        GROUP BY ALL ORDER BY ALL""", params).fetchall()
+    pooled = con.execute(f"""
+        SELECT p.setting, p.model, p.family, p.name, p.eval_seed, p.context_k, m.metric, m.value
+        FROM pooled_metrics m JOIN (SELECT DISTINCT setting, model, family, name, eval_seed, context_k,
+                                    start_mode, context_label FROM predictions p WHERE {where} {k_filter}) p
+             USING (setting, model, family, name, eval_seed, context_k, start_mode, context_label)
+        WHERE m.status = 'ok' ORDER BY ALL""", params).fetchall()
+    runs: dict = defaultdict(lambda: defaultdict(list))  # (setting, model, family) -> metric -> [run values]
+    spread: dict = defaultdict(lambda: defaultdict(list))
+    out = ScoreSet()
+    for setting, model, family, _name, _seed, _k, n, *values in pixel:
+        for i, metric in enumerate(PIXEL):
+            runs[(setting, model, family)][metric].append(values[2 * i])
+            spread[(setting, model, family)][metric].append(values[2 * i + 1])
+        out.episodes[setting][family] = max(out.episodes[setting].get(family, 0), n)
+    for setting, model, family, _name, _seed, _k, metric, value in pooled:
+        runs[(setting, model, family)][metric].append(value)
+    for (setting, model, family), by_metric in runs.items():
+        for metric in METRICS:
+            values = [v for v in by_metric.get(metric, []) if v is not None]
+            stds = [v for v in spread[(setting, model, family)].get(metric, []) if v is not None]
+            mean = float(np.mean(values)) if values else None
+            std = float(np.mean(stds)) if (stds and metric in PIXEL) else None
+            out.scores[setting][model][family][metric] = Cell(mean, std)
+    return out
+
+
+def model_ids(con) -> dict[str, str]:
+    return {m: i for m, i in con.execute("SELECT model, any_value(model_id) FROM predictions GROUP BY 1").fetchall()}
+
+
+def _header(columns: list[str]) -> list[str]:
+    return ["| " + " | ".join(columns) + " |", "|" + "|".join(["---"] + [":---:"] * (len(columns) - 1)) + "|"]
+
+
+def family_averaged_table(scores: ScoreSet, order: list[str]) -> list[str]:
+    """Table 1: mean +- std across family scores, one row per model, per setting."""
+    lines = _header(["Model"] + [arrow(m) for m in METRICS])
+    for setting in sorted(scores.scores):
+        families = sorted({f for model in scores.scores[setting].values() for f in model})
+        lines.append(f"| *{setting_title(setting)} ({len(families)} families)* |" + " |" * len(METRICS))
+        models = [m for m in order if m in scores.scores[setting]]
+        cells = {m: {metric: _mean_std([scores.scores[setting][m][f].get(metric, Cell(None)).mean
+                                        for f in scores.scores[setting][m]]) for metric in METRICS} for m in models}
+        for metric in METRICS:
+            _mark_best([cells[m][metric] for m in models], metric)
+        for m in models:
+            lines.append(f"| {m} | " + " | ".join(cells[m][metric].text(metric) for metric in METRICS) + " |")
+    return lines
+
+
+def per_family_table(scores: ScoreSet, order: list[str]) -> list[str]:
+    """Per-family scores; each cell lists the models in order ("Baseline / Ours"), the better one bold."""
+    lines = _header(["Task family", "n"] + [arrow(m) for m in METRICS])
+    for setting in sorted(scores.scores):
+        models = [m for m in order if m in scores.scores[setting]]
+        lines.append(f"| *{setting_title(setting)}: {' / '.join(models)}* | |" + " |" * len(METRICS))
+        families = sorted({f for model in scores.scores[setting].values() for f in model})
+        for family in families:
+            row = [family_title(family), str(scores.episodes[setting].get(family, ""))]
+            for metric in METRICS:
+                cells = [scores.scores[setting][m].get(family, {}).get(metric, Cell(None)) for m in models]
+                cells = [Cell(c.mean, c.std) for c in cells]
+                _mark_best(cells, metric)
+                digits = 4 if metric == "mse" else None
+                row.append(" / ".join(c.text(metric, with_std=metric in PIXEL, digits=digits) for c in cells))
+            lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def context_k_table(con, order: list[str]) -> list[str]:
+    """Context-count ablation: family-averaged mean +- std per k, for models shown several k."""
+    rows = con.execute("SELECT DISTINCT model, context_k FROM predictions WHERE uses_seeds AND context_label = '' "
+                       "AND start_mode = 'first' ORDER BY ALL").fetchall()
+    ks_of: dict[str, list[int]] = defaultdict(list)
+    for model, k in rows:
+        ks_of[model].append(k)
+    lines: list[str] = []
+    for model in [m for m in order if len(ks_of.get(m, [])) > 1]:
+        ks = ks_of[model]
+        per_k = {k: family_scores(con, "p.model = ? AND p.context_k = ? AND p.context_label = '' "
+                                       "AND p.start_mode = 'first'", [model, k], main=False) for k in ks}
+        lines += [f"**{model}**", ""] + _header(["Metric"] + [f"k={k}" for k in ks])
+        settings = sorted({s for sc in per_k.values() for s in sc.scores})
+        for setting in settings:
+            lines.append(f"| *{setting_title(setting)}* |" + " |" * len(ks))
+            for metric in METRICS:
+                cells = []
+                for k in ks:
+                    fams = per_k[k].scores.get(setting, {}).get(model, {})
+                    cells.append(_mean_std([fams[f].get(metric, Cell(None)).mean for f in fams]))
+                lines.append(f"| {arrow(metric)} | " + " | ".join(c.text(metric) for c in cells) + " |")
+        lines.append("")
+    return lines
+
+
+def fail_context_table(con, order: list[str]) -> list[str]:
+    """Fail-context ablation: per family and k, Baseline (B) vs failed-rollout context (C) and C - B."""
+    labelled = con.execute("SELECT DISTINCT model, context_k FROM predictions WHERE context_label <> '' "
+                           "ORDER BY ALL").fetchall()
+    if not labelled:
+        return []
+    baseline = order[0] if order else None
+    base = family_scores(con, "p.model = ? AND p.context_label = '' AND p.start_mode = 'first'", [baseline]) \
+        if baseline else ScoreSet()
+    ks = sorted({k for _, k in labelled})
+    lines = _header(["Family", "Metric"] + [f"{h} (k={k})" for k in ks for h in ("B", "C", "Δ")])
+    models = sorted({m for m, _ in labelled})
+    for model in models:
+        per_k = {k: family_scores(con, "p.model = ? AND p.context_k = ? AND p.context_label <> ''", [model, k],
+                                  main=False) for k in ks}
+        for setting in sorted({s for sc in per_k.values() for s in sc.scores}):
+            families = sorted({f for sc in per_k.values() for f in sc.scores.get(setting, {}).get(model, {})})
+            for family in families:
+                for metric in METRICS:
+                    row = [f"{family_title(family)} ({model}, {setting_title(setting)})", arrow(metric)]
+                    for k in ks:
+                        b = base.scores.get(setting, {}).get(baseline, {}).get(family, {}).get(metric, Cell(None))
+                        c = per_k[k].scores.get(setting, {}).get(model, {}).get(family, {}).get(metric, Cell(None))
+                        b, c = Cell(b.mean), Cell(c.mean)
+                        _mark_best([b, c], metric)
+                        delta = "—" if b.mean is None or c.mean is None else f"{c.mean - b.mean:+.{DIGITS[metric]}f}"
+                        row += [b.text(metric, False), c.text(metric, False), delta]
+                    lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def failure_episode_table(con, order: list[str]) -> list[str]:
+    """Failure episodes, PSNR (dB): start (first / perturbed frame) x family, 30-frame prefix and full rollout."""
+    rows = con.execute("""
+        SELECT p.start_mode, p.family, p.model, e.horizon, avg(e.psnr)
+        FROM episode_metrics e JOIN predictions p USING (pred_path, name)
+        WHERE p.outcome = 'failure' GROUP BY ALL ORDER BY ALL""").fetchall()
+    if not rows:
+        return []
+    values = {(s, f, m, h): v for s, f, m, h, v in rows}
+    models = [m for m in order if any(k[2] == m for k in values)]
+    horizons = (f"prefix{30}", "full")
+    lines = _header(["Start", "Task"] + [f"{m} ({'30 frames' if h != 'full' else 'full'})"
+                                         for h in horizons for m in models])
+    for start in ("first", "perturbed"):
+        for family in sorted({f for s, f, _, _ in values if s == start}):
+            row = ["First frame" if start == "first" else "Perturbed frame", family_title(family)]
+            for h in horizons:
+                cells = [Cell(values.get((start, family, m, h))) for m in models]
+                _mark_best(cells, "psnr")
+                row += [c.text("psnr", False) for c in cells]
+            lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def critic_table(con) -> list[str]:
+    """Success, precision, recall, F1 per planner and family (Table "Real-robot task success")."""
+    rows = con.execute("SELECT planner, family, n_trials, tp, \"precision\", recall, f1 FROM critic_scores "
+                       "ORDER BY ALL").fetchall()
+    if not rows:
+        return []
+    families = sorted({r[1] for r in rows})
+    planners = sorted({r[0] for r in rows})
+    by = {(r[0], r[1]): r for r in rows}
+    lines = _header(["Method"] + [f"{family_title(f)}: {c}" for f in families
+                                  for c in ("Success", "Precision", "Recall", "F1")])
+    best: dict[tuple[str, int], float] = {}
+    for f in families:
+        for i in range(4):
+            vals = [_critic_value(by.get((p, f)), i) for p in planners]
+            vals = [v for v in vals if v is not None]
+            if len(vals) > 1:
+                best[(f, i)] = max(vals)
+    for p in planners:
+        row = [p]
+        for f in families:
+            r = by.get((p, f))
+            for i in range(4):
+                value = _critic_value(r, i)
+                if r is None:
+                    text = ""
+                elif i == 0:
+                    text = f"{r[3] if r[3] is not None else 0}/{r[2]}"
+                else:
+                    text = "na" if value is None else f"{value:.2f}"
+                if value is not None and best.get((f, i)) == value:
+                    text = f"**{text}**"
+                row.append(text)
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def _critic_value(row, i: int) -> float | None:
+    if row is None:
+        return None
+    if i == 0:
+        return (row[3] or 0) / row[2]
+    return row[3 + i]

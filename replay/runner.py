@@ -1,0 +1,378 @@
+"""`vptwin replay`: run a predictor plugin over episode logs and write each episode's predictions as a new log.
+
+For every episode the runner gathers what a `PredictionRequest` needs — the observed frame(s) at the start
+index, the episode's 14-D actions from there on, and the conditioning rollout clips (from the episode's own
+seed channels, or from its rollout bank `<episode>.rollouts-<setting>.mcap` found next to it or under
+`rollouts_dir`) — calls `predictor.predict`, and writes `<out>/<episode_id>.pred-<name>.mcap`:
+
+* the predicted frames on `/prediction/<name>/image`, at exactly the source frames' timestamps (frames
+  `start + n_context .. T-1`; the conditioning frames are the predictor's input and are not written);
+* one `PredictionInfo` (model id, checkpoint hash, context k, start frame, source episode and its sha256,
+  the predictor spec, and the replay options) on `/prediction/<name>/info`;
+* the source episode's metadata with `source_episode` = its episode id and provenance naming the source file,
+  the rollout file and the model by path and hash.
+
+Source logs are never written to. A run is resumable: an existing prediction log whose `replay_key` (a hash of
+model and options) matches is skipped; one with a different key is an error unless `overwrite`.
+
+Failure episodes (`outcome = failure`: observation and target are the log's camera frames = twin seed 0,
+conditioning = seeds 1..10) can start at the perturbation onset (`start="perturbed"`), read from the
+provenance key `failure.onset` written by `vptwin failures`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import random
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recorder import EpisodeWriter
+from replay.log import EpisodeLog, expand_logs, open_log
+from schemas import messages as m
+from schemas import topics
+from schemas.records import SETTINGS, EpisodeMeta
+from vptwin_rt.errors import VPTwinError
+
+START_MODES = ("first", "perturbed")
+ONSET_KEY = "failure.onset"  # provenance key of the perturbation onset frame (vptwin_rt/twin/failures.py)
+PREDICTION_MARK = ".pred-"
+BANK_MARK = ".rollouts-"
+
+
+@dataclass
+class ReplayConfig:
+    predictor: str  # spec: built-in name, checkpoint directory, or package.module:factory
+    name: str  # prediction stream name (topic /prediction/<name>/...)
+    out_dir: Path
+    context_k: int | None = None  # distinct rollouts shown (None: the whole conditioning set; 0: none)
+    start: str = "first"  # "first" or "perturbed" (failure episodes: the perturbation onset)
+    rollouts_dir: Path | None = None
+    setting: str | None = None  # which rollout bank to use when several exist
+    seed: int = 0  # evaluation seed: context draw and predictor noise
+    overwrite: bool = False
+    split: str | None = None  # only episodes of this split (None: all given)
+    context_frames: int = 1  # observed frames given to the predictor
+    context_seeds: list[int] | None = None  # restrict the rollout pool (e.g. failed rollouts only)
+    context_label: str = ""  # names the pool in reports, e.g. "fail"
+    model_group: str = ""  # the model this run belongs to (several training seeds share one); default: name
+    predictor_options: dict[str, Any] = field(default_factory=dict)  # keywords for a plugin factory
+
+
+@dataclass
+class ReplayResult:
+    source: Path
+    out: Path | None
+    status: str  # "written" | "skipped" | "excluded"
+    reason: str = ""
+    n_frames: int = 0  # frames predicted
+    seconds: float = 0.0  # predict + write time
+
+    def to_json(self) -> dict[str, Any]:
+        return {"source": str(self.source), "out": str(self.out) if self.out else None, "status": self.status,
+                "reason": self.reason, "n_frames": self.n_frames, "seconds": round(self.seconds, 4)}
+
+
+@dataclass
+class EpisodeSource:
+    """Where one episode's pieces live (the target log, the rollout log) and what it is."""
+
+    episode_id: str
+    meta: EpisodeMeta  # the episode's metadata (setting taken from its rollout bank when there is one)
+    target_path: Path  # log whose camera frames are the ground truth and the observed frames
+    rollouts_path: Path | None  # log holding the seed channels (may equal target_path)
+    is_failure: bool
+    given: Path  # the path the user passed
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def prediction_path(out_dir: Path, episode_id: str, name: str) -> Path:
+    return Path(out_dir) / f"{episode_id}{PREDICTION_MARK}{topics.check_name(name)}.mcap"
+
+
+def is_prediction_log(path: Path) -> bool:
+    return PREDICTION_MARK in path.name
+
+
+def _stem(path: Path) -> str:
+    return path.name.removesuffix(".mcap")
+
+
+def _bank_for(episode_path: Path, setting: str | None, rollouts_dir: Path | None) -> Path | None:
+    """The rollout bank of an episode log: next to it or under rollouts_dir, for `setting` (or the only one)."""
+    stem = _stem(episode_path)
+    folders = [rollouts_dir] if rollouts_dir is not None else []
+    folders.append(episode_path.parent)
+    settings = [setting] if setting else list(SETTINGS)
+    for folder in folders:
+        found = [folder / f"{stem}{BANK_MARK}{s}.mcap" for s in settings]
+        found = [p for p in found if p.is_file()]
+        if len(found) > 1:
+            names = ", ".join(p.name for p in found)
+            raise VPTwinError(f"{episode_path}: rollout banks for several settings ({names}); pick one: --setting")
+        if found:
+            return found[0]
+    return None
+
+
+def resolve_episode(path: Path, setting: str | None, rollouts_dir: Path | None) -> EpisodeSource:
+    """What the replay needs to know about the log the user passed (an episode, a bank or a failure log)."""
+    with open_log(path) as log:
+        meta = log.meta
+        has_camera = topics.CAMERA.name in log.channels
+        has_seeds = bool(log.seed_ids())
+    is_failure = meta.outcome == "failure" or bool(meta.failure_mode)
+    if is_failure:
+        if not has_camera:
+            raise VPTwinError(f"{path}: failure log without camera frames (the seed-0 observation)")
+        return EpisodeSource(meta.episode_id, meta, path, path if has_seeds else None, True, path)
+    if BANK_MARK in path.name or (meta.source_episode and has_seeds):
+        if setting and meta.setting and meta.setting != setting:
+            raise VPTwinError(f"{path}: rollout bank of setting {meta.setting!r}, but --setting is {setting!r}")
+        episode_id = meta.source_episode or meta.episode_id
+        target = path
+        if not has_camera:  # a bank that does not repeat the real frames: the episode log lies next to it
+            target = path.with_name(path.name.split(BANK_MARK)[0] + ".mcap")
+            if not target.is_file():
+                raise VPTwinError(f"{path}: rollout bank without camera frames and no source episode at {target}")
+        return EpisodeSource(episode_id, meta, target, path, False, path)
+    if not has_camera:
+        raise VPTwinError(f"{path}: no camera frames ({topics.CAMERA.name}) to predict")
+    bank = None if (has_seeds and setting in (None, meta.setting)) else _bank_for(path, setting, rollouts_dir)
+    if bank is None and has_seeds:
+        bank = path
+    if bank is not None and bank != path:
+        with open_log(bank) as bank_log:
+            meta = replace(meta, setting=bank_log.meta.setting or meta.setting,
+                           split=meta.split or bank_log.meta.split)
+    return EpisodeSource(meta.episode_id, meta, path, bank, False, path)
+
+
+def gather_sources(paths: Iterable[str | os.PathLike], config: ReplayConfig) -> tuple[list[EpisodeSource],
+                                                                                      list[ReplayResult]]:
+    """One source per episode (an episode given with its bank counts once), in the order given."""
+    sources: dict[str, EpisodeSource] = {}
+    excluded: list[ReplayResult] = []
+    for path in expand_logs(paths):
+        if is_prediction_log(path) or path.name.endswith(".partial"):
+            continue
+        with open_log(path) as log:
+            if topics.TRIAL_OUTCOME.name in log.channels and topics.CAMERA.name not in log.channels:
+                continue  # planning-trial logs hold no episode to predict
+        source = resolve_episode(path, config.setting, config.rollouts_dir)
+        if config.split is not None and source.meta.split != config.split:
+            excluded.append(ReplayResult(path, None, "excluded", f"split {source.meta.split!r} != {config.split!r}"))
+            continue
+        if config.start == "perturbed" and not source.is_failure:
+            excluded.append(ReplayResult(path, None, "excluded", "--start perturbed: not a failure episode"))
+            continue
+        previous = sources.get(source.episode_id)
+        if previous is None or (previous.rollouts_path is None and source.rollouts_path is not None):
+            sources[source.episode_id] = source
+    return list(sources.values()), excluded
+
+
+def onset_frame(meta: EpisodeMeta, path: Path) -> int:
+    raw = meta.provenance.get(ONSET_KEY)
+    if raw is None:
+        raise VPTwinError(f"{path}: --start perturbed needs the perturbation onset in provenance[{ONSET_KEY!r}]"
+                          " (written by `vptwin failures`); this log has none")
+    try:
+        return int(raw)
+    except ValueError:
+        raise VPTwinError(f"{path}: provenance[{ONSET_KEY!r}] = {raw!r} is not a frame index") from None
+
+
+class Replayer:
+    """Holds one loaded predictor and replays episodes through it (see module doc)."""
+
+    def __init__(self, config: ReplayConfig) -> None:
+        from vptwin_rt.predictor.interface import load_predictor
+
+        if config.start not in START_MODES:
+            raise VPTwinError(f"--start must be one of {', '.join(START_MODES)}, got {config.start!r}")
+        if config.context_frames < 1:
+            raise VPTwinError(f"--context-frames must be at least 1, got {config.context_frames}")
+        topics.check_name(config.name)
+        self.config = config
+        self.is_checkpoint = Path(config.predictor).is_dir()
+        if self.is_checkpoint:  # the learned predictor selects and cycles the context itself, with the same rule
+            options = {"context_k": config.context_k, "context_seed": config.seed,
+                       "context_ids": config.context_seeds, "noise_seed": config.seed}
+        elif ":" in config.predictor:
+            options = dict(config.predictor_options)
+        else:
+            options = {}
+            if config.predictor_options:
+                raise VPTwinError(f"built-in predictor {config.predictor!r} takes no options")
+        self.predictor = load_predictor(config.predictor, **options)
+
+    # -- identity ------------------------------------------------------------------------------------------
+    def replay_key(self, source_sha: str) -> str:
+        """Hash of everything that determines the predicted frames: model, options and source content."""
+        c = self.config
+        parts = {"model_id": self.predictor.model_id, "checkpoint_hash": self.predictor.checkpoint_hash,
+                 "spec": c.predictor, "context_k": c.context_k, "start": c.start, "seed": c.seed,
+                 "context_frames": c.context_frames, "context_seeds": c.context_seeds,
+                 "options": c.predictor_options, "source_sha256": source_sha}
+        return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
+
+    # -- one episode ---------------------------------------------------------------------------------------
+    def run(self, source: EpisodeSource) -> ReplayResult:
+        c = self.config
+        out = prediction_path(c.out_dir, source.episode_id, c.name)
+        source_sha = file_sha256(source.target_path)
+        key = self.replay_key(source_sha)
+        if out.exists() and not c.overwrite:
+            existing = _existing_key(out, c.name)
+            if existing == key:
+                return ReplayResult(source.given, out, "skipped", "prediction exists for this model and options")
+            raise VPTwinError(f"{out}: exists with a different model, options or source"
+                              " (pass --overwrite to replace it)")
+        started = time.perf_counter()
+        with open_log(source.target_path) as target:
+            t_ns, frames = target.frames()
+            ta, actions = target.actions()
+        if not np.array_equal(t_ns, ta):
+            raise VPTwinError(f"{source.target_path}: action times are not aligned with the camera frames")
+        start = onset_frame(source.meta, source.given) if c.start == "perturbed" else 0
+        n_context = c.context_frames
+        if start + n_context >= len(t_ns):
+            raise VPTwinError(f"{source.given}: {len(t_ns)} frames leave nothing to predict after frame "
+                              f"{start} + {n_context} context frame(s)")
+        seed_ids, seed_frames, rollouts_sha = self._context(source, t_ns, start)
+        self._seed_rngs()
+        from vptwin_rt.predictor.interface import PredictionRequest
+
+        request = PredictionRequest(context_frames=frames[start:start + n_context], actions=actions[start:],
+                                    seed_frames=seed_frames, seed_ids=seed_ids, fps=source.meta.fps)
+        predicted = np.asarray(self.predictor.predict(request))
+        expected = (len(t_ns) - start - n_context, *frames.shape[1:])
+        if predicted.shape != expected or predicted.dtype != np.uint8:
+            raise VPTwinError(f"predictor {c.predictor!r} returned {predicted.dtype} {predicted.shape} for "
+                              f"{source.episode_id}, expected uint8 {expected}")
+        chosen = self._chosen_seeds(seed_ids)
+        info = m.PredictionInfo(
+            name=c.name, model_id=self.predictor.model_id, checkpoint_hash=self.predictor.checkpoint_hash,
+            context_k=len(chosen), start_frame=start, source_episode=source.episode_id,
+            source_sha256=source_sha, predictor_spec=c.predictor,
+            options=self._options(n_context, chosen, key, rollouts_sha, source),
+        )
+        meta = self._meta(source, source_sha, rollouts_sha)
+        times = t_ns[start + n_context:]
+        with EpisodeWriter(out, meta, overwrite=c.overwrite) as writer:
+            for i, (t, frame) in enumerate(zip(times, predicted)):
+                writer.add_prediction_frame(c.name, int(t), frame, info=info if i == 0 else None)
+        return ReplayResult(source.given, out, "written", "", len(times), time.perf_counter() - started)
+
+    def _context(self, source: EpisodeSource, t_ns: np.ndarray, start: int
+                 ) -> tuple[list[int] | None, np.ndarray | None, str]:
+        """(seed ids, (K, T-start, H, W, 3) clips, rollout file sha256) the request carries."""
+        from vptwin_rt.predictor.context import choose_context, conditioning_seeds
+
+        if not self.predictor.uses_seeds:
+            return None, None, ""
+        if source.rollouts_path is None:
+            raise VPTwinError(f"{source.given}: predictor {self.config.predictor!r} needs simulation rollouts, "
+                              "and no rollout bank was found (run `vptwin rollouts`, or pass --rollouts DIR)")
+        with open_log(source.rollouts_path) as bank:
+            pool = conditioning_seeds(bank.seed_ids(), source.is_failure)
+            wanted = pool if self.is_checkpoint else choose_context(pool, self.config.context_k, self.config.seed,
+                                                                    self.config.context_seeds)
+            if not wanted:
+                return [], None, file_sha256(source.rollouts_path)
+            clips = [self._aligned_seed(bank, k, t_ns) for k in wanted]
+        return list(wanted), np.stack(clips)[:, start:], file_sha256(source.rollouts_path)
+
+    @staticmethod
+    def _aligned_seed(bank: EpisodeLog, k: int, t_ns: np.ndarray) -> np.ndarray:
+        ts, clip = bank.seed_frames(k)
+        if not np.array_equal(ts, t_ns):
+            raise VPTwinError(f"{bank.path}: seed {k} frames are not at the episode's {len(t_ns)} frame times")
+        return clip
+
+    def _chosen_seeds(self, seed_ids: list[int] | None) -> list[int]:
+        """The distinct rollouts the predictor was shown (what `context_k` in the log means)."""
+        if not seed_ids:
+            return []
+        if self.is_checkpoint:
+            from vptwin_rt.predictor.context import choose_context
+
+            return choose_context(seed_ids, self.config.context_k, self.config.seed, self.config.context_seeds)
+        return list(seed_ids)
+
+    def _options(self, n_context: int, chosen: list[int], key: str, rollouts_sha: str,
+                 source: EpisodeSource) -> dict[str, str]:
+        c = self.config
+        return {
+            "n_context": str(n_context), "start": c.start, "eval_seed": str(c.seed),
+            "context_seeds": ",".join(map(str, chosen)), "context_label": c.context_label,
+            "model_group": c.model_group or c.name, "uses_seeds": str(bool(self.predictor.uses_seeds)).lower(),
+            "setting": source.meta.setting, "rollouts_sha256": rollouts_sha, "replay_key": key,
+            "predictor_options": json.dumps(c.predictor_options, sort_keys=True, default=str),
+        }
+
+    def _meta(self, source: EpisodeSource, source_sha: str, rollouts_sha: str) -> EpisodeMeta:
+        c, base = self.config, source.meta
+        provenance = {
+            "source.path": str(source.target_path.resolve()), "source.sha256": source_sha,
+            "source.topic": topics.CAMERA.name,
+            "rollouts.path": str(source.rollouts_path.resolve()) if source.rollouts_path else "",
+            "rollouts.sha256": rollouts_sha, "predictor.spec": c.predictor, "model.id": self.predictor.model_id,
+            "model.checkpoint_hash": self.predictor.checkpoint_hash, "replay.name": c.name,
+        }
+        if ONSET_KEY in base.provenance:
+            provenance[ONSET_KEY] = base.provenance[ONSET_KEY]
+        return EpisodeMeta(
+            episode_id=f"{source.episode_id}{PREDICTION_MARK}{c.name}", family=base.family, variant=base.variant,
+            placement=base.placement, split=base.split, setting=base.setting, outcome=base.outcome,
+            failure_mode=base.failure_mode, fps=base.fps, seed=c.seed, source_episode=source.episode_id,
+            provenance=provenance,
+        )
+
+    def _seed_rngs(self) -> None:
+        """Plugins that draw from the global generators get the same draws on every run."""
+        import torch
+
+        random.seed(self.config.seed)
+        np.random.seed(self.config.seed)
+        torch.manual_seed(self.config.seed)
+
+
+def _existing_key(path: Path, name: str) -> str | None:
+    try:
+        with open_log(path) as log:
+            if name not in log.prediction_names():
+                return None
+            return dict(log.prediction_info(name).options).get("replay_key")
+    except VPTwinError:
+        return None
+
+
+def replay_logs(paths: Iterable[str | os.PathLike], config: ReplayConfig, *, progress: bool = True
+                ) -> list[ReplayResult]:
+    """Replay every episode of `paths` through `config.predictor` (see module doc)."""
+    from tqdm import tqdm
+
+    sources, results = gather_sources(paths, config)
+    if not sources:
+        raise VPTwinError("no episodes to replay" + (f" (all {len(results)} excluded: {results[0].reason})"
+                                                     if results else ""))
+    replayer = Replayer(config)
+    for source in tqdm(sources, desc=f"replay {config.name}", unit="episode", disable=not progress):
+        results.append(replayer.run(source))
+    return results
