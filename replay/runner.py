@@ -40,6 +40,7 @@ from schemas import messages as m
 from schemas import topics
 from schemas.records import SETTINGS, EpisodeMeta
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.files import file_sha256
 
 START_MODES = ("first", "perturbed")
 ONSET_KEY = "failure.onset"  # provenance key of the perturbation onset frame (vptwin_rt/twin/failures.py)
@@ -91,13 +92,6 @@ class EpisodeSource:
     is_failure: bool
     given: Path  # the path the user passed
 
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def prediction_path(out_dir: Path, episode_id: str, name: str) -> Path:

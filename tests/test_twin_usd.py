@@ -11,6 +11,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from pxr import Usd, UsdPhysics  # noqa: E402
 
+from vptwin_rt.files import file_sha256
 from vptwin_rt.twin import author as A  # noqa: E402
 from vptwin_rt.twin import usd  # noqa: E402
 from vptwin_rt.world import objects as O  # noqa: E402
@@ -130,7 +131,7 @@ def test_seed_stages_are_content_addressed(tmp_path):
     b = A.author_seed(plan, 3, tmp_path)
     c = A.author_seed(plan, 4, tmp_path)
     assert a[2] == b[2] != c[2]
-    assert a[1].name == f"{a[2]}.usda" and usd.sha256_file(a[1]) == a[2]
+    assert a[1].name == f"{a[2]}.usda" and file_sha256(a[1]) == a[2]
     dx, dy = a[0].placement.offset_m()
     _, objs = plan.seed(3)
     assert objs[0].pos == pytest.approx((0.0 + dx, -0.2 + dy))

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.files import file_sha256
 from vptwin_rt.predictor.config import PredictorConfig
 from vptwin_rt.predictor.context import conditioning_seeds, cycle_slots
 from vptwin_rt.predictor.encoder import to_model_images
@@ -44,13 +45,6 @@ class Episode:
             if len(clip) != n:
                 raise VPTwinError(f"episode {self.episode_id}: seed {k} has {len(clip)} frames, expected {n}")
 
-
-def file_sha256(path: str | os.PathLike) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def episodes_sha256(episodes: list[Episode]) -> str:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.files import file_sha256
 from vptwin_rt.twin import randomize as rz
 from vptwin_rt.twin import ranges as R
 from vptwin_rt.twin import usd
@@ -145,7 +146,7 @@ def author_seed(plan: TwinPlan, k: int, out_dir: Path) -> tuple[rz.SeedSample, P
     tmp = out_dir / f".{plan.episode_id}.{plan.setting}.{k}.usda"
     usd.author_stage(objs, tmp, {"episode": plan.episode_id, "setting": plan.setting, "seed": str(k),
                                  **{f"param.{key}": f"{v:.6g}" for key, v in sample.params.items()}})
-    sha = usd.sha256_file(tmp)
+    sha = file_sha256(tmp)
     final = out_dir / f"{sha}.usda"
     tmp.replace(final)
     return sample, final, sha

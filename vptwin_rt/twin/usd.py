@@ -17,7 +17,6 @@ pose bookkeeping.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import warnings
 from dataclasses import asdict, fields
@@ -255,9 +254,6 @@ def author_stage(objects: list[O.SceneObject], path: str | Path, provenance: dic
     path.write_text(text)
     return path
 
-
-def sha256_file(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 # ---------------------------------------------------------------------------------------------------------------
