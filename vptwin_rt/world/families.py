@@ -125,20 +125,21 @@ def episode_schedule(family: str, episodes: int, placement: str | None = None,
 
 
 def assign_splits(family: str, keys: list[tuple[str, str]]) -> list[str]:
-    """Split ('train' / 'val' / 'test') for each (placement, variant) episode key.
+    """Split ('train' / 'val' / 'test') for each (placement, variant) episode key, drawn per variant.
 
-    Within each key group, episodes are shuffled with seed 42 and the first round(n * val share) go to val,
-    the next round(n * test share) to test, the rest to train (shares from the family's paper counts).
+    Within each variant, episodes are shuffled with seed 42 and the first round(n * val share) go to val,
+    the next round(n * test share) to test, the rest to train (shares from the family's paper counts, Table
+    tab:episode_splits), so every variant is represented in every split once it has enough episodes.
     """
     train, val, test = get_family(family).split_counts
     total = train + val + test
-    groups: dict[tuple[str, str], list[int]] = defaultdict(list)
-    for i, k in enumerate(keys):
-        groups[k].append(i)
+    groups: dict[str, list[int]] = defaultdict(list)
+    for i, (_, variant) in enumerate(keys):
+        groups[variant].append(i)
     splits = ["train"] * len(keys)
-    for k in sorted(groups):
-        idx = groups[k]
-        rng = np.random.default_rng([SPLIT_SEED, sum(map(ord, f"{k[0]}|{k[1]}"))])
+    for variant in sorted(groups):
+        idx = groups[variant]
+        rng = np.random.default_rng([SPLIT_SEED, sum(map(ord, variant))])
         order = [idx[j] for j in rng.permutation(len(idx))]
         n_val = int(round(len(idx) * val / total))
         n_test = int(round(len(idx) * test / total))
