@@ -70,15 +70,16 @@ def _load_verbs() -> None:
 
 # One line per module that defines verbs. Keep in the order they appear in `vptwin --help`.
 _VERB_MODULES: list[str] = [
+    "vptwin_rt.verbs.demo",
     "vptwin_rt.verbs.record",
     "vptwin_rt.verbs.log",
+    "vptwin_rt.verbs.data",
+    "vptwin_rt.verbs.twin",
     "vptwin_rt.verbs.train",
+    "vptwin_rt.verbs.evaluate",
+    "vptwin_rt.verbs.plan",
     "vptwin_rt.verbs.bus",
     "vptwin_rt.verbs.view",
-    "vptwin_rt.verbs.data",
-    "vptwin_rt.verbs.demo",
-    "vptwin_rt.verbs.twin",
-    "vptwin_rt.verbs.evaluate",
 ]
 
 

@@ -166,6 +166,7 @@ class Simulator:
             self.model.vis.quality.offsamples = 0
             self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, self.width)
             self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, self.height)
+            _load_llvm_users_in_safe_order()
             self._renderer = mujoco.Renderer(self.model, self.height, self.width)
         r = self._renderer
         r.update_scene(self.data, camera=self._camera_id)
@@ -182,3 +183,16 @@ class Simulator:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _load_llvm_users_in_safe_order() -> None:
+    """Load torch's Triton before MuJoCo's EGL context brings in Mesa's llvmpipe.
+
+    Both carry their own LLVM; when Mesa's is loaded first, the lazy import of Triton (torch pulls it in when an
+    optimizer is built) segfaults the process. Loading Triton first is safe in either use order, so a process
+    may render scenes and then train a predictor (as `vptwin demo` and user scripts do).
+    """
+    try:
+        import torch._dynamo  # noqa: F401  (imports triton when it is installed)
+    except ImportError:
+        pass
