@@ -33,10 +33,17 @@ def test_pickup_cup_cloth_demo_succeeds():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="the scripted cloth pinch does not yet grip the 11x12 cloth; see docs/world.md", strict=False)
 def test_remove_cloth_demo_succeeds():
     rate, failures = _rate("remove_cloth", range(1))
     assert rate >= 0.6, failures
+
+
+@pytest.mark.slow
+def test_remove_cloth_without_the_drag_is_rejected():
+    # the same episode with the arms held at their first action: the cloth stays on the cup
+    ep = run_demo("remove_cloth", "center", seed=0, size=32, action_hook=lambda a: np.repeat(a[:1], len(a), axis=0))
+    assert not ep.outcome.success
+    assert ep.outcome.failure_mode == "still_covered"
 
 
 def test_same_seed_same_episode():
@@ -58,6 +65,9 @@ def test_splits_follow_the_paper_proportions():
     train, val, test = FAMILIES["grasp_cup"].split_counts
     assert counts["val"] / 400 == pytest.approx(val / (train + val + test), abs=0.02)
     assert counts["test"] / 400 == pytest.approx(test / (train + val + test), abs=0.02)
-    for key in set(keys):  # counts are fixed within each variant group
-        group = [s for k, s in zip(keys, splits) if k == key]
+    for variant in {v for _, v in keys}:  # counts are fixed within each variant
+        group = [s for (_, v), s in zip(keys, splits) if v == variant]
         assert group.count("val") == round(len(group) * val / (train + val + test))
+        assert group.count("test") == round(len(group) * test / (train + val + test))
+    small = assign_splits("grasp_cup", episode_schedule("grasp_cup", 30))
+    assert small.count("test") == 4 and small.count("val") == 4  # ~7 episodes per variant already split

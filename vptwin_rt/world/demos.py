@@ -66,7 +66,7 @@ class PlanCompiler:
         self.kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
         self.state: dict[str, _ArmState] = {}
         for k, arm in enumerate(rig.ARMS):
-            q = np.asarray(q14[7 * k:7 * k + 6], float)
+            q = np.asarray(q14[7 * k : 7 * k + 6], float)
             pos, rot = self.kin[arm].fk(q)
             self.state[arm] = _ArmState(q, float(q14[7 * k + 6]), pos, rot)
         self.ik_failures: list[str] = []
@@ -155,8 +155,15 @@ def _side(arm: str, **kw) -> dict:
     return {arm: kw.pop("target")} | kw
 
 
-def _pick_pitch(comp: PlanCompiler, arm: str, pos: np.ndarray, heading: np.ndarray, op: Operator,
-                pitches: tuple[int, ...], closing: np.ndarray | None = None) -> float:
+def _pick_pitch(
+    comp: PlanCompiler,
+    arm: str,
+    pos: np.ndarray,
+    heading: np.ndarray,
+    op: Operator,
+    pitches: tuple[int, ...],
+    closing: np.ndarray | None = None,
+) -> float:
     found = ikm.reachable_pitch(comp.kin[arm], pos, heading, comp.state[arm].q, pitches, closing)
     base = found[0] if found else float(pitches[0])
     pitch = base + op.jitter(4.0)
@@ -200,8 +207,9 @@ def script_grasp_cup(layout: Layout, poses: dict[str, np.ndarray], comp: PlanCom
     return phases
 
 
-def _drawer_open_close(dr: Drawer, comp: PlanCompiler, op: Operator, amount: float,
-                       close_after: bool) -> tuple[list[Phase], list[Phase]]:
+def _drawer_open_close(
+    dr: Drawer, comp: PlanCompiler, op: Operator, amount: float, close_after: bool
+) -> tuple[list[Phase], list[Phase]]:
     """Phases of the right arm pulling the knob out by `amount` and (later) pushing the drawer closed."""
     arm = "right"
     heading = np.array([0.0, 1.0])
@@ -311,48 +319,79 @@ def script_pickup_cup_cloth(layout: Layout, poses, comp: PlanCompiler, op: Opera
     c = poses["cup"]
     arm = _arm_for(c[0])
     heading = _heading(arm, c)
-    grasp = np.array([c[0], c[1], rig.TABLE_TOP_Z + 0.035 + op.jitter(0.003)]) + np.r_[heading, 0] * op.jitter(0.004)
+    # grasp where the tapered cup and the cloth fill most of the 8 cm opening, so the squeeze holds both
+    grasp = np.array([c[0], c[1], rig.TABLE_TOP_Z + 0.045 + op.jitter(0.003)]) + np.r_[heading, 0] * op.jitter(0.004)
     pitch = _pick_pitch(comp, arm, grasp, heading, op, (35, 45, 25, 55, 15, 65))
     rot = ikm.pitched_rotation(heading, pitch)
     approach = rot[:, 2]
     base = np.asarray(rig.ARM_BASES[arm])
     high = np.r_[c[:2] + (base[:2] - c[:2]) * 0.3, rig.TABLE_TOP_Z + 0.40 + op.jitter(0.02)]
     away = np.r_[base[0] + np.sign(base[0]) * 0.12, base[1] + 0.30, rig.TABLE_TOP_Z + 0.40]
+    # carry with the tool as little re-pitched as reach allows: tilting the grip swings the cup out of the cloth
+    lift_pitch = _pick_pitch(comp, arm, high, heading, op, (int(pitch), int(pitch) - 8, 20))
+    away_pitch = _pick_pitch(comp, arm, away, away[:2] - base[:2], op, (int(lift_pitch), int(lift_pitch) - 8, 10))
+    away_rot = ikm.pitched_rotation(away[:2] - base[:2], away_pitch)
     return [
         Phase(op.t(1.3), **{arm: Target(OPEN, grasp - approach * 0.11 + [0, 0, 0.02], rot)}, name="pre_grasp"),
         Phase(op.t(1.0), **{arm: Target(OPEN, grasp, rot)}, name="approach"),
         Phase(op.t(0.6), **{arm: Target(CLOSED, grasp, rot)}, name="close"),
-        Phase(op.t(1.6), **{arm: Target(CLOSED, high, ikm.pitched_rotation(heading, 20))}, name="lift"),
-        Phase(op.t(1.2), **{arm: Target(CLOSED, away, ikm.pitched_rotation(away[:2] - base[:2], 10))}, name="away"),
+        Phase(op.t(1.6), **{arm: Target(CLOSED, high, ikm.pitched_rotation(heading, lift_pitch))}, name="lift"),
+        Phase(op.t(1.8), **{arm: Target(CLOSED, away, away_rot)}, name="away"),
         Phase(0.8, name="settle"),
     ]
 
 
+# Fingertip geometry for pressing on the table: the tip face is FINGERTIP_BEYOND_TCP past the TCP along the
+# approach axis and FINGER_HALF_WIDTH wide, so at pitch p its lowest corner is 5 sin p + 9 cos p mm below the TCP.
+FINGERTIP_BEYOND_TCP = 0.005
+FINGER_HALF_WIDTH = 0.009
+
+
+def _pressing_tcp_height(pitch_deg: float, corner_above_table: float) -> float:
+    p = np.radians(pitch_deg)
+    return rig.TABLE_TOP_Z + corner_above_table + FINGERTIP_BEYOND_TCP * np.sin(p) + FINGER_HALF_WIDTH * np.cos(p)
+
+
 def script_remove_cloth(layout: Layout, poses, comp: PlanCompiler, op: Operator) -> list[Phase]:
-    """Pinch the cloth's near edge flat on the table, lift it and drag it sideways off the cup."""
+    """Press the closed gripper on the cloth where it lies on the table beside the cup and drag it off sideways.
+
+    A pinch of the flat sheet does not hold on this cloth's 5 cm elements, and the top sags into the hollow cup;
+    dragging works because fingers grip cloth harder (friction 1.5) than cloth grips table or cup. The arm on the
+    far side drags toward the table's middle for an outer placement (the other way would leave the table).
+    """
     cloth: ClothSheet = layout.object("cloth")
     c = poses["cup"]
-    arm = _arm_for(c[0])
-    side = -1.0 if arm == "left" else 1.0
-    wanted = np.array([c[0] + side * 0.10, c[1] - cloth.size[1] / 2 + 0.04])
-    # cloth contacts are per vertex, so pinch where a vertex lies flat on the table (seen in the first poses)
-    flat = [v for n, v in poses.items() if n.startswith("cloth/v") and v[2] < rig.TABLE_TOP_Z + 0.01]
-    vertex = min(flat, key=lambda v: np.linalg.norm(v[:2] - wanted)) if flat else np.r_[wanted, 0]
-    pinch = np.array([vertex[0] + op.jitter(0.004), vertex[1] + op.jitter(0.004), rig.TABLE_TOP_Z + 0.005])
-    heading = _heading(arm, pinch)
-    pitch = _pick_pitch(comp, arm, pinch, heading, op, (80, 70, 88, 60, 50))
+    if c[0] > 0.1:
+        arm, side = "left", -1.0
+    elif c[0] < -0.1:
+        arm, side = "right", 1.0
+    else:
+        arm, side = ("right", 1.0) if op.rng.uniform() < 0.5 else ("left", -1.0)
+    # the trailing edge (half the sheet beyond the cup) must end clear of the cup's 7 cm; the first few cm only
+    # take up the drape's slack. The press spot is held within a few mm of the same place on the sheet (it drapes
+    # centred on the cup): on 5 cm elements, where the finger lands relative to the vertices decides the grip.
+    start_off = 0.14 + op.jitter(0.003)
+    drag = cloth.size[0] / 2 + 0.13 + op.jitter(0.01)
+    press = np.array([c[0] + side * start_off, c[1] + op.jitter(0.003), 0.0])
+    heading = _heading(arm, press)
+    pitch = _pick_pitch(comp, arm, press + [0, 0, rig.TABLE_TOP_Z + 0.008], heading, op, (88, 80, 70, 60))
+    # fingertip corner 3 mm over the table: into the 6 mm cloth, so the contact grips without piercing it
+    press[2] = _pressing_tcp_height(pitch, 0.003 + op.jitter(0.0005))
+    end = press + [side * drag, -0.03 + op.jitter(0.01), 0.0]
     rot = ikm.pitched_rotation(heading, pitch)
-    shift = cloth.size[0] / 2 + 0.14 + op.jitter(0.02)
-    lifted = pinch + [side * 0.05, 0.0, 0.15]
-    pulled = pinch + [side * shift, 0.0, 0.20]
-    pull_rot = ikm.pitched_rotation(_heading(arm, pulled), 40)
-    return [
-        Phase(op.t(1.3), **{arm: Target(OPEN, pinch + [0, 0, 0.07], rot)}, name="above_edge"),
-        Phase(op.t(0.8), **{arm: Target(OPEN, pinch, rot)}, name="lower"),
-        Phase(op.t(0.6), **{arm: Target(CLOSED, pinch, rot)}, name="pinch"),
-        Phase(op.t(0.8), **{arm: Target(CLOSED, lifted, rot)}, name="lift_edge"),
-        Phase(op.t(1.6), **{arm: Target(CLOSED, pulled, pull_rot)}, name="pull"),
-        Phase(op.t(0.5), **{arm: Target(OPEN, pulled, pull_rot)}, name="release"),
+    rot_end = ikm.pitched_rotation(_heading(arm, end), pitch)
+    phases = [Phase(op.t(1.3), **{arm: Target(CLOSED, press + [0, 0, 0.08], rot)}, name="above_cloth")]
+    # two strokes from the same spot: when the finger slips off partway (the grip on the coarse sheet is
+    # marginal) the second stroke finishes the job; after a clean first stroke it just moves the sheet further
+    for k in range(2):
+        phases += [
+            Phase(op.t(0.8), **{arm: Target(CLOSED, press, rot)}, name=f"press{k}"),
+            Phase(op.t(2.2), **{arm: Target(CLOSED, end, rot_end)}, name=f"drag{k}"),
+            Phase(op.t(0.6), **{arm: Target(CLOSED, end + [0, 0, 0.10], rot_end)}, name=f"lift{k}"),
+        ]
+        if k == 0:
+            phases.append(Phase(op.t(1.2), **{arm: Target(CLOSED, press + [0, 0, 0.10], rot)}, name="back"))
+    return phases + [
         Phase(op.t(1.0), **{arm: _home()}, name="home"),
         Phase(0.8, name="settle"),
     ]
@@ -384,7 +423,9 @@ class DemoEpisode:
     true_objects: list
 
 
-def plan_demo(layout: Layout, initial_poses: PoseTrajectory, q14: np.ndarray, seed: int) -> tuple[np.ndarray, list[str]]:
+def plan_demo(
+    layout: Layout, initial_poses: PoseTrajectory, q14: np.ndarray, seed: int
+) -> tuple[np.ndarray, list[str]]:
     """The scripted operator's action sequence (T, 14) for a layout, given the objects' observed first poses."""
     if layout.family not in SCRIPTS:
         raise NotImplementedError(f"no scripted demonstration for {layout.family}")
@@ -396,9 +437,15 @@ def plan_demo(layout: Layout, initial_poses: PoseTrajectory, q14: np.ndarray, se
     return comp.compile(phases), comp.ik_failures
 
 
-def run_demo(family: str, placement: str, variant: str | None = None, seed: int = 0,
-             size: tuple[int, int] | int = 128, world: ProxyRealWorld | None = None,
-             action_hook=None) -> DemoEpisode:
+def run_demo(
+    family: str,
+    placement: str,
+    variant: str | None = None,
+    seed: int = 0,
+    size: tuple[int, int] | int = 128,
+    world: ProxyRealWorld | None = None,
+    action_hook=None,
+) -> DemoEpisode:
     """Run one scripted demonstration on the proxy-real world and check its outcome.
 
     `action_hook(actions) -> actions` may alter the plan (tests use it to execute deliberate failures).
@@ -425,10 +472,20 @@ def run_demo(family: str, placement: str, variant: str | None = None, seed: int 
         samples.append(obs.object_poses)  # the state after the last action decides the outcome too
         poses = PoseTrajectory.from_samples(samples)
         outcome = check_outcome(family, variant, poses)
-        return DemoEpisode(family, placement, variant, seed, np.stack(frames), np.asarray(actions),
-                           np.stack(states), np.asarray(times, np.int64),
-                           PoseTrajectory(poses.names, poses.pos[:-1], poses.quat[:-1]), outcome, failures,
-                           list(world.true_objects))
+        return DemoEpisode(
+            family,
+            placement,
+            variant,
+            seed,
+            np.stack(frames),
+            np.asarray(actions),
+            np.stack(states),
+            np.asarray(times, np.int64),
+            PoseTrajectory(poses.names, poses.pos[:-1], poses.quat[:-1]),
+            outcome,
+            failures,
+            list(world.true_objects),
+        )
     finally:
         if own_world:
             world.close()

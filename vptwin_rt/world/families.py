@@ -29,20 +29,53 @@ class Family:
     description: str
 
 
-FAMILIES: dict[str, Family] = {f.name: f for f in (
-    Family("wipe_table", FIVE, ("blue",), (86, 10, 10),
-           "Press the folded blue towel against the table, wipe short strokes, leave it in place."),
-    Family("grasp_cup", FIVE, ("green", "blue", "green-relocate", "blue-relocate"), (103, 13, 13),
-           "Grasp the standing cup, lift it >= 5 cm, set it down upright near its start (or at the relocation spot)."),
-    Family("pickup_cup_cloth", THREE, ("white",), (85, 10, 10),
-           "Lift the cloth-covered cup away with the cloth, leaving nothing on the table."),
-    Family("remove_cloth", THREE, ("white",), (35, 5, 5),
-           "Pull the cloth off the covered cup, leaving the cup standing."),
-    Family("open_close_drawer", ("center",), ("default",), (84, 10, 10),
-           "Pull the closed drawer open >= 8 cm, then push it closed."),
-    Family("place_cube_drawer", ("left", "right"), ("red", "blue"), (47, 6, 6),
-           "Open the drawer, put the cube from the left/right marker inside, close the drawer."),
-)}
+FAMILIES: dict[str, Family] = {
+    f.name: f
+    for f in (
+        Family(
+            "wipe_table",
+            FIVE,
+            ("blue",),
+            (86, 10, 10),
+            "Press the folded blue towel against the table, wipe short strokes, leave it in place.",
+        ),
+        Family(
+            "grasp_cup",
+            FIVE,
+            ("green", "blue", "green-relocate", "blue-relocate"),
+            (103, 13, 13),
+            "Grasp the standing cup, lift it >= 5 cm, set it down upright near its start (or at the relocation spot).",
+        ),
+        Family(
+            "pickup_cup_cloth",
+            THREE,
+            ("white",),
+            (85, 10, 10),
+            "Lift the cloth-covered cup away with the cloth, leaving nothing on the table.",
+        ),
+        Family(
+            "remove_cloth",
+            THREE,
+            ("white",),
+            (35, 5, 5),
+            "Pull the cloth off the covered cup, leaving the cup standing.",
+        ),
+        Family(
+            "open_close_drawer",
+            ("center",),
+            ("default",),
+            (84, 10, 10),
+            "Pull the closed drawer open >= 8 cm, then push it closed.",
+        ),
+        Family(
+            "place_cube_drawer",
+            ("left", "right"),
+            ("red", "blue"),
+            (47, 6, 6),
+            "Open the drawer, put the cube from the left/right marker inside, close the drawer.",
+        ),
+    )
+}
 SPLIT_SEED = 42
 RELOCATION_DISTANCE = 0.08
 
@@ -94,7 +127,9 @@ def make_layout(family: str, placement: str, variant: str | None = None) -> Layo
     fam = get_family(family)
     variant = variant or fam.variants[0]
     if placement not in fam.placements:
-        raise VPTwinError(f"{family}: placement {placement!r} is not listed; expected one of {', '.join(fam.placements)}")
+        raise VPTwinError(
+            f"{family}: placement {placement!r} is not listed; expected one of {', '.join(fam.placements)}"
+        )
     if variant not in fam.variants:
         raise VPTwinError(f"{family}: variant {variant!r} is not listed; expected one of {', '.join(fam.variants)}")
     xy = MARKERS[placement]
@@ -111,8 +146,9 @@ def make_layout(family: str, placement: str, variant: str | None = None) -> Layo
     return Layout(family, placement, variant, objs)
 
 
-def episode_schedule(family: str, episodes: int, placement: str | None = None,
-                     variant: str | None = None) -> list[tuple[str, str]]:
+def episode_schedule(
+    family: str, episodes: int, placement: str | None = None, variant: str | None = None
+) -> list[tuple[str, str]]:
     """(placement, variant) for each of `episodes` attempts, cycling through every combination in order."""
     fam = get_family(family)
     placements = [placement] if placement else list(fam.placements)
@@ -145,6 +181,6 @@ def assign_splits(family: str, keys: list[tuple[str, str]]) -> list[str]:
         n_test = int(round(len(idx) * test / total))
         for j in order[:n_val]:
             splits[j] = "val"
-        for j in order[n_val:n_val + n_test]:
+        for j in order[n_val : n_val + n_test]:
             splits[j] = "test"
     return splits

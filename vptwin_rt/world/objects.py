@@ -33,6 +33,10 @@ COLORS: dict[str, RGBA] = {
 }
 # Thin walls collide with at least this thickness: softer contacts would let fingers or cloth tunnel through.
 MIN_COLLISION_WALL = 0.003
+# The cloth's contact priority equals the fingers' (rig.py): its own friction then governs cloth-table and
+# cloth-cup contacts, while finger-cloth contacts take the larger (finger) friction, so a pressing finger can
+# drag the cloth over the cup.
+CLOTH_PRIORITY = 1
 
 
 def _fmt(values) -> str:
@@ -124,7 +128,7 @@ class ClothSheet:
     size: tuple[float, float] = (0.50, 0.53)
     thickness: float = 0.006  # twice the vertex radius; >= the cup's collision wall or the cloth tunnels
     mass: float = 0.004
-    friction: float = 1.7
+    friction: float = 0.65  # cotton on a table or cup; below the fingers' 1.5, so a pressing finger drags it
     stiffness_timeconst: float = 0.01
     damping_ratio: float = 1.0
     grid: tuple[int, int] = (11, 12)
@@ -142,8 +146,14 @@ def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
 def _quat_mul(a, b) -> np.ndarray:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 def cup_xml(cup: Cup, look: Look) -> str:
@@ -157,27 +167,33 @@ def cup_xml(cup: Cup, look: Look) -> str:
     m_base = cup.mass * 0.2
     m_seg = cup.mass * 0.8 / cup.segments
     fric = f"{cup.friction} 0.01 0.001"
-    s = [f'<body name="body" pos="{cup.pos[0]} {cup.pos[1]} {TABLE_TOP_Z}" quat="{_fmt(_yaw_quat(cup.yaw))}">',
-         '<freejoint name="free"/>',
-         f'<geom name="base" type="cylinder" size="{cup.bottom_radius + wall / 2} {base_t / 2}" '
-         f'pos="0 0 {base_t / 2}" mass="{m_base}" rgba="{rgba}" condim="4" friction="{fric}"/>']
+    s = [
+        f'<body name="body" pos="{cup.pos[0]} {cup.pos[1]} {TABLE_TOP_Z}" quat="{_fmt(_yaw_quat(cup.yaw))}">',
+        '<freejoint name="free"/>',
+        f'<geom name="base" type="cylinder" size="{cup.bottom_radius + wall / 2} {base_t / 2}" '
+        f'pos="0 0 {base_t / 2}" mass="{m_base}" rgba="{rgba}" condim="4" friction="{fric}"/>',
+    ]
     for i in range(cup.segments):
         a = 2 * np.pi * i / cup.segments
         # turn about z to the segment's azimuth, then lean outward about the local tangent (y) axis
         q = _quat_mul(_yaw_quat(a), (np.cos(slope / 2), 0.0, np.sin(slope / 2), 0.0))
         pos = (mid_r * np.cos(a), mid_r * np.sin(a), cup.height / 2)
-        s.append(f'<geom name="wall{i}" type="box" size="{wall / 2} {seg_half_w} {slant / 2}" '
-                 f'pos="{_fmt(pos)}" quat="{_fmt(q)}" mass="{m_seg}" rgba="{rgba}" condim="4" friction="{fric}"/>')
+        s.append(
+            f'<geom name="wall{i}" type="box" size="{wall / 2} {seg_half_w} {slant / 2}" '
+            f'pos="{_fmt(pos)}" quat="{_fmt(q)}" mass="{m_seg}" rgba="{rgba}" condim="4" friction="{fric}"/>'
+        )
     s.append("</body>")
     return "\n".join(s)
 
 
 def cube_xml(cube: Cube, look: Look) -> str:
     h = cube.edge / 2
-    return (f'<body name="body" pos="{cube.pos[0]} {cube.pos[1]} {TABLE_TOP_Z + h}" '
-            f'quat="{_fmt(_yaw_quat(cube.yaw))}"><freejoint name="free"/>'
-            f'<geom name="geom" type="box" size="{h} {h} {h}" mass="{cube.mass}" '
-            f'rgba="{_fmt(look.tint(cube.rgba))}" condim="4" friction="{cube.friction} 0.01 0.001"/></body>')
+    return (
+        f'<body name="body" pos="{cube.pos[0]} {cube.pos[1]} {TABLE_TOP_Z + h}" '
+        f'quat="{_fmt(_yaw_quat(cube.yaw))}"><freejoint name="free"/>'
+        f'<geom name="geom" type="box" size="{h} {h} {h}" mass="{cube.mass}" '
+        f'rgba="{_fmt(look.tint(cube.rgba))}" condim="4" friction="{cube.friction} 0.01 0.001"/></body>'
+    )
 
 
 def drawer_xml(dr: Drawer, look: Look) -> str:
@@ -189,37 +205,42 @@ def drawer_xml(dr: Drawer, look: Look) -> str:
     gap = 0.002
     top_t = dr.height - dr.cavity_depth - 2 * dr.wall - gap  # lid thickness above the cavity
     top_t = max(top_t, dr.wall)
-    s = [f'<body name="cabinet" pos="{dr.pos[0]} {dr.pos[1]} {TABLE_TOP_Z}">',
-         f'<geom type="box" size="{hx} {hy} {w}" pos="0 0 {w}" rgba="{rgba}" friction="{fric}"/>',
-         f'<geom type="box" size="{hx} {hy} {top_t / 2}" pos="0 0 {dr.height - top_t / 2}" rgba="{rgba}" friction="{fric}"/>',
-         f'<geom type="box" size="{w} {hy} {hz}" pos="{hx - w} 0 {hz}" rgba="{rgba}" friction="{fric}"/>',
-         f'<geom type="box" size="{w} {hy} {hz}" pos="{-hx + w} 0 {hz}" rgba="{rgba}" friction="{fric}"/>',
-         f'<geom type="box" size="{hx} {w} {hz}" pos="0 {hy - w} {hz}" rgba="{rgba}" friction="{fric}"/>']
+    s = [
+        f'<body name="cabinet" pos="{dr.pos[0]} {dr.pos[1]} {TABLE_TOP_Z}">',
+        f'<geom type="box" size="{hx} {hy} {w}" pos="0 0 {w}" rgba="{rgba}" friction="{fric}"/>',
+        f'<geom type="box" size="{hx} {hy} {top_t / 2}" pos="0 0 {dr.height - top_t / 2}" rgba="{rgba}" friction="{fric}"/>',
+        f'<geom type="box" size="{w} {hy} {hz}" pos="{hx - w} 0 {hz}" rgba="{rgba}" friction="{fric}"/>',
+        f'<geom type="box" size="{w} {hy} {hz}" pos="{-hx + w} 0 {hz}" rgba="{rgba}" friction="{fric}"/>',
+        f'<geom type="box" size="{hx} {w} {hz}" pos="0 {hy - w} {hz}" rgba="{rgba}" friction="{fric}"/>',
+    ]
     # Tray: fits inside with `gap` clearance; its front panel closes the cabinet's open (-y) face.
     tx = hx - dr.wall - gap
     ty = hy - dr.wall / 2 - gap
     tray_h = dr.height - top_t - dr.wall - 2 * gap
     tz0 = dr.wall + gap  # tray bottom height in the cabinet frame
     front_y = -hy + w
-    s += [f'<body name="tray" pos="0 {-gap / 2} {tz0}">',
-          f'<joint name="slide" type="slide" axis="0 -1 0" range="0 {dr.travel}" '
-          f'frictionloss="{dr.static_effort}" damping="{dr.damping}" '
-          'solimpfriction="0.99 0.999 0.001" solreffriction="0.004 1"/>',
-          f'<inertial pos="0 0 {tray_h / 2}" mass="{dr.tray_mass}" diaginertia="0.003 0.003 0.003"/>',
-          f'<geom type="box" size="{tx} {ty - dr.wall} {w}" pos="0 {dr.wall / 2} {w}" rgba="{rgba}" density="0" friction="{fric}"/>',
-          f'<geom type="box" size="{hx} {w} {(dr.height - tz0) / 2 - 0.001}" pos="0 {front_y} {(dr.height - tz0) / 2 - 0.001 - 0.0}" '
-          f'rgba="{rgba}" density="0" friction="{fric}"/>',
-          f'<geom type="box" size="{tx} {w} {tray_h / 2}" pos="0 {ty - w} {tray_h / 2}" rgba="{rgba}" density="0" friction="{fric}"/>',
-          f'<geom type="box" size="{w} {ty} {tray_h / 2}" pos="{tx - w} 0 {tray_h / 2}" rgba="{rgba}" density="0" friction="{fric}"/>',
-          f'<geom type="box" size="{w} {ty} {tray_h / 2}" pos="{-tx + w} 0 {tray_h / 2}" rgba="{rgba}" density="0" friction="{fric}"/>',
-          # knob: a stem with a wider head, sticking out toward the robot at the front's mid height
-          f'<geom name="knob_stem" type="cylinder" size="{dr.knob_stem_radius} {dr.knob_length * 0.4}" '
-          f'pos="0 {front_y - w - dr.knob_length * 0.4} {hz - tz0}" quat="0.7071068 0.7071068 0 0" rgba="{knob}" '
-          f'density="0" friction="1.2 0.01 0.001"/>',
-          f'<geom name="knob_head" type="cylinder" size="{dr.knob_radius} {dr.knob_length * 0.1}" '
-          f'pos="0 {front_y - w - dr.knob_length * 0.9} {hz - tz0}" quat="0.7071068 0.7071068 0 0" rgba="{knob}" '
-          f'density="0" friction="1.2 0.01 0.001"/>',
-          "</body>", "</body>"]
+    s += [
+        f'<body name="tray" pos="0 {-gap / 2} {tz0}">',
+        f'<joint name="slide" type="slide" axis="0 -1 0" range="0 {dr.travel}" '
+        f'frictionloss="{dr.static_effort}" damping="{dr.damping}" '
+        'solimpfriction="0.99 0.999 0.001" solreffriction="0.004 1"/>',
+        f'<inertial pos="0 0 {tray_h / 2}" mass="{dr.tray_mass}" diaginertia="0.003 0.003 0.003"/>',
+        f'<geom type="box" size="{tx} {ty - dr.wall} {w}" pos="0 {dr.wall / 2} {w}" rgba="{rgba}" density="0" friction="{fric}"/>',
+        f'<geom type="box" size="{hx} {w} {(dr.height - tz0) / 2 - 0.001}" pos="0 {front_y} {(dr.height - tz0) / 2 - 0.001 - 0.0}" '
+        f'rgba="{rgba}" density="0" friction="{fric}"/>',
+        f'<geom type="box" size="{tx} {w} {tray_h / 2}" pos="0 {ty - w} {tray_h / 2}" rgba="{rgba}" density="0" friction="{fric}"/>',
+        f'<geom type="box" size="{w} {ty} {tray_h / 2}" pos="{tx - w} 0 {tray_h / 2}" rgba="{rgba}" density="0" friction="{fric}"/>',
+        f'<geom type="box" size="{w} {ty} {tray_h / 2}" pos="{-tx + w} 0 {tray_h / 2}" rgba="{rgba}" density="0" friction="{fric}"/>',
+        # knob: a stem with a wider head, sticking out toward the robot at the front's mid height
+        f'<geom name="knob_stem" type="cylinder" size="{dr.knob_stem_radius} {dr.knob_length * 0.4}" '
+        f'pos="0 {front_y - w - dr.knob_length * 0.4} {hz - tz0}" quat="0.7071068 0.7071068 0 0" rgba="{knob}" '
+        f'density="0" friction="1.2 0.01 0.001"/>',
+        f'<geom name="knob_head" type="cylinder" size="{dr.knob_radius} {dr.knob_length * 0.1}" '
+        f'pos="0 {front_y - w - dr.knob_length * 0.9} {hz - tz0}" quat="0.7071068 0.7071068 0 0" rgba="{knob}" '
+        f'density="0" friction="1.2 0.01 0.001"/>',
+        "</body>",
+        "</body>",
+    ]
     return "\n".join(s)
 
 
@@ -240,7 +261,7 @@ def cloth_xml(c: ClothSheet, look: Look) -> str:
     return f"""<flexcomp name="flex" type="grid" dim="2" count="{nx} {ny} 1" spacing="{sx:.6f} {sy:.6f} 0.01"
       pos="{c.pos[0]} {c.pos[1]} {TABLE_TOP_Z + c.drop_height}" mass="{c.mass}" radius="{c.thickness / 2}"
       rgba="{_fmt(look.tint(c.rgba))}">
-  <contact condim="3" solref="0.005 1" solimp=".95 .99 .0001" selfcollide="none" friction="{c.friction} 0.005 0.0001"/>
+  <contact condim="3" priority="{CLOTH_PRIORITY}" solref="0.005 1" solimp=".95 .99 .0001" selfcollide="none" friction="{c.friction} 0.005 0.0001"/>
   <edge equality="true" solref="{c.stiffness_timeconst} {c.damping_ratio}"/>
 </flexcomp>"""
 

@@ -121,7 +121,9 @@ def check_open_close_drawer(variant: str, tr: PoseTrajectory) -> Outcome:
     if o[peak_i] < DRAWER_OPEN_MIN:
         return _fail("never_opened", f"drawer opened {o[peak_i] * 100:.1f} cm (needs {DRAWER_OPEN_MIN * 100:.0f})")
     if o[-1] > DRAWER_CLOSED_MAX:
-        return _fail("not_closed", f"drawer still {o[-1] * 100:.1f} cm open at the end (max {DRAWER_CLOSED_MAX * 100:.0f})")
+        return _fail(
+            "not_closed", f"drawer still {o[-1] * 100:.1f} cm open at the end (max {DRAWER_CLOSED_MAX * 100:.0f})"
+        )
     return _ok(f"opened {o[peak_i] * 100:.1f} cm, closed to {o[-1] * 100:.1f} cm")
 
 
@@ -131,7 +133,7 @@ def check_place_cube_drawer(variant: str, tr: PoseTrajectory, drawer_size=(0.20,
         return _fail("never_opened", f"drawer opened {o.max() * 100:.1f} cm (needs {DRAWER_OPEN_MIN * 100:.0f})")
     cube, cab = tr.p("cube"), tr.p("drawer/cabinet")
     rel = cube[-1] - cab[-1]
-    inside = (abs(rel[0]) < drawer_size[0] / 2 and abs(rel[1]) < drawer_size[1] / 2 and 0 < rel[2] < drawer_size[2])
+    inside = abs(rel[0]) < drawer_size[0] / 2 and abs(rel[1]) < drawer_size[1] / 2 and 0 < rel[2] < drawer_size[2]
     if not inside:
         return _fail("cube_outside", f"cube ends at {np.round(rel * 100, 1).tolist()} cm from the cabinet origin")
     if o[-1] > DRAWER_FULLY_CLOSED_MAX:
@@ -176,7 +178,9 @@ def check_pickup_cup_cloth(variant: str, tr: PoseTrajectory) -> Outcome:
     cup_p = tr.p("cup")
     rise = float(cup_p[-1, 2] - TABLE_TOP_Z)
     if rise < PICKUP_CLEAR_HEIGHT:
-        return _fail("cup_left_behind", f"cup ends {rise * 100:.1f} cm above the table (needs {PICKUP_CLEAR_HEIGHT * 100:.0f})")
+        return _fail(
+            "cup_left_behind", f"cup ends {rise * 100:.1f} cm above the table (needs {PICKUP_CLEAR_HEIGHT * 100:.0f})"
+        )
     pts = tr.prefixed("cloth/v")[-1]
     low = int(np.sum(pts[:, 2] < TABLE_TOP_Z + CLOTH_ON_TABLE))
     if low:

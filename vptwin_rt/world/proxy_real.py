@@ -41,7 +41,7 @@ class RealityDistribution:
     towel_stiffness_timeconst: tuple[float, float] = (0.006, 0.02)
     towel_height: tuple[float, float] = (0.018, 0.022)
     cloth_mass: tuple[float, float] = (0.003, 0.006)
-    cloth_friction: tuple[float, float] = (1.3, 2.0)
+    cloth_friction: tuple[float, float] = (0.5, 0.8)
     cloth_stiffness_timeconst: tuple[float, float] = (0.006, 0.02)
 
 
@@ -79,8 +79,9 @@ def _u(rng: np.random.Generator, lo_hi: tuple[float, float]) -> float:
     return float(rng.uniform(*lo_hi))
 
 
-def sample_true_objects(layout: Layout, rng: np.random.Generator,
-                        dist: RealityDistribution = REALITY) -> list[ob.SceneObject]:
+def sample_true_objects(
+    layout: Layout, rng: np.random.Generator, dist: RealityDistribution = REALITY
+) -> list[ob.SceneObject]:
     """The layout's objects with hidden true physics and placement error drawn from `dist`."""
     out: list[ob.SceneObject] = []
     shared_offset = None  # cup and cloth move together (the cloth covers the cup)
@@ -94,23 +95,48 @@ def sample_true_objects(layout: Layout, rng: np.random.Generator,
             shared_offset = offset
         pos = tuple((np.asarray(obj.pos) + offset).tolist())
         if isinstance(obj, ob.Cup):
-            new = dataclasses.replace(obj, pos=pos, yaw=float(rng.uniform(-np.pi, np.pi)), mass=_u(rng, dist.cup_mass),
-                                      friction=_u(rng, dist.cup_friction), wall_thickness=_u(rng, dist.cup_wall))
+            new = dataclasses.replace(
+                obj,
+                pos=pos,
+                yaw=float(rng.uniform(-np.pi, np.pi)),
+                mass=_u(rng, dist.cup_mass),
+                friction=_u(rng, dist.cup_friction),
+                wall_thickness=_u(rng, dist.cup_wall),
+            )
         elif isinstance(obj, ob.Cube):
-            new = dataclasses.replace(obj, pos=pos, yaw=float(rng.uniform(-0.15, 0.15)), mass=_u(rng, dist.cube_mass),
-                                      friction=_u(rng, dist.cube_friction))
+            new = dataclasses.replace(
+                obj,
+                pos=pos,
+                yaw=float(rng.uniform(-0.15, 0.15)),
+                mass=_u(rng, dist.cube_mass),
+                friction=_u(rng, dist.cube_friction),
+            )
         elif isinstance(obj, ob.Drawer):  # fixed to the table: no placement error
-            new = dataclasses.replace(obj, static_effort=_u(rng, dist.drawer_static_effort),
-                                      damping=_u(rng, dist.drawer_damping), tray_mass=_u(rng, dist.drawer_tray_mass),
-                                      friction=_u(rng, dist.drawer_friction))
+            new = dataclasses.replace(
+                obj,
+                static_effort=_u(rng, dist.drawer_static_effort),
+                damping=_u(rng, dist.drawer_damping),
+                tray_mass=_u(rng, dist.drawer_tray_mass),
+                friction=_u(rng, dist.drawer_friction),
+            )
         elif isinstance(obj, ob.TowelPack):
             size = (obj.size[0], obj.size[1], _u(rng, dist.towel_height))
-            new = dataclasses.replace(obj, pos=pos, size=size, mass=_u(rng, dist.towel_mass),
-                                      friction=_u(rng, dist.towel_friction),
-                                      stiffness_timeconst=_u(rng, dist.towel_stiffness_timeconst))
+            new = dataclasses.replace(
+                obj,
+                pos=pos,
+                size=size,
+                mass=_u(rng, dist.towel_mass),
+                friction=_u(rng, dist.towel_friction),
+                stiffness_timeconst=_u(rng, dist.towel_stiffness_timeconst),
+            )
         elif isinstance(obj, ob.ClothSheet):
-            new = dataclasses.replace(obj, pos=pos, mass=_u(rng, dist.cloth_mass), friction=_u(rng, dist.cloth_friction),
-                                      stiffness_timeconst=_u(rng, dist.cloth_stiffness_timeconst))
+            new = dataclasses.replace(
+                obj,
+                pos=pos,
+                mass=_u(rng, dist.cloth_mass),
+                friction=_u(rng, dist.cloth_friction),
+                stiffness_timeconst=_u(rng, dist.cloth_stiffness_timeconst),
+            )
         else:
             raise TypeError(type(obj).__name__)
         out.append(new)
@@ -120,8 +146,13 @@ def sample_true_objects(layout: Layout, rng: np.random.Generator,
 class ProxyRealWorld:
     """The default "real" robot: MuJoCo with hidden physics, a distinct look and a noisy camera."""
 
-    def __init__(self, size: tuple[int, int] = (128, 128), look: Look = REALITY_LOOK,
-                 reality: RealityDistribution = REALITY, sensor: SensorModel = SensorModel()):
+    def __init__(
+        self,
+        size: tuple[int, int] = (128, 128),
+        look: Look = REALITY_LOOK,
+        reality: RealityDistribution = REALITY,
+        sensor: SensorModel = SensorModel(),
+    ):
         self.size = size
         self.look = look
         self.reality = reality
@@ -155,8 +186,9 @@ class ProxyRealWorld:
         frame = self.sim.render().astype(np.float32) * self._gain
         frame += self._rng.normal(0, self.sensor.read_noise_std, frame.shape)
         t_ns = T0_NS + int(round(self._tick * 1e9 / CONTROL_HZ))
-        return Observation(np.clip(np.rint(frame), 0, 255).astype(np.uint8), self.sim.joint_state(), t_ns,
-                           self.sim.object_poses())
+        return Observation(
+            np.clip(np.rint(frame), 0, 255).astype(np.uint8), self.sim.joint_state(), t_ns, self.sim.object_poses()
+        )
 
     def close(self) -> None:
         if self.sim is not None:

@@ -53,18 +53,42 @@ PIPER_CHAIN: tuple[tuple[str, tuple, tuple, tuple], ...] = (
     ("link6", (0, 0.091, 0.0014165), (0, 0, -0.707105, -0.707108), (-1.75, 1.75)),
 )
 PIPER_INERTIA = {  # pos, quat, mass, diaginertia
-    "link1": ((0.00131676, 0.000310289, -0.00922875), (0.557105, 0.432155, 0.377373, 0.600388), 0.097868,
-              (9.25942e-05, 8.3083e-05, 7.69469e-05)),
-    "link2": ((0.148794, -0.00242027, 0.00175155), (-0.0249063, 0.70684, 0.00803509, 0.706889), 0.290889,
-              (0.00177549, 0.00173142, 0.00014552)),
-    "link3": ((-0.0996835, 0.0349477, 0.000508026), (0.0777021, 0.702287, -0.0990541, 0.700674), 0.290848,
-              (0.000241946, 0.000222224, 0.000100384)),
-    "link4": ((0.000276465, -0.00102804, -0.00472831), (0.492305, 0.505285, 0.503294, 0.499017), 0.127087,
-              (4.87057e-05, 4.10595e-05, 3.82001e-05)),
-    "link5": ((8.82262e-05, 0.0566829, -0.0019612), (0.507447, 0.490986, 0.506887, 0.494466), 0.144711,
-              (5.63237e-05, 4.88652e-05, 4.39642e-05)),
-    "link6": ((0.0010312, 0.0121761, 0.0315481), (0.0230402, 0.707091, 0.0373344, 0.70576), 0.195187,
-              (0.000154294, 0.000125965, 6.43536e-05)),
+    "link1": (
+        (0.00131676, 0.000310289, -0.00922875),
+        (0.557105, 0.432155, 0.377373, 0.600388),
+        0.097868,
+        (9.25942e-05, 8.3083e-05, 7.69469e-05),
+    ),
+    "link2": (
+        (0.148794, -0.00242027, 0.00175155),
+        (-0.0249063, 0.70684, 0.00803509, 0.706889),
+        0.290889,
+        (0.00177549, 0.00173142, 0.00014552),
+    ),
+    "link3": (
+        (-0.0996835, 0.0349477, 0.000508026),
+        (0.0777021, 0.702287, -0.0990541, 0.700674),
+        0.290848,
+        (0.000241946, 0.000222224, 0.000100384),
+    ),
+    "link4": (
+        (0.000276465, -0.00102804, -0.00472831),
+        (0.492305, 0.505285, 0.503294, 0.499017),
+        0.127087,
+        (4.87057e-05, 4.10595e-05, 3.82001e-05),
+    ),
+    "link5": (
+        (8.82262e-05, 0.0566829, -0.0019612),
+        (0.507447, 0.490986, 0.506887, 0.494466),
+        0.144711,
+        (5.63237e-05, 4.88652e-05, 4.39642e-05),
+    ),
+    "link6": (
+        (0.0010312, 0.0121761, 0.0315481),
+        (0.0230402, 0.707091, 0.0373344, 0.70576),
+        0.195187,
+        (0.000154294, 0.000125965, 6.43536e-05),
+    ),
 }
 TCP_OFFSET = 0.145  # TCP on link6 +z (approach axis); fingers close along link6 +-y
 FINGER_TRAVEL = 0.04  # per finger: the gripper opens 0..80 mm
@@ -126,9 +150,11 @@ _LINK_GEOMS = {
 
 def arm_body_xml(prefix: str = "", pos=(0, 0, 0), quat=(1, 0, 0, 0)) -> str:
     """MJCF `<body>` tree of one Piper arm; every name carries `prefix`. Shared by MuJoCo and Pinocchio."""
-    s = [f'<body name="{prefix}base_link" pos="{_fmt(pos)}" quat="{_fmt(quat)}">',
-         '<inertial pos="-0.0098 0 0.041" mass="1.02" diaginertia="0.0027 0.0028 0.0009"/>',
-         '<geom class="link" type="cylinder" size="0.045 0.06" pos="0 0 0.06"/>']
+    s = [
+        f'<body name="{prefix}base_link" pos="{_fmt(pos)}" quat="{_fmt(quat)}">',
+        '<inertial pos="-0.0098 0 0.041" mass="1.02" diaginertia="0.0027 0.0028 0.0009"/>',
+        '<geom class="link" type="cylinder" size="0.045 0.06" pos="0 0 0.06"/>',
+    ]
     for name, bpos, bquat, (lo, hi) in PIPER_CHAIN:
         ipos, iquat, mass, inertia = PIPER_INERTIA[name]
         s.append(f'<body name="{prefix}{name}" pos="{_fmt(bpos)}" quat="{_fmt(bquat)}">')
@@ -142,11 +168,13 @@ def arm_body_xml(prefix: str = "", pos=(0, 0, 0), quat=(1, 0, 0, 0)) -> str:
         f'<site name="{prefix}tcp" pos="0 0 {TCP_OFFSET}" size="0.006" rgba="1 0 0 1" group="4"/>',
     ]
     for side, sign in (("finger_l", 1), ("finger_r", -1)):
-        s += [f'<body name="{prefix}{side}" pos="0 0 0.08">',
-              '<inertial pos="0 0 0.035" mass="0.0265" diaginertia="1e-5 1e-5 6e-6"/>',
-              f'<joint name="{prefix}{side}" class="finger" axis="0 {sign} 0" range="0 {FINGER_TRAVEL}"/>',
-              f'<geom class="finger" type="box" size="0.009 0.004 0.035" pos="0 {0.004 * sign} 0.035"/>',
-              '</body>']
+        s += [
+            f'<body name="{prefix}{side}" pos="0 0 0.08">',
+            '<inertial pos="0 0 0.035" mass="0.0265" diaginertia="1e-5 1e-5 6e-6"/>',
+            f'<joint name="{prefix}{side}" class="finger" axis="0 {sign} 0" range="0 {FINGER_TRAVEL}"/>',
+            f'<geom class="finger" type="box" size="0.009 0.004 0.035" pos="0 {0.004 * sign} 0.035"/>',
+            "</body>",
+        ]
     s += ["</body>"] * (len(PIPER_CHAIN) + 1)
     return "\n".join(s)
 
@@ -166,8 +194,10 @@ def arm_defaults_xml(look: Look) -> str:
 def single_arm_xml(look: Look | None = None) -> str:
     """One arm at the origin, no actuators: the model Pinocchio builds (`ik.ArmKinematics`)."""
     look = look or Look()
-    return (f'<mujoco model="piper"><compiler angle="radian" autolimits="true"/>{arm_defaults_xml(look)}'
-            f"<worldbody>{arm_body_xml('')}</worldbody></mujoco>")
+    return (
+        f'<mujoco model="piper"><compiler angle="radian" autolimits="true"/>{arm_defaults_xml(look)}'
+        f"<worldbody>{arm_body_xml('')}</worldbody></mujoco>"
+    )
 
 
 def camera_axes(look: Look) -> tuple[np.ndarray, np.ndarray]:
@@ -190,29 +220,53 @@ def _arm_xml(look: Look) -> str:
     """One arm with its actuators and finger coupling; attached under prefix "left/" or "right/"."""
     actuators = [f'<position name="a{i}" joint="joint{i}" class="arm"/>' for i in range(1, 7)]
     # ctrl = opening of both fingers (gear 2 on one finger; the other follows through the equality)
-    actuators.append(f'<position name="gripper" joint="finger_l" gear="2" kp="400" kv="10" '
-                     f'forcerange="-40 40" ctrlrange="0 {GRIPPER_MAX_OPENING}"/>')
+    actuators.append(
+        f'<position name="gripper" joint="finger_l" gear="2" kp="400" kv="10" '
+        f'forcerange="-40 40" ctrlrange="0 {GRIPPER_MAX_OPENING}"/>'
+    )
     return f"""<mujoco model="piper"><compiler angle="radian" autolimits="true"/>{arm_defaults_xml(look)}
-<worldbody>{arm_body_xml('')}</worldbody>
+<worldbody>{arm_body_xml("")}</worldbody>
 <equality><joint joint1="finger_r" joint2="finger_l" polycoef="0 1 0 0 0" solref="0.005 1"/></equality>
-<actuator>{''.join(actuators)}</actuator></mujoco>"""
+<actuator>{"".join(actuators)}</actuator></mujoco>"""
 
 
 def _add_static_scene(spec: mujoco.MjSpec, look: Look) -> None:
     box, cyl = mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CYLINDER
     wb = spec.worldbody
-    wb.add_light(name="key", pos=list(look.light_pos), dir=[0, 0.15, -1], diffuse=list(look.light_diffuse),
-                 castshadow=False)
-    wb.add_light(name="fill", pos=[0.6, -1.0, 1.6], dir=[-0.3, 0.6, -0.6], diffuse=list(look.fill_light_diffuse),
-                 castshadow=False)
+    wb.add_light(
+        name="key", pos=list(look.light_pos), dir=[0, 0.15, -1], diffuse=list(look.light_diffuse), castshadow=False
+    )
+    wb.add_light(
+        name="fill",
+        pos=[0.6, -1.0, 1.6],
+        dir=[-0.3, 0.6, -0.6],
+        diffuse=list(look.fill_light_diffuse),
+        castshadow=False,
+    )
     wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], rgba=list(look.floor_rgba))
-    wb.add_geom(name="backdrop", type=box, size=[1.5, 0.01, 1.0], pos=[0, 0.8, 1.0], rgba=list(look.backdrop_rgba),
-                contype=0, conaffinity=0)
+    wb.add_geom(
+        name="backdrop",
+        type=box,
+        size=[1.5, 0.01, 1.0],
+        pos=[0, 0.8, 1.0],
+        rgba=list(look.backdrop_rgba),
+        contype=0,
+        conaffinity=0,
+    )
     table_kw: dict = {"rgba": list(look.table_rgba)}
     if look.table_texture != "flat":
-        builtin = mujoco.mjtBuiltin.mjBUILTIN_CHECKER if look.table_texture == "checker" else mujoco.mjtBuiltin.mjBUILTIN_FLAT
-        tex = spec.add_texture(name="table_tex", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=builtin, width=256,
-                               height=256, rgb1=list(look.table_rgba[:3]), rgb2=list(look.table_texture_rgb2))
+        builtin = (
+            mujoco.mjtBuiltin.mjBUILTIN_CHECKER if look.table_texture == "checker" else mujoco.mjtBuiltin.mjBUILTIN_FLAT
+        )
+        tex = spec.add_texture(
+            name="table_tex",
+            type=mujoco.mjtTexture.mjTEXTURE_2D,
+            builtin=builtin,
+            width=256,
+            height=256,
+            rgb1=list(look.table_rgba[:3]),
+            rgb2=list(look.table_texture_rgb2),
+        )
         if look.table_texture == "noise":
             tex.mark = mujoco.mjtMark.mjMARK_RANDOM
             tex.random = 0.3
@@ -221,20 +275,46 @@ def _add_static_scene(spec: mujoco.MjSpec, look: Look) -> None:
         mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "table_tex"
         table_kw = {"material": "table_mat"}
     tx, ty = TABLE_SIZE[0] / 2, TABLE_SIZE[1] / 2
-    wb.add_geom(name="table", type=box, size=[tx, ty, TABLE_THICKNESS / 2],
-                pos=[0, 0, TABLE_TOP_Z - TABLE_THICKNESS / 2], friction=[0.8, 0.005, 0.0001], **table_kw)
+    wb.add_geom(
+        name="table",
+        type=box,
+        size=[tx, ty, TABLE_THICKNESS / 2],
+        pos=[0, 0, TABLE_TOP_Z - TABLE_THICKNESS / 2],
+        friction=[0.8, 0.005, 0.0001],
+        **table_kw,
+    )
     leg_h = (TABLE_TOP_Z - TABLE_THICKNESS) / 2
     for sx in (-1, 1):
         for sy in (-1, 1):
-            wb.add_geom(type=box, size=[0.025, 0.025, leg_h], pos=[sx * (tx - 0.05), sy * (ty - 0.05), leg_h],
-                        contype=0, conaffinity=0, **table_kw)
+            wb.add_geom(
+                type=box,
+                size=[0.025, 0.025, leg_h],
+                pos=[sx * (tx - 0.05), sy * (ty - 0.05), leg_h],
+                contype=0,
+                conaffinity=0,
+                **table_kw,
+            )
     for name, (x, y) in MARKERS.items():
-        wb.add_geom(name=f"marker_{name}", type=cyl, size=[MARKER_DIAMETER / 2, 0.0002, 0],
-                    pos=[x, y, TABLE_TOP_Z + 0.0002], rgba=list(look.marker_rgba), contype=0, conaffinity=0)
+        wb.add_geom(
+            name=f"marker_{name}",
+            type=cyl,
+            size=[MARKER_DIAMETER / 2, 0.0002, 0],
+            pos=[x, y, TABLE_TOP_Z + 0.0002],
+            rgba=list(look.marker_rgba),
+            contype=0,
+            conaffinity=0,
+        )
     for arm in ARMS:
         bx, by, bz = ARM_BASES[arm]
-        wb.add_geom(name=f"{arm}_pedestal", type=box, size=[0.07, 0.07, bz / 2], pos=[bx, by, bz / 2],
-                    rgba=[0.15, 0.15, 0.16, 1], contype=0, conaffinity=0)
+        wb.add_geom(
+            name=f"{arm}_pedestal",
+            type=box,
+            size=[0.07, 0.07, bz / 2],
+            pos=[bx, by, bz / 2],
+            rgba=[0.15, 0.15, 0.16, 1],
+            contype=0,
+            conaffinity=0,
+        )
     cam_pos, cam_r = camera_axes(look)
     cam = wb.add_camera(name="third_view", pos=cam_pos.tolist(), fovy=look.camera_fovy_deg)
     cam.alt.type = mujoco.mjtOrientation.mjORIENTATION_XYAXES

@@ -1,0 +1,73 @@
+"""Measured success rate of the scripted demonstrations on the proxy-real world, per family and placement.
+
+Each (family, placement) runs seeds 0..N-1 (variant cycling with the seed, as tests/test_world_demos.py does);
+the outcome is the family's check in vptwin_rt/world/outcomes.py. Printed, never asserted.
+
+Run: .venv/bin/python benchmarks/demo_success_rates.py [--seeds 4] [--families all] [--size 32] [--jobs 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from vptwin_rt.world.demos import run_demo  # noqa: E402
+from vptwin_rt.world.families import FAMILIES, parse_families  # noqa: E402
+
+
+def one_trial(job: tuple[str, str, int, int]) -> tuple[str, str, int, bool, str, float]:
+    family, placement, seed, size = job
+    variant = FAMILIES[family].variants[seed % len(FAMILIES[family].variants)]
+    t = time.perf_counter()
+    ep = run_demo(family, placement, variant, seed=seed, size=size)
+    return family, placement, seed, ep.outcome.success, ep.outcome.failure_mode, time.perf_counter() - t
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=4, help="seeded trials per placement")
+    p.add_argument("--families", default="all", help="'all' or a comma list")
+    p.add_argument("--size", type=int, default=32, help="frame width = height (small frames save render time)")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes")
+    args = p.parse_args()
+    jobs = [
+        (f, pl, s, args.size)
+        for f in parse_families(args.families)
+        for pl in FAMILIES[f].placements
+        for s in range(args.seeds)
+    ]
+    t0 = time.perf_counter()
+    if args.jobs > 1:
+        with ProcessPoolExecutor(args.jobs) as pool:
+            results = list(pool.map(one_trial, jobs))
+    else:
+        results = [one_trial(j) for j in jobs]
+    wall = time.perf_counter() - t0
+
+    print(f"{'family':20s} {'placement':10s} {'success':>9s} {'rate':>6s}  {'s/episode':>9s}  failures")
+    by_family: dict[str, list[bool]] = {}
+    for family in dict.fromkeys(r[0] for r in results):
+        for placement in FAMILIES[family].placements:
+            rows = [r for r in results if r[0] == family and r[1] == placement]
+            ok = [r[3] for r in rows]
+            by_family.setdefault(family, []).extend(ok)
+            modes = Counter(r[4] for r in rows if not r[3])
+            secs = sum(r[5] for r in rows) / len(rows)
+            fails = ", ".join(f"{m} x{n}" for m, n in modes.items()) or "-"
+            rate = sum(ok) / len(ok)
+            print(f"{family:20s} {placement:10s} {sum(ok):4d}/{len(ok):<4d} {rate:6.0%}  {secs:9.1f}  {fails}")
+    print()
+    for family, ok in by_family.items():
+        print(f"{family:20s} {'all':10s} {sum(ok):4d}/{len(ok):<4d} {sum(ok) / len(ok):6.0%}")
+    print(f"\n{len(results)} episodes at {args.size}x{args.size} px in {wall:.0f} s wall, {args.jobs} process(es)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

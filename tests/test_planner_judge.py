@@ -1,0 +1,47 @@
+"""b_vp's pixel cues on real (proxy-real) frames of a scripted grasp and drawer demonstration, and b_sim on the
+same episodes' object states: a lifted cup and an opened drawer pass, the resting scene fails."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vptwin_rt.planner import judge as J
+from vptwin_rt.world import rig
+from vptwin_rt.world.demos import run_demo
+from vptwin_rt.world.families import make_layout
+from vptwin_rt.world.outcomes import drawer_openings
+
+
+@pytest.fixture(scope="module")
+def grasp():
+    return run_demo("grasp_cup", "right", seed=4, size=64)
+
+
+def test_vp_sees_the_cup_lifted_only_while_it_is_up(grasp):
+    xy = np.asarray(rig.MARKERS["right"])
+    rise = grasp.poses.p("cup")[:, 2] - grasp.poses.p("cup")[0, 2]
+    up, rest = int(np.argmax(rise)), 0
+    assert rise[up] > 0.05
+    assert J.vp_check("grasp_cup", 1, [grasp.frames[up]], xy, None).ok
+    assert not J.vp_check("grasp_cup", 1, [grasp.frames[rest]], xy, None).ok
+    end = J.vp_check("grasp_cup", 2, [grasp.frames[-1]], xy, None)
+    assert end.ok, end.text  # the demo set the cup back down upright and went home
+
+
+def test_vp_drawer_open_and_closed():
+    demo = run_demo("open_close_drawer", "center", seed=4, size=64)
+    drawer = make_layout("open_close_drawer", "center").objects[0]
+    opening = drawer_openings(demo.poses)
+    widest = int(np.argmax(opening))
+    assert opening[widest] > 0.08
+    assert J.vp_check("open_close_drawer", 1, [demo.frames[widest]], np.zeros(2), drawer).ok
+    assert not J.vp_check("open_close_drawer", 1, [demo.frames[0]], np.zeros(2), drawer).ok
+    assert J.vp_check("open_close_drawer", 2, [demo.frames[-1]], np.zeros(2), drawer).ok
+    assert not J.vp_check("open_close_drawer", 0, [demo.frames[0]], np.zeros(2), drawer).ok  # knob in plain view
+
+
+def test_stills_are_taken_at_the_paper_fractions():
+    frames = np.arange(11)[:, None, None, None] * np.ones((1, 2, 2, 3), np.uint8)
+    stills = J.stills_of(frames[0], frames[1:])
+    assert [int(s[0, 0, 0]) for s in stills] == [0, 2, 4, 6, 8, 10]

@@ -1,0 +1,156 @@
+"""Planning trials on the proxy-real world, one typed log per trial, and their critic scores.
+
+A trial resets the world to a layout, plans from the first observation I0, executes the trajectory when the
+plan is accepted (or always, in critic mode), checks the executed episode with `world.outcomes`, and writes
+`<out>/<trial_id>.mcap`: the real frames / actions / joint states / object poses of the executed trajectory
+(only I0 and a hold action when nothing was executed), every SymbolicPlan, ActionChunk and JudgeVerdict, and
+one TrialOutcome.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from evaluator.critic import CriticScores, critic_scores
+from recorder import EpisodeWriter
+from schemas import messages as m
+from schemas import topics
+from schemas.records import EpisodeMeta
+from vptwin_rt.errors import VPTwinError
+from vptwin_rt.planner.backend import OfflineBackend, PlannerBackend
+from vptwin_rt.planner.loop import PlanResult, plan_staged
+from vptwin_rt.predictor.interface import Predictor
+from vptwin_rt.world import ik as ikm
+from vptwin_rt.world import rig
+from vptwin_rt.world.families import episode_schedule, make_layout
+from vptwin_rt.world.outcomes import Outcome, PoseTrajectory, check_outcome
+from vptwin_rt.world.proxy_real import ProxyRealWorld
+
+NOT_EXECUTED = "not_executed"
+
+
+@dataclass
+class TrialSummary:
+    trial_id: str
+    path: Path
+    placement: str
+    slot: str
+    accepted: bool
+    executed: bool
+    executed_success: bool
+    rounds: int
+    failure_mode: str
+    rejection: str
+
+
+def execute(world: ProxyRealWorld, obs, actions: np.ndarray, writer: EpisodeWriter, family: str,
+            variant: str) -> Outcome:
+    """Run the trajectory on the world, logging each step (frame i is observed before action i)."""
+    samples = []
+    for action in actions:
+        writer.add_step(obs.time_ns, frame=obs.frame, action=action, joint_state=obs.joint_state,
+                        object_poses=obs.object_poses)
+        samples.append(obs.object_poses)
+        obs = world.step(action)
+    samples.append(obs.object_poses)  # the state after the last action decides the outcome too
+    return check_outcome(family, variant, PoseTrajectory.from_samples(samples))
+
+
+def _write_planning(writer: EpisodeWriter, trial_id: str, result: PlanResult, t_ns: int, backend_id: str) -> None:
+    for a in result.attempts:
+        writer.add_message(topics.PLAN, t_ns, a.plan.to_message(trial_id, t_ns))
+        writer.add_message(topics.ACTION_CHUNK, t_ns, m.ActionChunk(
+            timestamp=m.timestamp(t_ns), trial_id=trial_id, substage=a.substage, round=a.round,
+            joint_names=list(topics.JOINT_NAMES), values=a.chunk.actions.astype(np.float32).ravel().tolist(),
+            frames=len(a.chunk.actions), fps=topics.FPS))
+        v = a.verdict
+        writer.add_message(topics.VERDICT, t_ns, m.JudgeVerdict(
+            timestamp=m.timestamp(t_ns), trial_id=trial_id, substage=a.substage, round=a.round, b_sim=v.b_sim,
+            b_vp=bool(v.b_vp), accepted=v.passed, feedback=v.feedback + ("" if v.b_vp is not None else
+                                                                        " (b_vp not judged)"),
+            backend_id=backend_id))
+
+
+def run_trial(index: int, family: str, placement: str, variant: str, out: Path, backend: PlannerBackend,
+              predictor: Predictor | None, planner: str, critic: bool, seed: int, seeds: int, size: int,
+              kin: dict, overwrite: bool = False) -> TrialSummary:
+    trial_id = f"plan-{planner}-{family}-s{seed}-{index:03d}"
+    path = out / f"{trial_id}.mcap"
+    world = ProxyRealWorld(size=(size, size))
+    try:
+        obs = world.reset(make_layout(family, placement, variant), seed=seed * 1000 + index)
+        result = plan_staged(backend, predictor, family, variant, obs.frame, obs.joint_state, trial_id,
+                             seed * 1000 + index, out / "twins", planner, critic, seeds, (size, size), kin)
+        provenance = {"planner": planner, "backend": backend.backend_id, "critic_mode": str(critic).lower(),
+                      "predictor": predictor.model_id if predictor is not None else "",
+                      "reconstructed_slot": result.slot, "seeds": str(seeds), "accepted": str(result.accepted).lower(),
+                      "rejection": result.rejection}
+        meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement,
+                           fps=topics.FPS, seed=seed * 1000 + index, provenance=provenance)
+        with EpisodeWriter(path, meta, overwrite=overwrite) as writer:
+            t0 = obs.time_ns
+            _write_planning(writer, trial_id, result, t0, backend.backend_id)
+            executed = result.actions is not None
+            if executed:
+                outcome = execute(world, obs, result.actions, writer, family, variant)
+                failure = outcome.failure_mode
+                writer.meta.outcome = "success" if outcome.success else "failure"
+                writer.meta.failure_mode = failure
+                writer.meta.provenance["outcome_reason"] = outcome.reason
+            else:  # I0 only: the observation the plan was made from, with the hold action
+                writer.add_step(t0, frame=obs.frame, action=obs.joint_state, joint_state=obs.joint_state,
+                                object_poses=obs.object_poses)
+                outcome, failure = None, NOT_EXECUTED
+            success = bool(outcome and outcome.success)
+            writer.add_message(topics.TRIAL_OUTCOME, t0, m.TrialOutcome(
+                timestamp=m.timestamp(t0), trial_id=trial_id, planner=planner, accepted=result.accepted,
+                executed_success=success, rounds=result.refinement_rounds, failure_mode=failure))
+    finally:
+        world.close()
+    return TrialSummary(trial_id, path, placement, result.slot, result.accepted, executed, success,
+                        result.refinement_rounds, failure, result.rejection)
+
+
+def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None, planner: str = "vptwin",
+               critic: bool = False, seed: int = 0, placement: str | None = None, variant: str | None = None,
+               seeds: int = 10, size: int = 64, backend: PlannerBackend | None = None, overwrite: bool = False,
+               progress: bool = True) -> list[TrialSummary]:
+    from tqdm import tqdm
+
+    if trials < 1:
+        raise VPTwinError(f"--trials must be at least 1, got {trials}")
+    if not 1 <= seeds <= topics.NUM_SEEDS:
+        raise VPTwinError(f"--seeds must be 1..{topics.NUM_SEEDS}, got {seeds}")
+    schedule = episode_schedule(family, trials, placement, variant)
+    kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
+    backend = backend or OfflineBackend(kin)
+    out.mkdir(parents=True, exist_ok=True)
+    summaries = []
+    for i, (pl, var) in enumerate(tqdm(schedule, desc=f"plan {family} ({planner})", unit="trial",
+                                       file=sys.stderr, disable=not progress)):
+        summaries.append(run_trial(i, family, pl, var, out, backend, predictor, planner, critic, seed, seeds, size,
+                                   kin, overwrite))
+    return summaries
+
+
+def outcomes_from_logs(paths: list[Path]) -> list[tuple[bool, bool]]:
+    """(accepted, executed_success) of every trial log, from its TrialOutcome record."""
+    from replay import open_log
+
+    pairs = []
+    for path in paths:
+        with open_log(path) as log:
+            records = log.records(topics.TRIAL_OUTCOME)
+            if len(records) != 1:
+                raise VPTwinError(f"{path}: expected one {topics.TRIAL_OUTCOME.name} record, found {len(records)}")
+            msg = records[0][1]
+            pairs.append((msg.accepted, msg.executed_success))
+    return pairs
+
+
+def critic_from_logs(paths: list[Path]) -> CriticScores:
+    return critic_scores(outcomes_from_logs(paths))

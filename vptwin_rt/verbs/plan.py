@@ -1,0 +1,73 @@
+"""`vptwin plan`: staged Real-Sim-Real planning trials on the proxy-real world, one typed log per trial."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+from vptwin_rt.cli import verb
+
+
+def _args(p) -> None:
+    p.add_argument("--family", required=True, choices=("grasp_cup", "open_close_drawer"))
+    p.add_argument("--trials", type=int, required=True, help="planning trials (layouts cycle over placements)")
+    p.add_argument("--out", required=True, help="output directory for the trial logs")
+    p.add_argument("--predictor", default="sim-seed0",
+                   help="copy-last, sim-seed0 (default), a `vptwin train` checkpoint dir, or module:factory")
+    p.add_argument("--planner", default="vptwin", choices=("vptwin", "sim-only"),
+                   help="vptwin: staged, b_sim and b_vp; sim-only: SIMPACT-style whole-skill, simulation judge only")
+    p.add_argument("--critic", action="store_true",
+                   help="plan through every substage and execute rejected plans too (for critic scores)")
+    p.add_argument("--seed", type=int, default=0, help="trial seed (world physics and proposal noise)")
+    p.add_argument("--placement", default=None, help="one marker slot; default: cycle over the family's slots")
+    p.add_argument("--seeds", type=int, default=10, help="twin rollout seeds per candidate (default 10, as the paper)")
+    p.add_argument("--size", type=int, default=64, help="frame and rollout size in pixels (default 64)")
+    p.add_argument("--mistake-rate", type=float, default=0.3,
+                   help="share of offline proposals with one gross mistake (default 0.3)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing trial logs")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+@verb("plan", help="Plan and execute trials with the staged Real-Sim-Real planner (or the sim-only baseline)",
+      args=_args)
+def plan_cmd(args) -> int:
+    from vptwin_rt.errors import VPTwinError
+    from vptwin_rt.planner.backend import OfflineBackend
+    from vptwin_rt.planner.trial import critic_from_logs, run_trials
+    from vptwin_rt.predictor.interface import load_predictor
+    from vptwin_rt.world import ik as ikm
+    from vptwin_rt.world import rig
+
+    if not 0.0 <= args.mistake_rate <= 1.0:
+        raise VPTwinError(f"--mistake-rate must be in [0, 1], got {args.mistake_rate}")
+    predictor = load_predictor(args.predictor) if args.planner == "vptwin" else None
+    backend = OfflineBackend({arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}, args.mistake_rate)
+    trials = run_trials(args.family, args.trials, Path(args.out), predictor, args.planner, args.critic, args.seed,
+                        args.placement, seeds=args.seeds, size=args.size, backend=backend,
+                        overwrite=args.overwrite)
+    scores = critic_from_logs([t.path for t in trials]) if args.critic else None
+    summary = {
+        "planner": args.planner, "predictor": predictor.model_id if predictor else "", "trials": len(trials),
+        "accepted": sum(t.accepted for t in trials), "executed": sum(t.executed for t in trials),
+        "executed_successes": sum(t.executed_success for t in trials),
+        "critic": asdict(scores) if scores else None,
+        "logs": [{**asdict(t), "path": str(t.path)} for t in trials],
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    print(f"{args.planner} on {args.family}: accepted {summary['accepted']}/{len(trials)}, executed "
+          f"{summary['executed']}, executed successes {summary['executed_successes']}")
+    for t in trials:
+        state = "accepted" if t.accepted else "rejected"
+        print(f"  {t.trial_id}: slot {t.slot} ({t.placement}), {state}, "
+              f"{'success' if t.executed_success else t.failure_mode or 'failure'}, {t.rounds} refinement rounds"
+              + (f" [{t.rejection}]" if t.rejection else ""))
+    if scores is not None:
+        fmt = lambda v: "na" if v is None else f"{v:.2f}"  # noqa: E731
+        print(f"critic: TP {scores.tp} FP {scores.fp} TN {scores.tn} FN {scores.fn}; precision {fmt(scores.precision)}"
+              f" recall {fmt(scores.recall)} F1 {fmt(scores.f1)}")
+    else:
+        print("critic scores: run with --critic (rejected plans must be executed to score the critic)")
+    return 0
