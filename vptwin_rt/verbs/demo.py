@@ -3,8 +3,9 @@
 Each step prints the exact `vptwin ...` command it runs (in this process), so the demo doubles as a tutorial:
 record trials from the proxy-real world; validate and index them; build the rollout bank and counterfactual
 failures in the twin; train VPTwin-Core and the action-only (IWS) baseline for one family; replay the test
-episodes through them and through the two reference predictors; score everything into DuckDB; write the
-report; save a Rerun recording to look at.
+episodes through them and through the two reference predictors; run planning trials with VPTwin as the
+critic and with the simulation-only baseline; score everything into DuckDB; write the report; save a Rerun
+recording to look at.
 """
 
 from __future__ import annotations
@@ -28,17 +29,19 @@ class DemoPlan:
     stage1_steps: int
     stage2_steps: int
     seeds: int
+    trials: int  # planning trials per planner
 
 
 FULL = DemoPlan(attempts_per_family=3, train_family="grasp_cup", train_attempts=30, size=128,
-                stage1_steps=2000, stage2_steps=3000, seeds=10)
+                stage1_steps=1000, stage2_steps=1500, seeds=10, trials=4)
 QUICK = DemoPlan(attempts_per_family=1, train_family="grasp_cup", train_attempts=10, size=64,
-                 stage1_steps=30, stage2_steps=30, seeds=3)
+                 stage1_steps=30, stage2_steps=30, seeds=3, trials=1)
 QUICK_FAMILIES = "grasp_cup,open_close_drawer"
 
 
 def steps(out: Path, plan: DemoPlan, quick: bool) -> list[tuple[str, list[str]]]:
     real, db, models, preds = out / "real", out / "metrics.duckdb", out / "models", out / "predictions"
+    trials = out / "trials"
     family = plan.train_family
     core, iws = models / f"{family}-vptwin", models / f"{family}-iws"
     families = QUICK_FAMILIES if quick else "all"
@@ -74,8 +77,13 @@ def steps(out: Path, plan: DemoPlan, quick: bool) -> list[tuple[str, list[str]]]
         *[(f"replay the {family} test episodes through {name}",
            ["replay", str(real), "--predictor", spec, "--name", name, "--out", str(preds), "--split", "test"])
           for name, spec in replays],
-        ("score the predictions into DuckDB (FID/FVD/LPIPS skipped unless their weights are installed)",
-         ["eval", str(preds), "--db", str(db), "--skip-unavailable"]),
+        *[(f"plan {plan.trials} {family} trials with the {planner} planner in critic mode (execute even when rejected)",
+           ["plan", "--family", family, "--trials", str(plan.trials), "--critic", "--planner", planner,
+            "--predictor", str(core), "--size", str(plan.size), "--seeds", str(plan.seeds), "--seed", "0",
+            "--out", str(trials / planner)])
+          for planner in ("vptwin", "sim-only")],
+        ("score the predictions and the planners' critics into DuckDB (FID/FVD/LPIPS skipped unless their weights "
+         "are installed)", ["eval", str(preds), str(trials), "--db", str(db), "--skip-unavailable"]),
         ("compare the models with SQL",
          ["sql", "SELECT model, count(*) AS episodes, round(avg(psnr), 2) AS psnr, round(avg(ssim), 3) AS ssim "
                  "FROM episode_metrics WHERE horizon = 'full' GROUP BY model ORDER BY psnr DESC", "--db", str(db)]),
