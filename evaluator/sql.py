@@ -42,7 +42,7 @@ def connect(db: str | os.PathLike, *, read_only: bool = True) -> duckdb.DuckDBPy
     """Open the DuckDB file; read-only needs it to exist, read-write creates it (and its folder)."""
     path = Path(db)
     if read_only and not path.is_file():
-        raise VPTwinError(f"{path}: no such database (build one with `vptwin index LOGS --db {path}`)")
+        raise VPTwinError(f"{path}: no such database (create it with `vptwin index LOGS --db {path}` or `vptwin eval`)")
     if not read_only:
         path.parent.mkdir(parents=True, exist_ok=True)
     try:

@@ -64,7 +64,7 @@ class ReplayConfig:
     context_seeds: list[int] | None = None  # restrict the rollout pool (e.g. failed rollouts only)
     context_label: str = ""  # names the pool in reports, e.g. "fail"
     model_group: str = ""  # the model this run belongs to (several training seeds share one); default: name
-    predictor_options: dict[str, Any] = field(default_factory=dict)  # keywords for a plugin factory
+    predictor_options: dict[str, Any] = field(default_factory=dict)  # keywords for a plugin or checkpoint predictor
 
 
 @dataclass
@@ -206,7 +206,8 @@ class Replayer:
         self.is_checkpoint = Path(config.predictor).is_dir()
         if self.is_checkpoint:  # the learned predictor selects and cycles the context itself, with the same rule
             options = {"context_k": config.context_k, "context_seed": config.seed,
-                       "context_ids": config.context_seeds, "noise_seed": config.seed}
+                       "context_ids": config.context_seeds, "noise_seed": config.seed,
+                       **config.predictor_options}  # e.g. decoder_steps
         elif ":" in config.predictor:
             options = dict(config.predictor_options)
         else:

@@ -90,8 +90,15 @@ def test_decoder_runs_three_jumps_999_666_333_0(monkeypatch):
         return original(x_t, t, s, z)
 
     monkeypatch.setattr(model.decoder, "forward", spy)
-    model.decode(torch.nn.functional.normalize(torch.randn(2, 4, 8, 8), dim=1))
+    z = torch.nn.functional.normalize(torch.randn(2, 4, 8, 8), dim=1)
+    model.decode(z, steps=3)  # the paper's schedule (PaperConfig's default)
     assert calls == [(999, 666), (666, 333), (333, 0)]
+    calls.clear()
+    model.decode(z)  # the CPU configs default to one jump (see TinyConfig.dec_infer_steps)
+    assert calls == [(999, 0)]
+    from vptwin_rt.predictor.config import PaperConfig
+
+    assert PaperConfig().dec_infer_steps == 3
 
 
 def test_config_json_round_trip():

@@ -52,7 +52,7 @@ def test_tiny_model_overfits_a_few_windows(tmp_path, episodes):
         model = VPTwinCore(config, with_dynamics=False)
         load_weights(tmp_path, model, 1)
         with torch.no_grad():
-            decoded = model.decode(model.encode(images), torch.Generator().manual_seed(0))
+            decoded = model.decode(model.encode(images), torch.Generator().manual_seed(0), steps=3)
         return float(((decoded - images) ** 2).mean())
 
     train_stage1(few, tmp_path, config, "grasp_cup", steps=1, progress=False)

@@ -115,6 +115,11 @@ class TinyConfig(PredictorConfig):
     stage2_batch: int = 8
     short_prefix_prob: float = 0.2
     checkpoint_every: int = 500
+    # One consistency jump 999 -> 0 instead of the paper's three: a decoder trained for a CPU budget lands less
+    # accurately on the intermediate noise levels and each extra jump compounds that. Measured on grasp_cup test
+    # frames after 1500 stage-1 steps: reconstruction 26.0 dB with 1 jump, 17.1 with 2, 15.4 with 3. A replay
+    # can ask for the paper's schedule with `--predictor-option decoder_steps=3`.
+    dec_infer_steps: int = 1
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,6 @@ def rollout_latents(model: VPTwinCore, observed: torch.Tensor, actions: torch.Te
 
 @torch.no_grad()
 def decode_latents(model: VPTwinCore, latents: torch.Tensor, generator: torch.Generator | None = None,
-                   batch: int = 16) -> torch.Tensor:
-    """(N, C, h, w) -> (N, 3, S, S) images in [-1, 1], three decoder jumps each, in batches."""
-    return torch.cat([model.decode(chunk, generator) for chunk in latents.split(batch)], dim=0)
+                   batch: int = 16, steps: int | None = None) -> torch.Tensor:
+    """(N, C, h, w) -> (N, 3, S, S) images in [-1, 1], `steps` decoder jumps each (default: the config's)."""
+    return torch.cat([model.decode(chunk, generator, steps) for chunk in latents.split(batch)], dim=0)

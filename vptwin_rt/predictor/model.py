@@ -31,11 +31,13 @@ class VPTwinCore(nn.Module):
         """(B, 3, S, S) in [-1, 1] -> (B, C, S/4, S/4), unit-norm per pixel."""
         return self.encoder(images)
 
-    def decode(self, z: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Latents (B, C, h, w) -> images in [-1, 1]: dec_infer_steps deterministic jumps from clipped noise."""
+    def decode(self, z: torch.Tensor, generator: torch.Generator | None = None,
+               steps: int | None = None) -> torch.Tensor:
+        """Latents (B, C, h, w) -> images in [-1, 1]: `steps` (default: the config's dec_infer_steps)
+        deterministic consistency jumps from clipped noise."""
         size = self.config.image_size
         x = self.schedule.noise((z.shape[0], 3, size, size), generator).to(z.device)
-        for t_idx, s_idx in self.schedule.inference_schedule(self.config.dec_infer_steps):
+        for t_idx, s_idx in self.schedule.inference_schedule(steps or self.config.dec_infer_steps):
             t = torch.full((z.shape[0],), t_idx, dtype=torch.long, device=z.device)
             s = torch.full_like(t, s_idx)
             x = self.schedule.jump(x, self.decoder(x, t, s, z), t, s)

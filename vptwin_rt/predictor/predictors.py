@@ -49,17 +49,22 @@ class LearnedPredictor:
 
     Options: context_k / context_seed / context_ids choose the rollouts shown (see `context.choose_context`;
     the chosen seeds are cycled over the slots, k = 0 is all-zero context); noise_seed fixes the Gaussian
-    latents, so the same request always gives the same frames.
+    latents, so the same request always gives the same frames; decoder_steps overrides the number of
+    consistency-decoder jumps of the checkpoint's config (e.g. 3 = the paper's 999 -> 666 -> 333 -> 0).
     """
 
     def __init__(self, model: VPTwinCore, model_id: str, checkpoint_hash: str, context_k: int | None = None,
-                 context_seed: int = 0, context_ids: list[int] | None = None, noise_seed: int = 0):
+                 context_seed: int = 0, context_ids: list[int] | None = None, noise_seed: int = 0,
+                 decoder_steps: int | None = None):
+        if decoder_steps is not None and not 1 <= int(decoder_steps) <= model.config.timesteps - 1:
+            raise VPTwinError(f"decoder_steps must be between 1 and {model.config.timesteps - 1}, got {decoder_steps}")
         self.model = model.eval()
         self.model_id = model_id
         self.checkpoint_hash = checkpoint_hash
         self.uses_seeds = model.config.context_slots > 0
         self.context_k, self.context_seed, self.context_ids = context_k, context_seed, context_ids
         self.noise_seed = noise_seed
+        self.decoder_steps = None if decoder_steps is None else int(decoder_steps)
 
     @classmethod
     def from_checkpoint(cls, directory: Path, **options) -> LearnedPredictor:
@@ -88,6 +93,6 @@ class LearnedPredictor:
             zeros = torch.zeros_like(observed[0, :1]).expand(request.n_frames, *observed.shape[2:])
             context = torch.stack([encoded[k] if k is not None else zeros for k in slots])[None]
         latents = rollout_latents(model, observed, actions, context, request.n_frames - request.n_context, generator)
-        images = decode_latents(model, latents[0], generator)
+        images = decode_latents(model, latents[0], generator, steps=self.decoder_steps)
         return to_uint8_frames(images, height, width).numpy()
 
