@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -256,12 +257,14 @@ def _joint_prefixes() -> list[bytes]:
 
 
 _JOINT_PREFIXES = _joint_prefixes()
+# All 14 entries in one pack: the constant prefix bytes, then each position as a little-endian double.
+_JOINTS_STRUCT = struct.Struct("<" + "".join(f"{len(prefix)}sd" for prefix in _JOINT_PREFIXES))
 _TIMESTAMP_TAG = _varint(m.JointStates.DESCRIPTOR.fields_by_name["timestamp"].number << 3 | 2)
 
 
 def encode_joint_states(t_ns: int, values: Any, where: str) -> bytes:
     """Serialized foxglove.JointStates of the 14 named joints, byte-identical to protobuf's own encoding but
-    4x cheaper than building 14 sub-messages per step."""
+    an order of magnitude cheaper than building 14 sub-messages per step."""
     vec = np.asarray(values, dtype=np.float64).reshape(-1)
     if vec.shape != (topics.ACTION_DIM,):
         raise SchemaError(f"{where}: expected {topics.ACTION_DIM} joint values, got shape {np.shape(values)}")
@@ -269,12 +272,8 @@ def encode_joint_states(t_ns: int, values: Any, where: str) -> bytes:
         bad = [topics.JOINT_NAMES[i] for i in np.flatnonzero(~np.isfinite(vec))]
         raise SchemaError(f"{where}: non-finite values for {', '.join(bad)}")
     stamp = m.timestamp(t_ns).SerializeToString()
-    doubles = vec.astype("<f8").tobytes()
-    parts = [_TIMESTAMP_TAG, _varint(len(stamp)), stamp]
-    for i, prefix in enumerate(_JOINT_PREFIXES):
-        parts.append(prefix)
-        parts.append(doubles[8 * i:8 * i + 8])
-    return b"".join(parts)
+    fields = [item for pair in zip(_JOINT_PREFIXES, vec.tolist()) for item in pair]
+    return b"".join((_TIMESTAMP_TAG, _varint(len(stamp)), stamp, _JOINTS_STRUCT.pack(*fields)))
 
 
 def _frame_transforms(t_ns: int, names: list[str], positions: np.ndarray, quats: np.ndarray,
