@@ -74,8 +74,8 @@ def _rotary(x: torch.Tensor) -> torch.Tensor:
     return torch.cat([rotated, x[..., 2 * half :]], dim=-1)
 
 
-class TemporalAttention(nn.Module):
-    """Causal self-attention across the L frames at every pixel, rotary positions, residual."""
+class _SelfAttention(nn.Module):
+    """Norm, joint q/k/v projection and a zero-initialised output projection (the block starts as identity)."""
 
     def __init__(self, channels: int, heads: int):
         super().__init__()
@@ -83,6 +83,10 @@ class TemporalAttention(nn.Module):
         self.norm = group_norm(channels)
         self.qkv = nn.Linear(channels, 3 * channels)
         self.proj = zero_module(nn.Linear(channels, channels))
+
+
+class TemporalAttention(_SelfAttention):
+    """Causal self-attention across the L frames at every pixel, rotary positions, residual."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, c, length, h, w = x.shape
@@ -93,15 +97,8 @@ class TemporalAttention(nn.Module):
         return x + out.reshape(b, h, w, length, c).permute(0, 4, 3, 1, 2)
 
 
-class SpatialAttention(nn.Module):
+class SpatialAttention(_SelfAttention):
     """Self-attention over the pixels of each frame separately, residual."""
-
-    def __init__(self, channels: int, heads: int):
-        super().__init__()
-        self.heads = heads
-        self.norm = group_norm(channels)
-        self.qkv = nn.Linear(channels, 3 * channels)
-        self.proj = zero_module(nn.Linear(channels, channels))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, c, length, h, w = x.shape
