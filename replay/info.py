@@ -29,7 +29,7 @@ def log_info(path: str | Path) -> dict[str, Any]:
         return {
             "path": str(log.path),
             "size_bytes": log.path.stat().st_size,
-            "library": log._reader.get_header().library,
+            "library": log.library,
             "messages": stats.message_count if stats else 0,
             "chunks": len(log.summary.chunk_indexes),
             "start_ns": start,

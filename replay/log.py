@@ -147,6 +147,17 @@ class EpisodeLog:
     def prediction_names(self) -> list[str]:
         return sorted({n for t in self.channels if (n := topics.prediction_name_of(t))})
 
+    @property
+    def library(self) -> str:
+        """The writer library named in the MCAP header."""
+        return self._reader.get_header().library
+
+    def raw_messages(self, topic_names: Iterable[str], *, log_time_order: bool = True):
+        """Undecoded (schema, channel, message) records, for tools that forward or check payloads as they are."""
+        wanted = [t for t in topic_names if t in self.channels]
+        if wanted:
+            yield from self._reader.iter_messages(topics=wanted, log_time_order=log_time_order)
+
     def attachments(self) -> dict[str, bytes]:
         return {a.name: a.data for a in self._reader.iter_attachments()}
 

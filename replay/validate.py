@@ -109,7 +109,7 @@ def _check(log: EpisodeLog, out: _Collector) -> None:
     for name, topic in known.items():
         last_time = -1
         index = -1
-        for schema, _channel, message in log._reader.iter_messages(topics=[name], log_time_order=False):
+        for schema, _channel, message in log.raw_messages([name], log_time_order=False):
             index += 1
             idx = message.sequence if message.sequence else index
             if message.log_time < last_time:

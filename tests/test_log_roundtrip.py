@@ -69,7 +69,7 @@ def test_every_schema_round_trips(tmp_path):
     assert log.attachments() == {"twin.usda": b"#usda 1.0\n"}
     # channels carry the registry's schema names, sequence numbers count per channel
     assert log.schema_name(topics.CAMERA.name) == "foxglove.RawImage"
-    seqs = [msg.sequence for _, _, msg in log._reader.iter_messages(topics=[topics.ACTION.name])]
+    seqs = [msg.sequence for _, _, msg in log.raw_messages([topics.ACTION.name])]
     assert seqs == list(range(5))
 
 

@@ -58,7 +58,7 @@ def play_log(publisher: BusPublisher, path: Path, *, rate: float = 1.0) -> int:
         names = [t for t in log.topic_names if t != meta_topic.name and topics.classify(t) is not None]
         start_wall = time.monotonic()
         sent = 0
-        for schema, channel, message in log._reader.iter_messages(topics=names):
+        for schema, channel, message in log.raw_messages(names):
             if rate > 0:
                 delay = (message.log_time - first) / 1e9 / rate - (time.monotonic() - start_wall)
                 if delay > 0:
