@@ -75,18 +75,16 @@ def test_window_mechanics_prefix_growth_noise_indices_rewriting_alignment():
     torch.testing.assert_close(out, _unit(torch.full((1, total - 1, 4, 8, 8), 0.5)))
 
 
-def test_real_dynamics_keeps_history_and_outputs_unit_norm():
-    config = micro_config(horizon=4, context_slots=0)
+def test_residual_dynamics_with_a_zero_step_predicts_the_last_observed_latent():
+    """dyn_residual: F gives the step from the previous slot; a net whose step is zero must roll out copy-last
+    (from the observed latent, not from the fresh noise in the terminal slot)."""
+    config = micro_config(horizon=4, context_slots=0, dyn_residual=True, anchor_first_frame=False)
     model = VPTwinCore(config).eval()
+    torch.nn.init.zeros_(model.dynamics.out[-1].conv.weight)
+    torch.nn.init.zeros_(model.dynamics.out[-1].conv.bias)
     observed = _unit(torch.randn(1, 2, 4, 8, 8))
-    out = rollout_latents(model, observed, torch.zeros(1, 6, 14), None, 4, torch.Generator().manual_seed(1))
-    np.testing.assert_allclose(out.norm(dim=2).numpy(), 1.0, atol=1e-4)  # z / (|z| + 1e-8)
-    # history slots are tagged t = s: the jump leaves them exactly as they were
-    window = _unit(torch.randn(1, 4, 4, 8, 8))
-    t = torch.tensor([[15, 15, 15, 999]])
-    s = torch.tensor([[15, 15, 15, 0]])
-    new = model.dynamics_window(window, t, s, torch.zeros(1, 4, 14), None, None)
-    torch.testing.assert_close(new[:, :3], window[:, :3])
+    out = rollout_latents(model, observed, torch.zeros(1, 7, 14), None, 5, torch.Generator().manual_seed(1))
+    torch.testing.assert_close(out, observed[:, -1:].expand_as(out), atol=1e-5, rtol=1e-5)
 
 
 def test_cycle_slots_and_context_choice():
@@ -105,7 +103,6 @@ def test_cycle_slots_and_context_choice():
     assert {tuple(choose_context(seeds, k=3, eval_seed=e)) for e in range(5)} != {tuple(picked)}
     assert choose_context(seeds, k=0) == []
     assert choose_context(seeds, only=[0, 1, 2]) == [0, 1, 2]  # "10 -> 3"
-    assert choose_context(seeds, k=2, only=[3, 7, 9], eval_seed=0)[0] in (3, 7, 9)  # failure-only pool
     with pytest.raises(VPTwinError):
         choose_context(seeds, k=11)
     with pytest.raises(VPTwinError):

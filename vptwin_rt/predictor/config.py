@@ -26,7 +26,9 @@ class PredictorConfig:
     action_dim: int = 14
     # --- encoder E: Conv2d stack (IWS: hidden width = latent channels, ~0.7k parameters) -----------------
     enc_hidden: int = 4
-    # --- consistency decoder D: U-Net + ControlNet branch conditioned on z ------------------------------
+    enc_mults: tuple[int, ...] = (1, 1)  # width multiplier of each downsampling level
+    # --- consistency decoder D(x_t, t, s, z): "unet-controlnet" (the paper's) or "compact" (CPU sizes) ----
+    dec_arch: str = "unet-controlnet"
     dec_patch: int = 1  # pixel-unshuffle factor in front of the U-Net (1 = operate at full resolution)
     dec_channels: int = 64
     dec_mults: tuple[int, ...] = (1, 2, 3)
@@ -36,6 +38,9 @@ class PredictorConfig:
     dec_emb: int = 512  # width of the (t, s) embedding
     dec_dropout: float = 0.1
     dec_infer_steps: int = 3  # 999 -> 666 -> 333 -> 0
+    dec_train_schedule_steps: int = 3  # Stage 1 also trains on the jumps of this inference schedule ...
+    stage1_schedule_prob: float = 0.5  # ... for this share of its samples (the rest: t ~ U{1..T-1}, s < t)
+    stage1_l1: float = 0.5  # weight of the L1 term of the jump to the clean frame (sharper edges than MSE alone)
     # --- dynamics F: 3-D spatiotemporal U-Net over H latent frames ----------------------------------
     dyn_channels: int = 64
     dyn_mults: tuple[int, ...] = (1, 2)
@@ -48,6 +53,7 @@ class PredictorConfig:
     dyn_init_kernel: int = 5
     dyn_emb: int = 512  # noise-level and action embedding width (action MLP 14 -> 64 -> 128 -> 128 -> 512)
     dyn_infer_steps: int = 1  # 999 -> 0
+    dyn_residual: bool = False  # F predicts the terminal latent as a step from the previous slot's (not in paper)
     # --- noise schedule (sigmoid betas, v-prediction, CTM-style (t, s) jumps) ---------------------------
     timesteps: int = 1000
     noise_clip: float = 6.0  # Gaussian noise is clipped to [-6, 6]
@@ -88,13 +94,11 @@ class TinyConfig(PredictorConfig):
     """Two-core-CPU size: ~10 min per stage, > 15 fps autoregressive inference at 128 x 128."""
 
     name: str = "tiny"
-    enc_hidden: int = 8  # it also encodes 10 rollout frames per predicted frame: keep it cheap
-    dec_patch: int = 4  # the U-Net runs at 32 x 32 on 4x4 pixel patches (48 channels): 16x cheaper
-    dec_channels: int = 16
-    dec_mults: tuple[int, ...] = (1, 2, 2)  # 32, 16, 8 px; the middle (with attention) at 8 x 8
-    dec_res_blocks: int = 1
-    dec_attn_levels: tuple[int, ...] = ()
-    dec_head_channels: int = 32
+    enc_hidden: int = 16  # it also encodes the 10 rollout clips of every episode: keep it cheap
+    enc_mults: tuple[int, ...] = (1, 2)  # 16 channels at 64 x 64, 32 at 32 x 32
+    dec_arch: str = "compact"  # the U-Net's work on x_t buys nothing at the first jump (see decoder.py)
+    dec_channels: int = 64  # at 32 x 32; 32 at 64 x 64, 16 at 128 x 128
+    dec_res_blocks: int = 3
     dec_emb: int = 128
     dec_dropout: float = 0.0
     dyn_channels: int = 16
@@ -106,6 +110,8 @@ class TinyConfig(PredictorConfig):
     dyn_heads: int = 2
     dyn_init_kernel: int = 3
     dyn_emb: int = 64
+    dyn_residual: bool = True  # the scene barely moves between frames: start every step from copy-last
+    anchor_first_frame: bool = True  # the first frame's latent keeps the background from drifting
     lr: float = 1e-3  # short runs: the paper's 8e-5 with a 1e4-step warm-up would never leave warm-up
     warmup_steps: int = 100
     lr_decay: str = "cosine"
@@ -115,11 +121,6 @@ class TinyConfig(PredictorConfig):
     stage2_batch: int = 8
     short_prefix_prob: float = 0.2
     checkpoint_every: int = 500
-    # One consistency jump 999 -> 0 instead of the paper's three: a decoder trained for a CPU budget lands less
-    # accurately on the intermediate noise levels and each extra jump compounds that. Measured on grasp_cup test
-    # frames after 1500 stage-1 steps: reconstruction 26.0 dB with 1 jump, 17.1 with 2, 15.4 with 3. A replay
-    # can ask for the paper's schedule with `--predictor-option decoder_steps=3`.
-    dec_infer_steps: int = 1
 
 
 @dataclass(frozen=True)
@@ -129,8 +130,8 @@ class MicroConfig(TinyConfig):
     name: str = "micro"
     image_size: int = 32
     enc_hidden: int = 8
-    dec_patch: int = 2
-    dec_channels: int = 8
+    dec_channels: int = 16
+    dec_res_blocks: int = 1
     dec_emb: int = 32
     dyn_channels: int = 8
     dyn_emb: int = 32

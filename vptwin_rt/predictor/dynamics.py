@@ -7,18 +7,34 @@ Blocks factorise space and time: (1,3,3) convolutions and spatial attention per 
 temporal attention with rotary positions across frames (so any prefix length L works).
 
 Only the terminal slot is denoised (history slots have t = s, where the consistency jump is the identity
-whatever the net outputs). The up half has no temporal mixing, so it runs on the terminal slot alone, which
-gives exactly the terminal output of running it on every slot.
+whatever the net outputs). Every normalisation is per frame (`FrameGroupNorm`), so a slot's features depend
+on other slots only through the causal temporal attention: a history slot's features do not change with the
+window's length, and the up half, which has no temporal mixing, runs on the terminal slot alone with exactly
+the output it would give running on every slot (`terminal_only=False` runs it on all; a test compares them).
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from vptwin_rt.predictor.config import PredictorConfig
-from vptwin_rt.predictor.layers import group_norm, timestep_embedding, zero_module
+from vptwin_rt.predictor.layers import timestep_embedding, zero_module
+
+
+class FrameGroupNorm(nn.GroupNorm):
+    """GroupNorm of each frame on its own: statistics over (C/groups, h, w), never across time slots."""
+
+    def __init__(self, channels: int):
+        super().__init__(math.gcd(8, channels), channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, c, length, h, w = x.shape
+        y = super().forward(x.transpose(1, 2).reshape(b * length, c, h, w))
+        return y.reshape(b, length, c, h, w).transpose(1, 2)
 
 
 class ResBlock3d(nn.Module):
@@ -26,11 +42,11 @@ class ResBlock3d(nn.Module):
 
     def __init__(self, c_in: int, c_out: int, emb_dim: int):
         super().__init__()
-        self.norm1 = group_norm(c_in)
+        self.norm1 = FrameGroupNorm(c_in)
         self.conv1 = FrameConv(c_in, c_out)
         self.noise_film = nn.Linear(emb_dim, 2 * c_out)
         self.action_film = nn.Linear(emb_dim, 2 * c_out)
-        self.norm2 = group_norm(c_out)
+        self.norm2 = FrameGroupNorm(c_out)
         self.conv2 = zero_module(FrameConv(c_out, c_out))
         self.skip = FrameConv(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
@@ -80,7 +96,7 @@ class _SelfAttention(nn.Module):
     def __init__(self, channels: int, heads: int):
         super().__init__()
         self.heads = heads
-        self.norm = group_norm(channels)
+        self.norm = FrameGroupNorm(channels)
         self.qkv = nn.Linear(channels, 3 * channels)
         self.proj = zero_module(nn.Linear(channels, channels))
 
@@ -166,7 +182,7 @@ class DynamicsNet(nn.Module):
             if level > 0:
                 self.upsample.append(FrameConv(c_prev, widths[level - 1]))
                 c_prev = widths[level - 1]
-        self.out = nn.Sequential(group_norm(widths[0]), nn.SiLU(), zero_module(FrameConv(widths[0], c_lat, 1)))
+        self.out = nn.Sequential(FrameGroupNorm(widths[0]), nn.SiLU(), zero_module(FrameConv(widths[0], c_lat, 1)))
 
     def set_action_bounds(self, low: torch.Tensor, high: torch.Tensor) -> None:
         self.action_low.copy_(low)
@@ -179,7 +195,17 @@ class DynamicsNet(nn.Module):
     def forward(self, x_t: torch.Tensor, t: torch.Tensor, s: torch.Tensor, actions: torch.Tensor,
                 context: torch.Tensor | None = None, anchor: torch.Tensor | None = None) -> torch.Tensor:
         """x_t (B, L, C, h, w) mixed-noise window; t, s (B, L); actions (B, L, 14) raw;
-        context (B, slots, L, C, h, w); anchor (B, C, h, w). Returns v for the terminal slot (B, C, h, w)."""
+        context (B, slots, L, C, h, w); anchor (B, C, h, w). Returns the terminal slot's output (B, C, h, w):
+        v, or with dyn_residual the step x0_hat - (previous slot). The up half runs on that slot only."""
+        return self._run(x_t, t, s, actions, context, anchor, terminal_only=True)[:, 0]
+
+    def all_slots(self, x_t: torch.Tensor, t: torch.Tensor, s: torch.Tensor, actions: torch.Tensor,
+                  context: torch.Tensor | None = None, anchor: torch.Tensor | None = None) -> torch.Tensor:
+        """The output of every slot (B, L, C, h, w), the up half run on all of them: what the shortcut in
+        `forward` must equal on the terminal slot."""
+        return self._run(x_t, t, s, actions, context, anchor, terminal_only=False)
+
+    def _run(self, x_t, t, s, actions, context, anchor, terminal_only: bool) -> torch.Tensor:
         b, length = x_t.shape[:2]
         parts = [x_t]
         if self.config.context_slots:
@@ -191,19 +217,20 @@ class DynamicsNet(nn.Module):
         noise_emb = self.noise_mlp(torch.cat([timestep_embedding(t, emb_dim), timestep_embedding(s, emb_dim)], -1))
         action_emb = self.action_mlp(self.normalize_actions(actions))
 
+        keep = slice(-1, None) if terminal_only else slice(None)
         h = self.stem_temporal(self.stem(volume))
         skips = []
         for level, block in enumerate(self.down):
             h = block(h, noise_emb, action_emb)
-            skips.append(h[:, :, -1:])
+            skips.append(h[:, :, keep])
             if level < len(self.downsample):
                 h = self.downsample[level](h)
-        h = self.mid(h, noise_emb, action_emb)[:, :, -1:]  # the up half runs on the terminal slot only
-        noise_last, action_last = noise_emb[:, -1:], action_emb[:, -1:]
+        h = self.mid(h, noise_emb, action_emb)[:, :, keep]
+        noise_last, action_last = noise_emb[:, keep], action_emb[:, keep]
         for i, block in enumerate(self.up):
             h = block(torch.cat([h, skips[-1 - i]], dim=1), noise_last, action_last)
             if i < len(self.upsample):
                 if self.config.dyn_downsample:
                     h = F.interpolate(h, scale_factor=(1, 2, 2), mode="nearest")
                 h = self.upsample[i](h)
-        return self.out(h)[:, :, 0]
+        return self.out(h).transpose(1, 2)

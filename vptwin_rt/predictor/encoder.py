@@ -15,18 +15,22 @@ def normalize_latent(z: torch.Tensor, dim: int = -3) -> torch.Tensor:
 
 
 class Encoder(nn.Module):
-    """Conv2d stack: Conv(3->w), then per downsample SiLU-Conv(w->w)-SiLU-Conv(w->w, stride 2), then 1x1 -> C.
+    """Conv2d stack: Conv(3->w), then per downsample SiLU-Conv(stride 2)-SiLU-Conv at the new resolution (width
+    w * enc_mults[level]), then a 1x1 conv to C when the last width is not C.
 
-    With w = C = 4 this is the IWS encoder (~0.7k parameters); the tiny config widens w.
+    With w = C = 4 and no multipliers this is the IWS encoder (~0.7k parameters); the tiny config widens it.
+    Downsampling first keeps the full-resolution work to the stem.
     """
 
     def __init__(self, config: PredictorConfig):
         super().__init__()
         width = config.enc_hidden
         layers: list[nn.Module] = [nn.Conv2d(3, width, 3, padding=1)]
-        for _ in range(config.latent_downsample):
-            layers += [nn.SiLU(), nn.Conv2d(width, width, 3, padding=1), nn.SiLU(),
-                       nn.Conv2d(width, width, 3, stride=2, padding=1)]
+        for level in range(config.latent_downsample):
+            out = config.enc_hidden * config.enc_mults[level]
+            layers += [nn.SiLU(), nn.Conv2d(width, out, 3, stride=2, padding=1), nn.SiLU(),
+                       nn.Conv2d(out, out, 3, padding=1)]
+            width = out
         if width != config.latent_channels:
             layers += [nn.SiLU(), nn.Conv2d(width, config.latent_channels, 1)]
         self.net = nn.Sequential(*layers)

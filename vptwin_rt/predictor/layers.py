@@ -29,16 +29,16 @@ def zero_module(module: nn.Module) -> nn.Module:
     return module
 
 
-class NoiseLevelEmbedding(nn.Module):
-    """(t, s) -> one vector: both sinusoidal embeddings concatenated, then an MLP (as IWS)."""
+class TimestepEmbedding(nn.Module):
+    """A noise index t -> one vector: its sinusoidal embedding through an MLP."""
 
     def __init__(self, dim: int):
         super().__init__()
         self.dim = dim
-        self.mlp = nn.Sequential(nn.Linear(2 * dim, dim), nn.SiLU(), nn.Linear(dim, dim))
+        self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.SiLU(), nn.Linear(dim, dim))
 
-    def forward(self, t: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
-        return self.mlp(torch.cat([timestep_embedding(t, self.dim), timestep_embedding(s, self.dim)], dim=-1))
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return self.mlp(timestep_embedding(t, self.dim))
 
 
 class ResBlock2d(nn.Module):

@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from vptwin_rt.predictor.config import PredictorConfig
-from vptwin_rt.predictor.decoder import ConsistencyDecoder
+from vptwin_rt.predictor.decoder import make_decoder
 from vptwin_rt.predictor.dynamics import DynamicsNet
 from vptwin_rt.predictor.encoder import Encoder, normalize_latent
 from vptwin_rt.predictor.schedule import NoiseSchedule
@@ -23,7 +23,7 @@ class VPTwinCore(nn.Module):
         self.config = config
         self.schedule = NoiseSchedule(config.timesteps, config.noise_clip)
         self.encoder = Encoder(config)
-        self.decoder = ConsistencyDecoder(config)
+        self.decoder = make_decoder(config)
         self.dynamics = DynamicsNet(config) if with_dynamics else None
 
     # ---------------------------------------------------------------- Stage 1
@@ -43,30 +43,45 @@ class VPTwinCore(nn.Module):
             x = self.schedule.jump(x, self.decoder(x, t, s, z), t, s)
         return x.clamp(-1, 1)
 
+    def stage1_pairs(self, batch: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """(t, s) per sample: with probability stage1_schedule_prob a jump of the paper's 3-jump inference
+        schedule (999->666, 666->333, 333->0), otherwise t ~ U{1..T-1}, s ~ U{0..t-1}."""
+        t = torch.randint(1, self.config.timesteps, (batch,), generator=generator)
+        s = (torch.rand(batch, generator=generator) * t.float()).long().clamp(max=t - 1)
+        pairs = torch.tensor(self.schedule.inference_schedule(self.config.dec_train_schedule_steps))
+        pick = pairs[torch.randint(len(pairs), (batch,), generator=generator)]
+        on_schedule = torch.rand(batch, generator=generator) < self.config.stage1_schedule_prob
+        return torch.where(on_schedule, pick[:, 0], t), torch.where(on_schedule, pick[:, 1], s)
+
     def stage1_loss(self, images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-        """Latent-conditioned denoising: t ~ U{2..T-1}, s ~ U{1..t-1}, same noise for x_t and x_s;
-        MSE(G(x_t, t, s), x_s) + MSE(G(x_s, s, 0), x_0) (the second jump trains landing on clean frames)."""
-        b = images.shape[0]
+        """Latent-conditioned consistency training, one decoder evaluation per frame:
+        MSE(G(x_t, t, s), x_s) with x_t and x_s from the same noise (the paper's objective), plus the jump to
+        s = 0 from the same x_t, MSE + stage1_l1 * L1 against the clean frame (x0_hat does not depend on s)."""
         z = self.encode(images)
-        t = torch.randint(2, self.config.timesteps, (b,), generator=generator)
-        s = (torch.rand(b, generator=generator) * (t - 1).float()).long() + 1  # U{1..t-1}
+        t, s = self.stage1_pairs(images.shape[0], generator)
         eps = self.schedule.noise(images.shape, generator)
         x_t = self.schedule.add_noise(images, t, eps)
         x_s = self.schedule.add_noise(images, s, eps)
-        first = F.mse_loss(self.schedule.jump(x_t, self.decoder(x_t, t, s, z), t, s), x_s)
-        zero = torch.zeros_like(s)
-        second = F.mse_loss(self.schedule.jump(x_s, self.decoder(x_s, s, zero, z), s, zero), images)
-        return first + second
+        x0_hat = self.decoder.predict_x0(x_t, t, z)
+        landed = self.schedule.jump(x_t, self.schedule.landing_v(x_t, x0_hat, t, s), t, s)
+        return (F.mse_loss(landed, x_s) + F.mse_loss(x0_hat, images)
+                + self.config.stage1_l1 * F.l1_loss(x0_hat, images))
 
     # ---------------------------------------------------------------- Stage 2
     def dynamics_window(self, x: torch.Tensor, t: torch.Tensor, s: torch.Tensor, actions: torch.Tensor,
                         context: torch.Tensor | None, anchor: torch.Tensor | None) -> torch.Tensor:
         """The consistency jump of every slot of a window: G(x, t, s) slot by slot (B, L, C, h, w).
 
-        F's v is defined for the terminal slot; history slots have t = s, where G is the identity.
+        F's output is defined for the terminal slot; history slots have t = s, where G is the identity. With
+        dyn_residual, F predicts the step from the previous slot's latent and `landing_v` turns
+        x0_hat = previous + step into the v of the terminal jump.
         """
+        out = self.dynamics(x, t, s, actions, context, anchor)
         v = torch.zeros_like(x)
-        v[:, -1] = self.dynamics(x, t, s, actions, context, anchor)
+        if self.config.dyn_residual:
+            v[:, -1] = self.schedule.landing_v(x[:, -1], x[:, -2] + out, t[:, -1], s[:, -1])
+        else:
+            v[:, -1] = out
         return self.schedule.jump(x, v, t, s)
 
     def stage2_loss(self, latents: torch.Tensor, actions: torch.Tensor, context: torch.Tensor | None,

@@ -3,6 +3,11 @@
 Integer noise indices t in 0..T-1 over a sigmoid beta schedule (start -3, end 3, tau 1). Networks predict v;
 x0_hat = sqrt(abar_t) x_t - sqrt(1 - abar_t) v, and the jump from t to s < t is the CTM-style interpolation
 G = (s / t) x_t + (1 - s / t) x0_hat. With s = t the jump is the identity; with s = 0 it returns x0_hat.
+
+`landing_v` is the decoder's output head: from a clean-frame estimate x0 it gives the v whose jump lands on
+the forward process's own point x_s = sqrt(abar_s) x0 + sqrt(1 - abar_s) eps, with the noise eps that x_t
+implies. Every jump then stays on the trajectory the decoder was trained on, so three jumps cannot drift away
+from one (see docs/predictor.md, "Stage 1").
 """
 
 from __future__ import annotations
@@ -53,6 +58,17 @@ class NoiseSchedule:
         x0_hat = abar.sqrt() * x_t - (1 - abar).sqrt() * v
         ratio = (s.float() / t.float().clamp(min=1)).reshape(abar.shape)
         return ratio * x_t + (1 - ratio) * x0_hat
+
+    def landing_v(self, x_t: torch.Tensor, x0: torch.Tensor, t: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        """The v for which jump(x_t, v, t, s) = sqrt(abar_s) x0 + sqrt(1 - abar_s) eps_hat (x0 itself at s = 0),
+        eps_hat = (x_t - sqrt(abar_t) x0) / sqrt(1 - abar_t). Needs 0 <= s < t."""
+        abar_t, abar_s = self._abar(t, x_t), self._abar(s, x_t)
+        eps_hat = (x_t - abar_t.sqrt() * x0) / (1 - abar_t).sqrt()
+        clean = (s == 0).reshape(abar_s.shape)
+        target = torch.where(clean, x0, abar_s.sqrt() * x0 + (1 - abar_s).sqrt() * eps_hat)
+        ratio = (s.float() / t.float()).reshape(abar_t.shape)
+        x0_for_jump = (target - ratio * x_t) / (1 - ratio)
+        return (abar_t.sqrt() * x_t - x0_for_jump) / (1 - abar_t).sqrt()
 
     def inference_schedule(self, steps: int) -> list[tuple[int, int]]:
         """[(t, s), ...] jumps from T-1 to 0 in `steps` equal parts: 3 -> 999->666->333->0."""

@@ -25,8 +25,9 @@ def _args(p: argparse.ArgumentParser) -> None:
                    help="also train on synthesized failure logs, sampled 50/50 with successes")
     p.add_argument("--stage1", metavar="DIR", help="stage 2: copy the frozen stage-1 weights from DIR")
     p.add_argument("--context-slots", type=int, help="stage 2: conditioning slots (default 10; 3 for '3 -> 3')")
-    p.add_argument("--anchor", action="store_true",
-                   help="stage 2: also feed the first observed latent on every slot (not in the paper)")
+    p.add_argument("--anchor", action=argparse.BooleanOptionalAction, default=None,
+                   help="stage 2: feed the first observed latent on every slot (not in the paper; default: the "
+                        "config's, on in tiny)")
     p.add_argument("--split", default="train",
                    help="train on episodes of this split only (default train; 'any' for every split)")
     p.add_argument("--threads", type=int, default=1,
@@ -59,7 +60,7 @@ def train(args: argparse.Namespace) -> int:
                               args.resume, hashes, progress)
     else:
         result = train_stage2(episodes, args.out, args.steps, args.seed, args.resume, args.context,
-                              args.context_slots, True if args.anchor else None, args.stage1, hashes, progress)
+                              args.context_slots, args.anchor, args.stage1, hashes, progress)
     summary = {"stage": result.stage, "out": str(result.out_dir), "steps": result.steps_done,
                "episodes": len(episodes), "failures": sum(ep.is_failure for ep in episodes),
                "first_loss": result.losses[0] if result.losses else None,
