@@ -94,8 +94,8 @@ class TinyConfig(PredictorConfig):
     """Two-core-CPU size: ~10 min per stage, > 15 fps autoregressive inference at 128 x 128."""
 
     name: str = "tiny"
-    enc_hidden: int = 16  # it also encodes the 10 rollout clips of every episode: keep it cheap
-    enc_mults: tuple[int, ...] = (1, 2)  # 16 channels at 64 x 64, 32 at 32 x 32
+    enc_hidden: int = 32
+    enc_mults: tuple[int, ...] = (1, 2)  # 32 channels at 64 x 64, 64 at 32 x 32
     dec_arch: str = "compact"  # the U-Net's work on x_t buys nothing at the first jump (see decoder.py)
     dec_channels: int = 64  # at 32 x 32; 32 at 64 x 64, 16 at 128 x 128
     dec_res_blocks: int = 3

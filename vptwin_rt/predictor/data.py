@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
@@ -165,8 +167,9 @@ class Stage1Data:
 
 
 @torch.no_grad()
-def encode_video(model: VPTwinCore, frames: np.ndarray, batch: int = 64) -> torch.Tensor:
-    """uint8 (N, H, W, 3) -> latents (N, C, h, w) with the (frozen) encoder."""
+def encode_video(model: VPTwinCore, frames: np.ndarray, batch: int = 8) -> torch.Tensor:
+    """uint8 (N, H, W, 3) -> latents (N, C, h, w) with the (frozen) encoder. Small batches keep the
+    full-resolution activations in cache: on a CPU, 8 frames at a time encode 2-3x faster than 64."""
     out = []
     for start in range(0, len(frames), batch):
         chunk = torch.from_numpy(frames[start : start + batch])
@@ -177,12 +180,13 @@ def encode_video(model: VPTwinCore, frames: np.ndarray, batch: int = 64) -> torc
 class Stage2Data:
     """Aligned H-frame windows of cached latents: observation, actions, conditioning clips per slot."""
 
-    def __init__(self, episodes: list[Episode], model: VPTwinCore):
+    def __init__(self, episodes: list[Episode], model: VPTwinCore, progress: bool = False):
         config = model.config
         self.config = config
         self.sampler = EpisodeSampler(episodes, config.horizon)
         self.latents, self.actions, self.context = [], [], []
-        for ep in self.sampler.episodes:
+        for ep in tqdm(self.sampler.episodes, desc="encoding latents", unit="episode", file=sys.stderr,
+                       disable=not progress):
             self.latents.append(encode_video(model, ep.observation))
             self.actions.append(torch.from_numpy(np.asarray(ep.actions, np.float32)))
             if config.context_slots:

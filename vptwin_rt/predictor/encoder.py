@@ -42,7 +42,7 @@ class Encoder(nn.Module):
 
 def to_model_images(frames: torch.Tensor, size: int) -> torch.Tensor:
     """uint8 (B, H, W, 3) -> float (B, 3, size, size) in [-1, 1] (antialiased resize when needed)."""
-    images = frames.permute(0, 3, 1, 2).float() / 127.5 - 1
+    images = frames.permute(0, 3, 1, 2).float().contiguous() / 127.5 - 1  # contiguous NCHW: faster convs
     if images.shape[-2:] != (size, size):
         images = F.interpolate(images, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
     return images

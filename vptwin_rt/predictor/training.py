@@ -160,7 +160,7 @@ def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None
         p.requires_grad_(False)
     model.encoder.eval()
     model.decoder.eval()
-    data = Stage2Data(episodes, model)
+    data = Stage2Data(episodes, model, progress)
     model.dynamics.set_action_bounds(*data.action_bounds())
 
     def loss_fn(generator: torch.Generator) -> torch.Tensor:
