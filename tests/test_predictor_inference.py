@@ -103,6 +103,10 @@ def test_cycle_slots_and_context_choice():
     assert {tuple(choose_context(seeds, k=3, eval_seed=e)) for e in range(5)} != {tuple(picked)}
     assert choose_context(seeds, k=0) == []
     assert choose_context(seeds, only=[0, 1, 2]) == [0, 1, 2]  # "10 -> 3"
+    # fail-context: the k lowest-index failed rollouts, whatever the evaluation seed (Appendix, fail-dest)
+    for eval_seed in range(5):
+        assert choose_context(seeds, k=2, only=[9, 3, 7], eval_seed=eval_seed) == [3, 7]
+    assert cycle_slots(choose_context(seeds, k=1, only=[8, 5]), 10) == [5] * 10
     with pytest.raises(VPTwinError):
         choose_context(seeds, k=11)
     with pytest.raises(VPTwinError):

@@ -37,9 +37,11 @@ def choose_context(available: list[int], k: int | None = None, eval_seed: int = 
                    only: list[int] | None = None) -> list[int]:
     """The distinct seeds an ablation shows the model, before cycling.
 
-    `only` restricts the pool (failure-only context, or a fixed set such as seeds 0-2 for "10 -> 3");
-    `k` draws that many distinct seeds from the pool with `eval_seed` (None: the whole pool, in order;
-    0: none, i.e. zero context). The draw keeps the pool's order so slot filling stays reproducible.
+    `k` draws that many distinct seeds from the available ones with `eval_seed` (None: all of them, in order;
+    0: none, i.e. zero context); the draw keeps their order so slot filling stays reproducible. `only`
+    restricts the pool to a fixed set (the failed rollouts of a fail-context run, or seeds 0-2 for "10 -> 3"),
+    and then `k` takes the k lowest-index seeds of it (Appendix, fail-dest ablation: "the k lowest-index failed
+    dests, cycled into all 10 slots"), not a draw.
     """
     pool = [s for s in available if only is None or s in set(only)]
     if only is not None and len(pool) < len(set(only)):
@@ -49,5 +51,7 @@ def choose_context(available: list[int], k: int | None = None, eval_seed: int = 
         return pool
     if k < 0 or k > len(pool):
         raise VPTwinError(f"context k={k} is out of range: {len(pool)} rollout(s) available")
+    if only is not None:
+        return sorted(pool)[:k]
     picked = set(random.Random(eval_seed).sample(pool, k))
     return [s for s in pool if s in picked]
