@@ -91,6 +91,7 @@ def fit_main(args: argparse.Namespace) -> None:
     for split in ("train", "val"):
         episodes, _ = episodes_from_logs(args.logs, family, with_context=config.context_slots > 0, failmix=False,
                                          split=split)
+        episodes = episodes[: args.episodes]  # the same number of each split: encoding is the cost
         data = Stage2Data(episodes, model)
         generator = torch.Generator().manual_seed(0)  # the same windows and noise for every checkpoint
         losses = [float(model.stage2_loss(*data.batch(config.stage2_batch, generator), generator))
@@ -150,6 +151,7 @@ def main() -> None:
     f.add_argument("--checkpoint", required=True)
     f.add_argument("--logs", nargs="+", required=True)
     f.add_argument("--batches", type=int, default=40)
+    f.add_argument("--episodes", type=int, default=12, help="episodes of each split (default 12)")
     f.add_argument("--threads", type=int, default=2)
     e = sub.add_parser("episodes")
     e.add_argument("--db", required=True)
