@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import datetime as dt
 import hashlib
+import io
 import json
 import os
 import struct
@@ -24,18 +25,19 @@ from pathlib import Path
 from typing import Any
 
 import duckdb
-from mcap.exceptions import McapError
-from mcap.reader import SeekingReader
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from tqdm import tqdm
 
 from evaluator.sql import connect
 from replay.log import EpisodeLog, expand_logs, open_log
+from replay.mcapio import READ_ERRORS, describe
 from schemas import topics
 from schemas.records import EpisodeMeta
 from vptwin_rt.errors import LogFormatError, VPTwinError
 
 FINGERPRINT_SPAN = 64 * 1024  # bytes hashed at each end of a file (the tail holds the MCAP summary)
-_MESSAGE_INDEX_OPCODE = 0x07
 
 SCHEMA_SQL = """
 CREATE TABLE IF NOT EXISTS files (
@@ -118,14 +120,10 @@ class IndexReport:
 
 
 def _channel_times(path: Path, chunk_indexes: list) -> dict[int, tuple[int, int, int]]:
-    """channel id -> (count, first log time, last log time) from the message-index records after each chunk."""
-    try:
-        return _read_message_indexes(path, chunk_indexes)
-    except struct.error:
-        raise LogFormatError(f"{path}: message index records are truncated or corrupt") from None
+    """channel id -> (count, first log time, last log time) from the message-index records after each chunk.
 
-
-def _read_message_indexes(path: Path, chunk_indexes: list) -> dict[int, tuple[int, int, int]]:
+    The chunk indexes were checked against the file when it was opened, so each block lies inside the file.
+    """
     times: dict[int, tuple[int, int, int]] = {}
     with open(path, "rb") as f:
         for chunk in chunk_indexes:
@@ -133,20 +131,27 @@ def _read_message_indexes(path: Path, chunk_indexes: list) -> dict[int, tuple[in
                 continue
             f.seek(chunk.chunk_start_offset + chunk.chunk_length)
             block = f.read(chunk.message_index_length)
-            pos = 0
-            while pos + 9 <= len(block):
-                opcode, length = struct.unpack_from("<BQ", block, pos)
-                body = block[pos + 9 : pos + 9 + length]
-                pos += 9 + length
-                if opcode != _MESSAGE_INDEX_OPCODE or len(body) < 6:
-                    raise LogFormatError(f"{path}: message index after chunk at {chunk.chunk_start_offset} is corrupt")
-                channel_id, nbytes = struct.unpack_from("<HI", body, 0)
-                entries = struct.iter_unpack("<QQ", body[6 : 6 + nbytes])
-                log_times = [t for t, _ in entries]
-                if not log_times:
-                    continue
-                count, first, last = times.get(channel_id, (0, log_times[0], log_times[0]))
-                times[channel_id] = (count + len(log_times), min(first, min(log_times)), max(last, max(log_times)))
+            stream = ReadDataStream(io.BytesIO(block))
+            try:
+                while stream.count + 9 <= len(block):
+                    opcode, length = stream.read1(), stream.read8()
+                    if opcode != Opcode.MESSAGE_INDEX or length > len(block) - stream.count:
+                        raise LogFormatError(f"{path}: message index after the chunk at byte "
+                                             f"{chunk.chunk_start_offset} is corrupt (record at byte "
+                                             f"{chunk.chunk_start_offset + chunk.chunk_length + stream.count - 9})")
+                    start = stream.count
+                    record = MessageIndex.read(stream)
+                    if stream.count - start < length:  # padding a later format version may add
+                        stream.read(length - (stream.count - start))
+                    log_times = [t for t, _ in record.records]
+                    if not log_times:
+                        continue
+                    count, first, last = times.get(record.channel_id, (0, log_times[0], log_times[0]))
+                    times[record.channel_id] = (count + len(log_times), min(first, min(log_times)),
+                                                max(last, max(log_times)))
+            except READ_ERRORS as exc:
+                raise LogFormatError(f"{path}: message index after the chunk at byte {chunk.chunk_start_offset} "
+                                     f"is truncated or corrupt ({describe(exc)})") from exc
     return times
 
 
@@ -163,7 +168,7 @@ def _chunk_bounds(chunk_indexes: list) -> dict[int, tuple[int, int]]:
 def read_file_rows(path: Path, size: int, mtime_ns: int, print_: str, indexed_at: dt.datetime) -> FileRows:
     """Rows for one file from its summary and metadata; raises LogFormatError for an unreadable file."""
     with open_log(path, require_meta=False) as log:
-        header = _header(path)
+        header = log.header
         summary = log.summary
         stats = summary.statistics
         chunk_indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
@@ -222,15 +227,6 @@ def read_file_rows(path: Path, size: int, mtime_ns: int, print_: str, indexed_at
                 note="not a VPTwin log (no 'vptwin.episode' metadata): indexed in files/channels only",
             )
         return FileRows(file_row, _episode_row(log, path, channel_rows), channel_rows)
-
-
-def _header(path: Path) -> tuple[str, str]:
-    try:
-        with open(path, "rb") as f:
-            header = SeekingReader(f).get_header()
-        return header.library, header.profile
-    except (McapError, ValueError, EOFError, OSError) as exc:
-        raise LogFormatError(f"{path}: unreadable MCAP header ({exc})") from None
 
 
 def _episode_row(log: EpisodeLog, path: Path, channel_rows: list[tuple]) -> tuple:

@@ -10,25 +10,22 @@ from __future__ import annotations
 
 import io
 import os
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import zstandard
-from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from recorder.writer import CHUNK_SIZE
+from replay.mcapio import MCAP_MAGIC, READ_ERRORS, RECORD_PREFIX, check_chunk, chunk_limit
 from schemas import messages, topics
 from schemas.records import METADATA_RECORD, START_METADATA_RECORD, EpisodeMeta
-from vptwin_rt.errors import LogFormatError, VPTwinError
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-_OP_CHUNK = 0x06
-_OP_MESSAGE = 0x05
+from vptwin_rt.errors import LogFormatError, SchemaError, VPTwinError
 
 
 @dataclass
@@ -66,6 +63,19 @@ def recover(src: str | os.PathLike, dst: str | os.PathLike, *, overwrite: bool =
         _count_damaged_tail(data, damaged_at, report)
     cutoff = _last_complete_step(records)
     tmp = dst.with_name(dst.name + ".partial")
+    try:
+        _write_recovered(tmp, records, cutoff, report)
+    except SchemaError as exc:  # a damaged metadata record: nothing sensible to publish
+        tmp.unlink(missing_ok=True)
+        raise LogFormatError(f"{src}: {exc}") from exc
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, dst)
+    return report
+
+
+def _write_recovered(tmp: Path, records: list, cutoff: int | None, report: RecoveryReport) -> None:
     schema_map: dict[int, int] = {}
     channel_map: dict[int, int] = {}
     topic_of: dict[int, str] = {}
@@ -107,8 +117,6 @@ def recover(src: str | os.PathLike, dst: str | os.PathLike, *, overwrite: bool =
         writer.finish()
         out.flush()
         os.fsync(out.fileno())
-    os.replace(tmp, dst)
-    return report
 
 
 def _readable_records(data: bytes) -> tuple[list, int | None]:
@@ -117,10 +125,15 @@ def _readable_records(data: bytes) -> tuple[list, int | None]:
     records: list = []
     consumed = 0
     try:
-        for record in StreamReader(stream, skip_magic=False).records:
-            records.append(record)
+        # Chunks come out whole and are checked before they are decompressed (a damaged size never allocates).
+        for record in StreamReader(stream, skip_magic=False, emit_chunks=True, record_size_limit=len(data)).records:
+            if isinstance(record, Chunk):
+                check_chunk(record, f"chunk at byte {consumed}")
+                records.extend(breakup_chunk(record, validate_crc=True))
+            else:
+                records.append(record)
             consumed = stream.tell()
-    except (McapError, ValueError, EOFError, struct.error, zstandard.ZstdError):
+    except READ_ERRORS:
         return records, consumed
     return records, None
 
@@ -168,28 +181,25 @@ def _write_metadata(writer: Writer, metadata: list[Metadata], report: RecoveryRe
 
 
 def _count_damaged_tail(data: bytes, offset: int, report: RecoveryReport) -> None:
-    """Count messages in a cut-short chunk starting at `offset` (opcode, u64 length, then the chunk body)."""
+    """Count messages in a cut-short chunk starting at `offset`: its readable prefix, decompressed no further
+    than its (checked) uncompressed size."""
     tail = data[offset:]
     if len(tail) <= len(MCAP_MAGIC) and MCAP_MAGIC.startswith(tail):
         return
-    if len(tail) < 9 or tail[0] != _OP_CHUNK:
+    if len(tail) < RECORD_PREFIX or tail[0] != Opcode.CHUNK:
         report.lost_unknown_bytes += len(tail)
         return
-    body = tail[9:]
-    # Chunk body: start u64, end u64, uncompressed size u64, crc u32, compression str, records (len-prefixed).
     try:
-        _, _, _, _ = struct.unpack_from("<QQQI", body, 0)
-        (name_len,) = struct.unpack_from("<I", body, 28)
-        compression = body[32:32 + name_len].decode()
-        (records_len,) = struct.unpack_from("<Q", body, 32 + name_len)
-        compressed = body[40 + name_len:40 + name_len + records_len]
-        if compression == "zstd":
-            records = zstandard.ZstdDecompressor().decompressobj().decompress(compressed)
-        elif compression == "":
-            records = compressed
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(tail[RECORD_PREFIX:])))  # data: what is left of it
+        limit = min(chunk.uncompressed_size, chunk_limit(len(chunk.data)))
+        if chunk.compression == "zstd":
+            with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data)) as reader:
+                records = reader.read(limit)
+        elif chunk.compression == "":
+            records = chunk.data
         else:
-            raise ValueError(compression)
-    except (struct.error, ValueError, UnicodeDecodeError, zstandard.ZstdError):
+            raise ValueError(f"compression {chunk.compression!r}")
+    except READ_ERRORS:
         report.lost_unknown_bytes += len(tail)
         return
     report.lost += _count_messages(records)
@@ -197,11 +207,12 @@ def _count_damaged_tail(data: bytes, offset: int, report: RecoveryReport) -> Non
 
 def _count_messages(records: bytes) -> int:
     """Message records (complete or cut) in an uncompressed record stream prefix."""
-    count, pos = 0, 0
-    while pos + 9 <= len(records):
-        opcode = records[pos]
-        (length,) = struct.unpack_from("<Q", records, pos + 1)
-        if opcode == _OP_MESSAGE:
-            count += 1
-        pos += 9 + length
+    count = 0
+    stream = ReadDataStream(io.BytesIO(records))
+    while stream.count + RECORD_PREFIX <= len(records):
+        opcode, length = stream.read1(), stream.read8()
+        count += opcode == Opcode.MESSAGE
+        if length > len(records) - stream.count:
+            break
+        stream.read(length)
     return count

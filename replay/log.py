@@ -16,15 +16,12 @@ from typing import Any
 
 import numpy as np
 from google.protobuf.message import DecodeError, Message
-from mcap.exceptions import McapError
-from mcap.reader import SeekingReader
 
+from replay.mcapio import MCAP_MAGIC, READ_ERRORS, BoundedReader, describe
 from schemas import messages as m
 from schemas import topics
 from schemas.records import METADATA_RECORD, EpisodeMeta, SeedParams
 from vptwin_rt.errors import LogFormatError, SchemaError
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def check_mcap_file(path: Path) -> None:
@@ -90,12 +87,12 @@ class EpisodeLog:
         check_mcap_file(self.path)
         self._file = open(self.path, "rb")
         try:
-            self._reader = SeekingReader(self._file, record_size_limit=None)
+            self._reader = BoundedReader(self._file)
             self.summary = self._reader.get_summary()
-        except (McapError, ValueError, EOFError, OSError) as exc:
+        except (*READ_ERRORS, OSError) as exc:
             self._file.close()
-            raise LogFormatError(f"{self.path}: unreadable MCAP summary ({exc}); "
-                                 f"try `vptwin log recover {self.path} OUT.mcap`") from None
+            raise LogFormatError(f"{self.path}: unreadable MCAP summary ({describe(exc)}); "
+                                 f"try `vptwin log recover {self.path} OUT.mcap`") from exc
         if self.summary is None:
             self._file.close()
             raise LogFormatError(f"{self.path}: MCAP has no summary section; try `vptwin log recover`")
@@ -104,9 +101,9 @@ class EpisodeLog:
             for record in self._reader.iter_metadata():
                 if record.name == METADATA_RECORD:
                     self.meta_record = dict(record.metadata)
-        except (McapError, ValueError) as exc:
+        except READ_ERRORS as exc:
             self._file.close()
-            raise LogFormatError(f"{self.path}: unreadable metadata records ({exc})") from None
+            raise LogFormatError(f"{self.path}: unreadable metadata records ({describe(exc)})") from exc
         if require_meta and self.meta_record is None:
             self._file.close()
             raise LogFormatError(f"{self.path}: no '{METADATA_RECORD}' metadata: not a VPTwin log (foreign MCAP?)")
@@ -118,8 +115,8 @@ class EpisodeLog:
             raise LogFormatError(f"{self.path}: no '{METADATA_RECORD}' metadata")
         try:
             return EpisodeMeta.from_strings(self.meta_record)
-        except (ValueError, TypeError) as exc:
-            raise LogFormatError(f"{self.path}: malformed episode metadata ({exc})") from None
+        except SchemaError as exc:
+            raise LogFormatError(f"{self.path}: malformed episode metadata ({exc})") from exc
 
     @cached_property
     def channels(self) -> dict[str, Any]:
@@ -147,19 +144,43 @@ class EpisodeLog:
     def prediction_names(self) -> list[str]:
         return sorted({n for t in self.channels if (n := topics.prediction_name_of(t))})
 
+    @cached_property
+    def header(self) -> tuple[str, str]:
+        """(library, profile) named in the MCAP header."""
+        try:
+            header = self._reader.get_header()
+        except READ_ERRORS as exc:
+            raise LogFormatError(f"{self.path}: unreadable MCAP header ({describe(exc)})") from exc
+        return header.library, header.profile
+
     @property
     def library(self) -> str:
         """The writer library named in the MCAP header."""
-        return self._reader.get_header().library
+        return self.header[0]
+
+    def _damaged(self, exc: BaseException) -> LogFormatError:
+        """A read error as one line naming the chunk (or byte) where the reader was when it failed."""
+        pos = self._reader.position()
+        where = next((f"in the chunk at byte {c.chunk_start_offset}" for c in self.summary.chunk_indexes
+                      if c.chunk_start_offset < pos <= c.chunk_start_offset + c.chunk_length), f"near byte {pos}")
+        return LogFormatError(f"{self.path}: damaged data {where}: {describe(exc)}; "
+                              f"try `vptwin log recover {self.path} OUT.mcap`")
 
     def raw_messages(self, topic_names: Iterable[str], *, log_time_order: bool = True):
         """Undecoded (schema, channel, message) records, for tools that forward or check payloads as they are."""
         wanted = [t for t in topic_names if t in self.channels]
-        if wanted:
+        if not wanted:
+            return
+        try:
             yield from self._reader.iter_messages(topics=wanted, log_time_order=log_time_order)
+        except READ_ERRORS as exc:
+            raise self._damaged(exc) from exc
 
     def attachments(self) -> dict[str, bytes]:
-        return {a.name: a.data for a in self._reader.iter_attachments()}
+        try:
+            return {a.name: a.data for a in self._reader.iter_attachments()}
+        except READ_ERRORS as exc:
+            raise self._damaged(exc) from exc
 
     # -- decoding -----------------------------------------------------------------------------------------
     def messages(self, topic_names: Iterable[str], *, start_ns: int | None = None,
@@ -173,9 +194,12 @@ class EpisodeLog:
             kwargs["starting_at"] = int(start_ns)
         if end_ns is not None:
             kwargs["ending_before"] = int(end_ns)
-        for schema, channel, message in self._reader.iter_messages(topics=wanted, **kwargs):
-            where = f"{self.path}: {channel.topic} message {message.sequence}"
-            yield channel.topic, message.log_time, decode(schema.name if schema else "", message.data, where)
+        try:
+            for schema, channel, message in self._reader.iter_messages(topics=wanted, **kwargs):
+                where = f"{self.path}: {channel.topic} message {message.sequence}"
+                yield channel.topic, message.log_time, decode(schema.name if schema else "", message.data, where)
+        except READ_ERRORS as exc:
+            raise self._damaged(exc) from exc
 
     def _require(self, topic: str) -> None:
         if topic not in self.channels:

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from mcap.exceptions import McapError
 
 from replay.log import EpisodeLog, decode, image_array, joint_vector
 from schemas import messages as m
@@ -72,8 +71,8 @@ def validate(path: str | Path) -> list[Problem]:
     with log:
         try:
             _check(log, out)
-        except (McapError, ValueError, EOFError) as exc:
-            out.add("", None, f"unreadable data section ({exc})")
+        except LogFormatError as exc:  # damaged bytes (the reader names the offset); a bug in a check is not one
+            out.add("", None, str(exc).removeprefix(f"{path}: "))
     return out.finish()
 
 

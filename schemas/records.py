@@ -6,6 +6,7 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 
 from schemas import messages as m
+from vptwin_rt.errors import SchemaError
 
 FAMILIES: tuple[str, ...] = (
     "wipe_table", "grasp_cup", "pickup_cup_cloth", "remove_cloth", "open_close_drawer", "place_cube_drawer",
@@ -63,19 +64,29 @@ class EpisodeMeta:
 
     @classmethod
     def from_strings(cls, record: dict[str, str]) -> EpisodeMeta:
+        """Parse a metadata record; SchemaError (one line, the field named) when it is malformed."""
         kwargs = {}
         for f in fields(cls):
             if f.name not in record:
                 continue
             raw = record[f.name]
-            if f.name == "provenance":
-                kwargs[f.name] = {str(k): str(v) for k, v in json.loads(raw).items()}
-            elif f.name in ("width", "height", "seed"):
-                kwargs[f.name] = int(raw)
-            elif f.name == "fps":
-                kwargs[f.name] = float(raw)
-            else:
-                kwargs[f.name] = raw
+            try:
+                if f.name == "provenance":
+                    parsed = json.loads(raw)
+                    if not isinstance(parsed, dict):
+                        raise ValueError("not a JSON object")
+                    kwargs[f.name] = {str(k): str(v) for k, v in parsed.items()}
+                elif f.name in ("width", "height", "seed"):
+                    kwargs[f.name] = int(raw)
+                elif f.name == "fps":
+                    kwargs[f.name] = float(raw)
+                else:
+                    kwargs[f.name] = raw
+            except ValueError as exc:
+                raise SchemaError(f"metadata field {f.name} = {raw[:60]!r} is malformed ({exc})") from exc
+        missing = [f.name for f in fields(cls) if f.name in ("episode_id", "family") and f.name not in kwargs]
+        if missing:
+            raise SchemaError(f"metadata lacks {', '.join(missing)}")
         return cls(**kwargs)
 
     def to_proto(self, t_ns: int = 0) -> m.EpisodeMetaMsg:

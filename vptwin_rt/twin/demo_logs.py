@@ -23,7 +23,7 @@ def record_demo(path: Path, family: str, placement: str, variant: str | None = N
 
 
 def record_still(path: Path, family: str, placement: str, variant: str | None = None, seed: int = 0,
-                 size: int = 64, frames: int = 8) -> Path:
+                 size: int = 64, frames: int = 8, split: str = "") -> Path:
     """An episode log of the proxy-real world holding the arms at home (families without a scripted demo)."""
     from recorder import EpisodeWriter
     from vptwin_rt.world.families import get_family, make_layout
@@ -35,7 +35,8 @@ def record_still(path: Path, family: str, placement: str, variant: str | None = 
     try:
         obs = world.reset(make_layout(family, placement, variant), seed=seed)
         meta = EpisodeMeta(episode_id=Path(path).name.removesuffix(".mcap"), family=family, variant=variant,
-                           placement=placement, seed=seed, provenance={"source": "proxy-real, arms at home"})
+                           placement=placement, split=split, seed=seed,
+                           provenance={"source": "proxy-real, arms at home"})
         with EpisodeWriter(path, meta, overwrite=True) as w:
             for _ in range(frames):
                 w.add_step(obs.time_ns, frame=obs.frame, action=home_q14(), joint_state=obs.joint_state)
