@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from google.protobuf.message import Message
 
 from schemas import messages as m
+from vptwin_rt.errors import BadNameError
 
 FPS = 15.0  # frames and actions per second (the paper's control and camera rate)
 
@@ -103,7 +104,8 @@ _SEED_INFO = "/sim/seed/{k}/rollout"
 _SEED_POSES = "/sim/seed/{k}/object_poses"
 _PRED_CAMERA = "/prediction/{name}/image"
 _PRED_INFO = "/prediction/{name}/info"
-_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+_NAME_BODY = r"[A-Za-z0-9][A-Za-z0-9_.\-]*"  # a prediction name: safe in a topic, a file name and SQL output
+_NAME_RE = re.compile(f"^{_NAME_BODY}$")
 
 
 def seed_camera(k: int) -> Topic:
@@ -138,8 +140,10 @@ def seed_object_poses(k: int) -> Topic:
 
 
 def check_name(name: str) -> str:
-    if not _NAME_RE.match(name):
-        raise ValueError(f"prediction name {name!r} must be letters, digits, '_', '-', '.'")
+    """`name` if it may name a prediction stream, else BadNameError (a user error: one line, exit 1)."""
+    if not isinstance(name, str) or not _NAME_RE.match(name):
+        raise BadNameError(f"prediction name {name!r} is not allowed: use letters, digits, '_', '-' and '.', "
+                           f"starting with a letter or digit")
     return name
 
 
@@ -173,8 +177,9 @@ _FAMILIES = (
     (_pattern(_SEED_CAMERA, "k", r"\d+"), lambda g: seed_camera(int(g["k"]))),
     (_pattern(_SEED_INFO, "k", r"\d+"), lambda g: seed_rollout(int(g["k"]))),
     (_pattern(_SEED_POSES, "k", r"\d+"), lambda g: seed_object_poses(int(g["k"]))),
-    (_pattern(_PRED_CAMERA, "name", r"[^/]+"), lambda g: prediction_camera(g["name"])),
-    (_pattern(_PRED_INFO, "name", r"[^/]+"), lambda g: prediction_info(g["name"])),
+    # Only valid names: a foreign "/prediction/a b/image" is not ours (classify returns None, never raises).
+    (_pattern(_PRED_CAMERA, "name", _NAME_BODY), lambda g: prediction_camera(g["name"])),
+    (_pattern(_PRED_INFO, "name", _NAME_BODY), lambda g: prediction_info(g["name"])),
 )
 
 

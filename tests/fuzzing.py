@@ -109,6 +109,22 @@ class Finding:
         return f"{' '.join(self.argv)} [{self.note}]: {self.what}\n{self.detail}"
 
 
+def warm_imports() -> None:
+    """Import what the verbs import lazily, so that a run's time limit never cuts a first import of torch short
+    (which would leave it half-initialised for every later run)."""
+    import mujoco  # noqa: F401
+    import rerun  # noqa: F401
+    import torch  # noqa: F401
+    import torchmetrics.image.fid  # noqa: F401
+
+    import evaluator.eval  # noqa: F401
+    import vptwin_rt.predictor.training  # noqa: F401
+    import vptwin_rt.twin.bank  # noqa: F401
+    from vptwin_rt.cli import _load_verbs
+
+    _load_verbs()
+
+
 def run_verb(argv: list[str], limit_s: int) -> tuple[int | None, str, str]:
     """(exit code or None, what went wrong or '', captured stderr) of `vptwin ARGV` called in-process."""
     from vptwin_rt.cli import main
@@ -194,6 +210,7 @@ def make_sources(folder: Path) -> dict[str, Path]:
     from vptwin_rt.cli import main
     from vptwin_rt.twin.demo_logs import record_still
 
+    warm_imports()
     folder.mkdir(parents=True, exist_ok=True)
     episode = record_still(folder / "ep.mcap", "grasp_cup", "center", size=32, frames=20, split="train")
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):

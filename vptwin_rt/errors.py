@@ -15,3 +15,7 @@ class SchemaError(VPTwinError):
 
 class MissingWeightsError(VPTwinError):
     """Pretrained weights a metric needs are not on disk (they are never downloaded)."""
+
+
+class BadNameError(VPTwinError):
+    """A name the user chose (a prediction stream) cannot become a topic or file name."""

@@ -7,15 +7,14 @@ import sys
 import time
 from pathlib import Path
 
-import rerun as rr
-
 from recorder.signals import graceful_termination
 from replay.log import decode, expand_logs, open_log
 from schemas import topics
 from vptwin_rt.bus.session import DEFAULT_ENDPOINT, KEY_ROOT, open_session, topic_of
 from vptwin_rt.cli import verb
 from vptwin_rt.errors import VPTwinError
-from vptwin_rt.view.rerun_view import APP_ID, LiveView, blueprint, image_entities, log_episode
+
+# rerun (0.6 s to import) is imported inside the verb, so every other `vptwin` command starts without it.
 
 
 def _args(p) -> None:
@@ -35,8 +34,14 @@ def view(args) -> int:
         raise VPTwinError("say where to show it: --save FILE.rrd, --spawn or --connect URL")
     if not args.logs and args.bus is None:
         raise VPTwinError("give logs to view, or --bus to watch the live bus")
+    import rerun as rr
+
+    from vptwin_rt.view.rerun_view import APP_ID, blueprint, image_entities, log_episode
+
     rec = rr.RecordingStream(APP_ID, recording_id=args.save.stem if args.save else None)
     paths = expand_logs(args.logs)
+    if args.logs and not paths:
+        raise VPTwinError(f"no .mcap files in {' '.join(args.logs)}")
     logs = [open_log(p) for p in paths]
     entities = sorted({e for log in logs for e in image_entities(log)}) or ["/real/camera"]
     bp = blueprint(entities)
@@ -60,8 +65,10 @@ def view(args) -> int:
     return 0
 
 
-def _view_bus(rec: rr.RecordingStream, args) -> None:
+def _view_bus(rec, args) -> None:
     import zenoh
+
+    from vptwin_rt.view.rerun_view import LiveView
 
     live = LiveView(rec)
     started = time.monotonic()
