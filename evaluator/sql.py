@@ -2,6 +2,9 @@
 
 One process writes a DuckDB file at a time (a second one, even read-only, gets a lock error), so writers
 (`vptwin index`, metric runs) open it briefly and readers (`vptwin sql`) open it `read_only`.
+`vptwin sql` also runs without file-system access (DuckDB `enable_external_access = false`, the
+configuration locked, no extension loading): a query can read the database and nothing else — no COPY, ATTACH,
+EXPORT or read_csv('/etc/passwd') — unless the user passes `--allow-files`.
 Results are printed without pandas: DuckDB rows are plain Python tuples.
 """
 
@@ -38,7 +41,17 @@ def _first_line(exc: Exception) -> str:
     return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
 
 
-def connect(db: str | os.PathLike, *, read_only: bool = True) -> duckdb.DuckDBPyConnection:
+# A query given on the command line may touch this database only (see the module doc).
+NO_FILES_CONFIG: dict[str, Any] = {
+    "enable_external_access": False,
+    "autoinstall_known_extensions": False,
+    "autoload_known_extensions": False,
+    "lock_configuration": True,  # so `SET enable_external_access = true` is refused too
+}
+
+
+def connect(db: str | os.PathLike, *, read_only: bool = True,
+            config: dict[str, Any] | None = None) -> duckdb.DuckDBPyConnection:
     """Open the DuckDB file; read-only needs it to exist, read-write creates it (and its folder)."""
     path = Path(db)
     if read_only and not path.is_file():
@@ -46,7 +59,7 @@ def connect(db: str | os.PathLike, *, read_only: bool = True) -> duckdb.DuckDBPy
     if not read_only:
         path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        return duckdb.connect(str(path), read_only=read_only)
+        return duckdb.connect(str(path), read_only=read_only, config=config or {})
     except duckdb.IOException as exc:
         message = _first_line(exc)
         if "lock" in message.lower():
@@ -171,10 +184,15 @@ def print_result(result: QueryResult, fmt: str = "table", out: TextIO | None = N
         raise VPTwinError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
 
 
-def query_db(db: str | os.PathLike, query: str) -> QueryResult:
-    """Run one query on a read-only connection (what `vptwin sql` does)."""
-    con = connect(db, read_only=True)
+def query_db(db: str | os.PathLike, query: str, *, allow_files: bool = False) -> QueryResult:
+    """Run one query on a read-only connection (what `vptwin sql` does); without `allow_files` the query
+    cannot read or write any file but the database."""
+    con = connect(db, read_only=True, config=None if allow_files else NO_FILES_CONFIG)
     try:
         return run_query(con, query)
+    except VPTwinError as exc:
+        if not allow_files and "disabled" in str(exc) and ("file" in str(exc) or "extension" in str(exc)):
+            raise VPTwinError(f"{exc} (queries run without file access; pass --allow-files to allow it)") from exc
+        raise
     finally:
         con.close()

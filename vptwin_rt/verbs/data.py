@@ -42,11 +42,13 @@ def _sql_args(p) -> None:
     p.add_argument("query", help='SQL to run (read-only), e.g. "SELECT family, count(*) FROM episodes GROUP BY 1"')
     p.add_argument("--db", required=True, help="DuckDB file (from `vptwin index`)")
     p.add_argument("--format", choices=FORMATS, default="table", help="output format (default: table)")
+    p.add_argument("--allow-files", action="store_true",
+                   help="let the query read and write files (COPY, ATTACH, read_csv...); off by default")
 
 
 @verb("sql", help="Run a read-only SQL query on the index / metrics database and print the result", args=_sql_args)
 def sql(args) -> int:
-    print_result(query_db(args.db, args.query), args.format)
+    print_result(query_db(args.db, args.query, allow_files=args.allow_files), args.format)
     return 0
 
 
