@@ -18,6 +18,7 @@ NULL values with status 'skipped' and the reason, never zeros. Tables: docs/eval
 from __future__ import annotations
 
 import datetime as dt
+import hashlib
 import json
 import os
 import sys
@@ -78,7 +79,10 @@ CREATE TABLE IF NOT EXISTS pooled_metrics (
     family VARCHAR, setting VARCHAR, model VARCHAR, name VARCHAR, context_k INTEGER, start_mode VARCHAR,
     eval_seed INTEGER, context_label VARCHAR, metric VARCHAR, status VARCHAR, value DOUBLE, n_real INTEGER,
     n_fake INTEGER, unit VARCHAR, feature_dim INTEGER, n_episodes INTEGER, notes VARCHAR[], protocol VARCHAR,
+    inputs_sha256 VARCHAR,
     PRIMARY KEY (family, setting, name, context_k, start_mode, eval_seed, context_label, metric));
+-- databases written before the column existed: their pooled rows count as stale (NULL never matches)
+ALTER TABLE pooled_metrics ADD COLUMN IF NOT EXISTS inputs_sha256 VARCHAR;
 CREATE TABLE IF NOT EXISTS critic_trials (
     trial_path VARCHAR, trial_id VARCHAR, planner VARCHAR, family VARCHAR, setting VARCHAR, episode_id VARCHAR,
     accepted BOOLEAN, executed_success BOOLEAN, rounds INTEGER, failure_mode VARCHAR, t_ns BIGINT,
@@ -95,6 +99,25 @@ CREATE TABLE IF NOT EXISTS eval_runs (
 TABLES = ("predictions", "frame_metrics", "episode_metrics", "pooled_metrics", "critic_trials", "critic_scores",
           "eval_runs")
 GROUP_COLUMNS = ("family", "setting", "model", "name", "context_k", "start_mode", "eval_seed", "context_label")
+# The columns each writer fills, in the order its rows hold them (inserts name them; see _insert).
+PREDICTION_COLUMNS = (
+    "pred_path", "name", "pred_sha256", "model", "model_id", "checkpoint_hash", "predictor_spec", "episode_id",
+    "family", "setting", "split", "outcome", "failure_mode", "start_mode", "start_frame", "n_context", "context_k",
+    "context_seeds", "context_label", "eval_seed", "uses_seeds", "source_path", "source_sha256", "rollouts_path",
+    "n_source_frames", "n_predicted", "eval_size", "lpips_status", "lpips_reason")
+FRAME_COLUMNS = ("pred_path", "name", "frame_index", "step", "t_ns", "progress", "mse", "psnr", "ssim", "uiqi",
+                 "lpips")
+EPISODE_COLUMNS = ("pred_path", "name", "horizon", "episode_id", "family", "setting", "model", "context_k",
+                   "start_mode", "eval_seed", "context_label", "n_frames", "n_conditioning", "mse", "psnr", "ssim",
+                   "uiqi", "lpips", "n_psnr_capped")
+POOLED_COLUMNS = (*GROUP_COLUMNS, "metric", "status", "value", "n_real", "n_fake", "unit", "feature_dim",
+                  "n_episodes", "notes", "protocol", "inputs_sha256")
+TRIAL_COLUMNS = ("trial_path", "trial_id", "planner", "family", "setting", "episode_id", "accepted",
+                 "executed_success", "rounds", "failure_mode", "t_ns", "trial_sha256")
+CRITIC_COLUMNS = ("planner", "family", "setting", "n_trials", "tp", "fp", "tn", "fn", "precision", "recall", "f1",
+                  "acceptance_rate", "success_rate")
+RUN_COLUMNS = ("run_id", "started_at", "finished_at", "inputs", "metrics_run", "metrics_skipped", "eval_size",
+               "n_scored", "n_unchanged", "n_trial_logs", "n_pooled_groups", "warnings")
 
 
 @dataclass
@@ -347,43 +370,68 @@ def evaluate(paths: Iterable[str | os.PathLike], config: EvalConfig) -> EvalRepo
             episode_rows += e_rows
             report.scored.append(f"{stream.row['pred_path']}#{stream.name}")
 
-        # Pooled groups touched by a rescored stream (or lacking rows) are recomputed from all their members.
+        # One transaction for the whole run: a failure anywhere (pooling included) leaves the DB as it was.
         con.begin()
-        for stream in to_score:
-            key = (stream.row["pred_path"], stream.name)
-            for table in ("predictions", "frame_metrics", "episode_metrics"):
-                con.execute(f"DELETE FROM {table} WHERE pred_path = ? AND name = ?", list(key))
-        _insert(con, "predictions", [tuple(s.row.values()) for s in to_score])
-        _insert(con, "frame_metrics", frame_rows)
-        _insert(con, "episode_metrics", episode_rows)
-        con.commit()
-
-        pooled_keys = {_group_key(s.row) for s in to_score}
-        present = set(con.execute(f"SELECT DISTINCT {', '.join(GROUP_COLUMNS)} FROM pooled_metrics").fetchall())
-        pooled_keys |= {_group_key(s.row) for s in streams.values() if _group_key(s.row) not in present}
-        pooled_rows = _pool(con, sorted(pooled_keys, key=str), streams, skipped, plan, config, report)
-
-        con.begin()
-        for key in pooled_keys:
-            con.execute(f"DELETE FROM pooled_metrics WHERE {' AND '.join(c + ' = ?' for c in GROUP_COLUMNS)}",
-                        list(key))
-        _insert(con, "pooled_metrics", pooled_rows)
-        for path in trial_logs:
-            con.execute("DELETE FROM critic_trials WHERE trial_path = ?", [str(path.resolve())])
-            _insert(con, "critic_trials", _trial_rows(path))
-            report.trial_logs.append(str(path))
-        _refresh_critic_scores(con)
-        finished = dt.datetime.now(dt.UTC).replace(tzinfo=None)
-        con.execute("INSERT INTO eval_runs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [
-            report.run_id, started, finished, [str(p) for p in paths], list(plan.run) if plan else [],
-            json.dumps(skipped, sort_keys=True), config.size, len(report.scored), len(report.unchanged),
-            len(trial_logs), report.pooled_groups, report.warnings])
-        con.commit()
+        try:
+            _write_run(con, paths, started, to_score, streams, frame_rows, episode_rows, trial_logs, skipped, plan,
+                       config, report)
+            con.commit()
+        except BaseException:
+            con.rollback()
+            raise
     finally:
         con.close()
     for message in report.warnings:
         print(f"warning: {message}", file=sys.stderr)
     return report
+
+
+def _write_run(con, paths: list, started: dt.datetime, to_score: list[Stream], streams: dict[tuple[str, str], Stream],
+               frame_rows: list[tuple], episode_rows: list[tuple], trial_logs: list[Path], skipped: dict[str, str],
+               plan, config: EvalConfig, report: EvalReport) -> None:
+    """Every write of one run (the caller holds the transaction)."""
+    where = " AND ".join(c + " = ?" for c in GROUP_COLUMNS)
+    # Groups a rescored stream leaves (its options changed) lose a member: they are inputs that changed too.
+    pooled_keys = {_group_key(s.row) for s in to_score}
+    for stream in to_score:
+        key = [stream.row["pred_path"], stream.name]
+        pooled_keys |= set(con.execute(f"SELECT {', '.join(GROUP_COLUMNS)} FROM predictions "
+                                       "WHERE pred_path = ? AND name = ?", key).fetchall())
+        for table in ("predictions", "frame_metrics", "episode_metrics"):
+            con.execute(f"DELETE FROM {table} WHERE pred_path = ? AND name = ?", key)
+    _insert(con, "predictions", PREDICTION_COLUMNS,
+            [tuple(s.row[c] for c in PREDICTION_COLUMNS) for s in to_score])
+    _insert(con, "frame_metrics", FRAME_COLUMNS, frame_rows)
+    _insert(con, "episode_metrics", EPISODE_COLUMNS, episode_rows)
+
+    # Any group of the given streams whose members differ from the ones its pooled rows were computed from.
+    for key in {_group_key(s.row) for s in streams.values()}:
+        stored = con.execute(f"SELECT DISTINCT inputs_sha256 FROM pooled_metrics WHERE {where}", list(key)).fetchall()
+        if stored != [(_group_inputs(con, key),)]:
+            pooled_keys.add(key)
+    pooled_rows = _pool(con, sorted(pooled_keys, key=str), streams, skipped, plan, config, report)
+    for key in pooled_keys:
+        con.execute(f"DELETE FROM pooled_metrics WHERE {where}", list(key))
+    _insert(con, "pooled_metrics", POOLED_COLUMNS, pooled_rows)
+
+    for path in trial_logs:
+        con.execute("DELETE FROM critic_trials WHERE trial_path = ?", [str(path.resolve())])
+        _insert(con, "critic_trials", TRIAL_COLUMNS, _trial_rows(path))
+        report.trial_logs.append(str(path))
+    _refresh_critic_scores(con)
+    finished = dt.datetime.now(dt.UTC).replace(tzinfo=None)
+    _insert(con, "eval_runs", RUN_COLUMNS, [(
+        report.run_id, started, finished, [str(p) for p in paths], list(plan.run) if plan else [],
+        json.dumps(skipped, sort_keys=True), config.size, len(report.scored), len(report.unchanged),
+        len(trial_logs), report.pooled_groups, report.warnings)])
+
+
+def _group_inputs(con, key: tuple) -> str:
+    """sha256 of what a pooled group is computed from: its members, their content and the evaluation size."""
+    where = " AND ".join(c + " = ?" for c in GROUP_COLUMNS)
+    members = con.execute(f"SELECT pred_path, name, pred_sha256, eval_size FROM predictions WHERE {where} "
+                          "ORDER BY pred_path, name", list(key)).fetchall()
+    return hashlib.sha256(json.dumps(members).encode()).hexdigest()
 
 
 def _pool(con, keys: list[tuple], streams: dict[tuple[str, str], Stream], skipped: dict[str, str], plan,
@@ -410,8 +458,9 @@ def _pool(con, keys: list[tuple], streams: dict[tuple[str, str], Stream], skippe
             if extractors:
                 _load_frames(stream, config.size)
             members.append(stream)
-        if members:
-            rows += _pooled_rows(key, members, extractors, skipped, cache, report)
+        if members:  # a group without members keeps no pooled rows
+            inputs = _group_inputs(con, key)
+            rows += [(*r, inputs) for r in _pooled_rows(key, members, extractors, skipped, cache, report)]
             report.pooled_groups += 1
     return rows
 
@@ -430,12 +479,15 @@ def _refresh_critic_scores(con) -> None:
         s = critic_scores(list(zip(accepted, success)))
         rows.append((planner, family, setting, s.n_trials, s.tp, s.fp, s.tn, s.fn, s.precision, s.recall, s.f1,
                      s.acceptance_rate, s.success_rate))
-    _insert(con, "critic_scores", rows)
+    _insert(con, "critic_scores", CRITIC_COLUMNS, rows)
 
 
-def _insert(con, table: str, rows: list[tuple]) -> None:
+def _insert(con, table: str, columns: tuple[str, ...], rows: list[tuple]) -> None:
+    """Append rows whose values are in the order of `columns` (named, never the table's column order)."""
     if not rows:
         return
-    appender = con.appender(table)  # ~100x faster than executemany for per-frame rows
+    if any(len(r) != len(columns) for r in rows):
+        raise ValueError(f"{table}: rows do not match the {len(columns)} columns {columns}")
+    appender = con.appender(table, columns=list(columns))  # ~100x faster than executemany for per-frame rows
     appender.append_rows([tuple(r) for r in rows])
     appender.flush()

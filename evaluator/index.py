@@ -55,6 +55,16 @@ CREATE TABLE IF NOT EXISTS channels (
     seed INTEGER, prediction VARCHAR, PRIMARY KEY (path, topic));
 """
 TABLES: tuple[str, ...] = ("files", "episodes", "channels")
+# The order of the values in each row tuple built below (inserts name these columns, see _append).
+COLUMNS: dict[str, tuple[str, ...]] = {
+    "files": ("path", "size", "mtime_ns", "fingerprint", "indexed_at", "library", "profile", "message_count",
+              "channel_count", "chunk_count", "start_ns", "end_ns", "is_vptwin"),
+    "episodes": ("path", "episode_id", "family", "variant", "placement", "split", "setting", "outcome",
+                 "failure_mode", "fps", "width", "height", "seed", "source_episode", "provenance", "kind", "n_frames",
+                 "n_seeds", "seed_ids", "predictions", "duration_s"),
+    "channels": ("path", "topic", "schema", "schema_encoding", "message_encoding", "message_count", "first_ns",
+                 "last_ns", "metadata", "registry_kind", "seed", "prediction"),
+}
 
 def registry_kind(topic: str) -> str:
     """Which registry entry a topic string is (`foreign` when the registry does not know it)."""
@@ -281,7 +291,7 @@ def _delete(con: duckdb.DuckDBPyConnection, paths: Iterable[str]) -> None:
 def _append(con: duckdb.DuckDBPyConnection, table: str, rows: list[tuple]) -> None:
     if not rows:
         return
-    appender = con.appender(table)
+    appender = con.appender(table, columns=list(COLUMNS[table]))
     appender.append_rows(rows)
     appender.flush()
 
