@@ -14,6 +14,7 @@ import numpy as np  # noqa: E402
 from evaluator.tables import family_title, setting_title  # noqa: E402
 from replay.log import open_log  # noqa: E402
 from vptwin_rt.errors import VPTwinError  # noqa: E402
+from vptwin_rt.files import atomic_path  # noqa: E402
 
 TIMELINE_BINS = 20
 STRIP_POINTS = (0.0, 0.5, 1.0)
@@ -59,7 +60,8 @@ def psnr_timeline(con, out: Path, order: list[str]) -> Path | None:
     fig.suptitle("PSNR over the episode timeline (mean over test episodes)", fontsize=11)
     fig.tight_layout()
     path = out / "psnr_timeline.png"
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:  # a reader never sees half a PNG
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return path
 
@@ -93,7 +95,8 @@ def metric_vs_k(con, out: Path, order: list[str], metric: str = "psnr") -> Path 
         ax.legend(fontsize=8)
     fig.tight_layout()
     path = out / f"{metric}_vs_k.png"
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:  # a reader never sees half a PNG
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return path
 
@@ -161,5 +164,6 @@ def _draw_strip(rows: list[tuple[str, list[np.ndarray]]], title: str, path: Path
                 ax.set_ylabel(label, fontsize=10)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:  # a reader never sees half a PNG
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)

@@ -7,6 +7,7 @@ from pathlib import Path
 from evaluator import tables as T
 from evaluator.sql import connect
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.files import atomic_write_text
 
 
 def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str | None = None,
@@ -65,7 +66,7 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
     finally:
         con.close()
     report = out / "report.md"
-    report.write_text("\n".join(lines) + "\n")
+    atomic_write_text(report, "\n".join(lines) + "\n")
     return [report, *written]
 
 

@@ -24,6 +24,7 @@ from mcap.writer import CompressionType, Writer
 from recorder.writer import CHUNK_SIZE
 from replay.mcapio import MCAP_MAGIC, READ_ERRORS, RECORD_PREFIX, check_chunk, chunk_limit
 from schemas import messages, topics
+from schemas.artifacts import partial_path
 from schemas.records import METADATA_RECORD, START_METADATA_RECORD, EpisodeMeta
 from vptwin_rt.errors import LogFormatError, SchemaError, VPTwinError
 
@@ -47,6 +48,8 @@ def recover(src: str | os.PathLike, dst: str | os.PathLike, *, overwrite: bool =
     src, dst = Path(src), Path(dst)
     if not src.exists():
         raise LogFormatError(f"{src}: no such file")
+    if not src.is_file():
+        raise LogFormatError(f"{src}: not a file (give one .mcap or .mcap.partial to recover)")
     data = src.read_bytes()
     if not data:
         raise LogFormatError(f"{src}: empty file, nothing to recover")
@@ -62,7 +65,7 @@ def recover(src: str | os.PathLike, dst: str | os.PathLike, *, overwrite: bool =
     if damaged_at is not None:
         _count_damaged_tail(data, damaged_at, report)
     cutoff = _last_complete_step(records)
-    tmp = dst.with_name(dst.name + ".partial")
+    tmp = partial_path(dst)
     try:
         _write_recovered(tmp, records, cutoff, report)
     except SchemaError as exc:  # a damaged metadata record: nothing sensible to publish

@@ -3,7 +3,9 @@
 * zstd chunks of 128 KiB, so a random frame lookup decompresses little and a crash loses at most one chunk;
 * per-channel sequence numbers and per-channel monotonic log times (checked on write);
 * written under `<name>.partial` and renamed when finished; SIGINT/SIGTERM (see `recorder.signals`) unwind
-  through `close()`, so an interrupted recording is still a valid, complete file;
+  through `close()`, so an interrupted live recording is still a valid file holding what was recorded;
+  a derived log (`derived=True`: predictions, rollout banks, failure episodes) is only complete when its job
+  finished, so an interrupt leaves it as `<name>.partial` and a resumed job redoes it;
 * the episode metadata is written at close (outcome is often known only then) both as a typed message on
   `/episode/meta` and as an MCAP metadata record, so `vptwin index` can read it from the summary alone.
 """
@@ -24,26 +26,23 @@ from mcap.writer import CompressionType, Writer
 from recorder.signals import critical
 from schemas import messages as m
 from schemas import topics
+from schemas.artifacts import PARTIAL_SUFFIX, partial_path  # noqa: F401  (re-exported: recorder.partial_path)
 from schemas.records import METADATA_RECORD, START_METADATA_RECORD, EpisodeMeta, SeedParams
 from vptwin_rt.errors import SchemaError, VPTwinError
 
 CHUNK_SIZE = 128 * 1024
 LIBRARY = "vptwin-rt/0.1"
 PROFILE = "vptwin"
-PARTIAL_SUFFIX = ".partial"
-
-
-def partial_path(path: Path) -> Path:
-    return path.with_name(path.name + PARTIAL_SUFFIX)
 
 
 class EpisodeWriter:
     """Write one episode. Use as a context manager; `meta` may be edited until `close()`."""
 
     def __init__(self, path: str | os.PathLike, meta: EpisodeMeta, *, chunk_size: int = CHUNK_SIZE,
-                 overwrite: bool = False) -> None:
+                 overwrite: bool = False, derived: bool = False) -> None:
         self.path = Path(path)
         self.meta = meta
+        self.derived = derived  # published only by a clean exit (an interrupt leaves it .partial)
         if self.path.exists() and not overwrite:
             raise VPTwinError(f"{self.path}: already exists (pass overwrite=True / --overwrite to replace it)")
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -177,8 +176,8 @@ class EpisodeWriter:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self.close()
-        elif issubclass(exc_type, KeyboardInterrupt):
-            self.close(interrupted="SIGINT/SIGTERM")
+        elif issubclass(exc_type, KeyboardInterrupt) and not self.derived:
+            self.close(interrupted="SIGINT/SIGTERM")  # a live recording keeps what was recorded
         else:
             self.abort()
 

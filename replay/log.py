@@ -281,13 +281,20 @@ class EpisodeLog:
             return t, image_array(msg, f"{self.path}: {topic} at {t}")
         raise SchemaError(f"{self.path}: {topic} has no frame at or after {t_ns} ns")
 
-    def windows(self, length: int, stride: int = 1, *, seeds: bool = True,
-                seed_ids: list[int] | None = None) -> Iterator[Window]:
-        """Aligned (frames, actions, seed frames) windows of `length` frames, every `stride` frames."""
+    def frames_and_actions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t_ns (N,), frames (N,H,W,3) uint8, actions (N,14) float32): one action at each frame's time, or
+        SchemaError. The one reader of aligned frames and actions (training, replay, the rollout bank)."""
         t, frames = self.frames()
         ta, actions = self.actions()
         if not np.array_equal(t, ta):
-            raise SchemaError(f"{self.path}: action times are not aligned with camera frames")
+            raise SchemaError(f"{self.path}: {len(ta)} action times are not aligned with the {len(t)} camera "
+                              "frames (expected one action per frame, at its time)")
+        return t, frames, actions
+
+    def windows(self, length: int, stride: int = 1, *, seeds: bool = True,
+                seed_ids: list[int] | None = None) -> Iterator[Window]:
+        """Aligned (frames, actions, seed frames) windows of `length` frames, every `stride` frames."""
+        t, frames, actions = self.frames_and_actions()
         seed_list = (seed_ids if seed_ids is not None else self.seed_ids()) if seeds else []
         seed_stack = None
         if seed_list:

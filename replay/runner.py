@@ -38,14 +38,13 @@ from recorder import EpisodeWriter
 from replay.log import EpisodeLog, expand_logs, open_log
 from schemas import messages as m
 from schemas import topics
+from schemas.artifacts import PREDICTION_MARK, bank_path, bank_source, classify_path, prediction_path
 from schemas.records import SETTINGS, EpisodeMeta
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
 
 START_MODES = ("first", "perturbed")
 ONSET_KEY = "failure.onset"  # provenance key of the perturbation onset frame (vptwin_rt/twin/failures.py)
-PREDICTION_MARK = ".pred-"
-BANK_MARK = ".rollouts-"
 
 
 @dataclass
@@ -94,26 +93,13 @@ class EpisodeSource:
 
 
 
-def prediction_path(out_dir: Path, episode_id: str, name: str) -> Path:
-    return Path(out_dir) / f"{episode_id}{PREDICTION_MARK}{topics.check_name(name)}.mcap"
-
-
-def is_prediction_log(path: Path) -> bool:
-    return PREDICTION_MARK in path.name
-
-
-def _stem(path: Path) -> str:
-    return path.name.removesuffix(".mcap")
-
-
 def _bank_for(episode_path: Path, setting: str | None, rollouts_dir: Path | None) -> Path | None:
     """The rollout bank of an episode log: next to it or under rollouts_dir, for `setting` (or the only one)."""
-    stem = _stem(episode_path)
     folders = [rollouts_dir] if rollouts_dir is not None else []
     folders.append(episode_path.parent)
     settings = [setting] if setting else list(SETTINGS)
     for folder in folders:
-        found = [folder / f"{stem}{BANK_MARK}{s}.mcap" for s in settings]
+        found = [bank_path(folder / episode_path.name, s) for s in settings]
         found = [p for p in found if p.is_file()]
         if len(found) > 1:
             names = ", ".join(p.name for p in found)
@@ -134,13 +120,13 @@ def resolve_episode(path: Path, setting: str | None, rollouts_dir: Path | None) 
         if not has_camera:
             raise VPTwinError(f"{path}: failure log without camera frames (the seed-0 observation)")
         return EpisodeSource(meta.episode_id, meta, path, path if has_seeds else None, True, path)
-    if BANK_MARK in path.name or (meta.source_episode and has_seeds):
+    if classify_path(path) == "rollouts" or (meta.source_episode and has_seeds):
         if setting and meta.setting and meta.setting != setting:
             raise VPTwinError(f"{path}: rollout bank of setting {meta.setting!r}, but --setting is {setting!r}")
         episode_id = meta.source_episode or meta.episode_id
         target = path
         if not has_camera:  # a bank that does not repeat the real frames: the episode log lies next to it
-            target = path.with_name(path.name.split(BANK_MARK)[0] + ".mcap")
+            target = bank_source(path)
             if not target.is_file():
                 raise VPTwinError(f"{path}: rollout bank without camera frames and no source episode at {target}")
         return EpisodeSource(episode_id, meta, target, path, False, path)
@@ -162,7 +148,7 @@ def gather_sources(paths: Iterable[str | os.PathLike], config: ReplayConfig) -> 
     sources: dict[str, EpisodeSource] = {}
     excluded: list[ReplayResult] = []
     for path in expand_logs(paths):
-        if is_prediction_log(path) or path.name.endswith(".partial"):
+        if classify_path(path) in ("predictions", "partial"):
             continue
         with open_log(path) as log:
             if topics.TRIAL_OUTCOME.name in log.channels and topics.CAMERA.name not in log.channels:
@@ -232,18 +218,21 @@ class Replayer:
         out = prediction_path(c.out_dir, source.episode_id, c.name)
         source_sha = file_sha256(source.target_path)
         key = self.replay_key(source_sha)
+        overwrite = c.overwrite
         if out.exists() and not c.overwrite:
-            existing = _existing_key(out, c.name)
-            if existing == key:
+            start = onset_frame(source.meta, source.given) if c.start == "perturbed" else 0
+            with open_log(source.target_path) as target:
+                n_expected = target.message_count(topics.CAMERA.name) - start - c.context_frames
+            existing, n_frames, interrupted = _existing(out, c.name)
+            if existing is not None and existing != key:
+                raise VPTwinError(f"{out}: exists with a different model, options or source"
+                                  " (pass --overwrite to replace it)")
+            if existing == key and n_frames == n_expected and not interrupted:
                 return ReplayResult(source.given, out, "skipped", "prediction exists for this model and options")
-            raise VPTwinError(f"{out}: exists with a different model, options or source"
-                              " (pass --overwrite to replace it)")
+            overwrite = True  # an incomplete or unreadable log of this very job: done again
         started = time.perf_counter()
         with open_log(source.target_path) as target:
-            t_ns, frames = target.frames()
-            ta, actions = target.actions()
-        if not np.array_equal(t_ns, ta):
-            raise VPTwinError(f"{source.target_path}: action times are not aligned with the camera frames")
+            t_ns, frames, actions = target.frames_and_actions()
         start = onset_frame(source.meta, source.given) if c.start == "perturbed" else 0
         n_context = c.context_frames
         if start + n_context >= len(t_ns):
@@ -269,7 +258,7 @@ class Replayer:
         )
         meta = self._meta(source, source_sha, rollouts_sha)
         times = t_ns[start + n_context:]
-        with EpisodeWriter(out, meta, overwrite=c.overwrite) as writer:
+        with EpisodeWriter(out, meta, overwrite=overwrite, derived=True) as writer:  # an interrupt: stays .partial
             for i, (t, frame) in enumerate(zip(times, predicted)):
                 writer.add_prediction_frame(c.name, int(t), frame, info=info if i == 0 else None)
         return ReplayResult(source.given, out, "written", "", len(times), time.perf_counter() - started)
@@ -348,14 +337,18 @@ class Replayer:
         torch.manual_seed(self.config.seed)
 
 
-def _existing_key(path: Path, name: str) -> str | None:
+def _existing(path: Path, name: str) -> tuple[str | None, int, bool]:
+    """(replay key, predicted frames, interrupted) of an existing prediction log, from its summary and info
+    record; (None, 0, True) when it is unreadable or holds no such stream (so it is done again)."""
     try:
         with open_log(path) as log:
             if name not in log.prediction_names():
-                return None
-            return dict(log.prediction_info(name).options).get("replay_key")
+                return None, 0, True
+            key = dict(log.prediction_info(name).options).get("replay_key")
+            n_frames = log.message_count(topics.prediction_camera(name).name)
+            return key, n_frames, "interrupted" in log.meta.provenance
     except VPTwinError:
-        return None
+        return None, 0, True
 
 
 def replay_logs(paths: Iterable[str | os.PathLike], config: ReplayConfig, *, progress: bool = True

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas.artifacts import BANK_MARK, bank_path, is_derived  # noqa: F401  (bank_path, is_derived: re-exported)
 from schemas.records import EpisodeMeta, SeedParams
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.twin import author as A
@@ -28,14 +29,33 @@ from vptwin_rt.twin import success as S
 from vptwin_rt.twin.randomize import SETTINGS, SeedSample
 
 
-def bank_path(log_path: Path, setting: str) -> Path:
-    stem = log_path.name[: -len(".mcap")] if log_path.name.endswith(".mcap") else log_path.name
-    return log_path.with_name(f"{stem}.rollouts-{setting}.mcap")
+def bank_incomplete(bank: Path, source: Path, seeds: int) -> str:
+    """Why an existing bank is not the complete result of banking `source` with `seeds` seeds ("" if it is)."""
+    return derived_incomplete(bank, source, list(range(seeds)))
 
 
-def is_derived(path: Path) -> bool:
-    """Rollout banks and other derived logs are not episodes to bank again."""
-    return ".rollouts-" in path.name
+def derived_incomplete(path: Path, source: Path, seed_ids: list[int]) -> str:
+    """Why an existing derived log (a bank, a failure episode) is not complete ("" if it is), decided from the
+    summaries: the seeds `seed_ids`, each with one frame per frame of `source`, and no interrupt recorded."""
+    from replay import open_log
+    from schemas import topics
+
+    try:
+        with open_log(source) as src:
+            n_frames = src.message_count(topics.CAMERA.name)
+        with open_log(path) as log:
+            if "interrupted" in log.meta.provenance:
+                return "its writer was interrupted"
+            if log.seed_ids() != seed_ids:
+                return f"seeds {log.seed_ids()}, expected {seed_ids[0]}..{seed_ids[-1]}"
+            if log.message_count(topics.CAMERA.name) != n_frames:
+                return f"{log.message_count(topics.CAMERA.name)} of the episode's {n_frames} frames"
+            short = [k for k in seed_ids if log.message_count(topics.seed_camera(k).name) != n_frames]
+            if short:
+                return f"seed {short[0]} does not have the episode's {n_frames} frames"
+    except VPTwinError as exc:
+        return f"unreadable: {exc}"
+    return ""
 
 
 @dataclass
@@ -55,12 +75,9 @@ def read_episode(path: Path) -> Episode:
 
     with open_log(path) as log:
         meta = log.meta
-        times, frames = log.frames()
-        ta, actions = log.actions()
+        times, frames, actions = log.frames_and_actions()
         if len(times) == 0:
             raise VPTwinError(f"{path}: no camera frames")
-        if not np.array_equal(times, ta):
-            raise VPTwinError(f"{path}: action times are not aligned with the camera frames")
         q0 = None
         if "/robot/joint_state" in log.channels:
             _, q = log.joint_states()
@@ -139,7 +156,7 @@ def write_bank(ep: Episode, plan: A.TwinPlan, samples: dict[int, tuple[SeedSampl
     verdict = S.success_filter(ep.meta.family, ep.meta.variant, rollouts[0])
     accepted = verdict.accepted
     meta = EpisodeMeta(
-        episode_id=f"{ep.meta.episode_id}.rollouts-{plan.setting}", family=ep.meta.family, variant=ep.meta.variant,
+        episode_id=f"{ep.meta.episode_id}{BANK_MARK}{plan.setting}", family=ep.meta.family, variant=ep.meta.variant,
         placement=ep.meta.placement, split=ep.meta.split if (accepted or plan.setting == "measured-catalog") else "",
         setting=plan.setting, outcome=ep.meta.outcome, failure_mode=ep.meta.failure_mode, fps=ep.meta.fps,
         seed=0, source_episode=ep.meta.episode_id,
@@ -148,7 +165,7 @@ def write_bank(ep: Episode, plan: A.TwinPlan, samples: dict[int, tuple[SeedSampl
     )
     if plan.parse is not None:
         meta.provenance["twin.scene_slots"] = ",".join(f"{k}={v}" for k, v in plan.parse["vptwin"]["slots"].items())
-    with EpisodeWriter(out, meta, overwrite=overwrite) as w:
+    with EpisodeWriter(out, meta, overwrite=overwrite, derived=True) as w:  # an interrupt leaves it .partial
         for k, (_, path, sha) in sorted(samples.items()):
             w.attach(f"twin/seed{k}-{sha[:12]}.usda", "model/vnd.usda", path.read_bytes())
         if plan.parse is not None:
@@ -178,11 +195,16 @@ def build_banks(logs: list[Path], setting: str, seeds: int = 10, workers: int = 
         raise VPTwinError(f"--seeds must be at least 1, got {seeds}")
     results: list[BankResult] = []
     todo: list[tuple[Episode, A.TwinPlan, dict, Path]] = []
+    redo: set[Path] = set()  # existing banks that are not complete: rebuilt in place
     for path in logs:
         out = bank_path(path, setting)
         if out.exists() and not overwrite:
-            results.append(BankResult(out, True))
-            continue
+            missing = bank_incomplete(out, path, seeds)
+            if not missing:
+                results.append(BankResult(out, True))
+                continue
+            print(f"{out}: incomplete ({missing}), building it again", file=sys.stderr)
+            redo.add(out)
         ep = read_episode(path)
         plan = make_plan(ep, setting, parser)
         twin_dir = path.parent / "twins"
@@ -199,7 +221,7 @@ def build_banks(logs: list[Path], setting: str, seeds: int = 10, workers: int = 
         bar.update(1)
         ep, plan, samples, out = todo[n]
         if len(done[n]) == len(samples):
-            results.append(write_bank(ep, plan, samples, done.pop(n), out, overwrite))
+            results.append(write_bank(ep, plan, samples, done.pop(n), out, overwrite or out in redo))
 
     try:
         if workers <= 1 or len(jobs) <= 1:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas.artifacts import failure_path
 from schemas.records import EpisodeMeta
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.twin import author as A
@@ -68,10 +69,6 @@ class _Kinematics:
         return self.arms["left"].lower, self.arms["left"].upper
 
 
-def output_path(out_dir: Path, source: Path, mode: str) -> Path:
-    return out_dir / f"{source.name.removesuffix('.mcap')}.failure-{mode}.mcap"
-
-
 def synthesize(logs: list[Path], out_dir: Path, setting: str = "vlm-authored", modes: tuple[str, ...] | None = None,
                attempts: int = 12, workers: int = 2, overwrite: bool = False,
                parser: perception.SceneParser | None = None, progress: bool = True) -> list[FailureResult]:
@@ -93,10 +90,13 @@ def synthesize(logs: list[Path], out_dir: Path, setting: str = "vlm-authored", m
         _, stage0, sha0 = A.author_seed(plan, 0, twin_dir)
         kin = _Kinematics(ep.actions)
         for mode in wanted:
-            out = output_path(out_dir, path, mode)
+            out = failure_path(out_dir, path, mode)
             if out.exists() and not overwrite:
-                results.append(FailureResult(path, mode, out, 0, "exists"))
-                continue
+                missing = B.derived_incomplete(out, path, list(CONDITIONING_SEEDS))
+                if not missing:
+                    results.append(FailureResult(path, mode, out, 0, "exists"))
+                    continue
+                print(f"{out}: incomplete ({missing}), synthesizing it again", file=sys.stderr)
             results.append(_one(ep, plan, mode, stage0, sha0, kin, attempts, workers, twin_dir, out))
     return results
 
@@ -142,7 +142,7 @@ def _write(ep, plan, mode, fplan, outcome, attempt, actions, seed0, sha0, stage0
                     "twin.usd_seed0": sha0, "observation": "twin seed 0 (perturbed actions)",
                     "conditioning_seeds": "1-10"},
     )
-    with EpisodeWriter(out, meta, overwrite=True) as w:
+    with EpisodeWriter(out, meta, overwrite=True, derived=True) as w:  # an interrupt leaves it .partial
         w.attach(f"twin/seed0-{sha0[:12]}.usda", "model/vnd.usda", stage0.read_bytes())
         for k, (_, path, sha) in sorted(samples.items()):
             w.attach(f"twin/seed{k}-{sha[:12]}.usda", "model/vnd.usda", path.read_bytes())

@@ -27,6 +27,7 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade
 
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.files import atomic_write_text
 from vptwin_rt.world import objects as O
 
 KINDS: dict[str, type] = {"cup": O.Cup, "cube": O.Cube, "drawer": O.Drawer, "towel": O.TowelPack, "cloth": O.ClothSheet}
@@ -251,7 +252,7 @@ def author_stage(objects: list[O.SceneObject], path: str | Path, provenance: dic
             UsdGeom.Xform.Define(stage, f"{ROOT}/{obj.name}")
             author.rigid_object(obj)
     text = layer.ExportToString()
-    path.write_text(text)
+    atomic_write_text(path, text)  # seed workers and resumed runs never read half a twin
     return path
 
 

@@ -5,15 +5,16 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from schemas.records import SETTINGS
 from vptwin_rt.cli import verb
 from vptwin_rt.errors import VPTwinError
 
 
 def _episode_logs(paths: list[str]) -> list[Path]:
     from replay import expand_logs
-    from vptwin_rt.twin.bank import is_derived
+    from schemas.artifacts import is_derived
 
-    logs = [p for p in expand_logs(paths) if not is_derived(p) and ".failure-" not in p.name]
+    logs = [p for p in expand_logs(paths) if not is_derived(p)]  # banks, predictions, failures, .partial
     if not logs:
         raise VPTwinError(f"no episode logs in {' '.join(paths)}")
     for p in logs:
@@ -24,7 +25,7 @@ def _episode_logs(paths: list[str]) -> list[Path]:
 
 def _rollouts_args(p) -> None:
     p.add_argument("logs", nargs="+", help="episode logs (.mcap) or folders of them")
-    p.add_argument("--setting", required=True, choices=["measured-catalog", "vlm-authored"])
+    p.add_argument("--setting", required=True, choices=SETTINGS)
     p.add_argument("--seeds", type=int, default=10, help="seed 0 (nominal) .. N-1 (randomized); default 10")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--overwrite", action="store_true", help="rebuild banks that already exist")
@@ -51,7 +52,7 @@ def rollouts(args) -> int:
 def _failures_args(p) -> None:
     p.add_argument("logs", nargs="+", help="successful episode logs (grasp_cup, open_close_drawer)")
     p.add_argument("--out", required=True, help="folder for the failure episode logs")
-    p.add_argument("--setting", default="vlm-authored", choices=["measured-catalog", "vlm-authored"],
+    p.add_argument("--setting", default="vlm-authored", choices=SETTINGS,
                    help="twin assets (the paper uses the VLM-authored ones; default)")
     p.add_argument("--modes", default="", help="comma list of grasp, never_open, fail_close (default: all that apply)")
     p.add_argument("--attempts", type=int, default=12, help="perturbation plans tried per mode before giving up")
