@@ -28,6 +28,7 @@ from evaluator.metrics.frames import check_frames, to_uint8
 from evaluator.metrics.frechet import PooledScore, pooled_frechet
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
+from vptwin_rt.weights_io import LOAD_ERRORS, load_error_line
 
 FEATURE_DIM = 2048
 DEFAULT_ANTIALIAS = False
@@ -60,8 +61,9 @@ class InceptionFeatures:
                     feature_extractor_weights_path=str(self.weights_path),
                     antialias=antialias,
                 )
-        except Exception as exc:  # torch.load / load_state_dict failures of a wrong or corrupt file
-            raise VPTwinError(f"{self.weights_path} is not a usable {spec.description} state dict: {exc}") from exc
+        except LOAD_ERRORS as exc:  # torch.load / load_state_dict failures of a wrong or corrupt file
+            raise VPTwinError(f"{self.weights_path} is not a usable {spec.description} state dict: "
+                              f"{load_error_line(exc)}") from exc
         self.antialias = antialias
         self.batch_size = batch_size
         self.progress = progress

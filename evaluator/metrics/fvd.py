@@ -34,6 +34,7 @@ from evaluator.metrics.frames import check_frames, to_uint8
 from evaluator.metrics.frechet import PooledScore, pooled_frechet
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
+from vptwin_rt.weights_io import LOAD_ERRORS, load_error_line
 
 CLIP_LENGTH = 16
 CLIP_STRIDE = 8
@@ -74,8 +75,9 @@ class I3DFeatures:
                 # torch 2.14 deprecates TorchScript; the StyleGAN-V detector exists only in that format
                 warnings.filterwarnings("ignore", message=r".*torch\.jit\.load.*", category=FutureWarning)
                 self._detector = torch.jit.load(str(self.weights_path), map_location="cpu").eval()
-        except (RuntimeError, ValueError) as exc:
-            raise VPTwinError(f"{self.weights_path} is not a usable {spec.description}: {exc}") from exc
+        except LOAD_ERRORS as exc:
+            raise VPTwinError(f"{self.weights_path} is not a usable {spec.description}: "
+                              f"{load_error_line(exc)}") from exc
         self.batch_size = batch_size
         self.progress = progress
 

@@ -21,6 +21,7 @@ import torch
 from evaluator.metrics import weights
 from evaluator.metrics.frames import check_pair, to_unit_tensor
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.weights_io import LOAD_ERRORS, load_error_line
 
 NET_TYPE = "alex"
 DEFAULT_BATCH_SIZE = 32
@@ -39,8 +40,8 @@ class LpipsScorer:
                 self._metric = LearnedPerceptualImagePatchSimilarity(
                     net_type=NET_TYPE, normalize=True, reduction="none"
                 )
-        except Exception as exc:  # torch.load / load_state_dict failures of a wrong or corrupt file
-            raise VPTwinError(f"{path} is not a usable {spec.description} checkpoint: {exc}") from exc
+        except LOAD_ERRORS as exc:  # torch.load / load_state_dict failures of a wrong or corrupt file
+            raise VPTwinError(f"{path} is not a usable {spec.description} checkpoint: {load_error_line(exc)}") from exc
         self.weights_path = path
         self.batch_size = batch_size
 

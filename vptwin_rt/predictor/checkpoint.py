@@ -20,6 +20,7 @@ from safetensors.torch import load_file, save_file
 from vptwin_rt.errors import MissingWeightsError, VPTwinError
 from vptwin_rt.predictor.config import PredictorConfig, config_from_dict
 from vptwin_rt.predictor.model import VPTwinCore
+from vptwin_rt.weights_io import LOAD_ERRORS, load_error_line
 
 FORMAT = "vptwin-predictor/1"
 CONFIG_FILE = "config.json"
@@ -82,8 +83,8 @@ def load_weights(directory: Path, model: VPTwinCore, stage: int) -> None:
                                   f"`vptwin train --stage {stage} --out {directory}`)")
     try:
         tensors = load_file(str(path))
-    except Exception as exc:  # safetensors raises its own error types for torn/foreign files
-        raise VPTwinError(f"{path}: unreadable weights ({exc})") from None
+    except LOAD_ERRORS as exc:  # a torn or foreign file (SafetensorError), or the OS
+        raise VPTwinError(f"{path}: unreadable weights ({load_error_line(exc)})") from exc
     modules = {"encoder": model.encoder, "decoder": model.decoder} if stage == 1 else {"dynamics": model.dynamics}
     for name, module in modules.items():
         prefix = name + "."
@@ -92,7 +93,7 @@ def load_weights(directory: Path, model: VPTwinCore, stage: int) -> None:
             module.load_state_dict(part, strict=True)
         except RuntimeError as exc:
             first = str(exc).splitlines()[0]
-            raise VPTwinError(f"{path}: weights do not match the config in {CONFIG_FILE} ({first})") from None
+            raise VPTwinError(f"{path}: weights do not match the config in {CONFIG_FILE} ({first})") from exc
 
 
 def save_state(directory: Path, stage: int, optimizer: torch.optim.Optimizer, generator: torch.Generator,
@@ -106,7 +107,10 @@ def load_state(directory: Path, stage: int) -> dict:
     path = Path(directory) / state_file(stage)
     if not path.is_file():
         raise VPTwinError(f"{directory}: nothing to resume for stage {stage} (no {state_file(stage)})")
-    return torch.load(path, weights_only=True)
+    try:
+        return torch.load(path, weights_only=True)
+    except LOAD_ERRORS as exc:
+        raise VPTwinError(f"{path}: unreadable training state ({load_error_line(exc)})") from exc
 
 
 def checkpoint_hash(directory: Path) -> str:
