@@ -18,10 +18,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from schemas import records
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.twin import ranges as R
 
-SETTINGS = ("measured-catalog", "vlm-authored")
+SETTINGS = records.SETTINGS  # the one list (schemas/records.py)
 
 
 @dataclass(frozen=True)

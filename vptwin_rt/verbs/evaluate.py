@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from schemas.records import SETTINGS
 from vptwin_rt.cli import verb
 from vptwin_rt.errors import VPTwinError
 
@@ -44,7 +45,7 @@ def _replay_args(p) -> None:
     p.add_argument("--start", choices=["first", "perturbed"], default="first",
                    help="first frame (default) or the perturbation onset of failure episodes")
     p.add_argument("--rollouts", help="folder holding <episode>.rollouts-<setting>.mcap (default: next to it)")
-    p.add_argument("--setting", choices=["measured-catalog", "vlm-authored"], help="which rollout bank to use")
+    p.add_argument("--setting", choices=SETTINGS, help="which rollout bank to use")
     p.add_argument("--split", help="only episodes of this split, e.g. test (default: all given)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed: context draw and predictor noise (0)")
     p.add_argument("--model", default="", help="model group (several training seeds of one model); default NAME")

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from schemas import records
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.world import objects as ob
 from vptwin_rt.world.rig import MARKERS
@@ -76,6 +77,8 @@ FAMILIES: dict[str, Family] = {
         ),
     )
 }
+if tuple(FAMILIES) != records.FAMILIES:  # the one list is schemas/records.py; this table must follow it
+    raise ImportError(f"world families {tuple(FAMILIES)} differ from schemas.records.FAMILIES {records.FAMILIES}")
 SPLIT_SEED = 42
 RELOCATION_DISTANCE = 0.08
 
