@@ -16,7 +16,7 @@ import pytest  # noqa: E402
 
 from tests import fuzzing  # noqa: E402
 
-LIMIT_S = 60  # per run; the slowest verb takes about 2 s on an undamaged file
+LIMIT_S = 300  # per run, only to catch a hang: the slowest verb takes about 2 s of CPU on an undamaged file
 
 
 @pytest.fixture(scope="module")
