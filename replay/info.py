@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from replay.log import EpisodeLog
+from replay.validate import describe_gap
 from schemas import topics
 
 
@@ -26,6 +27,9 @@ def log_info(path: str | Path) -> dict[str, Any]:
                 "description": entry.description if entry else "not a VPTwin topic",
                 "metadata": dict(ch.metadata),
             })
+        gaps = []
+        if topics.BUS_GAP.name in log.channels:
+            gaps = [describe_gap(gap) for _, gap in log.records(topics.BUS_GAP)]
         return {
             "path": str(log.path),
             "size_bytes": log.path.stat().st_size,
@@ -40,6 +44,7 @@ def log_info(path: str | Path) -> dict[str, Any]:
             "predictions": log.prediction_names(),
             "attachments": [a.name for a in log.summary.attachment_indexes],
             "channels": channels,
+            "gaps": gaps,
         }
 
 
@@ -63,6 +68,9 @@ def format_info(info: dict[str, Any]) -> str:
         lines.append(f"  predictions: {', '.join(info['predictions'])}")
     if info["attachments"]:
         lines.append(f"  attachments: {', '.join(info['attachments'])}")
+    if info["gaps"]:
+        lines.append(f"  bus gaps ({len(info['gaps'])}): recorded from the bus with messages missing")
+        lines.extend(f"    {g}" for g in info["gaps"])
     width = max((len(c["topic"]) for c in info["channels"]), default=10)
     lines.append(f"  {'topic':<{width}}  {'messages':>8}  schema")
     for c in info["channels"]:

@@ -4,7 +4,8 @@ Each problem is one `Problem` (file, topic, message index, what was expected). C
 required metadata; channel schemas match the topic registry; every payload decodes; 14 finite joint values
 on action/joint-state channels; per-channel monotonic log times; one frame size and rgb8 encoding across all
 image channels; seed channels carry their rollout parameters and are time-aligned with the real frames;
-prediction channels carry their model info.
+prediction channels carry their model info; every `/bus/gap` record (messages a bus recording did not
+receive, a publisher restarted mid-episode) is reported.
 """
 
 from __future__ import annotations
@@ -169,6 +170,20 @@ def _check(log: EpisodeLog, out: _Collector) -> None:
     for name in log.prediction_names():
         if topics.prediction_info(name).name not in log.channels:
             out.add(topics.prediction_camera(name).name, None, "prediction has no info channel (model id, hash)")
+    if topics.BUS_GAP.name in known:
+        for index, (_, gap) in enumerate(log.records(topics.BUS_GAP)):
+            out.add(topics.BUS_GAP.name, index, describe_gap(gap), "bus gap")
+
+
+def describe_gap(gap: m.BusGap) -> str:
+    """One phrase for a recorded bus gap (shared by `log validate` and `log info`)."""
+    if gap.restarted:
+        what = f"publisher {gap.publisher_id!r} restarted mid-episode (last seen seq {gap.last_seen_seq})"
+    else:
+        what = f"publisher {gap.publisher_id!r}"
+    lost = (f"seq {gap.first_missing_seq}..{gap.last_missing_seq} not received ({gap.missing} message(s))"
+            if gap.missing else "none of the restarted publisher's messages missing")
+    return f"{gap.topic}: {what}: {lost}"
 
 
 def validate_many(paths: list[Path]) -> tuple[int, list[Problem]]:

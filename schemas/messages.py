@@ -110,6 +110,22 @@ _V1_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("rounds", "int32", False),
         ("failure_mode", "string", False),
     ],
+    # Written by the bus recorder where a publisher's per-topic sequence numbers jump (messages lost on the way)
+    # or restart under a new start epoch (the publisher was restarted). Missing range is inclusive; a restart
+    # whose new incarnation lost nothing has missing = 0 (first = 0, last = -1): what the old one sent after
+    # its last seen message cannot be known.
+    "BusGap": [
+        ("timestamp", "timestamp", False),
+        ("topic", "string", False),
+        ("publisher_id", "string", False),
+        ("epoch_ns", "int64", False),  # start epoch of the incarnation the missing numbers belong to
+        ("first_missing_seq", "int64", False),
+        ("last_missing_seq", "int64", False),
+        ("missing", "int64", False),
+        ("restarted", "bool", False),
+        ("previous_epoch_ns", "int64", False),  # 0 unless restarted
+        ("last_seen_seq", "int64", False),  # the last sequence number seen before the gap (-1: none)
+    ],
 }
 
 PACKAGE = "vptwin.v1"
@@ -159,6 +175,7 @@ SymbolicPlan = _V1["SymbolicPlan"]
 ActionChunk = _V1["ActionChunk"]
 JudgeVerdict = _V1["JudgeVerdict"]
 TrialOutcome = _V1["TrialOutcome"]
+BusGap = _V1["BusGap"]
 
 # Every message class a channel may carry, by its full schema name.
 BY_SCHEMA_NAME: dict[str, type[Message]] = {
@@ -195,6 +212,7 @@ def timestamp(t_ns: int) -> timestamp_pb2.Timestamp:
 __all__ = [
     "BY_SCHEMA_NAME",
     "ActionChunk",
+    "BusGap",
     "EpisodeMetaMsg",
     "FrameTransform",
     "FrameTransforms",

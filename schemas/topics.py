@@ -85,6 +85,9 @@ VERDICT = Topic(
 TRIAL_OUTCOME = Topic(
     "/planner/trial_outcome", "trial_outcome", m.TrialOutcome, "planning trial: accepted vs executed outcome"
 )
+BUS_GAP = Topic(
+    "/bus/gap", "bus_gap", m.BusGap, "messages the bus recorder did not receive (sequence gap, publisher restart)"
+)
 
 STATIC_TOPICS: tuple[Topic, ...] = (
     CAMERA,
@@ -96,6 +99,7 @@ STATIC_TOPICS: tuple[Topic, ...] = (
     ACTION_CHUNK,
     VERDICT,
     TRIAL_OUTCOME,
+    BUS_GAP,
 )
 
 _SEED_CAMERA = "/sim/seed/{k}/image"

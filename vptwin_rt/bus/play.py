@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -10,14 +9,20 @@ import zenoh
 
 from replay.log import EpisodeLog
 from schemas import topics
-from vptwin_rt.bus.session import key_for, wait_until
+from vptwin_rt.bus.session import Stamp, check_wire_name, key_for, wait_until
 
 
 class BusPublisher:
-    """Publishes registry-typed protobuf messages under one bus session name."""
+    """Publishes registry-typed protobuf messages under one bus session name.
 
-    def __init__(self, session: zenoh.Session, name: str) -> None:
-        self._session, self._name = session, name
+    Each sample is stamped with `publisher_id` (stable across restarts: a node's name), this incarnation's
+    start epoch and a per-topic sequence number from 0, so a recorder sees lost samples and restarts.
+    """
+
+    def __init__(self, session: zenoh.Session, name: str, publisher_id: str = "bus-play") -> None:
+        self._session, self._name = session, check_wire_name(name, "bus session name")
+        self.publisher_id = check_wire_name(publisher_id, "publisher id")
+        self.epoch_ns = time.time_ns()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._seq: dict[str, int] = {}
 
@@ -32,10 +37,8 @@ class BusPublisher:
 
     def put(self, topic_name: str, schema_name: str, t_ns: int, payload: bytes, phase: str = "") -> None:
         pub = self.publisher(topic_name, schema_name)
-        attachment = {"t": int(t_ns), "seq": self._seq[topic_name]}
-        if phase:
-            attachment["phase"] = phase
-        pub.put(payload, attachment=json.dumps(attachment).encode())
+        stamp = Stamp(int(t_ns), self._seq[topic_name], self.publisher_id, self.epoch_ns, phase)
+        pub.put(payload, attachment=stamp.to_bytes())
         self._seq[topic_name] += 1
 
     def wait_for_subscriber(self, timeout_s: float) -> None:

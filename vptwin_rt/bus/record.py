@@ -1,83 +1,175 @@
-"""Record episodes from the bus into typed logs (`vptwin bus record`): the bus-side recorder node."""
+"""Record episodes from the bus into typed logs (`vptwin bus record`): the bus-side recorder node.
+
+Every sample is appended through the crash-safe `EpisodeWriter` as it arrives, so a SIGKILL loses at most the
+chunk the writer holds in memory (`vptwin log recover` salvages the rest). Sequence numbers are checked per
+(topic, publisher): a jump or a restarted publisher inside an episode becomes a `/bus/gap` record in that
+episode's log. Names from the wire are checked before they become file names, and an existing log is never
+replaced unless `overwrite` is set.
+"""
 
 from __future__ import annotations
 
-import json
-import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
 
 from recorder.signals import critical
-from recorder.writer import EpisodeWriter
+from recorder.writer import EpisodeWriter, partial_path
 from replay.log import decode, image_array, joint_vector
+from schemas import messages as m
 from schemas import topics
 from schemas.records import EpisodeMeta
-from vptwin_rt.bus.session import KEY_ROOT, topic_of
+from vptwin_rt.bus.sequence import Gap, SequenceTracker
+from vptwin_rt.bus.session import KEY_ROOT, Inbox, Stamp, check_wire_name, topic_of
+from vptwin_rt.errors import SchemaError, VPTwinError
+
+MAX_PROBLEMS = 20  # rejected-sample reasons kept for the summary (the counts are complete)
 
 
 @dataclass
 class BusRecording:
     written: list[Path] = field(default_factory=list)
     messages: int = 0
-    ignored: int = 0  # samples of unknown topics or before an episode start
+    ignored: int = 0  # samples of unknown topics or outside an episode
+    duplicates: int = 0
+    rejected: int = 0  # samples that failed a check (attachment, name, payload, writer invariant)
+    gaps: list[Gap] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+
+
+@dataclass
+class _Episode:
+    writer: EpisodeWriter
+    incarnations: set[tuple[str, int]] = field(default_factory=set)  # (publisher, epoch) seen in this episode
+    last_gap_ns: int = 0
+
+
+class BusRecorder:
+    """Turns bus samples of one session into episode logs; `handle` one sample at a time, then `close`."""
+
+    def __init__(self, name: str, out_dir: Path, *, overwrite: bool = False,
+                 on_written: Callable[[BusRecording], None] | None = None,
+                 on_gap: Callable[[Gap], None] | None = None) -> None:
+        self.name = check_wire_name(name, "bus session name")
+        self.out_dir, self.overwrite = Path(out_dir), overwrite
+        self.result = BusRecording()
+        self._tracker = SequenceTracker()
+        self._episode: _Episode | None = None
+        self._on_written, self._on_gap = on_written, on_gap
+
+    def handle(self, sample: zenoh.Sample) -> None:
+        try:
+            topic_name = topic_of(self.name, str(sample.key_expr))
+            stamp = Stamp.from_sample(sample)
+            topic = topics.classify(topic_name)
+        except (ValueError, TypeError) as exc:  # malformed attachment, or a topic name that fails its checks
+            self._reject(f"{sample.key_expr}: {exc}")
+            return
+        if topic is None:
+            self.result.ignored += 1
+            return
+        gap, fresh = self._tracker.observe(topic_name, stamp)
+        if not fresh:
+            self.result.duplicates += 1
+            return
+        # A gap belongs to the episode open when its sample arrived, except that revealed by an episode start.
+        opens = topic is topics.EPISODE_META and stamp.phase == "start"
+        if gap is not None and not opens:
+            self._gap(gap)
+        try:
+            if topic is topics.EPISODE_META:
+                self._meta(stamp, decode(topic.schema_name, sample.payload.to_bytes(), topic_name))
+            elif self._episode is not None:
+                msg = decode(topic.schema_name, sample.payload.to_bytes(), topic_name)
+                _write(self._episode.writer, topic, topic_name, stamp.t_ns, msg)
+                self.result.messages += 1
+            else:
+                self.result.ignored += 1
+        except SchemaError as exc:
+            self._reject(str(exc))
+        if gap is not None and opens:
+            self._gap(gap)
+        if self._episode is not None:
+            self._episode.incarnations.add((stamp.publisher, stamp.epoch_ns))
+
+    def close(self, interrupted: str = "") -> None:
+        """Finish the open episode (flagged as interrupted with `interrupted` as the reason)."""
+        if self._episode is not None:
+            episode, self._episode = self._episode, None
+            self.result.written.append(episode.writer.close(interrupted=interrupted or "recorder stopped"))
+
+    # -- internals -----------------------------------------------------------------------------------------
+    def _meta(self, stamp: Stamp, msg: m.EpisodeMetaMsg) -> None:
+        meta = EpisodeMeta.from_proto(msg)
+        if stamp.phase == "start":
+            if self._episode is not None:  # a start without an end: keep what came, flagged
+                self.close("next episode started before its end")
+            try:
+                episode_id = check_wire_name(meta.episode_id, "episode_id")
+            except VPTwinError as exc:
+                raise SchemaError(f"{topics.EPISODE_META.name}: {exc}") from None
+            path = self.out_dir / f"{episode_id}.mcap"
+            if not self.overwrite:
+                for existing in (path, partial_path(path)):
+                    if existing.exists():
+                        hint = ", or `vptwin log recover` it first" if existing != path else ""
+                        raise VPTwinError(f"{existing}: already exists; not overwriting it (pass --overwrite to "
+                                          f"replace it{hint})")
+            self._episode = _Episode(EpisodeWriter(path, meta, overwrite=True))
+            self._episode.incarnations.add((stamp.publisher, stamp.epoch_ns))
+        elif stamp.phase == "end" and self._episode is not None:
+            episode, self._episode = self._episode, None
+            episode.writer.meta = meta
+            self.result.written.append(episode.writer.close())
+            if self._on_written:
+                self._on_written(self.result)
+
+    def _gap(self, gap: Gap) -> None:
+        episode = self._episode
+        if gap.restarted and not gap.missing and (
+                episode is None or (gap.publisher, gap.previous_epoch_ns) not in episode.incarnations):
+            return  # a publisher that restarted between episodes lost nothing of any recorded episode
+        self.result.gaps.append(gap)
+        if self._on_gap:
+            self._on_gap(gap)
+        if episode is None:
+            return
+        t_ns = max(gap.t_ns, episode.last_gap_ns)  # gaps of different topics arrive in any log-time order
+        episode.last_gap_ns = t_ns
+        episode.writer.add_message(topics.BUS_GAP, t_ns, m.BusGap(
+            timestamp=m.timestamp(t_ns), topic=gap.topic, publisher_id=gap.publisher, epoch_ns=gap.epoch_ns,
+            first_missing_seq=gap.first_missing, last_missing_seq=gap.last_missing, missing=gap.missing,
+            restarted=gap.restarted, previous_epoch_ns=gap.previous_epoch_ns, last_seen_seq=gap.last_seen))
+
+    def _reject(self, reason: str) -> None:
+        self.result.rejected += 1
+        if len(self.result.problems) < MAX_PROBLEMS:
+            self.result.problems.append(reason)
 
 
 def record_from_bus(session: zenoh.Session, name: str, out_dir: Path, *, episodes: int | None = None,
-                    idle_timeout_s: float = 30.0, progress=None) -> BusRecording:
+                    idle_timeout_s: float = 30.0, overwrite: bool = False, progress=None,
+                    on_gap: Callable[[Gap], None] | None = None) -> BusRecording:
     """Write one log per episode seen on the bus until `episodes` are done or the bus is idle too long."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    result = BusRecording()
-    fifo = session.declare_subscriber(f"{KEY_ROOT}/{name}/**", zenoh.handlers.FifoChannel(4096))
-    writer: EpisodeWriter | None = None
-    last_sample = time.monotonic()
+    recorder = BusRecorder(name, out_dir, overwrite=overwrite, on_written=progress, on_gap=on_gap)
     try:
-        while episodes is None or len(result.written) < episodes:
-            sample = fifo.try_recv()
-            if sample is None:
-                if time.monotonic() - last_sample > idle_timeout_s:
+        with Inbox(session, f"{KEY_ROOT}/{recorder.name}/**") as inbox:
+            while episodes is None or len(recorder.result.written) < episodes:
+                sample = inbox.get(timeout=idle_timeout_s)
+                if sample is None:
                     break
-                time.sleep(0.001)
-                continue
-            last_sample = time.monotonic()
-            topic_name = topic_of(name, str(sample.key_expr))
-            attachment = json.loads(sample.attachment.to_bytes()) if sample.attachment else {}
-            t_ns = int(attachment.get("t", 0))
-            payload = sample.payload.to_bytes()
-            topic = topics.classify(topic_name)
-            if topic is None:
-                result.ignored += 1
-                continue
-            if topic is topics.EPISODE_META or topic.name == topics.EPISODE_META.name:
-                meta = EpisodeMeta.from_proto(decode(topic.schema_name, payload, topic_name))
-                if attachment.get("phase") == "start":
-                    if writer is not None:  # a start without an end: keep what came, flagged
-                        result.written.append(writer.close(interrupted="next episode started before its end"))
-                    writer = EpisodeWriter(out_dir / f"{meta.episode_id}.mcap", meta, overwrite=True)
-                elif attachment.get("phase") == "end" and writer is not None:
-                    writer.meta = meta
-                    result.written.append(writer.close())
-                    writer = None
-                    if progress:
-                        progress(result)
-                continue
-            if writer is None:
-                result.ignored += 1
-                continue
-            msg = decode(topic.schema_name, payload, topic_name)
-            _write(writer, topic, topic_name, t_ns, msg)
-            result.messages += 1
+                recorder.handle(sample)
     except KeyboardInterrupt:
-        if writer is not None:
-            result.written.append(writer.close(interrupted="bus recorder interrupted"))
-            writer = None
+        recorder.close("bus recorder interrupted")
         raise
-    finally:
-        if writer is not None:
-            result.written.append(writer.close(interrupted="bus went idle before the episode ended"))
-        fifo.undeclare()
-    return result
+    except BaseException as exc:
+        recorder.close(f"bus recorder stopped: {exc}")
+        raise
+    recorder.close("bus went idle before the episode ended")
+    return recorder.result
 
 
 def _write(writer: EpisodeWriter, topic: topics.Topic, topic_name: str, t_ns: int, msg) -> None:

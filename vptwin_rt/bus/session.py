@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import json
+import queue
+import re
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 
 import zenoh
 
@@ -13,6 +17,22 @@ from vptwin_rt.errors import VPTwinError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # loopback: nothing listens beyond this machine unless asked
 KEY_ROOT = "vptwin"
+ENDPOINT_SCHEMES = ("tcp/", "udp/", "unixsock-stream/", "tls/", "quic/")
+# Names that arrive over the wire (episode ids, session and publisher names) become file names and key parts:
+# letters, digits, '_', '-', '.', not starting with a dot, so "../x", "a/b" or "" can never leave the out dir.
+_WIRE_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}$")
+
+
+def check_wire_name(name: str, what: str) -> str:
+    if not isinstance(name, str) or not _WIRE_NAME_RE.match(name):
+        raise VPTwinError(f"{what} {name!r} must be 1-128 letters, digits, '_', '-', '.' (not starting with '.')")
+    return name
+
+
+def check_endpoint(endpoint: str) -> str:
+    if not endpoint.startswith(ENDPOINT_SCHEMES):
+        raise VPTwinError(f"bus endpoint {endpoint!r} must look like tcp/127.0.0.1:7447 or unixsock-stream/PATH")
+    return endpoint
 
 
 def config(listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
@@ -29,8 +49,7 @@ def config(listen: list[str] | None = None, connect: list[str] | None = None) ->
 def open_session(listen: list[str] | None = None, connect: list[str] | None = None) -> Iterator[zenoh.Session]:
     """A Zenoh session that is always closed (an unclosed one with callbacks hangs interpreter exit)."""
     for endpoint in [*(listen or []), *(connect or [])]:
-        if not endpoint.startswith(("tcp/", "udp/", "unixsock-stream/", "tls/", "quic/")):
-            raise VPTwinError(f"bus endpoint {endpoint!r} must look like tcp/127.0.0.1:7447 or unixsock-stream/PATH")
+        check_endpoint(endpoint)
     try:
         session = zenoh.open(config(listen, connect))
     except zenoh.ZError as exc:
@@ -62,3 +81,74 @@ def wait_until(predicate, timeout_s: float, what: str) -> None:
         if time.monotonic() > deadline:
             raise VPTwinError(f"timed out after {timeout_s:g} s waiting for {what}")
         time.sleep(0.002)
+
+
+@dataclass(frozen=True)
+class Stamp:
+    """What every bus sample carries in its attachment besides the payload."""
+
+    t_ns: int  # log time
+    seq: int  # per (publisher, topic), from 0 in each incarnation
+    publisher: str  # the publisher's id, stable across restarts ("" from a pre-stamp publisher)
+    epoch_ns: int  # when this incarnation of the publisher started (wall clock), so a restart is recognised
+    phase: str = ""
+
+    def to_bytes(self) -> bytes:
+        out = {"t": self.t_ns, "seq": self.seq, "pub": self.publisher, "epoch": self.epoch_ns}
+        if self.phase:
+            out["phase"] = self.phase
+        return json.dumps(out, separators=(",", ":")).encode()
+
+    @classmethod
+    def from_sample(cls, sample: zenoh.Sample) -> Stamp:
+        """Raises ValueError on an attachment that is not ours."""
+        raw = json.loads(sample.attachment.to_bytes()) if sample.attachment is not None else {}
+        if not isinstance(raw, dict):
+            raise ValueError("attachment is not a JSON object")
+        return cls(int(raw.get("t", 0)), int(raw.get("seq", -1)), str(raw.get("pub", "")),
+                   int(raw.get("epoch", 0)), str(raw.get("phase", "")))
+
+
+class Inbox:
+    """A subscriber whose samples wait in a bounded queue: `get(timeout)` blocks on it (no sleep-polling).
+
+    `drop_oldest=False` (recording) applies backpressure when full, like Zenoh's FifoChannel: the Zenoh thread
+    waits, so a reliable publisher with CongestionControl.BLOCK slows down instead of losing samples.
+    `drop_oldest=True` (live view) keeps the newest samples, like RingChannel.
+    """
+
+    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, *,
+                 drop_oldest: bool = False) -> None:
+        self._queue: queue.Queue = queue.Queue(maxsize=capacity)
+        self._closed = threading.Event()
+        self._drop_oldest = drop_oldest
+        self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        while not self._closed.is_set():
+            try:
+                self._queue.put(sample, timeout=0.1)  # bounded wait so close() can never deadlock on a full queue
+                return
+            except queue.Full:
+                if self._drop_oldest:
+                    try:
+                        self._queue.get_nowait()
+                    except queue.Empty:
+                        pass
+
+    def get(self, timeout: float | None) -> zenoh.Sample | None:
+        """The next sample, or None after `timeout` seconds without one."""
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        self._closed.set()
+        self._subscriber.undeclare()
+
+    def __enter__(self) -> Inbox:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -35,6 +35,8 @@ def _play_args(p) -> None:
     p.add_argument("logs", nargs="+", help="episode logs or directories")
     p.add_argument("--rate", type=float, default=1.0, help="1 = recorded pace, 0 = as fast as possible")
     p.add_argument("--wait", type=float, default=10.0, help="seconds to wait for a subscriber")
+    p.add_argument("--publisher-id", default="bus-play",
+                   help="id stamped on every sample (keep it across restarts so a recorder sees the restart)")
     _endpoint_args(p, "listen")
 
 
@@ -45,7 +47,7 @@ def play(args) -> int:
     for path in paths:
         check_mcap_file(path)
     with open_session(listen, connect) as session:
-        publisher = BusPublisher(session, args.session)
+        publisher = BusPublisher(session, args.session, args.publisher_id)
         try:
             publisher.wait_for_subscriber(args.wait)
             for path in paths:
@@ -60,6 +62,7 @@ def _record_args(p) -> None:
     p.add_argument("--out", required=True, type=Path, help="directory for the recorded episode logs")
     p.add_argument("--episodes", type=int, default=None, help="stop after this many episodes")
     p.add_argument("--idle-timeout", type=float, default=30.0, help="stop after this many idle seconds")
+    p.add_argument("--overwrite", action="store_true", help="replace existing logs of the same episode id")
     _endpoint_args(p, "connect")
 
 
@@ -67,11 +70,20 @@ def _record_args(p) -> None:
 def record(args) -> int:
     if args.episodes is not None and args.episodes < 1:
         raise VPTwinError("--episodes must be at least 1")
+    if args.idle_timeout <= 0:
+        raise VPTwinError("--idle-timeout must be positive")
     listen, connect = _endpoints(args, "connect")
     with graceful_termination(), open_session(listen, connect) as session:
         result = record_from_bus(session, args.session, args.out, episodes=args.episodes,
-                                 idle_timeout_s=args.idle_timeout,
-                                 progress=lambda r: print(f"recorded {r.written[-1]}", file=sys.stderr))
+                                 idle_timeout_s=args.idle_timeout, overwrite=args.overwrite,
+                                 progress=lambda r: print(f"recorded {r.written[-1]}", file=sys.stderr),
+                                 on_gap=lambda g: print(f"gap: {g.describe()}", file=sys.stderr))
+    for problem in result.problems:
+        print(f"rejected: {problem}", file=sys.stderr)
+    extras = [f"{n} {what}" for n, what in ((result.ignored, "sample(s) ignored"),
+                                            (result.duplicates, "duplicate(s) dropped"),
+                                            (result.rejected, "sample(s) rejected"),
+                                            (len(result.gaps), "gap(s) recorded")) if n]
     print(f"{len(result.written)} episode(s), {result.messages} messages recorded into {args.out}"
-          f"{f', {result.ignored} sample(s) ignored' if result.ignored else ''}")
+          + "".join(f", {e}" for e in extras))
     return 0

@@ -1,0 +1,221 @@
+"""The bus recorder: sequence gaps and restarted publishers become `/bus/gap` records, wire names are checked,
+existing logs are kept, and a SIGKILLed `vptwin bus record` loses at most its open chunk."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from recorder.writer import CHUNK_SIZE, encode_joint_states
+from replay import open_log
+from replay.info import log_info
+from replay.validate import validate
+from schemas import messages as m
+from schemas import topics
+from schemas.records import EpisodeMeta
+from tests.conftest import frame_time, run_cli, synthetic_frame, vptwin_exe, write_episode
+from vptwin_rt.bus.play import BusPublisher
+from vptwin_rt.bus.record import BusRecorder, record_from_bus
+from vptwin_rt.bus.sequence import SequenceTracker
+from vptwin_rt.bus.session import Stamp, key_for, open_session
+from vptwin_rt.errors import VPTwinError
+
+SESSION = "t"
+
+
+# -- a fake sample, for the recorder's decisions without a network -------------------------------------------
+@dataclass
+class _Bytes:
+    data: bytes
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+@dataclass
+class _Sample:
+    key_expr: str
+    payload: _Bytes
+    attachment: _Bytes | None
+
+
+def _sample(topic: str, payload: bytes, stamp: Stamp) -> _Sample:
+    return _Sample(key_for(SESSION, topic), _Bytes(payload), _Bytes(stamp.to_bytes()))
+
+
+def _meta(episode_id: str = "ep") -> bytes:
+    return EpisodeMeta(episode_id, "grasp_cup").to_proto().SerializeToString()
+
+
+def _frame(i: int, size: int = 16) -> bytes:
+    rgb = synthetic_frame(i, size)
+    return m.RawImage(timestamp=m.timestamp(frame_time(i)), frame_id="third_view", width=size, height=size,
+                      encoding="rgb8", step=size * 3, data=rgb.tobytes()).SerializeToString()
+
+
+# -- the sequence tracker ------------------------------------------------------------------------------------
+def test_tracker_gap_duplicate_restart():
+    tr = SequenceTracker()
+    s = lambda seq, epoch=1: Stamp(seq * 10, seq, "robot", epoch)  # noqa: E731
+    assert tr.observe("/a", s(3)) == (None, True)  # joined late: baseline, not a gap
+    assert tr.observe("/a", s(4)) == (None, True)
+    gap, fresh = tr.observe("/a", s(7))
+    assert fresh and (gap.first_missing, gap.last_missing, gap.missing, gap.restarted) == (5, 6, 2, False)
+    assert tr.observe("/a", s(6)) == (None, False)  # at or below the last seen: a duplicate, dropped
+    gap, _ = tr.observe("/a", s(2, epoch=5))  # new epoch: restarted, and its seq 0..1 never arrived
+    assert gap.restarted and (gap.first_missing, gap.last_missing, gap.previous_epoch_ns, gap.last_seen) == (0, 1, 1, 7)
+    assert tr.observe("/a", s(9, epoch=1)) == (None, False)  # a straggler of the old incarnation
+    assert tr.observe("/b", s(0)) == (None, True)  # topics are tracked independently
+
+
+# -- wire names and existing logs ----------------------------------------------------------------------------
+def test_wire_names_are_checked(tmp_path):
+    rec = BusRecorder(SESSION, tmp_path / "out")
+    rec.handle(_sample(topics.EPISODE_META.name, _meta("../escape"), Stamp(0, 0, "p", 1, "start")))
+    rec.handle(_sample("/prediction/bad name/image", _frame(0), Stamp(0, 0, "p", 1)))
+    rec.handle(_Sample(key_for(SESSION, topics.CAMERA.name), _Bytes(_frame(0)), _Bytes(b"not json")))
+    rec.close()
+    assert rec.result.rejected == 3 and rec.result.written == []
+    assert "episode_id '../escape'" in rec.result.problems[0]
+    assert not (tmp_path / "escape.mcap").exists() and not list(tmp_path.rglob("*.mcap*"))
+
+
+def test_existing_log_is_not_overwritten(tmp_path):
+    existing = write_episode(tmp_path / "ep.mcap", n=3)
+    before = existing.read_bytes()
+    rec = BusRecorder(SESSION, tmp_path)
+    with pytest.raises(VPTwinError, match="already exists; not overwriting"):
+        rec.handle(_sample(topics.EPISODE_META.name, _meta("ep"), Stamp(0, 0, "p", 1, "start")))
+    assert existing.read_bytes() == before
+    rec = BusRecorder(SESSION, tmp_path, overwrite=True)
+    rec.handle(_sample(topics.EPISODE_META.name, _meta("ep"), Stamp(0, 0, "p", 1, "start")))
+    rec.handle(_sample(topics.CAMERA.name, _frame(0), Stamp(frame_time(0), 0, "p", 1)))
+    rec.handle(_sample(topics.EPISODE_META.name, _meta("ep"), Stamp(frame_time(0), 1, "p", 1, "end")))
+    assert rec.result.written == [existing] and existing.read_bytes() != before
+
+
+# -- over the wire ------------------------------------------------------------------------------------------
+def _record_in_thread(session, out, result: dict) -> threading.Thread:
+    thread = threading.Thread(target=lambda: result.update(r=record_from_bus(session, SESSION, out, episodes=1,
+                                                                             idle_timeout_s=30)))
+    thread.start()
+    return thread
+
+
+def _steps(pub: BusPublisher, indexes, size: int = 16) -> None:
+    for i in indexes:
+        t = frame_time(i)
+        pub.put(topics.CAMERA.name, topics.CAMERA.schema_name, t, _frame(i, size))
+        pub.put(topics.ACTION.name, topics.ACTION.schema_name, t,
+                encode_joint_states(t, np.full(14, float(i)), topics.ACTION.name))
+
+
+def test_injected_gap_is_recorded_and_reported(tmp_path):
+    endpoint = f"unixsock-stream/{tmp_path}/gap.sock"
+    result: dict = {}
+    with open_session(listen=[endpoint]) as a, open_session(connect=[endpoint]) as b:
+        rec = _record_in_thread(b, tmp_path / "out", result)
+        pub = BusPublisher(a, SESSION, "robot")
+        pub.wait_for_subscriber(20)
+        pub.put(topics.EPISODE_META.name, topics.EPISODE_META.schema_name, frame_time(0), _meta("gappy"), "start")
+        _steps(pub, range(4))
+        # Frames 4 and 5 are lost on the way: the publisher numbered them, the recorder never saw them.
+        cam = pub.publisher(topics.CAMERA.name, topics.CAMERA.schema_name)
+        for i in range(6, 9):
+            cam.put(_frame(i), attachment=Stamp(frame_time(i), i, "robot", pub.epoch_ns).to_bytes())
+        pub.put(topics.EPISODE_META.name, topics.EPISODE_META.schema_name, frame_time(8), _meta("gappy"), "end")
+        rec.join(timeout=60)
+        pub.close()
+    recording = result["r"]
+    (gap,) = recording.gaps
+    assert (gap.topic, gap.publisher, gap.first_missing, gap.last_missing) == (topics.CAMERA.name, "robot", 4, 5)
+    path = recording.written[0]
+    with open_log(path) as log:
+        (_, record), = log.records(topics.BUS_GAP)
+        assert (record.topic, record.first_missing_seq, record.last_missing_seq, record.missing) == (
+            topics.CAMERA.name, 4, 5, 2)
+        assert len(log.frames()[0]) == 7
+    problems = [p for p in validate(path) if p.topic == topics.BUS_GAP.name]
+    assert len(problems) == 1 and "seq 4..5 not received" in problems[0].message
+    assert any("seq 4..5" in g for g in log_info(path)["gaps"])
+    info = run_cli("log", "info", path)
+    assert info.returncode == 0 and "bus gaps (1)" in info.stdout
+
+
+def test_restarted_publisher_yields_a_gap_and_loses_nothing(tmp_path):
+    endpoint = f"unixsock-stream/{tmp_path}/restart.sock"
+    result: dict = {}
+    with open_session(listen=[endpoint]) as a, open_session(connect=[endpoint]) as b:
+        rec = _record_in_thread(b, tmp_path / "out", result)
+        first = BusPublisher(a, SESSION, "robot")
+        first.wait_for_subscriber(20)
+        first.put(topics.EPISODE_META.name, topics.EPISODE_META.schema_name, frame_time(0), _meta("restart"), "start")
+        _steps(first, range(5))
+        first.close()
+        time.sleep(0.01)  # not a wait for anything: only makes sure the wall-clock epoch moves on
+        second = BusPublisher(a, SESSION, "robot")  # same id, new epoch: the node came back
+        assert second.epoch_ns > first.epoch_ns
+        _steps(second, range(5, 10))
+        second.put(topics.EPISODE_META.name, topics.EPISODE_META.schema_name, frame_time(9), _meta("restart"), "end")
+        rec.join(timeout=60)
+        second.close()
+    recording = result["r"]
+    with open_log(recording.written[0]) as log:
+        t, frames = log.frames()
+        assert len(frames) == 10 and np.array_equal(frames[7], synthetic_frame(7, 16))
+        assert len(log.actions()[0]) == 10
+        gaps = [g for _, g in log.records(topics.BUS_GAP)]
+    assert {g.topic for g in gaps} == {topics.CAMERA.name, topics.ACTION.name, topics.EPISODE_META.name}
+    assert all(g.restarted and g.missing == 0 and g.previous_epoch_ns == first.epoch_ns for g in gaps)
+    assert {g.topic: g.last_seen_seq for g in gaps}[topics.CAMERA.name] == 4
+
+
+def test_sigkilled_bus_record_loses_at_most_the_open_chunk(tmp_path):
+    endpoint = f"unixsock-stream/{tmp_path}/kill.sock"
+    out = tmp_path / "rec"
+    recorder = subprocess.Popen([*vptwin_exe(), "bus", "record", "--listen", endpoint, "--session", SESSION,
+                                 "--out", out, "--idle-timeout", "120"], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE)
+    size, steps = 64, 60
+    partial = out / "killed.mcap.partial"
+    try:
+        with open_session(connect=[endpoint]) as session:
+            pub = BusPublisher(session, SESSION, "robot")
+            pub.wait_for_subscriber(60)
+            pub.put(topics.EPISODE_META.name, topics.EPISODE_META.schema_name, frame_time(0), _meta("killed"),
+                    "start")
+            _steps(pub, range(steps), size)
+            # Streaming: everything but the open chunk reaches the disk while the episode is still running
+            # (a recorder that kept the episode in memory never gets there, and the test fails at the deadline).
+            must_reach = steps * size * size * 3 - CHUNK_SIZE - 16 * 1024
+            deadline = time.monotonic() + 90
+            while not (partial.exists() and partial.stat().st_size >= must_reach):
+                assert recorder.poll() is None, recorder.stderr.read().decode()
+                assert time.monotonic() < deadline, f"only {partial.stat().st_size if partial.exists() else 0} " \
+                                                    f"of {must_reach} bytes on disk"
+                time.sleep(0.05)
+            recorder.send_signal(signal.SIGKILL)
+            recorder.wait(timeout=30)
+            pub.close()
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.wait()
+    assert not (out / "killed.mcap").exists()
+    recovered = tmp_path / "recovered.mcap"
+    result = run_cli("log", "recover", partial, recovered)
+    assert result.returncode == 0, result.stderr
+    assert validate(recovered) == []
+    with open_log(recovered) as log:
+        _, frames = log.frames()
+        _, actions = log.actions()
+    per_chunk = CHUNK_SIZE // (size * size * 3) + 1
+    assert len(frames) == len(actions) >= steps - per_chunk - 1
+    for i in (0, len(frames) // 2, len(frames) - 1):  # an exact, in-order prefix of what was sent
+        assert np.array_equal(frames[i], synthetic_frame(i, size)) and actions[i][0] == i
