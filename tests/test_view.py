@@ -1,10 +1,32 @@
-"""`vptwin view` writes a Rerun recording whose entities hold every frame and action of the log."""
+"""`vptwin view` writes a Rerun recording whose entities hold every frame and action of the log; the live
+blueprint follows the topics seen; several episodes never share an entity tree."""
 
 from __future__ import annotations
 
+import rerun as rr
+import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from tests.conftest import run_cli, write_episode
+from schemas import messages as m
+from schemas import topics
+from tests.conftest import run_cli, synthetic_frame, write_episode
+from vptwin_rt.view.rerun_view import LiveView, blueprint
+
+
+def _rows(path) -> dict[str, int]:
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    return rows
+
+
+def _views(node) -> list[tuple[str, str]]:
+    """(view class, origin) of every view under a blueprint or container."""
+    if isinstance(node, rrb.Blueprint):
+        return _views(node.root_container)
+    if hasattr(node, "origin"):
+        return [(type(node).__name__, node.origin)]
+    return [v for child in node.contents for v in _views(child)]
 
 
 def test_view_saves_rrd_with_all_channels(tmp_path):
@@ -12,12 +34,54 @@ def test_view_saves_rrd_with_all_channels(tmp_path):
     out = tmp_path / "ep.rrd"
     result = run_cli("view", log, "--save", out)
     assert result.returncode == 0, result.stderr
-    rows: dict[str, int] = {}
-    for chunk in RrdReader(out).stream().to_chunks():
-        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
-    for entity in ("/real/camera", "/sim/seed_0", "/sim/seed_1", "/action", "/joint_state"):
+    rows = _rows(out)
+    # the same entity paths as Rerun's own MCAP import (the last test) gives the channels
+    for entity in ("/camera/third_view/image", "/sim/seed/0/image", "/sim/seed/1/image", "/robot/action",
+                   "/robot/joint_state"):
         assert rows.get(entity, 0) >= 12, (entity, rows)
-    assert "/episode" in rows
+    assert "/episode/meta" in rows
+
+
+def test_several_episodes_get_their_own_subtrees(tmp_path):
+    a = write_episode(tmp_path / "ep_a.mcap", n=5, seeds=1)
+    b = write_episode(tmp_path / "ep_b.mcap", n=7)
+    out = tmp_path / "two.rrd"
+    result = run_cli("view", a, b, "--save", out)
+    assert result.returncode == 0, result.stderr
+    rows = _rows(out)
+    assert rows.get("/ep_a/camera/third_view/image", 0) >= 5 and rows.get("/ep_b/camera/third_view/image", 0) >= 7
+    assert rows.get("/ep_a/sim/seed/0/image", 0) >= 5 and "/ep_b/sim/seed/0/image" not in rows
+    assert "/camera/third_view/image" not in rows  # nothing of either episode lands in a shared tree
+
+
+def test_live_blueprint_shows_seeds_and_predictions_from_the_topics_seen():
+    seen = {topics.CAMERA.name, topics.ACTION.name, topics.JOINT_STATE.name, topics.VERDICT.name,
+            *(topics.seed_camera(k).name for k in range(10)), topics.seed_rollout(0).name,
+            topics.prediction_camera("vptwin").name, topics.prediction_info("vptwin").name}
+    views = _views(blueprint({"": seen}))
+    origins = {origin for _, origin in views}
+    assert {topics.seed_camera(k).name for k in range(10)} <= origins
+    assert topics.prediction_camera("vptwin").name in origins
+    assert ("TimeSeriesView", topics.ACTION.name) in views and ("TimeSeriesView", topics.JOINT_STATE.name) in views
+    assert ("TextLogView", topics.VERDICT.name) in views
+    assert topics.seed_rollout(0).name not in origins  # records without pixels get no image view
+
+
+def test_live_view_adds_views_as_streams_arrive():
+    rec = rr.RecordingStream("vptwin-test")
+    rec.memory_recording()
+    sent: list[rrb.Blueprint] = []
+    live = LiveView(rec, send_blueprint=sent.append)
+    frame = synthetic_frame(0, 8)
+    image = m.RawImage(width=8, height=8, encoding="rgb8", step=24, data=frame.tobytes())
+    live.on_sample(topics.CAMERA.name, 1, image)
+    assert len(sent) == 1  # the real camera's view is there from the start
+    live.on_sample(topics.seed_camera(3).name, 1, image)
+    live.on_sample(topics.prediction_camera("p1").name, 1, image)
+    live.on_sample(topics.seed_camera(3).name, 2, image)  # a known stream adds nothing
+    assert len(sent) == 3
+    assert topics.prediction_camera("p1").name in {o for _, o in _views(sent[-1])}
+    assert topics.seed_camera(3).name in {o for _, o in _views(sent[-1])}
 
 
 def test_view_needs_a_destination(tmp_path):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -12,10 +11,10 @@ import rerun as rr
 from recorder.signals import graceful_termination
 from replay.log import decode, expand_logs, open_log
 from schemas import topics
-from vptwin_rt.bus.session import DEFAULT_ENDPOINT, KEY_ROOT, open_session, topic_of
+from vptwin_rt.bus.session import DEFAULT_ENDPOINT, KEY_ROOT, Inbox, Stamp, open_session, topic_of
 from vptwin_rt.cli import verb
-from vptwin_rt.errors import VPTwinError
-from vptwin_rt.view.rerun_view import APP_ID, LiveView, blueprint, image_entities, log_episode
+from vptwin_rt.errors import SchemaError, VPTwinError
+from vptwin_rt.view.rerun_view import APP_ID, LiveView, blueprint, episode_prefix, log_episode
 
 
 def _args(p) -> None:
@@ -35,11 +34,19 @@ def view(args) -> int:
         raise VPTwinError("say where to show it: --save FILE.rrd, --spawn or --connect URL")
     if not args.logs and args.bus is None:
         raise VPTwinError("give logs to view, or --bus to watch the live bus")
+    if args.logs and args.bus is not None:
+        raise VPTwinError("view logs or the live bus, not both in one recording")
     rec = rr.RecordingStream(APP_ID, recording_id=args.save.stem if args.save else None)
     paths = expand_logs(args.logs)
     logs = [open_log(p) for p in paths]
-    entities = sorted({e for log in logs for e in image_entities(log)}) or ["/real/camera"]
-    bp = blueprint(entities)
+    # One log: entity paths exactly as Rerun's MCAP import names them. Several: one subtree per episode
+    # (derived logs join the subtree of the episode they come from), so episodes never overlay.
+    prefixes = [episode_prefix(log.meta.source_episode or log.meta.episode_id) if len(logs) > 1 else ""
+                for log in logs]
+    episodes: dict[str, set[str]] = {}
+    for log, prefix in zip(logs, prefixes):
+        episodes.setdefault(prefix, set()).update(log.topic_names)
+    bp = blueprint(episodes) if logs else None
     if args.save:
         args.save.parent.mkdir(parents=True, exist_ok=True)
         rec.save(args.save, default_blueprint=bp)
@@ -47,8 +54,8 @@ def view(args) -> int:
         rec.spawn(default_blueprint=bp)
     else:
         rec.connect_grpc(args.connect, default_blueprint=bp)
-    for log in logs:
-        counts = log_episode(rec, log)
+    for log, prefix in zip(logs, prefixes):
+        counts = log_episode(rec, log, prefix)
         print(f"{log.path}: " + ", ".join(f"{e} {n}" for e, n in counts.items()), file=sys.stderr)
         log.close()
     if args.bus is not None:
@@ -61,26 +68,30 @@ def view(args) -> int:
 
 
 def _view_bus(rec: rr.RecordingStream, args) -> None:
-    import zenoh
-
     live = LiveView(rec)
     started = time.monotonic()
     with graceful_termination(), open_session(connect=[args.bus]) as session:
-        ring = session.declare_subscriber(f"{KEY_ROOT}/{args.session}/**", zenoh.handlers.RingChannel(256))
-        try:
-            while args.duration is None or time.monotonic() - started < args.duration:
-                sample = ring.try_recv()
-                if sample is None:
-                    time.sleep(0.002)
-                    continue
-                name = topic_of(args.session, str(sample.key_expr))
-                topic = topics.classify(name)
-                if topic is None:
-                    continue
-                attachment = json.loads(sample.attachment.to_bytes()) if sample.attachment else {}
-                live.on_sample(name, int(attachment.get("t", 0)), decode(topic.schema_name, sample.payload.to_bytes(),
-                                                                         name))
-        except KeyboardInterrupt:
-            pass
-        finally:
-            ring.undeclare()
+        # Newest samples win when the viewer falls behind: a live view must never slow the bus down.
+        with Inbox(session, f"{KEY_ROOT}/{args.session}/**", 256, drop_oldest=True) as inbox:
+            try:
+                while True:
+                    left = None if args.duration is None else args.duration - (time.monotonic() - started)
+                    if left is not None and left <= 0:
+                        break
+                    sample = inbox.get(timeout=left)
+                    if sample is not None:
+                        _show(live, args.session, sample)
+            except KeyboardInterrupt:
+                pass
+
+
+def _show(live: LiveView, session_name: str, sample) -> None:
+    name = topic_of(session_name, str(sample.key_expr))
+    try:
+        topic = topics.classify(name)
+        if topic is None:
+            return
+        live.on_sample(name, Stamp.from_sample(sample).t_ns, decode(topic.schema_name, sample.payload.to_bytes(),
+                                                                     name))
+    except (ValueError, SchemaError) as exc:  # one bad sample must not end a live view
+        print(f"skipped {name}: {exc}", file=sys.stderr)

@@ -1,15 +1,20 @@
-"""Log VPTwin episodes into a Rerun recording: real camera, rollout seeds, predictions, actions, verdicts.
+"""Log VPTwin episodes into Rerun: real camera, rollout seeds, predictions, actions, joint states, verdicts.
 
-Entity layout (the blueprint shows it as a grid of cameras beside time series):
-  /real/camera               real third-view frames          /action, /joint_state   14 scalars each
-  /sim/seed_<k>              rollout seed k frames           /planner/verdict        judge verdicts (text log)
-  /prediction/<name>         predicted frames                /episode                metadata (markdown)
+Entity paths are the topic names, as Rerun's own MCAP import names them (`rerun episode.mcap` and
+`vptwin view episode.mcap` put the camera at the same `/camera/third_view/image`): images on their image
+topics, 14 scalars on `/robot/action` and `/robot/joint_state`, judge verdicts as a text log on
+`/planner/verdict`, metadata as markdown on `/episode/meta`. With several episodes, each gets its own subtree
+`/<episode id>/...` (derived logs join their source episode's subtree), so episodes never overlay.
 Timelines: `frame` (index in the episode) and `log_time` (the log's nanosecond timestamps).
+
+The blueprint is built from the topics actually present (or, live, seen so far): the real camera, the seed
+clips as a grid, one view per prediction stream, the two 14-series plots and the verdict log.
 """
 
 from __future__ import annotations
 
-import json
+import re
+from collections.abc import Callable, Iterable
 
 import numpy as np
 import rerun as rr
@@ -20,54 +25,84 @@ from schemas import messages as m
 from schemas import topics
 
 APP_ID = "vptwin"
+SERIES_TOPICS = (topics.ACTION.name, topics.JOINT_STATE.name)
 
 
-def entity_for(topic_name: str) -> str | None:
-    """The Rerun entity path of a registry topic's images/scalars (None: not shown)."""
-    if topic_name == topics.CAMERA.name:
-        return "/real/camera"
-    if (k := topics.seed_of(topic_name)) is not None and topic_name == topics.seed_camera(k).name:
-        return f"/sim/seed_{k}"
-    if (name := topics.prediction_name_of(topic_name)) and topic_name == topics.prediction_camera(name).name:
-        return f"/prediction/{name}"
-    if topic_name == topics.ACTION.name:
-        return "/action"
-    if topic_name == topics.JOINT_STATE.name:
-        return "/joint_state"
-    if topic_name == topics.VERDICT.name:
-        return "/planner/verdict"
-    return None
+def entity_for(topic_name: str, prefix: str = "") -> str | None:
+    """The Rerun entity path of a viewable registry topic (None: not shown)."""
+    topic = _classify(topic_name)
+    if topic is None or not (topic.schema is m.RawImage or topic_name in SERIES_TOPICS
+                             or topic is topics.VERDICT):
+        return None
+    return prefix + topic_name
 
 
-def blueprint(image_entities: list[str]) -> rrb.Blueprint:
-    views = [rrb.Spatial2DView(origin=e, name=e.strip("/")) for e in image_entities]
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Grid(*views) if views else rrb.Spatial2DView(origin="/"),
-            rrb.Vertical(rrb.TimeSeriesView(origin="/action", name="action"),
-                         rrb.TimeSeriesView(origin="/joint_state", name="joint state"),
-                         rrb.TextLogView(origin="/planner", name="verdicts")),
-            column_shares=[3, 2],
-        ),
-        collapse_panels=True,
-    )
+def _classify(topic_name: str) -> topics.Topic | None:
+    try:
+        return topics.classify(topic_name)
+    except ValueError:  # a family topic whose name part fails its check: not ours to show
+        return None
 
 
-def log_series_names(rec: rr.RecordingStream) -> None:
-    for entity in ("/action", "/joint_state"):
-        rec.log(entity, rr.SeriesLines(names=list(topics.JOINT_NAMES)), static=True)
+def episode_prefix(episode_id: str) -> str:
+    """An entity-path subtree for one episode (characters Rerun treats specially become '_')."""
+    return "/" + (re.sub(r"[^A-Za-z0-9_.\-]", "_", episode_id) or "episode")
 
 
-def log_episode(rec: rr.RecordingStream, log: EpisodeLog) -> dict[str, int]:
-    """Log every viewable channel of one episode; returns rows logged per entity."""
+def episode_views(topic_names: Iterable[str], prefix: str = "", name: str = "") -> rrb.Container:
+    """The views of one episode from the topics it has: real camera, seed grid, predictions | series, verdicts."""
+    names = set(topic_names)
+    cameras: list = []
+    if topics.CAMERA.name in names:
+        cameras.append(rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="real camera"))
+    seeds = sorted({k for n in names if (k := topics.seed_of(n)) is not None and n == topics.seed_camera(k).name})
+    if seeds:
+        cameras.append(rrb.Grid(*(rrb.Spatial2DView(origin=prefix + topics.seed_camera(k).name, name=f"seed {k}")
+                                  for k in seeds), name="simulation seeds"))
+    predictions = sorted({p for n in names if (p := _prediction_name(n)) and n == topics.prediction_camera(p).name})
+    cameras.extend(rrb.Spatial2DView(origin=prefix + topics.prediction_camera(p).name, name=f"prediction {p}")
+                   for p in predictions)
+    if not cameras:
+        cameras.append(rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="real camera"))
+    side = rrb.Vertical(rrb.TimeSeriesView(origin=prefix + topics.ACTION.name, name="action"),
+                        rrb.TimeSeriesView(origin=prefix + topics.JOINT_STATE.name, name="joint state"),
+                        rrb.TextLogView(origin=prefix + topics.VERDICT.name, name="verdicts"))
+    return rrb.Horizontal(rrb.Grid(*cameras, name="cameras"), side, column_shares=[3, 2], name=name or None)
+
+
+def _prediction_name(topic_name: str) -> str | None:
+    name = topics.prediction_name_of(topic_name)
+    try:
+        return topics.check_name(name) if name else None
+    except ValueError:
+        return None
+
+
+def blueprint(episodes: dict[str, Iterable[str]]) -> rrb.Blueprint:
+    """One episode: its views; several: one tab per episode subtree. `episodes`: prefix -> topic names."""
+    if len(episodes) == 1:
+        (prefix, names), = episodes.items()
+        root = episode_views(names, prefix)
+    else:
+        root = rrb.Tabs(*(episode_views(names, prefix, prefix.strip("/")) for prefix, names in episodes.items()))
+    return rrb.Blueprint(root, collapse_panels=True)
+
+
+def log_series_names(rec: rr.RecordingStream, prefix: str = "") -> None:
+    for topic_name in SERIES_TOPICS:
+        rec.log(prefix + topic_name, rr.SeriesLines(names=list(topics.JOINT_NAMES)), static=True)
+
+
+def log_episode(rec: rr.RecordingStream, log: EpisodeLog, prefix: str = "") -> dict[str, int]:
+    """Log every viewable channel of one episode under `prefix`; returns rows logged per entity."""
     meta_md = "\n".join(f"- **{k}**: {v}" for k, v in log.meta.to_strings().items() if v not in ("", "{}"))
-    rec.log("/episode", rr.TextDocument(f"# {log.meta.episode_id}\n\n{meta_md}", media_type=rr.MediaType.MARKDOWN),
-            static=True)
-    log_series_names(rec)
+    rec.log(prefix + topics.EPISODE_META.name,
+            rr.TextDocument(f"# {log.meta.episode_id}\n\n{meta_md}", media_type=rr.MediaType.MARKDOWN), static=True)
+    log_series_names(rec, prefix)
     camera_times = log.frames()[0] if topics.CAMERA.name in log.channels else None
     counts: dict[str, int] = {}
     for name in log.topic_names:
-        entity = entity_for(name)
+        entity = entity_for(name, prefix)
         if entity is None:
             continue
         times, rows = [], []
@@ -95,33 +130,44 @@ def log_episode(rec: rr.RecordingStream, log: EpisodeLog) -> dict[str, int]:
             for t, fi, r in zip(t_arr, frame_idx, rows):
                 rec.set_time("frame", sequence=int(fi))
                 rec.set_time("log_time", timestamp=np.datetime64(int(t), "ns"))
-                level = rr.TextLogLevel.INFO if r.accepted else rr.TextLogLevel.WARN
-                rec.log(entity, rr.TextLog(f"substage {r.substage} round {r.round}: b_sim={r.b_sim} b_vp={r.b_vp} "
-                                           f"accepted={r.accepted} — {r.feedback}", level=level))
+                rec.log(entity, _verdict_log(r))
         counts[entity] = len(rows)
     return counts
 
 
-def image_entities(log: EpisodeLog) -> list[str]:
-    return [e for n in log.topic_names if (e := entity_for(n)) and not e.startswith(("/action", "/joint", "/planner"))]
+def _verdict_log(r: m.JudgeVerdict) -> rr.TextLog:
+    level = rr.TextLogLevel.INFO if r.accepted else rr.TextLogLevel.WARN
+    return rr.TextLog(f"substage {r.substage} round {r.round}: b_sim={r.b_sim} b_vp={r.b_vp} accepted={r.accepted}"
+                      f" — {r.feedback}", level=level)
 
 
 class LiveView:
-    """Logs bus samples into Rerun as they arrive (used by `vptwin view --bus`)."""
+    """Logs bus samples into Rerun as they arrive (`vptwin view --bus`); the blueprint follows the topics seen,
+    so seed and prediction views appear when their first frame does."""
 
-    def __init__(self, rec: rr.RecordingStream) -> None:
+    def __init__(self, rec: rr.RecordingStream, send_blueprint: Callable[[rrb.Blueprint], None] | None = None) -> None:
         self.rec = rec
         self.frame_of: dict[str, int] = {}
+        self.seen: set[str] = {topics.CAMERA.name}
+        self._send_blueprint = send_blueprint or rec.send_blueprint
         log_series_names(rec)
+        self._update_blueprint()
+
+    def _update_blueprint(self) -> None:
+        self._send_blueprint(blueprint({"": self.seen}))
 
     def on_sample(self, topic_name: str, t_ns: int, msg) -> None:
+        if topic_name == topics.EPISODE_META.name:
+            self.rec.log(topics.EPISODE_META.name, rr.TextDocument(f"# {msg.episode_id}\n\nfamily: {msg.family}",
+                                                                   media_type=rr.MediaType.MARKDOWN), static=True)
+            self.frame_of.clear()
+            return
         entity = entity_for(topic_name)
         if entity is None:
-            if topic_name == topics.EPISODE_META.name:
-                self.rec.log("/episode", rr.TextDocument(json.dumps({"episode": msg.episode_id, "family": msg.family})),
-                             static=True)
-                self.frame_of.clear()
             return
+        if topic_name not in self.seen:
+            self.seen.add(topic_name)
+            self._update_blueprint()
         index = self.frame_of.get(topic_name, 0)
         self.frame_of[topic_name] = index + 1
         self.rec.set_time("frame", sequence=index)
@@ -131,5 +177,4 @@ class LiveView:
         elif isinstance(msg, m.JointStates):
             self.rec.log(entity, rr.Scalars(joint_vector(msg, topic_name).astype(np.float64)))
         elif isinstance(msg, m.JudgeVerdict):
-            self.rec.log(entity, rr.TextLog(f"b_sim={msg.b_sim} b_vp={msg.b_vp} accepted={msg.accepted}: "
-                                            f"{msg.feedback}"))
+            self.rec.log(entity, _verdict_log(msg))
