@@ -126,6 +126,29 @@ _V1_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("previous_epoch_ns", "int64", False),  # 0 unless restarted
         ("last_seen_seq", "int64", False),  # the last sequence number seen before the gap (-1: none)
     ],
+    # Runtime service requests (the head of a request batch, see vptwin_rt.runtime.wire). A rollout request
+    # names the twin (trial, family, slot, variant, frame size, start joint state) and carries the committed
+    # prefix and the candidate chunk, rows of 14 joint targets, row-major.
+    "RolloutRequest": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("family", "string", False),
+        ("placement", "string", False),
+        ("variant", "string", False),
+        ("seeds", "int32", True),
+        ("width", "uint32", False),
+        ("height", "uint32", False),
+        ("q0", "double", True),
+        ("prefix", "float", True),
+        ("candidate", "float", True),
+    ],
+    # Followed in its batch by the context frames (camera topic), the actions (one ActionChunk) and the seed
+    # clips (seed image topics); answered by the frames and info of prediction stream `name`.
+    "PredictRequest": [
+        ("timestamp", "timestamp", False),
+        ("name", "string", False),
+        ("fps", "double", False),
+    ],
 }
 
 PACKAGE = "vptwin.v1"
@@ -176,6 +199,8 @@ ActionChunk = _V1["ActionChunk"]
 JudgeVerdict = _V1["JudgeVerdict"]
 TrialOutcome = _V1["TrialOutcome"]
 BusGap = _V1["BusGap"]
+RolloutRequest = _V1["RolloutRequest"]
+PredictRequest = _V1["PredictRequest"]
 
 # Every message class a channel may carry, by its full schema name.
 BY_SCHEMA_NAME: dict[str, type[Message]] = {
@@ -219,9 +244,11 @@ __all__ = [
     "JointState",
     "JointStates",
     "JudgeVerdict",
+    "PredictRequest",
     "PredictionInfo",
     "Quaternion",
     "RawImage",
+    "RolloutRequest",
     "SeedRollout",
     "SymbolicPlan",
     "TrialOutcome",

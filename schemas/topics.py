@@ -88,6 +88,13 @@ TRIAL_OUTCOME = Topic(
 BUS_GAP = Topic(
     "/bus/gap", "bus_gap", m.BusGap, "messages the bus recorder did not receive (sequence gap, publisher restart)"
 )
+# Runtime services: Zenoh queryables under these keys (requests and replies are batches of registry messages).
+ROLLOUT_SERVICE = Topic(
+    "/service/sim/rollout", "rollout_service", m.RolloutRequest, "sim pool: candidate rollouts -> seed clips"
+)
+PREDICT_SERVICE = Topic(
+    "/service/predictor/predict", "predict_service", m.PredictRequest, "predictor: context + clips -> frames"
+)
 
 STATIC_TOPICS: tuple[Topic, ...] = (
     CAMERA,
@@ -100,6 +107,8 @@ STATIC_TOPICS: tuple[Topic, ...] = (
     VERDICT,
     TRIAL_OUTCOME,
     BUS_GAP,
+    ROLLOUT_SERVICE,
+    PREDICT_SERVICE,
 )
 
 _SEED_CAMERA = "/sim/seed/{k}/image"
@@ -108,6 +117,7 @@ _SEED_POSES = "/sim/seed/{k}/object_poses"
 _PRED_CAMERA = "/prediction/{name}/image"
 _PRED_INFO = "/prediction/{name}/info"
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+_NODE_TOKEN = "/node/{name}/alive"
 
 
 def seed_camera(k: int) -> Topic:
@@ -139,6 +149,21 @@ def seed_object_poses(k: int) -> Topic:
         "m, unit quaternion",
         FPS,
     )
+
+
+def node_token(name: str) -> str:
+    """The liveliness token a runtime node holds while it runs (gone: the node died or stopped)."""
+    return _NODE_TOKEN.format(name=check_name(name))
+
+
+def node_tokens() -> str:
+    """The key pattern matching every node's liveliness token."""
+    return _NODE_TOKEN.format(name="*")
+
+
+def node_of_token(name: str) -> str | None:
+    match = _NODE_TOKEN_RE.match(name)
+    return match["name"] if match else None
 
 
 def check_name(name: str) -> str:
@@ -180,6 +205,9 @@ _FAMILIES = (
     (_pattern(_PRED_CAMERA, "name", r"[^/]+"), lambda g: prediction_camera(g["name"])),
     (_pattern(_PRED_INFO, "name", r"[^/]+"), lambda g: prediction_info(g["name"])),
 )
+
+
+_NODE_TOKEN_RE = _pattern(_NODE_TOKEN, "name", r"[^/]+")
 
 
 def classify(name: str) -> Topic | None:

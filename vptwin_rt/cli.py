@@ -79,6 +79,7 @@ _VERB_MODULES: list[str] = [
     "vptwin_rt.verbs.evaluate",
     "vptwin_rt.verbs.plan",
     "vptwin_rt.verbs.bus",
+    "vptwin_rt.verbs.up",
     "vptwin_rt.verbs.view",
 ]
 

@@ -15,3 +15,11 @@ class SchemaError(VPTwinError):
 
 class MissingWeightsError(VPTwinError):
     """Pretrained weights a metric needs are not on disk (they are never downloaded)."""
+
+
+class NodeDied(VPTwinError):
+    """A runtime node stopped (crashed, killed) while it was needed; str(e) names it."""
+
+    def __init__(self, node: str, detail: str = "") -> None:
+        super().__init__(f"runtime node {node!r} died" + (f" ({detail})" if detail else ""))
+        self.node = node

@@ -35,9 +35,16 @@ def check_endpoint(endpoint: str) -> str:
     return endpoint
 
 
-def config(listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
+MODES = ("peer", "client", "router")
+
+
+def config(listen: list[str] | None = None, connect: list[str] | None = None, mode: str = "peer") -> zenoh.Config:
+    """`peer` for two processes talking directly; `router` for the hub `vptwin up` runs, `client` for the nodes
+    and tools that connect to it (peers do not forward for each other, a router does)."""
+    if mode not in MODES:
+        raise VPTwinError(f"bus mode {mode!r} is not one of {', '.join(MODES)}")
     cfg = zenoh.Config()
-    cfg.insert_json5("mode", '"peer"')
+    cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
     cfg.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
     cfg.insert_json5("scouting/multicast/enabled", "false")
@@ -46,12 +53,13 @@ def config(listen: list[str] | None = None, connect: list[str] | None = None) ->
 
 
 @contextmanager
-def open_session(listen: list[str] | None = None, connect: list[str] | None = None) -> Iterator[zenoh.Session]:
+def open_session(listen: list[str] | None = None, connect: list[str] | None = None,
+                 mode: str = "peer") -> Iterator[zenoh.Session]:
     """A Zenoh session that is always closed (an unclosed one with callbacks hangs interpreter exit)."""
     for endpoint in [*(listen or []), *(connect or [])]:
         check_endpoint(endpoint)
     try:
-        session = zenoh.open(config(listen, connect))
+        session = zenoh.open(config(listen, connect, mode))
     except zenoh.ZError as exc:
         raise VPTwinError(f"cannot open bus session on {listen or connect}: {exc}") from None
     try:
@@ -118,13 +126,15 @@ class Inbox:
     """
 
     def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, *,
-                 drop_oldest: bool = False) -> None:
+                 drop_oldest: bool = False, kind: str = "subscriber") -> None:
         self._queue: queue.Queue = queue.Queue(maxsize=capacity)
         self._closed = threading.Event()
         self._drop_oldest = drop_oldest
-        self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+        declare = {"subscriber": session.declare_subscriber, "queryable": session.declare_queryable,
+                   "liveliness": lambda key, cb: session.liveliness().declare_subscriber(key, cb, history=True)}
+        self._subscriber = declare[kind](key_expr, self._on_sample)  # queries, liveliness changes work alike
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
+    def _on_sample(self, sample) -> None:
         while not self._closed.is_set():
             try:
                 self._queue.put(sample, timeout=0.1)  # bounded wait so close() can never deadlock on a full queue

@@ -1,0 +1,97 @@
+"""Runtime nodes over a loopback hub: each a separate process, serving a rollout and a prediction; a killed
+node is reported by name, to the supervisor and to a caller waiting on it."""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from schemas import topics
+from tests.conftest import synthetic_frame
+from vptwin_rt.bus.session import open_session
+from vptwin_rt.errors import NodeDied, SchemaError
+from vptwin_rt.predictor.interface import PredictionRequest, load_predictor
+from vptwin_rt.runtime import services, wire
+from vptwin_rt.runtime.client import RemotePredictor, RuntimeClient
+from vptwin_rt.runtime.supervisor import parse_nodes, runtime
+
+SIZE = 16
+
+
+def _request(t: int = 4, seeds: int = 2) -> PredictionRequest:
+    context = np.stack([synthetic_frame(0, SIZE)])
+    clips = np.stack([np.stack([synthetic_frame(i, SIZE, seed=k + 1) for i in range(t)]) for k in range(seeds)])
+    return PredictionRequest(context, np.zeros((t, 14), np.float32), clips, list(range(seeds)), 15.0)
+
+
+def test_batches_round_trip_and_reject_foreign_items():
+    request = _request()
+    reply = services.serve_predict(load_predictor("sim-seed0"), services.predict_request("p", request), "sim-seed0")
+    info, frames = services.read_prediction(reply, "p")
+    assert info.model_id and np.array_equal(frames, request.seed_frames[0, 1:])  # sim-seed0: seed 0's frames 1..
+    with pytest.raises(SchemaError, match="not a registry topic"):
+        wire.decode_batch(wire.encode([(topics.Topic("/not/ours", "x", topics.CAMERA.schema, ""), b"")]))
+    with pytest.raises(SchemaError, match="cut short"):
+        wire.decode_batch(services.predict_request("p", request)[:-5])
+
+
+@pytest.fixture
+def hub(tmp_path):
+    specs = parse_nodes("predictor,sim", predictor="copy-last", workers=1)
+    with runtime(specs, [f"unixsock-stream/{tmp_path}/hub.sock"], "rt", ready_timeout_s=240) as rt:
+        yield rt
+
+
+def test_nodes_serve_a_rollout_and_a_prediction(hub):
+    with open_session(connect=[hub.endpoint], mode="client") as session:
+        client = RuntimeClient(session, "rt", timeout_s=240)
+        try:
+            client.wait_for(["predictor", "sim"], 60)
+            q0 = np.zeros(14)
+            q0[[6, 13]] = 0.04  # grippers open
+            ids, clips = client.rollout("t0", "grasp_cup", "center", "green", [0, 1], (SIZE, SIZE), q0, None,
+                                        np.tile(q0, (3, 1)))
+            assert ids == [0, 1] and clips.shape == (2, 4, SIZE, SIZE, 3) and clips.dtype == np.uint8
+            request = PredictionRequest(clips[0, :1], np.tile(q0, (4, 1)).astype(np.float32), clips, ids, 15.0)
+            frames = RemotePredictor(client).predict(request)
+            assert frames.shape == (3, SIZE, SIZE, 3)
+            assert all(np.array_equal(f, clips[0, 0]) for f in frames)  # copy-last, computed in the node
+        finally:
+            client.close()
+
+
+def test_node_killed_mid_request_is_reported_by_name(tmp_path, monkeypatch):
+    marker = tmp_path / "predicting"
+    monkeypatch.setenv("VPTWIN_TEST_MARKER", str(marker))
+    specs = parse_nodes("predictor", predictor="tests.slow_predictor:make")
+    with runtime(specs, [f"unixsock-stream/{tmp_path}/kill.sock"], "rt", ready_timeout_s=240) as rt, \
+            open_session(connect=[rt.endpoint], mode="client") as session:
+        client = RuntimeClient(session, "rt", timeout_s=90)  # a caller that missed the death waits this long
+        try:
+            client.wait_for(["predictor"], 60)
+            outcome: dict = {}
+
+            def call():
+                try:
+                    client.predict(_request())
+                except Exception as exc:  # noqa: BLE001 - the test inspects it
+                    outcome["error"] = exc
+
+            caller = threading.Thread(target=call)
+            caller.start()
+            deadline = time.monotonic() + 60
+            while not marker.exists():  # the prediction is running inside the node
+                assert time.monotonic() < deadline and caller.is_alive(), outcome
+                time.sleep(0.05)
+            rt.procs["predictor"].send_signal(signal.SIGKILL)
+            assert rt.next_death(timeout_s=60) == ("predictor", -signal.SIGKILL)
+            caller.join(timeout=120)
+            assert isinstance(outcome.get("error"), NodeDied) and outcome["error"].node == "predictor", outcome
+            with pytest.raises(NodeDied, match="'predictor'"):  # and every later call says so too
+                client.predict(_request())
+        finally:
+            client.close()

@@ -1,0 +1,119 @@
+"""Calling runtime nodes: a request waits for its reply, for the call's timeout, or for the node's liveliness
+token to vanish, whichever comes first, so a dead node is reported by name at once instead of a timeout later."""
+
+from __future__ import annotations
+
+import queue
+import threading
+
+import numpy as np
+import zenoh
+
+from schemas import topics
+from vptwin_rt.bus.session import key_for, topic_of
+from vptwin_rt.errors import NodeDied, VPTwinError
+from vptwin_rt.predictor.interface import PredictionRequest
+from vptwin_rt.runtime import services
+
+PREDICTOR, SIM = "predictor", "sim"  # the default node names `vptwin up` gives the two services
+DEATH_GRACE_S = 1.0  # how long an unanswered call waits for the node's token to go before calling it silent
+
+
+class RuntimeClient:
+    def __init__(self, session: zenoh.Session, name: str = "default", timeout_s: float = 300.0) -> None:
+        self.session, self.name, self.timeout_s = session, name, timeout_s
+        self.alive: set[str] = set()
+        self.dead: set[str] = set()
+        self._lock = threading.Condition()
+        self._waiting: list[queue.Queue] = []
+        self._watch = session.liveliness().declare_subscriber(
+            key_for(name, topics.node_tokens()), self._on_token, history=True)
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        node = topics.node_of_token(topic_of(self.name, str(sample.key_expr)))
+        if node is None:
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(node)
+                self.dead.discard(node)
+            else:
+                self.alive.discard(node)
+                self.dead.add(node)
+                for waiting in self._waiting:
+                    waiting.put(("died", node))
+            self._lock.notify_all()
+
+    def wait_for(self, nodes: list[str], timeout_s: float) -> None:
+        with self._lock:
+            if not self._lock.wait_for(lambda: set(nodes) <= self.alive, timeout=timeout_s):
+                missing = sorted(set(nodes) - self.alive)
+                raise VPTwinError(f"timed out after {timeout_s:g} s waiting for runtime node(s) {', '.join(missing)}"
+                                  f" (is `vptwin up` running on this endpoint and session?)")
+
+    def call(self, node: str, service: topics.Topic, payload: bytes) -> bytes:
+        """The reply payload of `node`'s service, or NodeDied / VPTwinError naming what went wrong."""
+        events: queue.Queue = queue.Queue()
+        with self._lock:
+            if node in self.dead:
+                raise NodeDied(node, "before the call")
+            if node not in self.alive:
+                raise VPTwinError(f"runtime node {node!r} is not running")
+            self._waiting.append(events)
+        try:
+            self.session.get(key_for(self.name, service.name), zenoh.handlers.Callback(
+                lambda reply: events.put(("reply", reply)), lambda: events.put(("done", None))),
+                payload=payload, timeout=self.timeout_s)
+            result = None
+            while True:
+                kind, value = events.get()  # bounded: the get itself finishes ("done") at its timeout
+                if kind == "died" and value == node:
+                    raise NodeDied(node, f"while serving {service.name}")
+                if kind == "reply" and result is None:
+                    result = value
+                if kind == "done":
+                    break
+            if result is None:  # a vanished queryable ends the get at once; its token may lag a little
+                try:
+                    while events.get(timeout=DEATH_GRACE_S) != ("died", node):
+                        pass
+                    raise NodeDied(node, f"while serving {service.name}")
+                except queue.Empty:
+                    pass
+        finally:
+            with self._lock:
+                self._waiting.remove(events)
+        if result is None:
+            raise VPTwinError(f"runtime node {node!r} did not answer {service.name} within {self.timeout_s:g} s")
+        if result.ok is None:
+            raise VPTwinError(f"runtime node {node!r}: {result.err.payload.to_string()}")
+        return result.ok.payload.to_bytes()
+
+    # -- the two services --------------------------------------------------------------------------------------
+    def rollout(self, trial_id: str, family: str, placement: str, variant: str, seeds: list[int],
+                size: tuple[int, int], q0: np.ndarray, prefix: np.ndarray | None, candidate: np.ndarray,
+                node: str = SIM) -> tuple[list[int], np.ndarray]:
+        data = services.rollout_request(trial_id, family, placement, variant, seeds, size, q0, prefix, candidate)
+        return services.read_rollout(self.call(node, topics.ROLLOUT_SERVICE, data))
+
+    def predict(self, request: PredictionRequest, name: str = "runtime", node: str = PREDICTOR):
+        data = services.predict_request(name, request)
+        return services.read_prediction(self.call(node, topics.PREDICT_SERVICE, data), name)
+
+    def close(self) -> None:
+        self._watch.undeclare()
+
+
+class RemotePredictor:
+    """A `Predictor` whose `predict` runs in the predictor node: the planner uses it unchanged."""
+
+    uses_seeds = True
+
+    def __init__(self, client: RuntimeClient, node: str = PREDICTOR, name: str = "runtime") -> None:
+        self.client, self.node, self.name = client, node, name
+        self.model_id, self.checkpoint_hash = f"remote:{node}", ""
+
+    def predict(self, request: PredictionRequest) -> np.ndarray:
+        info, frames = self.client.predict(request, self.name, self.node)
+        self.model_id, self.checkpoint_hash = info.model_id, info.checkpoint_hash
+        return frames

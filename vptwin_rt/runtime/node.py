@@ -1,0 +1,118 @@
+"""One runtime node as its own process: `python -m vptwin_rt.runtime.node KIND --name N --connect EP ...`.
+
+The node connects to the hub (`vptwin up`'s router) as a Zenoh client, declares its service, then its
+liveliness token (so "alive" means "ready to serve"), and serves until SIGTERM/SIGINT. Kinds:
+  predictor  a queryable around any predictor plugin (`--predictor` spec: checkpoint dir, copy-last, ...)
+  sim        the sim pool: a queryable in front of `--workers` worker processes (spawned, never forked)
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import zenoh
+
+from recorder.signals import graceful_termination
+from schemas import topics
+from vptwin_rt.bus.session import Inbox, check_wire_name, key_for, open_session
+from vptwin_rt.errors import VPTwinError
+
+KINDS = ("predictor", "sim")
+
+
+@dataclass
+class Node:
+    session: zenoh.Session
+    bus: str  # bus session name
+    name: str
+    tokens: list = field(default_factory=list)
+
+    def ready(self) -> None:
+        """Declare this node's liveliness token (only once its service is declared)."""
+        self.tokens.append(self.session.liveliness().declare_token(key_for(self.bus, topics.node_token(self.name))))
+        print(f"node {self.name} ready", file=sys.stderr, flush=True)
+
+    def serve(self, service: topics.Topic, handle: Callable[[bytes], bytes], concurrency: int = 1) -> None:
+        """Answer queries until interrupted, `concurrency` at a time; a rejected request gets an error reply."""
+        with Inbox(self.session, key_for(self.bus, service.name), 64, kind="queryable") as inbox, \
+                ThreadPoolExecutor(max_workers=concurrency, thread_name_prefix=self.name) as pool:
+            self.ready()
+            while True:
+                query = inbox.get(timeout=None)  # a signal still interrupts this wait
+                if concurrency == 1:
+                    _answer(query, handle)
+                else:
+                    pool.submit(_answer, query, handle)
+
+    def close(self) -> None:
+        for token in self.tokens:
+            token.undeclare()
+
+
+def _answer(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
+    try:
+        query.reply(query.key_expr, handle(query.payload.to_bytes() if query.payload else b""))
+    except VPTwinError as exc:
+        query.reply_err(str(exc))
+    except Exception as exc:  # a bug is reported to the caller; the node keeps serving
+        traceback.print_exc()
+        query.reply_err(f"{type(exc).__name__}: {exc}")
+    finally:
+        query.drop()
+
+
+def run_predictor(node: Node, args) -> None:
+    from vptwin_rt.predictor.interface import load_predictor
+    from vptwin_rt.runtime.services import serve_predict
+
+    predictor = load_predictor(args.predictor)
+    node.serve(topics.PREDICT_SERVICE, lambda data: serve_predict(predictor, data, args.predictor))
+
+
+def run_sim(node: Node, args) -> None:
+    from vptwin_rt.runtime.simpool import SimPool
+
+    with SimPool(args.workers) as pool:
+        try:
+            node.serve(topics.ROLLOUT_SERVICE, pool.run, concurrency=args.workers)
+        except KeyboardInterrupt:
+            if pool.failed:
+                raise VPTwinError(f"sim pool: {pool.failed} died") from None
+            raise
+
+
+RUN = {"predictor": run_predictor, "sim": run_sim}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="vptwin-node", description=__doc__.splitlines()[0])
+    p.add_argument("kind", choices=KINDS)
+    p.add_argument("--name", required=True)
+    p.add_argument("--connect", required=True, help="the hub's endpoint")
+    p.add_argument("--session", default="default", help="bus session name")
+    p.add_argument("--predictor", default="copy-last", help="predictor spec (predictor nodes)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (sim nodes)")
+    args = p.parse_args(argv)
+    try:
+        name = topics.check_name(check_wire_name(args.name, "node name"))
+        with graceful_termination(), open_session(connect=[args.connect], mode="client") as session:
+            node = Node(session, check_wire_name(args.session, "bus session name"), name)
+            try:
+                RUN[args.kind](node, args)
+            except KeyboardInterrupt:
+                pass
+            finally:
+                node.close()
+    except (VPTwinError, ValueError) as exc:
+        print(f"node {args.name}: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

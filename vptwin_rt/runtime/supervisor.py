@@ -1,0 +1,130 @@
+"""`vptwin up`: the hub (a Zenoh router on loopback) and the runtime nodes, each its own OS process.
+
+The supervisor waits for every node's liveliness token, then reports each node that exits without being
+asked to, by name, as soon as its process ends (a thread waits on each process: no polling).
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from schemas import topics
+from vptwin_rt.bus.session import Inbox, check_wire_name, key_for, open_session, topic_of
+from vptwin_rt.errors import NodeDied, VPTwinError
+from vptwin_rt.runtime.node import KINDS
+
+REPO = Path(__file__).resolve().parents[2]
+STOP_TIMEOUT_S = 20.0
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    name: str
+    kind: str
+    options: tuple[str, ...] = ()  # extra arguments of `vptwin_rt.runtime.node`
+
+
+def parse_nodes(text: str, predictor: str = "copy-last", workers: int = 1) -> list[NodeSpec]:
+    """`predictor,sim` or `name=kind,...` into node specs."""
+    specs = []
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        name, _, kind = item.partition("=")
+        kind = kind or name
+        if kind not in KINDS:
+            raise VPTwinError(f"node kind {kind!r} is not one of {', '.join(KINDS)}")
+        options = ("--predictor", predictor) if kind == "predictor" else ("--workers", str(workers))
+        specs.append(NodeSpec(topics.check_name(check_wire_name(name, "node name")), kind, options))
+    if not specs or len({s.name for s in specs}) != len(specs):
+        raise VPTwinError(f"--nodes {text!r}: give at least one node, each name once")
+    return specs
+
+
+def connect_endpoint(listen: str) -> str:
+    """Where a local node connects to reach a hub listening on `listen` (a wildcard host means loopback)."""
+    return re.sub(r"^(tcp|udp)/(0\.0\.0\.0|\[::\])", r"\1/127.0.0.1", listen)
+
+
+@dataclass
+class Runtime:
+    hub: zenoh.Session
+    bus: str
+    endpoint: str
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    events: queue.Queue = field(default_factory=queue.Queue)  # (node name, exit code) as nodes end
+    stopping: bool = False
+
+    def start(self, spec: NodeSpec) -> None:
+        cmd = [sys.executable, "-m", "vptwin_rt.runtime.node", spec.kind, "--name", spec.name,
+               "--connect", self.endpoint, "--session", self.bus, *spec.options]
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
+        proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL)
+        self.procs[spec.name] = proc
+        threading.Thread(target=lambda: self.events.put((spec.name, proc.wait())), daemon=True).start()
+
+    def wait_ready(self, names: list[str], timeout_s: float) -> None:
+        """Until every node's token is up; a node that exits first is reported by name."""
+        waiting = set(names)
+        with Inbox(self.hub, key_for(self.bus, topics.node_tokens()), kind="liveliness") as tokens:
+            deadline = time.monotonic() + timeout_s
+            while waiting:
+                self._raise_if_died()
+                left = deadline - time.monotonic()
+                sample = tokens.get(timeout=max(0.0, min(0.5, left)))  # short: also notices an exit
+                if sample is not None and sample.kind == zenoh.SampleKind.PUT:
+                    waiting.discard(topics.node_of_token(topic_of(self.bus, str(sample.key_expr))))
+                if left <= 0 and waiting:
+                    raise VPTwinError(f"runtime node(s) {', '.join(sorted(waiting))} not ready after {timeout_s:g} s")
+
+    def _raise_if_died(self) -> None:
+        try:
+            name, code = self.events.get_nowait()
+        except queue.Empty:
+            return
+        raise NodeDied(name, f"exit code {code}")
+
+    def next_death(self, timeout_s: float | None) -> tuple[str, int] | None:
+        """The next node to end (name, exit code), or None after `timeout_s`."""
+        try:
+            return self.events.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def stop(self) -> None:
+        self.stopping = True
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+@contextmanager
+def runtime(specs: list[NodeSpec], listen: list[str], bus: str = "default",
+            ready_timeout_s: float = 300.0) -> Iterator[Runtime]:
+    """The hub listening on `listen`, with every node started and ready; all stopped on exit."""
+    check_wire_name(bus, "bus session name")
+    with open_session(listen=listen, mode="router") as hub:
+        rt = Runtime(hub, bus, connect_endpoint(listen[0]))
+        try:
+            for spec in specs:
+                rt.start(spec)
+            rt.wait_ready([s.name for s in specs], ready_timeout_s)
+            yield rt
+        finally:
+            rt.stop()
