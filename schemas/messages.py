@@ -141,6 +141,43 @@ _V1_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("q0", "double", True),
         ("prefix", "float", True),
         ("candidate", "float", True),
+        ("skip_frames", "bool", False),  # only the seed-0 state is wanted (no rendering)
+    ],
+    # The first requested seed's state along a rollout, what the judge's b_sim reads: object poses
+    # (frames x objects x 3 / x 4 wxyz), TCP positions per arm (frames x 3), drawer opening, final joint state.
+    "RolloutState": [
+        ("timestamp", "timestamp", False),
+        ("seed", "int32", False),
+        ("names", "string", True),
+        ("positions", "double", True),
+        ("quaternions", "double", True),
+        ("left_tcp", "double", True),
+        ("right_tcp", "double", True),
+        ("opening", "double", True),  # empty: no drawer
+        ("end_q", "double", True),
+    ],
+    # The robot node's service: reset to a layout, execute an action chunk (in the same batch), or hold.
+    "RobotCommand": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("op", "string", False),  # reset | execute | hold
+        ("family", "string", False),
+        ("placement", "string", False),
+        ("variant", "string", False),
+        ("seed", "int64", False),
+        ("width", "uint32", False),
+        ("height", "uint32", False),
+    ],
+    # The robot's acknowledgement; after execute, the outcome of the executed episode so far.
+    "RobotAck": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("op", "string", False),
+        ("steps", "uint32", False),
+        ("success", "bool", False),
+        ("failure_mode", "string", False),
+        ("reason", "string", False),
+        ("time_ns", "int64", False),  # the robot's simulated clock after the command
     ],
     # Followed in its batch by the context frames (camera topic), the actions (one ActionChunk) and the seed
     # clips (seed image topics); answered by the frames and info of prediction stream `name`.
@@ -201,6 +238,9 @@ TrialOutcome = _V1["TrialOutcome"]
 BusGap = _V1["BusGap"]
 RolloutRequest = _V1["RolloutRequest"]
 PredictRequest = _V1["PredictRequest"]
+RolloutState = _V1["RolloutState"]
+RobotCommand = _V1["RobotCommand"]
+RobotAck = _V1["RobotAck"]
 
 # Every message class a channel may carry, by its full schema name.
 BY_SCHEMA_NAME: dict[str, type[Message]] = {
@@ -248,7 +288,10 @@ __all__ = [
     "PredictionInfo",
     "Quaternion",
     "RawImage",
+    "RobotAck",
+    "RobotCommand",
     "RolloutRequest",
+    "RolloutState",
     "SeedRollout",
     "SymbolicPlan",
     "TrialOutcome",

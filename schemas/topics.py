@@ -95,6 +95,13 @@ ROLLOUT_SERVICE = Topic(
 PREDICT_SERVICE = Topic(
     "/service/predictor/predict", "predict_service", m.PredictRequest, "predictor: context + clips -> frames"
 )
+ROBOT_SERVICE = Topic(
+    "/service/robot/command", "robot_service", m.RobotCommand, "robot: reset / execute a chunk / hold -> ack"
+)
+ROBOT_ACK = Topic("/robot/ack", "robot_ack", m.RobotAck, "robot acknowledgement of a command (and its outcome)")
+ROLLOUT_STATE = Topic(
+    "/sim/rollout_state", "rollout_state", m.RolloutState, "seed-0 twin state along a rollout (what b_sim reads)"
+)
 
 STATIC_TOPICS: tuple[Topic, ...] = (
     CAMERA,
@@ -109,6 +116,9 @@ STATIC_TOPICS: tuple[Topic, ...] = (
     BUS_GAP,
     ROLLOUT_SERVICE,
     PREDICT_SERVICE,
+    ROBOT_SERVICE,
+    ROBOT_ACK,
+    ROLLOUT_STATE,
 )
 
 _SEED_CAMERA = "/sim/seed/{k}/image"

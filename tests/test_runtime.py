@@ -53,9 +53,10 @@ def test_nodes_serve_a_rollout_and_a_prediction(hub):
             client.wait_for(["predictor", "sim"], 60)
             q0 = np.zeros(14)
             q0[[6, 13]] = 0.04  # grippers open
-            ids, clips = client.rollout("t0", "grasp_cup", "center", "green", [0, 1], (SIZE, SIZE), q0, None,
+            ids, clips, state = client.rollout("t0", "grasp_cup", "center", "green", [0, 1], (SIZE, SIZE), q0, None,
                                         np.tile(q0, (3, 1)))
             assert ids == [0, 1] and clips.shape == (2, 4, SIZE, SIZE, 3) and clips.dtype == np.uint8
+            assert "cup" in state.names and len(state.left_tcp) == 4 * 3  # seed 0's state for b_sim
             request = PredictionRequest(clips[0, :1], np.tile(q0, (4, 1)).astype(np.float32), clips, ids, 15.0)
             frames = RemotePredictor(client).predict(request)
             assert frames.shape == (3, SIZE, SIZE, 3)

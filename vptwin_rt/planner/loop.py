@@ -77,7 +77,7 @@ def initial_context(family: str, variant: str, slot: str, q0: np.ndarray, twin: 
     xy = np.asarray(rig.MARKERS[slot], float)
     tcp = {arm: kin[arm].fk(q0[7 * k:7 * k + 6])[0] for k, arm in enumerate(rig.ARMS)}
     if family == "grasp_cup":
-        names, pos, _ = twin.sims[0].object_poses()
+        names, pos, _ = twin.initial_object_poses()
         start = pos[names.index("cup")].copy()
     else:
         start = twin.drawer.knob_world(0.0)
@@ -109,7 +109,9 @@ def predict(predictor: Predictor, image: np.ndarray, chunk: Chunk, roll) -> np.n
 def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: str, variant: str,
                 i0: np.ndarray, q0: np.ndarray, trial_id: str, trial_seed: int, twin_dir: Path,
                 planner: str = "vptwin", critic: bool = False, seeds: int = 10,
-                size: tuple[int, int] = (64, 64), kin: dict[str, ikm.ArmKinematics] | None = None) -> PlanResult:
+                size: tuple[int, int] = (64, 64), kin: dict[str, ikm.ArmKinematics] | None = None,
+                twin_factory=TwinRollouts) -> PlanResult:
+    """`twin_factory` builds the rollout engine (TwinRollouts in process; the sim pool's client at run time)."""
     if planner not in PLANNERS:
         raise VPTwinError(f"unknown planner {planner!r}; expected one of {', '.join(PLANNERS)}")
     if planner == "vptwin" and predictor is None:
@@ -120,7 +122,7 @@ def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: st
     kin = kin or {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
     slot = reconstruct_slot(family, i0)
     use_vp = planner == "vptwin"
-    twin = TwinRollouts(trial_id, family, slot, variant, seeds if use_vp else 1, size, twin_dir, q0)
+    twin = twin_factory(trial_id, family, slot, variant, seeds if use_vp else 1, size, twin_dir, q0)
     try:
         ctx = initial_context(family, variant, slot, q0, twin, kin)
         image = i0

@@ -60,25 +60,38 @@ def execute(world: ProxyRealWorld, obs, actions: np.ndarray, writer: EpisodeWrit
     return check_outcome(family, variant, PoseTrajectory.from_samples(samples))
 
 
-def _write_planning(writer: EpisodeWriter, trial_id: str, result: PlanResult, t_ns: int, backend_id: str) -> None:
+def planning_records(trial_id: str, result: PlanResult, t_ns: int,
+                     backend_id: str) -> list[tuple[topics.Topic, object]]:
+    """Every plan, chunk and verdict of a planning result, as (topic, message) in log order."""
+    out: list[tuple[topics.Topic, object]] = []
     for a in result.attempts:
-        writer.add_message(topics.PLAN, t_ns, a.plan.to_message(trial_id, t_ns))
-        writer.add_message(topics.ACTION_CHUNK, t_ns, m.ActionChunk(
+        out.append((topics.PLAN, a.plan.to_message(trial_id, t_ns)))
+        out.append((topics.ACTION_CHUNK, m.ActionChunk(
             timestamp=m.timestamp(t_ns), trial_id=trial_id, substage=a.substage, round=a.round,
             joint_names=list(topics.JOINT_NAMES), values=a.chunk.actions.astype(np.float32).ravel().tolist(),
-            frames=len(a.chunk.actions), fps=topics.FPS))
+            frames=len(a.chunk.actions), fps=topics.FPS)))
         v = a.verdict
-        writer.add_message(topics.VERDICT, t_ns, m.JudgeVerdict(
+        out.append((topics.VERDICT, m.JudgeVerdict(
             timestamp=m.timestamp(t_ns), trial_id=trial_id, substage=a.substage, round=a.round, b_sim=v.b_sim,
             b_vp=bool(v.b_vp), accepted=v.passed, feedback=v.feedback + ("" if v.b_vp is not None else
                                                                         " (b_vp not judged)"),
-            backend_id=backend_id))
+            backend_id=backend_id)))
+    return out
+
+
+def _write_planning(writer: EpisodeWriter, trial_id: str, result: PlanResult, t_ns: int, backend_id: str) -> None:
+    for topic, msg in planning_records(trial_id, result, t_ns, backend_id):
+        writer.add_message(topic, t_ns, msg)
+
+
+def trial_name(planner: str, family: str, seed: int, index: int) -> str:
+    return f"plan-{planner}-{family}-s{seed}-{index:03d}"
 
 
 def run_trial(index: int, family: str, placement: str, variant: str, out: Path, backend: PlannerBackend,
               predictor: Predictor | None, planner: str, critic: bool, seed: int, seeds: int, size: int,
               kin: dict, overwrite: bool = False) -> TrialSummary:
-    trial_id = f"plan-{planner}-{family}-s{seed}-{index:03d}"
+    trial_id = trial_name(planner, family, seed, index)
     path = out / f"{trial_id}.mcap"
     world = ProxyRealWorld(size=(size, size))
     try:

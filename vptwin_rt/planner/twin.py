@@ -65,6 +65,10 @@ class TwinRollouts:
             sim.reset(q0)
         self.committed = [_get_state(sim) for sim in self.sims]
 
+    def initial_object_poses(self) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """Seed 0's object poses before any rollout (names, positions, wxyz quaternions)."""
+        return self.sims[0].object_poses()
+
     @property
     def drawer(self) -> O.Drawer | None:
         return next((o for o in self.objects if isinstance(o, O.Drawer)), None)

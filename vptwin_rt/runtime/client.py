@@ -13,9 +13,9 @@ from schemas import topics
 from vptwin_rt.bus.session import key_for, topic_of
 from vptwin_rt.errors import NodeDied, VPTwinError
 from vptwin_rt.predictor.interface import PredictionRequest
-from vptwin_rt.runtime import services
+from vptwin_rt.runtime import services, wire
 
-PREDICTOR, SIM = "predictor", "sim"  # the default node names `vptwin up` gives the two services
+PREDICTOR, SIM, ROBOT = "predictor", "sim", "robot"  # the node names `vptwin up` gives by default
 DEATH_GRACE_S = 1.0  # how long an unanswered call waits for the node's token to go before calling it silent
 
 
@@ -92,9 +92,16 @@ class RuntimeClient:
     # -- the two services --------------------------------------------------------------------------------------
     def rollout(self, trial_id: str, family: str, placement: str, variant: str, seeds: list[int],
                 size: tuple[int, int], q0: np.ndarray, prefix: np.ndarray | None, candidate: np.ndarray,
-                node: str = SIM) -> tuple[list[int], np.ndarray]:
-        data = services.rollout_request(trial_id, family, placement, variant, seeds, size, q0, prefix, candidate)
+                render: bool = True, node: str = SIM):
+        """(seed ids, clips (K, T, H, W, 3), the first seed's RolloutState) from the sim pool."""
+        data = services.rollout_request(trial_id, family, placement, variant, seeds, size, q0, prefix, candidate,
+                                        render)
         return services.read_rollout(self.call(node, topics.ROLLOUT_SERVICE, data))
+
+    def robot(self, command, chunk=None, node: str = ROBOT):
+        """The robot node's reply batch to a RobotCommand (with an ActionChunk for `execute`)."""
+        items = [(topics.ROBOT_SERVICE, command)] + ([(topics.ACTION_CHUNK, chunk)] if chunk is not None else [])
+        return wire.decode_batch(self.call(node, topics.ROBOT_SERVICE, wire.encode(items)))
 
     def predict(self, request: PredictionRequest, name: str = "runtime", node: str = PREDICTOR):
         data = services.predict_request(name, request)

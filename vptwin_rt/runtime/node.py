@@ -4,6 +4,7 @@ The node connects to the hub (`vptwin up`'s router) as a Zenoh client, declares 
 liveliness token (so "alive" means "ready to serve"), and serves until SIGTERM/SIGINT. Kinds:
   predictor  a queryable around any predictor plugin (`--predictor` spec: checkpoint dir, copy-last, ...)
   sim        the sim pool: a queryable in front of `--workers` worker processes (spawned, never forked)
+  robot      the proxy-real world (any RobotDriver) executing action chunks, publishing each step on the bus
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from schemas import topics
 from vptwin_rt.bus.session import Inbox, check_wire_name, key_for, open_session
 from vptwin_rt.errors import VPTwinError
 
-KINDS = ("predictor", "sim")
+KINDS = ("predictor", "sim", "robot")
 
 
 @dataclass
@@ -86,7 +87,20 @@ def run_sim(node: Node, args) -> None:
             raise
 
 
-RUN = {"predictor": run_predictor, "sim": run_sim}
+def run_robot(node: Node, args) -> None:
+    from vptwin_rt.bus.play import BusPublisher
+    from vptwin_rt.runtime.robot import RobotService
+
+    publisher = BusPublisher(node.session, node.bus, node.name)
+    service = RobotService(publisher)
+    try:
+        node.serve(topics.ROBOT_SERVICE, service.handle)
+    finally:
+        service.close()
+        publisher.close()
+
+
+RUN = {"predictor": run_predictor, "sim": run_sim, "robot": run_robot}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -84,26 +84,31 @@ def read_prediction(data: bytes, name: str) -> tuple[m.PredictionInfo, np.ndarra
 
 # -- rollouts ------------------------------------------------------------------------------------------------
 def rollout_request(trial_id: str, family: str, placement: str, variant: str, seeds: list[int],
-                    size: tuple[int, int], q0: np.ndarray, prefix: np.ndarray | None, candidate: np.ndarray) -> bytes:
+                    size: tuple[int, int], q0: np.ndarray, prefix: np.ndarray | None, candidate: np.ndarray,
+                    render: bool = True) -> bytes:
     prefix = np.zeros((0, topics.ACTION_DIM), np.float32) if prefix is None else prefix
     req = m.RolloutRequest(trial_id=trial_id, family=family, placement=placement, variant=variant,
                            seeds=[int(k) for k in seeds], height=size[0], width=size[1],
                            q0=np.asarray(q0, float).tolist(), prefix=np.asarray(prefix, np.float32).ravel().tolist(),
-                           candidate=np.asarray(candidate, np.float32).ravel().tolist())
+                           candidate=np.asarray(candidate, np.float32).ravel().tolist(), skip_frames=not render)
     return wire.encode([(topics.ROLLOUT_SERVICE, req)])
 
 
-def read_rollout(data: bytes) -> tuple[list[int], np.ndarray]:
-    """(seed ids, clips (K, T, H, W, 3)) of a sim pool reply."""
+def read_rollout(data: bytes) -> tuple[list[int], np.ndarray, m.RolloutState]:
+    """(seed ids, clips (K, T, H, W, 3), the first seed's state) of a sim pool reply (no clips: K = 0)."""
     items = wire.decode_batch(data)
     clips: dict[int, list[np.ndarray]] = {}
+    ids: list[int] = []
     for t, msg in items:
         if (k := topics.seed_of(t.name)) is not None and t.schema is m.RawImage:
             clips.setdefault(k, []).append(image_array(msg, t.name))
-    if not clips:
-        raise SchemaError("rollout reply: no seed frames")
-    ids = sorted(clips)
-    return ids, np.stack([np.stack(clips[k]) for k in ids])
+        elif t.schema is m.SeedRollout:
+            ids.append(msg.seed)
+    states = [msg for t, msg in items if t is topics.ROLLOUT_STATE]
+    if not ids or len(states) != 1:
+        raise SchemaError("rollout reply: expected seed records and one rollout state")
+    arr = np.stack([np.stack(clips[k]) for k in ids]) if clips else np.zeros((0,), np.uint8)
+    return ids, arr, states[0]
 
 
 class RolloutService:
@@ -140,12 +145,17 @@ class RolloutService:
             if len(prefix):
                 self._twin.commit(self._twin.rollout(prefix, render=False))
             self._prefix = prefix.tobytes()
-        roll = self._twin.rollout(candidate, seeds=seeds)
-        items: list = []
-        for k, clip in zip(roll.seed_ids, roll.clips):
+        roll = self._twin.rollout(candidate, seeds=seeds, render=not req.skip_frames)
+        items: list = [(topics.ROLLOUT_STATE, m.RolloutState(
+            seed=seeds[0], names=list(roll.names), positions=roll.pos.ravel().tolist(),
+            quaternions=roll.quat.ravel().tolist(), left_tcp=roll.tcp["left"].ravel().tolist(),
+            right_tcp=roll.tcp["right"].ravel().tolist(),
+            opening=[] if roll.opening is None else roll.opening.tolist(), end_q=np.asarray(roll.end_q).tolist()))]
+        for i, k in enumerate(roll.seed_ids):
             items.append((topics.seed_rollout(k), m.SeedRollout(seed=k, setting="measured-catalog",
                                                                 twin_usd=self._twin.usd.get(k, ""))))
-            items += [(topics.seed_camera(k), _image(f)) for f in clip]
+            if not req.skip_frames:
+                items += [(topics.seed_camera(k), _image(f)) for f in roll.clips[i]]
         return wire.encode(items)
 
     def close_twin(self) -> None:

@@ -44,7 +44,7 @@ def parse_nodes(text: str, predictor: str = "copy-last", workers: int = 1) -> li
         kind = kind or name
         if kind not in KINDS:
             raise VPTwinError(f"node kind {kind!r} is not one of {', '.join(KINDS)}")
-        options = ("--predictor", predictor) if kind == "predictor" else ("--workers", str(workers))
+        options = {"predictor": ("--predictor", predictor), "sim": ("--workers", str(workers))}.get(kind, ())
         specs.append(NodeSpec(topics.check_name(check_wire_name(name, "node name")), kind, options))
     if not specs or len({s.name for s in specs}) != len(specs):
         raise VPTwinError(f"--nodes {text!r}: give at least one node, each name once")

@@ -27,6 +27,11 @@ def _args(p) -> None:
                    help="share of offline proposals with one gross mistake (default 0.3)")
     p.add_argument("--overwrite", action="store_true", help="replace existing trial logs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--bus", metavar="ENDPOINT", nargs="?", const="tcp/127.0.0.1:7447", default=None,
+                   help="run the trials through the runtime nodes of `vptwin up` at ENDPOINT (robot, sim, predictor "
+                        "nodes; --predictor is then the predictor node's)")
+    p.add_argument("--session", default="default", help="bus session name with --bus")
+    p.add_argument("--node-timeout", type=float, default=120.0, help="seconds to wait for the nodes with --bus")
 
 
 @verb("plan", help="Plan and execute trials with the staged Real-Sim-Real planner (or the sim-only baseline)",
@@ -41,14 +46,23 @@ def plan_cmd(args) -> int:
 
     if not 0.0 <= args.mistake_rate <= 1.0:
         raise VPTwinError(f"--mistake-rate must be in [0, 1], got {args.mistake_rate}")
-    predictor = load_predictor(args.predictor) if args.planner == "vptwin" else None
     backend = OfflineBackend({arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}, args.mistake_rate)
-    trials = run_trials(args.family, args.trials, Path(args.out), predictor, args.planner, args.critic, args.seed,
-                        args.placement, seeds=args.seeds, size=args.size, backend=backend,
-                        overwrite=args.overwrite)
+    if args.bus is not None:
+        from vptwin_rt.runtime.trial import run_bus_trials
+
+        predictor = None
+        trials = run_bus_trials(args.bus, args.session, args.family, args.trials, Path(args.out), args.planner,
+                                args.critic, args.seed, args.placement, seeds=args.seeds, size=args.size,
+                                backend=backend, overwrite=args.overwrite, node_timeout_s=args.node_timeout)
+    else:
+        predictor = load_predictor(args.predictor) if args.planner == "vptwin" else None
+        trials = run_trials(args.family, args.trials, Path(args.out), predictor, args.planner, args.critic,
+                            args.seed, args.placement, seeds=args.seeds, size=args.size, backend=backend,
+                            overwrite=args.overwrite)
     scores = critic_from_logs([t.path for t in trials]) if args.critic else None
     summary = {
-        "planner": args.planner, "predictor": predictor.model_id if predictor else "", "trials": len(trials),
+        "planner": args.planner, "predictor": predictor.model_id if predictor else ("bus" if args.bus else ""),
+        "trials": len(trials),
         "accepted": sum(t.accepted for t in trials), "executed": sum(t.executed for t in trials),
         "executed_successes": sum(t.executed_success for t in trials),
         "critic": asdict(scores) if scores else None,

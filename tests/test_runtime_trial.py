@@ -1,0 +1,53 @@
+"""A planning trial through the nodes (robot, sim pool, predictor): the predictor node is killed mid-trial;
+the trial stops with NodeDied naming it, and both its own log and the log `bus record` made of it say why."""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+from replay import open_log
+from vptwin_rt.bus.session import open_session
+from vptwin_rt.bus.record import record_from_bus
+from vptwin_rt.errors import NodeDied
+from vptwin_rt.runtime.supervisor import parse_nodes, runtime
+from vptwin_rt.runtime.trial import run_bus_trials
+
+
+def test_trial_through_nodes_stops_cleanly_when_a_node_dies(tmp_path, monkeypatch):
+    marker = tmp_path / "predicting"
+    monkeypatch.setenv("VPTWIN_TEST_MARKER", str(marker))
+    specs = parse_nodes("robot,sim,predictor", predictor="tests.slow_predictor:make")
+    outcome: dict = {}
+    with runtime(specs, [f"unixsock-stream/{tmp_path}/trial.sock"], "rt", ready_timeout_s=240) as rt, \
+            open_session(connect=[rt.endpoint], mode="client") as session:
+        recorder = threading.Thread(target=lambda: outcome.update(rec=record_from_bus(
+            session, "rt", tmp_path / "recorded", episodes=1, idle_timeout_s=400)))
+        recorder.start()
+
+        def trial():
+            try:
+                run_bus_trials(rt.endpoint, "rt", "grasp_cup", 1, tmp_path / "trials", seeds=1, size=32,
+                               placement="left", node_timeout_s=60)
+            except Exception as exc:  # noqa: BLE001 - inspected below
+                outcome["error"] = exc
+
+        planner = threading.Thread(target=trial)
+        planner.start()
+        deadline = time.monotonic() + 400
+        while not marker.exists():  # the planner has reached PREDICT: robot and sim pool served it so far
+            assert planner.is_alive() and time.monotonic() < deadline, outcome
+            time.sleep(0.1)
+        rt.procs["predictor"].send_signal(signal.SIGKILL)
+        planner.join(timeout=120)
+        recorder.join(timeout=120)
+    error = outcome.get("error")
+    assert isinstance(error, NodeDied) and error.node == "predictor", outcome
+    (path,) = (tmp_path / "trials").glob("*.mcap")  # finished, not left as .partial
+    with open_log(path) as log:
+        assert "'predictor' died" in log.meta.provenance["stopped"]
+        assert "trial stopped" in log.meta.provenance["interrupted"]
+    (recorded,) = outcome["rec"].written  # the bus saw the episode start and its end with the reason
+    with open_log(recorded) as log:
+        assert "'predictor' died" in log.meta.provenance["stopped"]

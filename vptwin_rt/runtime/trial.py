@@ -1,0 +1,152 @@
+"""A planning trial through the runtime nodes (`vptwin plan --bus`): the orchestrator.
+
+The same staged planner as `vptwin plan` (propose -> IK -> rollouts -> predict -> judge -> refine), with the
+rollouts computed by the sim pool (`RemoteTwin`), the predictions by the predictor node (`RemotePredictor`)
+and the trajectory executed by the robot node; the judge (the offline backend) runs here. The trial log is
+opened when the trial starts, so a node that dies mid-trial leaves a finished log whose metadata says which
+node died and when (`provenance.stopped`); the planning records and the episode framing also go onto the
+bus, so `vptwin bus record` captures a running trial and `vptwin view --bus` shows it.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from recorder import EpisodeWriter
+from replay.log import image_array, joint_vector
+from schemas import messages as m
+from schemas import topics
+from schemas.records import EpisodeMeta
+from vptwin_rt.bus.play import BusPublisher
+from vptwin_rt.errors import NodeDied, VPTwinError
+from vptwin_rt.planner.backend import PlannerBackend
+from vptwin_rt.planner.loop import plan_staged
+from vptwin_rt.planner.trial import NOT_EXECUTED, TrialSummary, planning_records, trial_name
+from vptwin_rt.runtime.client import RemotePredictor, RuntimeClient
+from vptwin_rt.runtime.remote_twin import RemoteTwin
+
+
+def _steps(items) -> list[tuple[int, np.ndarray, np.ndarray | None, np.ndarray, tuple | None]]:
+    """(t, frame, action, joint state, object poses) per observation in a robot reply, in time order."""
+    by_t: dict[int, dict] = {}
+    for topic, msg in items:
+        if topic is topics.ROBOT_ACK:
+            continue
+        t = msg.timestamp.ToNanoseconds() if topic is not topics.OBJECT_POSES else \
+            msg.transforms[0].timestamp.ToNanoseconds()
+        step = by_t.setdefault(t, {})
+        if topic is topics.CAMERA:
+            step["frame"] = image_array(msg, topic.name)
+        elif topic is topics.ACTION:
+            step["action"] = joint_vector(msg, topic.name).astype(np.float64)
+        elif topic is topics.JOINT_STATE:
+            step["q"] = joint_vector(msg, topic.name).astype(np.float64)
+        elif topic is topics.OBJECT_POSES:
+            tfs = msg.transforms
+            step["poses"] = ([tf.child_frame_id for tf in tfs],
+                             np.array([[tf.translation.x, tf.translation.y, tf.translation.z] for tf in tfs]),
+                             np.array([[tf.rotation.w, tf.rotation.x, tf.rotation.y, tf.rotation.z] for tf in tfs]))
+    return [(t, s["frame"], s.get("action"), s["q"], s.get("poses")) for t, s in sorted(by_t.items())]
+
+
+def _ack(items) -> m.RobotAck:
+    acks = [msg for topic, msg in items if topic is topics.ROBOT_ACK]
+    if len(acks) != 1:
+        raise VPTwinError("robot reply without its acknowledgement")
+    return acks[0]
+
+
+def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, family: str, placement: str,
+                  variant: str, out: Path, backend: PlannerBackend, planner: str, critic: bool, seed: int,
+                  seeds: int, size: int, kin: dict, overwrite: bool = False) -> TrialSummary:
+    trial_id, trial_seed = trial_name(planner, family, seed, index), seed * 1000 + index
+    path = out / f"{trial_id}.mcap"
+    meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement, fps=topics.FPS,
+                       seed=trial_seed, provenance={"planner": planner, "backend": backend.backend_id,
+                                                    "critic_mode": str(critic).lower(), "seeds": str(seeds),
+                                                    "runtime": "bus"})
+    meta_topic = topics.EPISODE_META
+    with EpisodeWriter(path, meta, overwrite=overwrite) as writer:
+        t0 = 0
+        try:
+            reply = client.robot(m.RobotCommand(trial_id=trial_id, op="reset", family=family, placement=placement,
+                                                variant=variant, seed=trial_seed, width=size, height=size))
+            ((t0, i0, _, q0, _),) = _steps(reply)
+            publisher.put(meta_topic.name, meta_topic.schema_name, t0, meta.to_proto(t0).SerializeToString(), "start")
+            predictor = RemotePredictor(client) if planner == "vptwin" else None
+            result = plan_staged(backend, predictor, family, variant, i0, q0, trial_id, trial_seed, out / "twins",
+                                 planner, critic, seeds, (size, size), kin, twin_factory=partial(RemoteTwin, client))
+            writer.meta.provenance.update({"predictor": predictor.model_id if predictor else "",
+                                           "reconstructed_slot": result.slot,
+                                           "accepted": str(result.accepted).lower(), "rejection": result.rejection})
+            for topic, msg in planning_records(trial_id, result, t0, backend.backend_id):
+                writer.add_message(topic, t0, msg)
+                publisher.put(topic.name, topic.schema_name, t0, msg.SerializeToString(deterministic=True))
+            executed = result.actions is not None
+            if executed:
+                chunk = m.ActionChunk(trial_id=trial_id, joint_names=list(topics.JOINT_NAMES), fps=topics.FPS,
+                                      frames=len(result.actions),
+                                      values=result.actions.astype(np.float32).ravel().tolist())
+                reply = client.robot(m.RobotCommand(trial_id=trial_id, op="execute"), chunk)
+            else:
+                reply = client.robot(m.RobotCommand(trial_id=trial_id, op="hold"))
+            ack = _ack(reply)
+            for t, frame, action, q, poses in _steps(reply):
+                writer.add_step(t, frame=frame, action=action, joint_state=q, object_poses=poses)
+            success = executed and ack.success
+            failure = ack.failure_mode if executed else NOT_EXECUTED
+            if executed:
+                writer.meta.outcome = "success" if ack.success else "failure"
+                writer.meta.failure_mode = ack.failure_mode
+                writer.meta.provenance["outcome_reason"] = ack.reason
+            outcome = m.TrialOutcome(timestamp=m.timestamp(t0), trial_id=trial_id, planner=planner,
+                                     accepted=result.accepted, executed_success=success,
+                                     rounds=result.refinement_rounds, failure_mode=failure)
+            writer.add_message(topics.TRIAL_OUTCOME, t0, outcome)
+            publisher.put(topics.TRIAL_OUTCOME.name, topics.TRIAL_OUTCOME.schema_name, t0,
+                          outcome.SerializeToString(deterministic=True))
+        except NodeDied as exc:  # finish the log now (an exception would leave it .partial), saying why
+            writer.meta.provenance["stopped"] = str(exc)
+            writer.close(interrupted=f"trial stopped: {exc}")
+            raise
+        finally:
+            publisher.put(meta_topic.name, meta_topic.schema_name, t0,
+                          writer.meta.to_proto(t0).SerializeToString(), "end")
+    return TrialSummary(trial_id, path, placement, result.slot, result.accepted, executed, success,
+                        result.refinement_rounds, failure, result.rejection)
+
+
+def run_bus_trials(endpoint: str, bus: str, family: str, trials: int, out: Path, planner: str = "vptwin",
+                   critic: bool = False, seed: int = 0, placement: str | None = None, variant: str | None = None,
+                   seeds: int = 10, size: int = 64, backend: PlannerBackend | None = None, overwrite: bool = False,
+                   node_timeout_s: float = 120.0) -> list[TrialSummary]:
+    """`vptwin plan --bus`: every trial of the schedule through the nodes; a dead node stops the run (NodeDied)
+    after its trial's log is finished with the reason."""
+    from vptwin_rt.bus.session import check_endpoint, open_session
+    from vptwin_rt.planner.backend import OfflineBackend
+    from vptwin_rt.world import ik as ikm
+    from vptwin_rt.world import rig
+    from vptwin_rt.world.families import episode_schedule
+
+    if trials < 1:
+        raise VPTwinError(f"--trials must be at least 1, got {trials}")
+    if not 1 <= seeds <= topics.NUM_SEEDS:
+        raise VPTwinError(f"--seeds must be 1..{topics.NUM_SEEDS}, got {seeds}")
+    schedule = episode_schedule(family, trials, placement, variant)
+    kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
+    backend = backend or OfflineBackend(kin)
+    out.mkdir(parents=True, exist_ok=True)
+    needed = ["robot", "sim"] + (["predictor"] if planner == "vptwin" else [])
+    with open_session(connect=[check_endpoint(endpoint)], mode="client") as session:
+        client = RuntimeClient(session, bus)
+        publisher = BusPublisher(session, bus, "planner")
+        try:
+            client.wait_for(needed, node_timeout_s)
+            return [run_bus_trial(client, publisher, i, family, pl, var, out, backend, planner, critic, seed, seeds,
+                                  size, kin, overwrite) for i, (pl, var) in enumerate(schedule)]
+        finally:
+            publisher.close()
+            client.close()
