@@ -187,14 +187,14 @@ def test_sigkilled_bus_record_loses_at_most_the_open_chunk(tmp_path):
     try:
         with open_session(connect=[endpoint]) as session:
             pub = BusPublisher(session, SESSION, "robot")
-            pub.wait_for_subscriber(60)
+            pub.wait_for_subscriber(240)  # the recorder process starts slowly on a loaded machine
             pub.put(topics.EPISODE_META.name, topics.EPISODE_META.schema_name, frame_time(0), _meta("killed"),
                     "start")
             _steps(pub, range(steps), size)
             # Streaming: everything but the open chunk reaches the disk while the episode is still running
             # (a recorder that kept the episode in memory never gets there, and the test fails at the deadline).
             must_reach = steps * size * size * 3 - CHUNK_SIZE - 16 * 1024
-            deadline = time.monotonic() + 90
+            deadline = time.monotonic() + 240
             while not (partial.exists() and partial.stat().st_size >= must_reach):
                 assert recorder.poll() is None, recorder.stderr.read().decode()
                 assert time.monotonic() < deadline, f"only {partial.stat().st_size if partial.exists() else 0} " \

@@ -8,8 +8,8 @@ import threading
 import time
 
 from replay import open_log
-from vptwin_rt.bus.session import open_session
 from vptwin_rt.bus.record import record_from_bus
+from vptwin_rt.bus.session import open_session
 from vptwin_rt.errors import NodeDied
 from vptwin_rt.runtime.supervisor import parse_nodes, runtime
 from vptwin_rt.runtime.trial import run_bus_trials

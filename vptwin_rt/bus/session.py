@@ -54,14 +54,23 @@ def config(listen: list[str] | None = None, connect: list[str] | None = None, mo
 
 @contextmanager
 def open_session(listen: list[str] | None = None, connect: list[str] | None = None,
-                 mode: str = "peer") -> Iterator[zenoh.Session]:
-    """A Zenoh session that is always closed (an unclosed one with callbacks hangs interpreter exit)."""
+                 mode: str | None = None) -> Iterator[zenoh.Session]:
+    """A Zenoh session that is always closed (an unclosed one with callbacks hangs interpreter exit).
+
+    Default mode: a session that only connects is a client when its endpoint is up (a client reaches both a
+    `vptwin up` hub and a directly listening peer such as `bus record --listen`), else a peer, which keeps
+    trying to connect in the background; a session that listens is a peer."""
     for endpoint in [*(listen or []), *(connect or [])]:
         check_endpoint(endpoint)
-    try:
-        session = zenoh.open(config(listen, connect, mode))
-    except zenoh.ZError as exc:
-        raise VPTwinError(f"cannot open bus session on {listen or connect}: {exc}") from None
+    if mode is None and not listen:
+        try:
+            session = _open(listen, connect, "client")
+        except VPTwinError as exc:
+            if "Unable to connect" not in str(exc):
+                raise
+            session = _open(listen, connect, "peer")
+    else:
+        session = _open(listen, connect, mode or "peer")
     try:
         yield session
     finally:
@@ -69,6 +78,13 @@ def open_session(listen: list[str] | None = None, connect: list[str] | None = No
             session.close()
         except zenoh.ZError:
             pass  # close can time out on a lost peer; the process is exiting this session anyway
+
+
+def _open(listen: list[str] | None, connect: list[str] | None, mode: str) -> zenoh.Session:
+    try:
+        return zenoh.open(config(listen, connect, mode))
+    except zenoh.ZError as exc:
+        raise VPTwinError(f"cannot open bus session on {listen or connect}: {exc}") from None
 
 
 def key_for(session_name: str, topic_name: str) -> str:
