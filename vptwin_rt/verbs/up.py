@@ -11,8 +11,8 @@ from vptwin_rt.errors import VPTwinError
 
 
 def _args(p) -> None:
-    p.add_argument("--nodes", default="predictor,sim",
-                   help="comma list of node kinds (predictor, sim), optionally name=kind (default predictor,sim)")
+    p.add_argument("--nodes", default="robot,sim,predictor",
+                   help="comma list of node kinds (robot, sim, predictor), optionally name=kind (default: all three)")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help=f"where the hub listens (default {DEFAULT_ENDPOINT}, loopback only; e.g. "
                         "unixsock-stream/PATH, or tcp/0.0.0.0:7447 to accept other machines)")
@@ -24,7 +24,7 @@ def _args(p) -> None:
     p.add_argument("--ready-timeout", type=float, default=300.0, help="seconds to wait for every node")
 
 
-@verb("up", help="Start runtime nodes (predictor, sim pool) on the bus; report a node that dies", args=_args)
+@verb("up", help="Start runtime nodes (robot, sim pool, predictor) on the bus; report a node that dies", args=_args)
 def up(args) -> int:
     from vptwin_rt.runtime.supervisor import parse_nodes, runtime
 
