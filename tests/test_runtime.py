@@ -13,7 +13,7 @@ import pytest
 from schemas import topics
 from tests.conftest import synthetic_frame
 from vptwin_rt.bus.session import open_session
-from vptwin_rt.errors import NodeDied, SchemaError
+from vptwin_rt.errors import NodeDied, SchemaError, VPTwinError
 from vptwin_rt.predictor.interface import PredictionRequest, load_predictor
 from vptwin_rt.runtime import services, wire
 from vptwin_rt.runtime.client import RemotePredictor, RuntimeClient
@@ -96,3 +96,41 @@ def test_node_killed_mid_request_is_reported_by_name(tmp_path, monkeypatch):
                 client.predict(_request())
         finally:
             client.close()
+
+
+class _Publisher:
+    """Stands in for a BusPublisher: keeps what the robot would put on the bus."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, int]] = []
+
+    def put(self, topic_name, schema_name, t_ns, payload, phase=""):
+        self.sent.append((topic_name, t_ns))
+
+
+def test_robot_service_executes_a_chunk_publishing_each_step():
+    from schemas import messages as m
+    from vptwin_rt.runtime.robot import RobotService
+    from vptwin_rt.runtime.trial import _ack, _steps
+
+    publisher = _Publisher()
+    robot = RobotService(publisher, rate_hz=1000.0)  # no need to pace a test at 15 Hz
+    try:
+        cmd = m.RobotCommand(trial_id="t", op="reset", family="grasp_cup", placement="left", variant="green",
+                             seed=3, width=SIZE, height=SIZE)
+        ((t0, frame, _, q0, poses),) = _steps(wire.decode_batch(robot.handle(wire.encode([(topics.ROBOT_SERVICE,
+                                                                                           cmd)]))))
+        assert frame.shape == (SIZE, SIZE, 3) and "cup" in poses[0] and publisher.sent == []
+        chunk = m.ActionChunk(values=np.tile(q0, (3, 1)).astype(np.float32).ravel().tolist(), frames=3)
+        reply = wire.decode_batch(robot.handle(wire.encode([(topics.ROBOT_SERVICE, m.RobotCommand(op="execute")),
+                                                            (topics.ACTION_CHUNK, chunk)])))
+        ack, steps = _ack(reply), _steps(reply)
+        assert ack.steps == 3 and [s[0] for s in steps] == [t0 + round(i * 1e9 / 15) for i in range(3)]
+        assert ack.time_ns == steps[-1][0] + round(1e9 / 15) and ack.failure_mode  # holding still: not a grasp
+        published = {name for name, _ in publisher.sent}
+        assert published == {topics.CAMERA.name, topics.ACTION.name, topics.JOINT_STATE.name,
+                             topics.OBJECT_POSES.name} and len(publisher.sent) == 3 * 4
+        with pytest.raises(VPTwinError, match="unknown op"):
+            robot.handle(wire.encode([(topics.ROBOT_SERVICE, m.RobotCommand(op="dance"))]))
+    finally:
+        robot.close()

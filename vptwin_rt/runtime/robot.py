@@ -62,8 +62,7 @@ class RobotService:
         if self.obs is None:
             raise VPTwinError(f"robot: {cmd.op!r} before a reset")
         if cmd.op == "hold":
-            self._publish(self.obs, self.obs.joint_state)
-            return self._ack(cmd, 1)
+            return self._ack(cmd, [self._publish(self.obs, self.obs.joint_state)])
         if cmd.op == "execute":
             chunks = [msg for t, msg in items if t is topics.ACTION_CHUNK]
             if len(chunks) != 1:
@@ -85,8 +84,9 @@ class RobotService:
         from vptwin_rt.world.outcomes import PoseTrajectory, check_outcome
 
         period, next_tick = 1.0 / self.rate_hz, time.monotonic()
+        steps = []
         for action in actions:  # frame i is observed before action i, as in the in-process trial
-            self._publish(self.obs, action)
+            steps.append(self._publish(self.obs, action))
             self._samples.append(self.obs.object_poses)
             self.obs = self.driver.step(action)
             next_tick += period
@@ -95,18 +95,22 @@ class RobotService:
                 time.sleep(delay)  # pacing to the robot's 15 Hz, not waiting for anything
         outcome = check_outcome(self._cmd.family, self._cmd.variant,
                                 PoseTrajectory.from_samples([*self._samples, self.obs.object_poses]))
-        return self._ack(cmd, len(actions), outcome)
+        return self._ack(cmd, steps, outcome)
 
-    def _publish(self, obs, action) -> None:
-        for topic, msg in observation_items(obs, np.asarray(action, float)):
+    def _publish(self, obs, action) -> list:
+        """Put one step on the bus; returns its items (the acknowledgement carries them back too)."""
+        items = observation_items(obs, np.asarray(action, float))
+        for topic, msg in items:
             payload = msg if isinstance(msg, bytes) else msg.SerializeToString(deterministic=True)
             self.publisher.put(topic.name, topic.schema_name, obs.time_ns, payload)
+        return items
 
-    def _ack(self, cmd: m.RobotCommand, steps: int, outcome=None) -> bytes:
-        ack = m.RobotAck(trial_id=cmd.trial_id, op=cmd.op, steps=steps, time_ns=self.obs.time_ns)
+    def _ack(self, cmd: m.RobotCommand, steps: list, outcome=None) -> bytes:
+        """The acknowledgement, followed by every executed step (what the caller's trial log records)."""
+        ack = m.RobotAck(trial_id=cmd.trial_id, op=cmd.op, steps=len(steps), time_ns=self.obs.time_ns)
         if outcome is not None:
             ack.success, ack.failure_mode, ack.reason = outcome.success, outcome.failure_mode, outcome.reason
-        return wire.encode([(topics.ROBOT_ACK, ack)])
+        return wire.encode([(topics.ROBOT_ACK, ack), *(item for step in steps for item in step)])
 
     def close(self) -> None:
         if self.driver is not None:
