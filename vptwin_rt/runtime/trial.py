@@ -21,7 +21,7 @@ from schemas import messages as m
 from schemas import topics
 from schemas.records import EpisodeMeta
 from vptwin_rt.bus.play import BusPublisher
-from vptwin_rt.errors import NodeDied, VPTwinError
+from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import PlannerBackend
 from vptwin_rt.planner.loop import plan_staged
 from vptwin_rt.planner.trial import NOT_EXECUTED, TrialSummary, planning_records, trial_name
@@ -108,7 +108,7 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
             writer.add_message(topics.TRIAL_OUTCOME, t0, outcome)
             publisher.put(topics.TRIAL_OUTCOME.name, topics.TRIAL_OUTCOME.schema_name, t0,
                           outcome.SerializeToString(deterministic=True))
-        except NodeDied as exc:  # finish the log now (an exception would leave it .partial), saying why
+        except VPTwinError as exc:  # a dead node, a bad reply: finish the log now (not .partial), saying why
             writer.meta.provenance["stopped"] = str(exc)
             writer.close(interrupted=f"trial stopped: {exc}")
             raise
