@@ -185,7 +185,7 @@ def test_sigkilled_bus_record_loses_at_most_the_open_chunk(tmp_path):
     size, steps = 64, 60
     partial = out / "killed.mcap.partial"
     try:
-        with open_session(connect=[endpoint]) as session:
+        with open_session(connect=[endpoint], connect_timeout_s=240) as session:  # the recorder starts slowly
             pub = BusPublisher(session, SESSION, "robot")
             pub.wait_for_subscriber(240)  # the recorder process starts slowly on a loaded machine
             pub.put(topics.EPISODE_META.name, topics.EPISODE_META.schema_name, frame_time(0), _meta("killed"),

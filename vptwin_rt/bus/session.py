@@ -17,6 +17,7 @@ from vptwin_rt.errors import VPTwinError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # loopback: nothing listens beyond this machine unless asked
 KEY_ROOT = "vptwin"
+CONNECT_TIMEOUT_S = 60.0  # how long a connecting session waits for its endpoint (a node may start slowly)
 ENDPOINT_SCHEMES = ("tcp/", "udp/", "unixsock-stream/", "tls/", "quic/")
 # Names that arrive over the wire (episode ids, session and publisher names) become file names and key parts:
 # letters, digits, '_', '-', '.', not starting with a dot, so "../x", "a/b" or "" can never leave the out dir.
@@ -38,7 +39,8 @@ def check_endpoint(endpoint: str) -> str:
 MODES = ("peer", "client", "router")
 
 
-def config(listen: list[str] | None = None, connect: list[str] | None = None, mode: str = "peer") -> zenoh.Config:
+def config(listen: list[str] | None = None, connect: list[str] | None = None, mode: str = "peer",
+           connect_timeout_s: float | None = None) -> zenoh.Config:
     """`peer` for two processes talking directly; `router` for the hub `vptwin up` runs, `client` for the nodes
     and tools that connect to it (peers do not forward for each other, a router does)."""
     if mode not in MODES:
@@ -49,28 +51,26 @@ def config(listen: list[str] | None = None, connect: list[str] | None = None, mo
     cfg.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("scouting/gossip/enabled", "false")
+    if connect_timeout_s is not None:  # a client retries its endpoints this long before open() fails
+        cfg.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
     return cfg
 
 
 @contextmanager
-def open_session(listen: list[str] | None = None, connect: list[str] | None = None,
-                 mode: str | None = None) -> Iterator[zenoh.Session]:
+def open_session(listen: list[str] | None = None, connect: list[str] | None = None, mode: str | None = None,
+                 connect_timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[zenoh.Session]:
     """A Zenoh session that is always closed (an unclosed one with callbacks hangs interpreter exit).
 
-    Default mode: a session that only connects is a client when its endpoint is up (a client reaches both a
-    `vptwin up` hub and a directly listening peer such as `bus record --listen`), else a peer, which keeps
-    trying to connect in the background; a session that listens is a peer."""
+    Default mode: a session that only connects is a client (it reaches both a `vptwin up` hub, a router, and a
+    directly listening peer such as `bus record --listen`; a peer would not be routed by a hub without gossip),
+    waiting up to `connect_timeout_s` for its endpoint to come up; a session that listens is a peer."""
     for endpoint in [*(listen or []), *(connect or [])]:
         check_endpoint(endpoint)
-    if mode is None and not listen:
-        try:
-            session = _open(listen, connect, "client")
-        except VPTwinError as exc:
-            if "Unable to connect" not in str(exc):
-                raise
-            session = _open(listen, connect, "peer")
-    else:
-        session = _open(listen, connect, mode or "peer")
+    mode = mode or ("peer" if listen else "client")
+    try:
+        session = zenoh.open(config(listen, connect, mode, connect_timeout_s if mode == "client" else None))
+    except zenoh.ZError as exc:
+        raise VPTwinError(f"cannot open bus session on {listen or connect}: {exc}") from None
     try:
         yield session
     finally:
@@ -78,13 +78,6 @@ def open_session(listen: list[str] | None = None, connect: list[str] | None = No
             session.close()
         except zenoh.ZError:
             pass  # close can time out on a lost peer; the process is exiting this session anyway
-
-
-def _open(listen: list[str] | None, connect: list[str] | None, mode: str) -> zenoh.Session:
-    try:
-        return zenoh.open(config(listen, connect, mode))
-    except zenoh.ZError as exc:
-        raise VPTwinError(f"cannot open bus session on {listen or connect}: {exc}") from None
 
 
 def key_for(session_name: str, topic_name: str) -> str:
