@@ -20,6 +20,7 @@ from pathlib import Path
 
 import zenoh
 
+from recorder.signals import critical
 from schemas import topics
 from vptwin_rt.bus.session import Inbox, check_wire_name, key_for, open_session, topic_of
 from vptwin_rt.errors import NodeDied, VPTwinError
@@ -102,16 +103,19 @@ class Runtime:
             return None
 
     def stop(self) -> None:
+        """SIGTERM every node, SIGKILL what has not ended after STOP_TIMEOUT_S. A second Ctrl-C or SIGTERM
+        waits until this is done (it used to cut the loop short and leave nodes running)."""
         self.stopping = True
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.terminate()
-        for proc in self.procs.values():
-            try:
-                proc.wait(timeout=STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        with critical():
+            for proc in self.procs.values():
+                if proc.poll() is None:
+                    proc.terminate()
+            for proc in self.procs.values():
+                try:
+                    proc.wait(timeout=STOP_TIMEOUT_S)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
 
 
 @contextmanager

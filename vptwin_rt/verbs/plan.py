@@ -48,12 +48,14 @@ def plan_cmd(args) -> int:
         raise VPTwinError(f"--mistake-rate must be in [0, 1], got {args.mistake_rate}")
     backend = OfflineBackend({arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}, args.mistake_rate)
     if args.bus is not None:
+        from recorder.signals import graceful_termination
         from vptwin_rt.runtime.trial import run_bus_trials
 
         predictor = None
-        trials = run_bus_trials(args.bus, args.session, args.family, args.trials, Path(args.out), args.planner,
-                                args.critic, args.seed, args.placement, seeds=args.seeds, size=args.size,
-                                backend=backend, overwrite=args.overwrite, node_timeout_s=args.node_timeout)
+        with graceful_termination():  # SIGTERM finishes the running trial's log, flagged, instead of killing it
+            trials = run_bus_trials(args.bus, args.session, args.family, args.trials, Path(args.out), args.planner,
+                                    args.critic, args.seed, args.placement, seeds=args.seeds, size=args.size,
+                                    backend=backend, overwrite=args.overwrite, node_timeout_s=args.node_timeout)
     else:
         predictor = load_predictor(args.predictor) if args.planner == "vptwin" else None
         trials = run_trials(args.family, args.trials, Path(args.out), predictor, args.planner, args.critic,
