@@ -110,6 +110,82 @@ _V1_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("rounds", "int32", False),
         ("failure_mode", "string", False),
     ],
+    # Written by the bus recorder where a publisher's per-topic sequence numbers jump (messages lost on the way)
+    # or restart under a new start epoch (the publisher was restarted). Missing range is inclusive; a restart
+    # whose new incarnation lost nothing has missing = 0 (first = 0, last = -1): what the old one sent after
+    # its last seen message cannot be known.
+    "BusGap": [
+        ("timestamp", "timestamp", False),
+        ("topic", "string", False),
+        ("publisher_id", "string", False),
+        ("epoch_ns", "int64", False),  # start epoch of the incarnation the missing numbers belong to
+        ("first_missing_seq", "int64", False),
+        ("last_missing_seq", "int64", False),
+        ("missing", "int64", False),
+        ("restarted", "bool", False),
+        ("previous_epoch_ns", "int64", False),  # 0 unless restarted
+        ("last_seen_seq", "int64", False),  # the last sequence number seen before the gap (-1: none)
+    ],
+    # Runtime service requests (the head of a request batch, see vptwin_rt.runtime.wire). A rollout request
+    # names the twin (trial, family, slot, variant, frame size, start joint state) and carries the committed
+    # prefix and the candidate chunk, rows of 14 joint targets, row-major.
+    "RolloutRequest": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("family", "string", False),
+        ("placement", "string", False),
+        ("variant", "string", False),
+        ("seeds", "int32", True),
+        ("width", "uint32", False),
+        ("height", "uint32", False),
+        ("q0", "double", True),
+        ("prefix", "float", True),
+        ("candidate", "float", True),
+        ("skip_frames", "bool", False),  # only the seed-0 state is wanted (no rendering)
+    ],
+    # The first requested seed's state along a rollout, what the judge's b_sim reads: object poses
+    # (frames x objects x 3 / x 4 wxyz), TCP positions per arm (frames x 3), drawer opening, final joint state.
+    "RolloutState": [
+        ("timestamp", "timestamp", False),
+        ("seed", "int32", False),
+        ("names", "string", True),
+        ("positions", "double", True),
+        ("quaternions", "double", True),
+        ("left_tcp", "double", True),
+        ("right_tcp", "double", True),
+        ("opening", "double", True),  # empty: no drawer
+        ("end_q", "double", True),
+    ],
+    # The robot node's service: reset to a layout, execute an action chunk (in the same batch), or hold.
+    "RobotCommand": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("op", "string", False),  # reset | execute | hold
+        ("family", "string", False),
+        ("placement", "string", False),
+        ("variant", "string", False),
+        ("seed", "int64", False),
+        ("width", "uint32", False),
+        ("height", "uint32", False),
+    ],
+    # The robot's acknowledgement; after execute, the outcome of the executed episode so far.
+    "RobotAck": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("op", "string", False),
+        ("steps", "uint32", False),
+        ("success", "bool", False),
+        ("failure_mode", "string", False),
+        ("reason", "string", False),
+        ("time_ns", "int64", False),  # the robot's simulated clock after the command
+    ],
+    # Followed in its batch by the context frames (camera topic), the actions (one ActionChunk) and the seed
+    # clips (seed image topics); answered by the frames and info of prediction stream `name`.
+    "PredictRequest": [
+        ("timestamp", "timestamp", False),
+        ("name", "string", False),
+        ("fps", "double", False),
+    ],
 }
 
 PACKAGE = "vptwin.v1"
@@ -159,6 +235,12 @@ SymbolicPlan = _V1["SymbolicPlan"]
 ActionChunk = _V1["ActionChunk"]
 JudgeVerdict = _V1["JudgeVerdict"]
 TrialOutcome = _V1["TrialOutcome"]
+BusGap = _V1["BusGap"]
+RolloutRequest = _V1["RolloutRequest"]
+PredictRequest = _V1["PredictRequest"]
+RolloutState = _V1["RolloutState"]
+RobotCommand = _V1["RobotCommand"]
+RobotAck = _V1["RobotAck"]
 
 # Every message class a channel may carry, by its full schema name.
 BY_SCHEMA_NAME: dict[str, type[Message]] = {
@@ -195,15 +277,21 @@ def timestamp(t_ns: int) -> timestamp_pb2.Timestamp:
 __all__ = [
     "BY_SCHEMA_NAME",
     "ActionChunk",
+    "BusGap",
     "EpisodeMetaMsg",
     "FrameTransform",
     "FrameTransforms",
     "JointState",
     "JointStates",
     "JudgeVerdict",
+    "PredictRequest",
     "PredictionInfo",
     "Quaternion",
     "RawImage",
+    "RobotAck",
+    "RobotCommand",
+    "RolloutRequest",
+    "RolloutState",
     "SeedRollout",
     "SymbolicPlan",
     "TrialOutcome",

@@ -86,6 +86,23 @@ VERDICT = Topic(
 TRIAL_OUTCOME = Topic(
     "/planner/trial_outcome", "trial_outcome", m.TrialOutcome, "planning trial: accepted vs executed outcome"
 )
+BUS_GAP = Topic(
+    "/bus/gap", "bus_gap", m.BusGap, "messages the bus recorder did not receive (sequence gap, publisher restart)"
+)
+# Runtime services: Zenoh queryables under these keys (requests and replies are batches of registry messages).
+ROLLOUT_SERVICE = Topic(
+    "/service/sim/rollout", "rollout_service", m.RolloutRequest, "sim pool: candidate rollouts -> seed clips"
+)
+PREDICT_SERVICE = Topic(
+    "/service/predictor/predict", "predict_service", m.PredictRequest, "predictor: context + clips -> frames"
+)
+ROBOT_SERVICE = Topic(
+    "/service/robot/command", "robot_service", m.RobotCommand, "robot: reset / execute a chunk / hold -> ack"
+)
+ROBOT_ACK = Topic("/robot/ack", "robot_ack", m.RobotAck, "robot acknowledgement of a command (and its outcome)")
+ROLLOUT_STATE = Topic(
+    "/sim/rollout_state", "rollout_state", m.RolloutState, "seed-0 twin state along a rollout (what b_sim reads)"
+)
 
 STATIC_TOPICS: tuple[Topic, ...] = (
     CAMERA,
@@ -97,6 +114,12 @@ STATIC_TOPICS: tuple[Topic, ...] = (
     ACTION_CHUNK,
     VERDICT,
     TRIAL_OUTCOME,
+    BUS_GAP,
+    ROLLOUT_SERVICE,
+    PREDICT_SERVICE,
+    ROBOT_SERVICE,
+    ROBOT_ACK,
+    ROLLOUT_STATE,
 )
 
 _SEED_CAMERA = "/sim/seed/{k}/image"
@@ -106,6 +129,7 @@ _PRED_CAMERA = "/prediction/{name}/image"
 _PRED_INFO = "/prediction/{name}/info"
 _NAME_BODY = r"[A-Za-z0-9][A-Za-z0-9_.\-]*"  # a prediction name: safe in a topic, a file name and SQL output
 _NAME_RE = re.compile(f"^{_NAME_BODY}$")
+_NODE_TOKEN = "/node/{name}/alive"
 
 
 def seed_camera(k: int) -> Topic:
@@ -137,6 +161,21 @@ def seed_object_poses(k: int) -> Topic:
         "m, unit quaternion",
         FPS,
     )
+
+
+def node_token(name: str) -> str:
+    """The liveliness token a runtime node holds while it runs (gone: the node died or stopped)."""
+    return _NODE_TOKEN.format(name=check_name(name))
+
+
+def node_tokens() -> str:
+    """The key pattern matching every node's liveliness token."""
+    return _NODE_TOKEN.format(name="*")
+
+
+def node_of_token(name: str) -> str | None:
+    match = _NODE_TOKEN_RE.match(name)
+    return match["name"] if match else None
 
 
 def check_name(name: str) -> str:
@@ -181,6 +220,9 @@ _FAMILIES = (
     (_pattern(_PRED_CAMERA, "name", _NAME_BODY), lambda g: prediction_camera(g["name"])),
     (_pattern(_PRED_INFO, "name", _NAME_BODY), lambda g: prediction_info(g["name"])),
 )
+
+
+_NODE_TOKEN_RE = _pattern(_NODE_TOKEN, "name", r"[^/]+")
 
 
 def classify(name: str) -> Topic | None:

@@ -19,3 +19,11 @@ class MissingWeightsError(VPTwinError):
 
 class BadNameError(VPTwinError):
     """A name the user chose (a prediction stream) cannot become a topic or file name."""
+
+
+class NodeDied(VPTwinError):
+    """A runtime node stopped (crashed, killed) while it was needed; str(e) names it."""
+
+    def __init__(self, node: str, detail: str = "") -> None:
+        super().__init__(f"runtime node {node!r} died" + (f" ({detail})" if detail else ""))
+        self.node = node
