@@ -81,7 +81,8 @@ def test_wire_names_are_checked(tmp_path):
     rec.handle(_sample("/prediction/bad name/image", _frame(0), Stamp(0, 0, "p", 1)))
     rec.handle(_Sample(key_for(SESSION, topics.CAMERA.name), _Bytes(_frame(0)), _Bytes(b"not json")))
     rec.close()
-    assert rec.result.rejected == 3 and rec.result.written == []
+    # a prediction topic with a name the registry does not allow is not one of ours: ignored, never a file
+    assert rec.result.rejected == 2 and rec.result.ignored == 1 and rec.result.written == []
     assert "episode_id '../escape'" in rec.result.problems[0]
     assert not (tmp_path / "escape.mcap").exists() and not list(tmp_path.rglob("*.mcap*"))
 

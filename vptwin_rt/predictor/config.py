@@ -115,7 +115,7 @@ class TinyConfig(PredictorConfig):
     lr: float = 1e-3  # short runs: the paper's 8e-5 with a 1e4-step warm-up would never leave warm-up
     warmup_steps: int = 100
     lr_decay: str = "cosine"
-    stage1_steps: int = 2000
+    stage1_steps: int = 3000  # 33.7 dB / SSIM 0.91 on held-out frames (results/predictor/); ~14 min on one core
     stage2_steps: int = 3000
     stage1_batch: int = 8
     stage2_batch: int = 8
