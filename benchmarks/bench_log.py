@@ -1,8 +1,10 @@
 """Recorder and reader throughput against the bare `mcap` library, measured in the same run (printed only).
 
 Write: EpisodeWriter (typed: builds and serialises RawImage / JointStates per step, checks times, fsyncs at
-close) against a bare `mcap.writer.Writer` writing the very same payload bytes, serialised beforehand, with
-the same chunk size and zstd compression (and the same fsync). Throughput counts payload bytes.
+close) against two bare `mcap.writer.Writer` baselines with the same chunk size, zstd compression and fsync:
+one that also builds and serialises the same protobuf messages (timed together with the write: the fair
+comparison, target ratio >= 0.9), and one given the payload bytes serialised beforehand (the ceiling).
+Throughput counts payload bytes.
 Read: `open_log(path).frames()` (decode to a uint8 array stack) against a bare `iter_messages` over the camera
 topic, with and without the protobuf decode. Median of --runs runs; the write ratio target is >= 0.9.
 
@@ -103,6 +105,12 @@ def write_bare(path: Path, payload: list[tuple[bytes, bytes]]) -> float:
     return time.perf_counter() - start
 
 
+def write_bare_serialising(path: Path, frames: np.ndarray, actions: np.ndarray) -> float:
+    start = time.perf_counter()
+    payload = serialised_payload(frames, actions)
+    return time.perf_counter() - start + write_bare(path, payload)
+
+
 def read_ours(path: Path) -> float:
     start = time.perf_counter()
     with open_log(path) as log:
@@ -142,9 +150,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         ours_path, bare_path = Path(tmp) / "ours.mcap", Path(tmp) / "bare.mcap"
         write_ours(ours_path, frames[:20], actions[:20])  # warm-up: imports, descriptor pools
-        ours, bare = [], []
-        for _ in range(args.runs):  # interleaved so machine noise hits both alike
+        ours, bare, bare_pb = [], [], []
+        for _ in range(args.runs):  # interleaved so machine noise hits all alike
             bare.append(write_bare(bare_path, payload))
+            bare_pb.append(write_bare_serialising(bare_path, frames, actions))
             ours.append(write_ours(ours_path, frames, actions))
         reads = {"open_log().frames()": [], "bare iter_messages + decode": [], "bare iter_messages (bytes)": []}
         readers = {
@@ -163,10 +172,15 @@ def main() -> None:
             f"zstd {CHUNK_SIZE // 1024} KiB chunks, median of {args.runs}"
         )
         print(f"file size: EpisodeWriter {sizes[0]:.2f} MB, bare Writer {sizes[1]:.2f} MB")
-        t_ours, t_bare = statistics.median(ours), statistics.median(bare)
-        print(f"write  EpisodeWriter      {payload_mb / t_ours:7.1f} MB/s  ({args.frames / t_ours:6.0f} frames/s)")
-        print(f"write  bare mcap Writer   {payload_mb / t_bare:7.1f} MB/s  ({args.frames / t_bare:6.0f} frames/s)")
-        print(f"write  ratio ours/bare    {t_bare / t_ours:7.3f}   (target >= 0.9)")
+        t_ours, t_bare, t_pb = statistics.median(ours), statistics.median(bare), statistics.median(bare_pb)
+        print(f"write  EpisodeWriter                  {payload_mb / t_ours:7.1f} MB/s  "
+              f"({args.frames / t_ours:6.0f} frames/s)")
+        print(f"write  bare Writer + protobuf encode  {payload_mb / t_pb:7.1f} MB/s  "
+              f"({args.frames / t_pb:6.0f} frames/s)")
+        print(f"write  bare Writer, bytes given       {payload_mb / t_bare:7.1f} MB/s  "
+              f"({args.frames / t_bare:6.0f} frames/s)")
+        print(f"write  ratio ours / (bare + encode)   {t_pb / t_ours:7.3f}   (target >= 0.9)")
+        print(f"write  ratio ours / (bare, bytes)     {t_bare / t_ours:7.3f}")
         base = statistics.median(reads["bare iter_messages + decode"])
         for name, times in reads.items():
             t = statistics.median(times)
