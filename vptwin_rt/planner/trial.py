@@ -128,20 +128,27 @@ def run_trial(index: int, family: str, placement: str, variant: str, out: Path, 
                         result.refinement_rounds, failure, result.rejection)
 
 
-def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None, planner: str = "vptwin",
-               critic: bool = False, seed: int = 0, placement: str | None = None, variant: str | None = None,
-               seeds: int = 10, size: int = 64, backend: PlannerBackend | None = None, overwrite: bool = False,
-               progress: bool = True) -> list[TrialSummary]:
-    from tqdm import tqdm
-
+def trial_setup(family: str, trials: int, out: Path, seeds: int, placement: str | None, variant: str | None,
+                backend: PlannerBackend | None):
+    """What every run of trials starts from, in process or over the bus: checked counts, the (placement,
+    variant) schedule, the arms' kinematics, the backend (offline by default) and the output folder."""
     if trials < 1:
         raise VPTwinError(f"--trials must be at least 1, got {trials}")
     if not 1 <= seeds <= topics.NUM_SEEDS:
         raise VPTwinError(f"--seeds must be 1..{topics.NUM_SEEDS}, got {seeds}")
     schedule = episode_schedule(family, trials, placement, variant)
     kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
-    backend = backend or OfflineBackend(kin)
     out.mkdir(parents=True, exist_ok=True)
+    return schedule, kin, backend or OfflineBackend(kin)
+
+
+def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None, planner: str = "vptwin",
+               critic: bool = False, seed: int = 0, placement: str | None = None, variant: str | None = None,
+               seeds: int = 10, size: int = 64, backend: PlannerBackend | None = None, overwrite: bool = False,
+               progress: bool = True) -> list[TrialSummary]:
+    from tqdm import tqdm
+
+    schedule, kin, backend = trial_setup(family, trials, out, seeds, placement, variant, backend)
     summaries = []
     for i, (pl, var) in enumerate(tqdm(schedule, desc=f"plan {family} ({planner})", unit="trial",
                                        file=sys.stderr, disable=not progress)):

@@ -24,7 +24,7 @@ from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import PlannerBackend
 from vptwin_rt.planner.loop import plan_staged
-from vptwin_rt.planner.trial import NOT_EXECUTED, TrialSummary, planning_records, trial_name
+from vptwin_rt.planner.trial import NOT_EXECUTED, TrialSummary, planning_records, trial_name, trial_setup
 from vptwin_rt.runtime.client import RemotePredictor, RuntimeClient
 from vptwin_rt.runtime.remote_twin import RemoteTwin
 
@@ -126,19 +126,8 @@ def run_bus_trials(endpoint: str, bus: str, family: str, trials: int, out: Path,
     """`vptwin plan --bus`: every trial of the schedule through the nodes; a dead node stops the run (NodeDied)
     after its trial's log is finished with the reason."""
     from vptwin_rt.bus.session import check_endpoint, open_session
-    from vptwin_rt.planner.backend import OfflineBackend
-    from vptwin_rt.world import ik as ikm
-    from vptwin_rt.world import rig
-    from vptwin_rt.world.families import episode_schedule
 
-    if trials < 1:
-        raise VPTwinError(f"--trials must be at least 1, got {trials}")
-    if not 1 <= seeds <= topics.NUM_SEEDS:
-        raise VPTwinError(f"--seeds must be 1..{topics.NUM_SEEDS}, got {seeds}")
-    schedule = episode_schedule(family, trials, placement, variant)
-    kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
-    backend = backend or OfflineBackend(kin)
-    out.mkdir(parents=True, exist_ok=True)
+    schedule, kin, backend = trial_setup(family, trials, out, seeds, placement, variant, backend)
     needed = ["robot", "sim"] + (["predictor"] if planner == "vptwin" else [])
     with open_session(connect=[check_endpoint(endpoint)], mode="client") as session:
         client = RuntimeClient(session, bus)
