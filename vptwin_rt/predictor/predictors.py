@@ -50,7 +50,7 @@ class LearnedPredictor:
     Options: context_k / context_seed / context_ids choose the rollouts shown (see `context.choose_context`;
     the chosen seeds are cycled over the slots, k = 0 is all-zero context); noise_seed fixes the Gaussian
     latents, so the same request always gives the same frames; decoder_steps overrides the number of
-    consistency-decoder jumps of the checkpoint's config (e.g. 3 = the paper's 999 -> 666 -> 333 -> 0).
+    consistency-decoder jumps of the checkpoint's config (3 = the paper's 999 -> 666 -> 333 -> 0, the default).
     """
 
     def __init__(self, model: VPTwinCore, model_id: str, checkpoint_hash: str, context_k: int | None = None,

@@ -50,7 +50,7 @@ def _replay_args(p) -> None:
     p.add_argument("--seed", type=int, default=0, help="evaluation seed: context draw and predictor noise (0)")
     p.add_argument("--model", default="", help="model group (several training seeds of one model); default NAME")
     p.add_argument("--predictor-option", action="append", default=[], metavar="KEY=VALUE",
-                   help="keyword for a checkpoint predictor (e.g. decoder_steps=3) or a plugin factory "
+                   help="keyword for a checkpoint predictor (e.g. decoder_steps=1) or a plugin factory "
                         "(JSON value), repeatable")
     p.add_argument("--overwrite", action="store_true", help="replace prediction logs made with other settings")
     p.add_argument("--json", action="store_true", help="print one JSON object per episode")
