@@ -87,6 +87,29 @@ def test_residual_dynamics_with_a_zero_step_predicts_the_last_observed_latent():
     torch.testing.assert_close(out, observed[:, -1:].expand_as(out), atol=1e-5, rtol=1e-5)
 
 
+def test_an_explicit_anchor_replaces_the_first_observed_latent():
+    """Training rolls out from mid-episode windows: the anchor must be the episode's first latent it is given,
+    not the window's first slot; without anchor_first_frame no anchor reaches F at all."""
+    seen = []
+
+    def step(window, t, s, actions, context, anchor):
+        seen.append(anchor)
+        return window
+
+    observed, anchor = _unit(torch.randn(1, 2, 4, 8, 8)), _unit(torch.randn(1, 4, 8, 8))
+    for flag, expected in ((True, anchor), (False, None)):
+        seen.clear()
+        model = VPTwinCore(micro_config(horizon=4, context_slots=0, anchor_first_frame=flag))
+        rollout_latents(model, observed, torch.zeros(1, 4, 14), None, 2, torch.Generator().manual_seed(0), step,
+                        anchor=anchor)
+        assert len(seen) == 2
+        for got in seen:
+            if expected is None:
+                assert got is None
+            else:
+                torch.testing.assert_close(got, expected)
+
+
 def test_cycle_slots_and_context_choice():
     assert cycle_slots([0, 1, 2], 10) == [0, 1, 2, 0, 1, 2, 0, 1, 2, 0]
     assert cycle_slots([4], 3) == [4, 4, 4]

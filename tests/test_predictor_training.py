@@ -16,7 +16,7 @@ from vptwin_rt.predictor.checkpoint import load_weights, state_file
 from vptwin_rt.predictor.encoder import to_model_images
 from vptwin_rt.predictor.model import VPTwinCore
 from vptwin_rt.predictor.synthetic import micro_config, synthetic_episodes
-from vptwin_rt.predictor.training import lr_factor, train_stage1, train_stage2
+from vptwin_rt.predictor.training import lr_factor, train_stage1, train_stage2, with_own_history
 
 
 @pytest.fixture(autouse=True)
@@ -45,7 +45,8 @@ def test_tiny_model_overfits_a_few_windows(tmp_path, episodes):
     """Stage 2: the loss on 3 windows falls by at least 3x from the untrained net's, which (zero-initialised
     output, residual steps) is the copy-last prediction's. Stage 1 (noisy loss: random t, s): the 3-jump
     reconstruction error of the 12 training frames falls below 60% of the untrained decoder's."""
-    config = micro_config(lr=3e-3, lr_decay="none", stage1_batch=4, stage2_batch=3, short_prefix_prob=0.0)
+    config = micro_config(lr=3e-3, lr_decay="none", stage1_batch=4, stage2_batch=3, short_prefix_prob=0.0,
+                          own_history_prob=0.0)
     few = synthetic_episodes(3, frames=config.horizon, size=32, seeds=2)  # exactly one window each
     images = torch.cat([to_model_images(torch.from_numpy(ep.observation), 32) for ep in few])
 
@@ -131,3 +132,21 @@ def test_references_and_bad_specs(tmp_path, episodes):
     Path(tmp_path / "only1" / "stage1.safetensors").write_bytes(b"not weights")
     with pytest.raises(VPTwinError, match="unreadable weights"):
         train_stage2(episodes, tmp_path / "only1", steps=1, progress=False)
+
+
+def test_own_history_replaces_only_the_slots_before_the_terminal_with_the_models_rollout():
+    """Scheduled sampling: with a residual net whose step is zero, F's own rollout is copy-last, so the `own`
+    slots before the terminal one must all equal the last true slot they were rolled out from; the true
+    slots before them and the terminal target slot stay as they were."""
+    config = micro_config(horizon=6, context_slots=0, dyn_residual=True, anchor_first_frame=True)
+    model = VPTwinCore(config).eval()
+    torch.nn.init.zeros_(model.dynamics.out[-1].conv.weight)
+    torch.nn.init.zeros_(model.dynamics.out[-1].conv.bias)
+    latents = torch.randn(2, 6, 4, 8, 8)
+    latents = latents / latents.norm(dim=2, keepdim=True)
+    out = with_own_history(model, latents, torch.zeros(2, 6, 14), None, latents[:, 0], 3,
+                           torch.Generator().manual_seed(0))
+    assert out.shape == latents.shape
+    torch.testing.assert_close(out[:, :2], latents[:, :2])
+    torch.testing.assert_close(out[:, 2:5], latents[:, 1:2].expand(2, 3, 4, 8, 8), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(out[:, 5], latents[:, 5])

@@ -72,6 +72,8 @@ class PredictorConfig:
     stage1_batch: int = 1
     stage2_batch: int = 1
     short_prefix_prob: float = 0.0  # share of Stage-2 batches cut to 2..H-1 frames (inference's prefix growth)
+    own_history_prob: float = 0.0  # share of Stage-2 batches whose last history slots F predicted itself ...
+    own_history_steps: int = 3  # ... this many, rolled out from the true slots before them (not in paper)
     checkpoint_every: int = 10_000
 
     @property
@@ -120,6 +122,7 @@ class TinyConfig(PredictorConfig):
     stage1_batch: int = 8
     stage2_batch: int = 8
     short_prefix_prob: float = 0.2
+    own_history_prob: float = 0.5  # trained only on true history, the action-only model drifts on a still scene
     checkpoint_every: int = 500
 
 

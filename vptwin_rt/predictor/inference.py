@@ -22,13 +22,17 @@ DynamicsStep = Callable[..., torch.Tensor]
 @torch.no_grad()
 def rollout_latents(model: VPTwinCore, observed: torch.Tensor, actions: torch.Tensor, context: torch.Tensor | None,
                     n_future: int, generator: torch.Generator | None = None,
-                    step: DynamicsStep | None = None) -> torch.Tensor:
+                    step: DynamicsStep | None = None, anchor: torch.Tensor | None = None) -> torch.Tensor:
     """observed (B, n, C, h, w) latents of frames 0..n-1; actions (B, n + n_future, 14) for every frame;
-    context (B, slots, n + n_future, C, h, w) or None. Returns latents of frames n..n+n_future-1."""
+    context (B, slots, n + n_future, C, h, w) or None; anchor (B, C, h, w), the episode's first latent
+    (default: observed frame 0; used only with anchor_first_frame). Returns latents of frames n..n+n_future-1."""
     config, schedule = model.config, model.schedule
     step = step or model.dynamics_window
     b, n = observed.shape[:2]
-    anchor = observed[:, 0] if config.anchor_first_frame else None
+    if not config.anchor_first_frame:
+        anchor = None
+    elif anchor is None:
+        anchor = observed[:, 0]
     window = observed[:, -config.horizon :]
     predictions = []
     for frame in range(n, n + n_future):

@@ -20,6 +20,7 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.predictor import checkpoint as ckpt
 from vptwin_rt.predictor.config import PredictorConfig
 from vptwin_rt.predictor.data import Episode, Stage1Data, Stage2Data
+from vptwin_rt.predictor.inference import rollout_latents
 from vptwin_rt.predictor.model import VPTwinCore
 
 
@@ -123,6 +124,18 @@ def train_stage1(episodes: list[Episode], out_dir: str | Path, config: Predictor
                  out_dir, manifest, steps or config.stage1_steps, seed, resume, data_hashes or {}, progress)
 
 
+def with_own_history(model: VPTwinCore, latents: torch.Tensor, actions: torch.Tensor, context: torch.Tensor | None,
+                     anchor: torch.Tensor, own: int, generator: torch.Generator) -> torch.Tensor:
+    """The window with its `own` history slots before the terminal one replaced by F's rollout from the true
+    slots before them (no gradient). The target stays the true terminal latent, so F learns to pull its own
+    errors back instead of carrying them on, as inference must (scheduled sampling)."""
+    keep = latents.shape[1] - 1 - own
+    ctx = context[:, :, : keep + own] if context is not None else None
+    predicted = rollout_latents(model, latents[:, :keep], actions[:, : keep + own], ctx, own, generator,
+                                anchor=anchor)
+    return torch.cat([latents[:, :keep], predicted, latents[:, -1:]], dim=1)
+
+
 def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None = None, seed: int = 0,
                  resume: bool = False, context: str = "sim", context_slots: int | None = None,
                  anchor: bool | None = None, stage1_from: str | Path | None = None,
@@ -168,6 +181,9 @@ def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None
         if config.short_prefix_prob and float(torch.rand(1, generator=generator)) < config.short_prefix_prob:
             length = int(torch.randint(2, config.horizon, (1,), generator=generator))
         latents, actions, ctx, anchor_latent = data.batch(config.stage2_batch, generator, length)
+        own = min(config.own_history_steps, length - 2)
+        if own > 0 and config.own_history_prob and float(torch.rand(1, generator=generator)) < config.own_history_prob:
+            latents = with_own_history(model, latents, actions, ctx, anchor_latent, own, generator)
         return model.stage2_loss(latents, actions, ctx, anchor_latent, generator)
 
     result = _loop(2, model, list(model.dynamics.parameters()), loss_fn, out_dir, manifest,

@@ -13,7 +13,6 @@ not enter training sets.
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,10 +127,6 @@ def _run_seed_job(job: tuple) -> SeedRollout:
     return run_seed(*job)
 
 
-def _worker_init() -> None:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-
-
 @dataclass
 class BankResult:
     path: Path
@@ -228,7 +223,7 @@ def build_banks(logs: list[Path], setting: str, seeds: int = 10, workers: int = 
             for job in jobs:
                 finish(job[-1], run_seed(*job[:-1]))
         else:
-            with mp.get_context("spawn").Pool(workers, initializer=_worker_init) as pool:
+            with mp.get_context("spawn").Pool(workers) as pool:
                 handles = [(job[-1], pool.apply_async(_run_seed_job, (job[:-1],))) for job in jobs]
                 for n, h in handles:
                     finish(n, h.get())

@@ -4,8 +4,3 @@ Modules: rig (workspace + arms + camera), objects (catalog), families (placement
 (Simulator), ik (Pinocchio DLS), outcomes (success checks), driver (RobotDriver protocol), proxy_real
 (ProxyRealWorld), demos (scripted operators), record (episodes -> MCAP logs).
 """
-
-import os
-
-# Offscreen rendering needs the GL backend chosen before mujoco is first imported; EGL runs on CPU llvmpipe.
-os.environ.setdefault("MUJOCO_GL", "egl")
