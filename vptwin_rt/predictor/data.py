@@ -167,9 +167,10 @@ class Stage1Data:
 
 
 @torch.no_grad()
-def encode_video(model: VPTwinCore, frames: np.ndarray, batch: int = 8) -> torch.Tensor:
+def encode_video(model: VPTwinCore, frames: np.ndarray, batch: int = 2) -> torch.Tensor:
     """uint8 (N, H, W, 3) -> latents (N, C, h, w) with the (frozen) encoder. Small batches keep the
-    full-resolution activations in cache: on a CPU, 8 frames at a time encode 2-3x faster than 64."""
+    full-resolution activations in cache: on one CPU thread, 2 frames at a time encode ~1.6x faster than 8
+    and 2-3x faster than 64 (the seed clips are most of VPTwin-Core's inference time)."""
     out = []
     for start in range(0, len(frames), batch):
         chunk = torch.from_numpy(frames[start : start + batch])
