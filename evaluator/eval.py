@@ -310,15 +310,10 @@ def _trial_rows(path: Path) -> list[tuple]:
     sha = file_sha256(path)
     with open_log(path) as log:
         meta = log.meta
-        records = log.records(topics.TRIAL_OUTCOME)
-    rows = {}
-    for t_ns, msg in records:
-        if not msg.trial_id:
-            raise VPTwinError(f"{path}: {topics.TRIAL_OUTCOME.name} record at {t_ns} ns has no trial_id")
-        rows[msg.trial_id] = (str(path.resolve()), msg.trial_id, msg.planner, meta.family, meta.setting,
-                              meta.source_episode or meta.episode_id, bool(msg.accepted),
-                              bool(msg.executed_success), int(msg.rounds), msg.failure_mode, int(t_ns), sha)
-    return list(rows.values())
+        outcomes = log.trial_outcomes()
+    return [(str(path.resolve()), msg.trial_id, msg.planner, meta.family, meta.setting,
+             meta.source_episode or meta.episode_id, bool(msg.accepted), bool(msg.executed_success),
+             int(msg.rounds), msg.failure_mode, int(t_ns), sha) for t_ns, msg in outcomes]
 
 
 # -- the run -----------------------------------------------------------------------------------------------

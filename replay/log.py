@@ -274,6 +274,22 @@ class EpisodeLog:
         """All typed records of a (non-image) topic: plans, verdicts, trial outcomes..."""
         return [(t, msg) for _, t, msg in self.messages([topic.name])]
 
+    def trial_outcomes(self) -> list[tuple[int, m.TrialOutcome]]:
+        """(t_ns, outcome) of every planning trial in the log, or SchemaError: at least one, each with its own
+        non-empty trial_id. The one reader of trial outcomes (eval's critic tables, `vptwin plan --critic`)."""
+        records = self.records(topics.TRIAL_OUTCOME)
+        if not records:
+            raise SchemaError(f"{self.path}: no {topics.TRIAL_OUTCOME.name} record (not a finished planning trial)")
+        seen: set[str] = set()
+        for t_ns, msg in records:
+            if not msg.trial_id:
+                raise SchemaError(f"{self.path}: {topics.TRIAL_OUTCOME.name} record at {t_ns} ns has no trial_id")
+            if msg.trial_id in seen:
+                raise SchemaError(f"{self.path}: trial {msg.trial_id!r} has more than one "
+                                  f"{topics.TRIAL_OUTCOME.name} record")
+            seen.add(msg.trial_id)
+        return records
+
     def frame_at(self, t_ns: int, topic: str = topics.CAMERA.name) -> tuple[int, np.ndarray]:
         """Seek: the first frame of `topic` at or after t_ns."""
         self._require(topic)

@@ -20,7 +20,7 @@ from schemas import messages as m
 from schemas import topics
 from schemas.records import EpisodeMeta
 from tests.conftest import run_cli, write_episode
-from vptwin_rt.errors import MissingWeightsError
+from vptwin_rt.errors import MissingWeightsError, VPTwinError
 
 METRIC_TABLES = ("predictions", "frame_metrics", "episode_metrics", "pooled_metrics", "critic_trials", "critic_scores")
 
@@ -201,6 +201,30 @@ def test_critic_scores_from_trial_logs(tmp_path: Path, no_weights) -> None:
     assert rows["simpact"][5:8] == (pytest.approx(1 / 3), 1.0, pytest.approx(0.5))
     reference = critic_scores(simpact)
     assert rows["simpact"][8] == pytest.approx(reference.acceptance_rate)
+
+
+def test_damaged_trial_logs_are_refused_by_eval_and_the_planner_alike(tmp_path: Path, no_weights) -> None:
+    """One reader of TrialOutcome records: a duplicated trial_id (two verdicts for one trial), an empty
+    trial_id fail the same way in `eval` and in `plan --critic`; a log without any outcome is not a trial."""
+    from vptwin_rt.planner.trial import critic_from_logs
+
+    def write(path: Path, ids: list[str]) -> Path:
+        with EpisodeWriter(path, EpisodeMeta(path.stem, "grasp_cup", setting="vlm-authored")) as w:
+            for i, trial_id in enumerate(ids):
+                w.add_message(topics.TRIAL_OUTCOME, 1_000 + i, m.TrialOutcome(trial_id=trial_id, planner="vptwin",
+                                                                              accepted=True, rounds=1))
+        return path
+
+    cases = {"twice": (["a", "a"], "more than one", "more than one"), "blank": ([""], "no trial_id", "no trial_id"),
+             "none": ([], "no prediction or planning-trial logs", "no /planner/trial_outcome record")}
+    for name, (ids, eval_says, plan_says) in cases.items():
+        path = write(tmp_path / f"{name}.mcap", ids)
+        with pytest.raises(VPTwinError, match=eval_says):
+            E.evaluate([path], _config(tmp_path, no_weights))
+        with pytest.raises(VPTwinError, match=plan_says):
+            critic_from_logs([path])
+    ok = write(tmp_path / "ok.mcap", ["a", "b"])
+    assert critic_from_logs([ok]).n_trials == 2
 
 
 def test_default_size_resizes_both_sides(tmp_path: Path, no_weights) -> None:

@@ -158,17 +158,13 @@ def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None,
 
 
 def outcomes_from_logs(paths: list[Path]) -> list[tuple[bool, bool]]:
-    """(accepted, executed_success) of every trial log, from its TrialOutcome record."""
+    """(accepted, executed_success) of every trial in the logs (`EpisodeLog.trial_outcomes`)."""
     from replay import open_log
 
     pairs = []
     for path in paths:
         with open_log(path) as log:
-            records = log.records(topics.TRIAL_OUTCOME)
-            if len(records) != 1:
-                raise VPTwinError(f"{path}: expected one {topics.TRIAL_OUTCOME.name} record, found {len(records)}")
-            msg = records[0][1]
-            pairs.append((msg.accepted, msg.executed_success))
+            pairs += [(msg.accepted, msg.executed_success) for _, msg in log.trial_outcomes()]
     return pairs
 
 
