@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from evaluator.tables import family_title, setting_title  # noqa: E402
+from evaluator.paper_tables import family_title, setting_title  # noqa: E402
 from replay.log import open_log  # noqa: E402
 from vptwin_rt.errors import VPTwinError  # noqa: E402
 from vptwin_rt.files import atomic_path  # noqa: E402

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from evaluator import tables as T
+from evaluator import paper_tables as T
 from evaluator.sql import connect
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text

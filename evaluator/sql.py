@@ -20,11 +20,12 @@ import sys
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
-
-import duckdb
+from typing import TYPE_CHECKING, Any, TextIO
 
 from vptwin_rt.errors import VPTwinError
+
+if TYPE_CHECKING:  # duckdb loads with the first connection (the CLI starts without it)
+    import duckdb
 
 FORMATS: tuple[str, ...] = ("table", "csv", "json")
 MAX_CELL = 60  # characters shown per cell in the aligned table (csv/json are never cut)
@@ -58,6 +59,8 @@ def connect(db: str | os.PathLike, *, read_only: bool = True,
         raise VPTwinError(f"{path}: no such database (create it with `vptwin index LOGS --db {path}` or `vptwin eval`)")
     if not read_only:
         path.parent.mkdir(parents=True, exist_ok=True)
+    import duckdb
+
     try:
         return duckdb.connect(str(path), read_only=read_only, config=config or {})
     except duckdb.IOException as exc:
@@ -74,6 +77,8 @@ def connect(db: str | os.PathLike, *, read_only: bool = True,
 
 def run_query(con: duckdb.DuckDBPyConnection, query: str, params: list[Any] | None = None) -> QueryResult:
     """Run `query` and fetch everything; a DuckDB error becomes one VPTwinError line."""
+    import duckdb
+
     try:
         cursor = con.execute(query, params or [])
         if cursor.description is None:  # a statement with no result set

@@ -13,6 +13,7 @@ from evaluator.critic import critic_scores
 from evaluator.metrics import WeightsConfig, episode_scores, frame_scores
 from evaluator.metrics.availability import MetricPlan
 from evaluator.metrics.frechet import frechet_distance_of_samples
+from evaluator.streams import resize_frames
 from recorder import EpisodeWriter
 from replay import open_log
 from replay.runner import ReplayConfig, replay_logs
@@ -234,7 +235,7 @@ def test_default_size_resizes_both_sides(tmp_path: Path, no_weights) -> None:
                                           progress=False))
     with open_log(ep) as src:
         real = src.frames()[1]
-    direct = frame_scores(E.resize_frames(np.stack([real[0]] * 3), 128), E.resize_frames(real[1:], 128))
+    direct = frame_scores(resize_frames(np.stack([real[0]] * 3), 128), resize_frames(real[1:], 128))
     con = duckdb.connect(str(tmp_path / "m.duckdb"), read_only=True)
     psnr = [r[0] for r in con.execute("SELECT psnr FROM frame_metrics ORDER BY frame_index").fetchall()]
     assert con.execute("SELECT eval_size FROM predictions").fetchone() == (128,)

@@ -8,6 +8,8 @@ import duckdb
 import pytest
 
 import evaluator.eval as E
+from evaluator import schema as D
+from evaluator import scoring
 from evaluator.metrics import WeightsConfig
 from replay.runner import ReplayConfig, replay_logs
 from tests.conftest import write_episode
@@ -33,7 +35,7 @@ def _replay(tmp_path: Path, episode_id: str, **options) -> Path:
 def _dump(db: Path) -> dict[str, list[tuple]]:
     con = duckdb.connect(str(db), read_only=True)
     try:
-        return {t: con.execute(f"SELECT * FROM {t} ORDER BY ALL").fetchall() for t in E.TABLES}
+        return {t: con.execute(f"SELECT * FROM {t} ORDER BY ALL").fetchall() for t in D.TABLES}
     finally:
         con.close()
 
@@ -52,7 +54,7 @@ def test_failure_while_pooling_leaves_the_database_as_it_was(tmp_path, weights, 
     def broken(*args, **kwargs):
         raise VPTwinError("feature extraction failed")
 
-    monkeypatch.setattr(E, "_pooled_rows", broken)
+    monkeypatch.setattr(scoring, "pooled_rows", broken)
     with pytest.raises(VPTwinError, match="feature extraction failed"):
         _evaluate([a, b], tmp_path, weights, force=True)  # rescoring a and scoring b, then pooling fails
     assert _dump(tmp_path / "m.duckdb") == before  # no per-stream rows of b, no eval_runs row, a untouched
@@ -90,9 +92,9 @@ def test_stale_pooled_rows_are_recomputed(tmp_path, weights):
 
 def test_inserts_name_their_columns(tmp_path):
     con = duckdb.connect(str(tmp_path / "x.duckdb"))
-    E.ensure_tables(con)
-    E._insert(con, "critic_scores", tuple(reversed(E.CRITIC_COLUMNS)),
+    D.ensure_tables(con)
+    D.insert(con, "critic_scores", tuple(reversed(D.CRITIC_COLUMNS)),
               [tuple(reversed(("p", "f", "s", 1, 1, 0, 0, 0, 1.0, 1.0, 1.0, 1.0, 1.0)))])
     assert con.execute("SELECT planner, n_trials FROM critic_scores").fetchall() == [("p", 1)]
     with pytest.raises(ValueError):
-        E._insert(con, "critic_scores", E.CRITIC_COLUMNS, [("p", "f")])
+        D.insert(con, "critic_scores", D.CRITIC_COLUMNS, [("p", "f")])

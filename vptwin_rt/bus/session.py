@@ -10,10 +10,12 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-
-import zenoh
+from typing import TYPE_CHECKING
 
 from vptwin_rt.errors import VPTwinError
+
+if TYPE_CHECKING:  # zenoh loads only where a session opens (the CLI starts without it)
+    import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # loopback: nothing listens beyond this machine unless asked
 KEY_ROOT = "vptwin"
@@ -45,6 +47,8 @@ def config(listen: list[str] | None = None, connect: list[str] | None = None, mo
     and tools that connect to it (peers do not forward for each other, a router does)."""
     if mode not in MODES:
         raise VPTwinError(f"bus mode {mode!r} is not one of {', '.join(MODES)}")
+    import zenoh
+
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
@@ -67,6 +71,8 @@ def open_session(listen: list[str] | None = None, connect: list[str] | None = No
     for endpoint in [*(listen or []), *(connect or [])]:
         check_endpoint(endpoint)
     mode = mode or ("peer" if listen else "client")
+    import zenoh
+
     try:
         session = zenoh.open(config(listen, connect, mode, connect_timeout_s if mode == "client" else None))
     except zenoh.ZError as exc:

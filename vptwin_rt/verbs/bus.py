@@ -7,8 +7,6 @@ from pathlib import Path
 
 from recorder.signals import graceful_termination
 from replay.log import check_mcap_file, expand_logs
-from vptwin_rt.bus.play import BusPublisher, play_log
-from vptwin_rt.bus.record import record_from_bus
 from vptwin_rt.bus.session import DEFAULT_ENDPOINT, open_session
 from vptwin_rt.cli import verb
 from vptwin_rt.errors import VPTwinError
@@ -42,6 +40,8 @@ def _play_args(p) -> None:
 
 @verb("bus", "play", help="Publish logged episodes onto the Zenoh bus at their recorded pace", args=_play_args)
 def play(args) -> int:
+    from vptwin_rt.bus.play import BusPublisher, play_log
+
     paths = expand_logs(args.logs)
     listen, connect = _endpoints(args, "listen")
     for path in paths:
@@ -68,6 +68,8 @@ def _record_args(p) -> None:
 
 @verb("bus", "record", help="Record episodes published on the Zenoh bus into typed logs", args=_record_args)
 def record(args) -> int:
+    from vptwin_rt.bus.record import record_from_bus
+
     if args.episodes is not None and args.episodes < 1:
         raise VPTwinError("--episodes must be at least 1")
     if args.idle_timeout <= 0:

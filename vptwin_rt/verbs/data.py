@@ -5,9 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from evaluator.index import index_logs
-from evaluator.sql import FORMATS, print_result, query_db
-from recorder.importers import import_aloha_hdf5, parse_size
+from evaluator.sql import FORMATS
 from replay.log import expand_logs
 from schemas.records import FAMILIES, SPLITS
 from vptwin_rt.cli import verb
@@ -26,6 +24,8 @@ def _index_args(p) -> None:
     args=_index_args,
 )
 def index(args) -> int:
+    from evaluator.index import index_logs
+
     report = index_logs(args.logs, args.db, progress=not args.json)
     if args.json:
         print(json.dumps(report.to_json(), indent=2))
@@ -48,6 +48,8 @@ def _sql_args(p) -> None:
 
 @verb("sql", help="Run a read-only SQL query on the index / metrics database and print the result", args=_sql_args)
 def sql(args) -> int:
+    from evaluator.sql import print_result, query_db
+
     print_result(query_db(args.db, args.query, allow_files=args.allow_files), args.format)
     return 0
 
@@ -66,6 +68,8 @@ def _aloha_args(p) -> None:
 
 @verb("import", "aloha-hdf5", help="Convert ALOHA/ACT HDF5 episodes into VPTwin episode logs", args=_aloha_args)
 def import_aloha(args) -> int:
+    from recorder.importers import import_aloha_hdf5, parse_size
+
     size = parse_size(args.size)
     files = expand_logs(args.files, pattern="*.hdf5")
     if not files:

@@ -1,0 +1,77 @@
+"""Per-stream pixel metrics (frame and episode rows) and pooled FID / FVD rows of one group."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+
+from evaluator.metrics import (
+    FeatureCache,
+    LpipsScorer,
+    SmallSampleWarning,
+    episode_scores,
+    frame_scores,
+    pooled_fid,
+    pooled_fvd,
+)
+from evaluator.metrics.frechet import PooledScore
+from evaluator.streams import Stream
+from vptwin_rt.errors import VPTwinError
+
+PREFIX_FRAMES = 30  # the failure ablation's "30 frames" horizon
+HORIZONS = ("full", f"prefix{PREFIX_FRAMES}")
+
+
+def score_stream(stream: Stream, lpips: LpipsScorer | None, lpips_skip: str) -> tuple[list[tuple], list[tuple]]:
+    """(frame_metrics rows, episode_metrics rows) of one stream."""
+    row = stream.row
+    scores = frame_scores(stream.pred, stream.real)
+    lpips_values = lpips(stream.pred, stream.real) if lpips is not None else None
+    row["lpips_status"], row["lpips_reason"] = ("ok", "") if lpips is not None else ("skipped", lpips_skip)
+    n_total = max(row["n_source_frames"] - 1, 1)
+    frames = []
+    for i, frame_index in enumerate(stream.times):
+        frames.append((row["pred_path"], row["name"], int(frame_index), i + 1,
+                       int(stream.t_ns[i]), float(frame_index) / n_total, float(scores.mse[i]), float(scores.psnr[i]),
+                       float(scores.ssim[i]), float(scores.uiqi[i]),
+                       None if lpips_values is None else float(lpips_values[i])))
+    episodes = []
+    for horizon in HORIZONS:
+        count = len(scores) if horizon == "full" else min(PREFIX_FRAMES, len(scores))
+        part = type(scores)(scores.mse[:count], scores.psnr[:count], scores.ssim[:count], scores.uiqi[:count])
+        summary = episode_scores(part, 0)
+        episodes.append((
+            row["pred_path"], row["name"], horizon, row["episode_id"], row["family"], row["setting"], row["model"],
+            row["context_k"], row["start_mode"], row["eval_seed"], row["context_label"], summary.n_frames,
+            row["n_context"], summary.mse, summary.psnr, summary.ssim, summary.uiqi,
+            None if lpips_values is None else float(np.mean(lpips_values[:count])), summary.n_psnr_capped,
+        ))
+    return frames, episodes
+
+
+def pooled_rows(key: tuple, streams: list[Stream], extractors: dict[str, Any], skipped: dict[str, str],
+                 cache: FeatureCache, warnings_out: list[str]) -> list[tuple]:
+    """FID and FVD rows of one pooled group (skipped rows say why); small-sample warnings go to warnings_out."""
+    rows = []
+    real = [s.real for s in streams]
+    fake = [s.pred for s in streams]
+    for metric, unit, dim, pool in (("fid", "frames", 2048, pooled_fid), ("fvd", "clips", 400, pooled_fvd)):
+        if metric not in extractors:
+            reason = skipped.get(metric, "not requested")
+            score = PooledScore.skipped(metric, reason, unit=unit, feature_dim=dim)
+        else:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", SmallSampleWarning)
+                try:
+                    score = pool(real, fake, extractors[metric], real_cache=cache)
+                except VPTwinError as exc:  # too few samples for a Gaussian fit (e.g. episodes < 16 frames)
+                    score = PooledScore.skipped(metric, f"not computable: {exc}", unit=unit, feature_dim=dim)
+            for w in caught:
+                if issubclass(w.category, SmallSampleWarning):
+                    group = "/".join(str(v) for v in key[:4])
+                    warnings_out.append(f"{group}: {w.message}")
+        rows.append((*key, metric, score.status, score.value, score.n_real, score.n_fake, score.unit,
+                     score.feature_dim, len(streams), list(score.notes), score.protocol))
+    return rows

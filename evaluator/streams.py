@@ -1,0 +1,122 @@
+"""`vptwin eval`'s inputs: which logs are prediction streams, trial logs or source episodes; each stream's
+`predictions` row; its predicted and real frames at the same timestamps, at the evaluation size."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from replay.log import expand_logs, open_log
+from replay.runner import file_sha256
+from schemas import topics
+from vptwin_rt.errors import VPTwinError
+
+
+@dataclass
+class Stream:
+    """One prediction stream of one log, with its source resolved (frames loaded on demand)."""
+
+    pred_path: Path
+    name: str
+    row: dict[str, Any]  # the `predictions` row
+    times: np.ndarray | None = None  # frame index in the source episode of each predicted frame
+    t_ns: np.ndarray | None = None
+    pred: np.ndarray | None = None
+    real: np.ndarray | None = None
+
+
+def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
+    """uint8 (N, H, W, 3) -> (N, size, size, 3), bilinear with antialiasing; unchanged when already that size."""
+    if size <= 0 or frames.shape[1:3] == (size, size):
+        return frames
+    import torch
+    import torch.nn.functional as F
+
+    x = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).to(torch.float32)
+    y = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+    return y.round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1).contiguous().numpy()
+
+
+def classify_inputs(paths: Iterable[str | os.PathLike]) -> tuple[list[tuple[Path, str]], list[Path],
+                                                                   dict[str, Path]]:
+    """(prediction streams, trial logs, episode_id -> episode log) among the given logs."""
+    streams, trials, episodes = [], [], {}
+    for path in expand_logs(paths):
+        with open_log(path) as log:
+            names = log.prediction_names()
+            for name in names:
+                streams.append((path, name))
+            if topics.TRIAL_OUTCOME.name in log.channels:
+                trials.append(path)
+            if not names and topics.CAMERA.name in log.channels:
+                episodes.setdefault(log.meta.episode_id, path)
+    return streams, trials, episodes
+
+
+def stream_row(path: Path, name: str, episodes: dict[str, Path], size: int) -> dict[str, Any]:
+    with open_log(path) as log:
+        meta, info = log.meta, log.prediction_info(name)
+        n_predicted = log.message_count(topics.prediction_camera(name).name)
+    options = dict(info.options)
+    source = _find_source(path, meta.provenance, info, episodes)
+    with open_log(source) as src:
+        n_source = src.message_count(topics.CAMERA.name)
+    return {
+        "pred_path": str(path.resolve()), "name": name, "pred_sha256": file_sha256(path),
+        "model": options.get("model_group") or name, "model_id": info.model_id,
+        "checkpoint_hash": info.checkpoint_hash, "predictor_spec": info.predictor_spec,
+        "episode_id": info.source_episode or meta.source_episode, "family": meta.family,
+        "setting": options.get("setting", meta.setting) or meta.setting, "split": meta.split,
+        "outcome": meta.outcome, "failure_mode": meta.failure_mode, "start_mode": options.get("start", "first"),
+        "start_frame": int(info.start_frame), "n_context": int(options.get("n_context", 1)),
+        "context_k": int(info.context_k), "context_seeds": options.get("context_seeds", ""),
+        "context_label": options.get("context_label", ""), "eval_seed": int(options.get("eval_seed", 0)),
+        "uses_seeds": options.get("uses_seeds", "false") == "true", "source_path": str(source.resolve()),
+        "source_sha256": info.source_sha256, "rollouts_path": meta.provenance.get("rollouts.path", ""),
+        "n_source_frames": n_source, "n_predicted": n_predicted, "eval_size": size,
+        "lpips_status": "", "lpips_reason": "",
+    }
+
+
+def _find_source(path: Path, provenance: dict[str, str], info, episodes: dict[str, Path]) -> Path:
+    """The log holding the real frames: the recorded path if its content is unchanged, else a given log."""
+    recorded = provenance.get("source.path", "")
+    candidates = ([Path(recorded)] if recorded else []) + (
+        [episodes[info.source_episode]] if info.source_episode in episodes else [])
+    for candidate in candidates:
+        if candidate.is_file() and (not info.source_sha256 or file_sha256(candidate) == info.source_sha256):
+            return candidate
+    where = recorded or "(no recorded path)"
+    raise VPTwinError(f"{path}: source episode {info.source_episode!r} not found unchanged at {where}; pass its "
+                      "log to `vptwin eval` too (its sha256 must match the one recorded at replay)")
+
+
+def load_frames(stream: Stream, size: int) -> None:
+    if stream.pred is not None:
+        return
+    with open_log(stream.pred_path) as log:
+        times, pred = log.prediction_frames(stream.name)
+    with open_log(stream.row["source_path"]) as src:
+        real_times, real = src.frames()
+    index = np.searchsorted(real_times, times)
+    index = np.clip(index, 0, len(real_times) - 1)
+    if len(times) == 0 or not np.array_equal(real_times[index], times):
+        raise VPTwinError(f"{stream.pred_path}: predicted frames are not at the source episode's frame times "
+                          f"({stream.row['source_path']})")
+    stream.times, stream.t_ns = index.astype(np.int64), np.asarray(times, np.int64)
+    stream.pred, stream.real = resize_frames(pred, size), resize_frames(real[index], size)
+
+
+def trial_rows(path: Path) -> list[tuple]:
+    sha = file_sha256(path)
+    with open_log(path) as log:
+        meta = log.meta
+        outcomes = log.trial_outcomes()
+    return [(str(path.resolve()), msg.trial_id, msg.planner, meta.family, meta.setting,
+             meta.source_episode or meta.episode_id, bool(msg.accepted), bool(msg.executed_success),
+             int(msg.rounds), msg.failure_mode, int(t_ns), sha) for t_ns, msg in outcomes]
