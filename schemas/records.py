@@ -12,6 +12,7 @@ FAMILIES: tuple[str, ...] = (
     "wipe_table", "grasp_cup", "pickup_cup_cloth", "remove_cloth", "open_close_drawer", "place_cube_drawer",
 )
 SETTINGS: tuple[str, ...] = ("measured-catalog", "vlm-authored")
+PLANNING_FAMILIES: tuple[str, ...] = ("grasp_cup", "open_close_drawer")  # the paper's real-robot critic tasks
 SPLITS: tuple[str, ...] = ("train", "val", "test", "")
 OUTCOMES: tuple[str, ...] = ("success", "failure", "")
 

@@ -13,17 +13,18 @@ HEAVY = ("torch", "zenoh", "cv2", "h5py", "rerun", "duckdb", "mujoco", "pinocchi
 PROBE = """
 import json, sys
 from vptwin_rt.cli import main
+heavy = json.loads(sys.argv[1])
 try:
-    code = main(sys.argv[1:])
+    code = main(sys.argv[2:])
 except SystemExit as exc:
     code = exc.code
-print(json.dumps({"code": code, "loaded": [m for m in %r if m in sys.modules]}))
-""" % (HEAVY,)
+print(json.dumps({"code": code, "loaded": [m for m in heavy if m in sys.modules]}))
+"""
 
 
 def _loaded(*argv: str) -> list[str]:
-    out = subprocess.run([sys.executable, "-c", PROBE, *argv], capture_output=True, text=True, timeout=120,
-                         check=True)
+    out = subprocess.run([sys.executable, "-c", PROBE, json.dumps(HEAVY), *argv], capture_output=True, text=True,
+                         timeout=120, check=True)
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["code"] in (0, None), out
     return result["loaded"]

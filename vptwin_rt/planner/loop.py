@@ -35,7 +35,7 @@ from vptwin_rt.world import rig
 
 MAX_REFINE = 3
 PLANNERS = ("vptwin", "sim-only")
-OBJECT_KIND = {"grasp_cup": "cup", "open_close_drawer": "drawer"}
+OBJECT_KIND = {"grasp_cup": "cup", "open_close_drawer": "drawer"}  # one per records.PLANNING_FAMILIES
 
 
 @dataclass

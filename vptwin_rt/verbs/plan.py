@@ -6,11 +6,12 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+from schemas.records import PLANNING_FAMILIES
 from vptwin_rt.cli import verb
 
 
 def _args(p) -> None:
-    p.add_argument("--family", required=True, choices=("grasp_cup", "open_close_drawer"))
+    p.add_argument("--family", required=True, choices=PLANNING_FAMILIES)
     p.add_argument("--trials", type=int, required=True, help="planning trials (layouts cycle over placements)")
     p.add_argument("--out", required=True, help="output directory for the trial logs")
     p.add_argument("--predictor", default="sim-seed0",
