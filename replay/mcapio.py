@@ -44,8 +44,10 @@ from mcap.records import (
 )
 from mcap.stream_reader import MAGIC_SIZE, StreamReader
 from mcap.summary import Summary
+from mcap.writer import MCAP0_MAGIC
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
+MCAP_MAGIC = MCAP0_MAGIC  # the library's own constant: one definition of the framing
+
 RECORD_PREFIX = 1 + 8  # opcode, u64 length
 FOOTER_RECORD_SIZE = RECORD_PREFIX + 8 + 8 + 4
 MAX_CHUNK_BYTES = 256 * 2**20  # uncompressed bytes of one chunk (ours are 128 KiB; foreign writers use <= 64 MiB)
