@@ -445,10 +445,13 @@ def run_demo(
     size: tuple[int, int] | int = 128,
     world: ProxyRealWorld | None = None,
     action_hook=None,
+    on_step=None,
 ) -> DemoEpisode:
     """Run one scripted demonstration on the proxy-real world and check its outcome.
 
-    `action_hook(actions) -> actions` may alter the plan (tests use it to execute deliberate failures).
+    `action_hook(actions) -> actions` may alter the plan (tests use it to execute deliberate failures);
+    `on_step(t_ns, frame, action, joint_state, object_poses)` sees every step as it happens, before the
+    action runs (`vptwin record` streams it to disk).
     """
     fam = get_family(family)
     variant = variant or fam.variants[0]
@@ -468,6 +471,8 @@ def run_demo(
             states.append(obs.joint_state)
             times.append(obs.time_ns)
             samples.append(obs.object_poses)
+            if on_step is not None:
+                on_step(obs.time_ns, obs.frame, a, obs.joint_state, obs.object_poses)
             obs = world.step(a)
         samples.append(obs.object_poses)  # the state after the last action decides the outcome too
         poses = PoseTrajectory.from_samples(samples)

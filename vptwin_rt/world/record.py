@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from recorder import EpisodeWriter
+from recorder import EpisodeWriter, partial_path
 from schemas.records import EpisodeMeta
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.world.demos import DemoEpisode, run_demo
@@ -50,6 +50,21 @@ def write_episode(path: Path, ep: DemoEpisode, meta: EpisodeMeta) -> Path:
     return path
 
 
+def record_attempt(path: Path, meta: EpisodeMeta, run) -> DemoEpisode:
+    """Run one attempt (`run(on_step)`) with every step streamed into `path`'s `.partial` as it happens, so a
+    killed recording loses at most the open chunk (`vptwin log recover` rebuilds the rest). Only a verified
+    success is published; a failed attempt's partial is removed, an interrupted one stays for inspection."""
+    with EpisodeWriter(path, meta, overwrite=True, derived=True) as w:
+        ep = run(lambda t_ns, frame, action, joint_state, poses: w.add_step(
+            t_ns, frame=frame, action=action, joint_state=joint_state, object_poses=poses))
+        if not ep.outcome.success:
+            w.abort()
+            partial_path(path).unlink()
+            return ep
+        meta.outcome = "success"
+    return ep
+
+
 def record(families: list[str], episodes: int, out_dir: str | Path, placement: str | None = None,
            seed: int = 0, size: int = 128, progress: bool = True) -> RecordSummary:
     """`episodes` attempts per family (cycling through its placements and variants); keeps the successes."""
@@ -78,16 +93,18 @@ def record(families: list[str], episodes: int, out_dir: str | Path, placement: s
     try:
         for family, i, pl, var, split in plans:
             ep_seed = episode_seed(seed, family, i)
-            ep = run_demo(family, pl, var, seed=ep_seed, size=(size, size))
+            episode_id = f"{family}-{pl}-{var}-{seed}-{i:04d}"
+            meta = EpisodeMeta(
+                episode_id=episode_id, family=family, variant=var, placement=pl, split=split, setting="",
+                outcome="", failure_mode="", fps=15.0, width=size, height=size, seed=ep_seed,
+                provenance={"source": SOURCE, "controller": "scripted DLS-IK demonstration",
+                            "recording_seed": str(seed), "attempt": str(i)})
+            ep = record_attempt(out / f"{episode_id}.mcap", meta,
+                                lambda on_step, s=ep_seed, f=family, p=pl, v=var: run_demo(
+                                    f, p, v, seed=s, size=(size, size), on_step=on_step))
             summary.attempts += 1
             if ep.outcome.success:
-                episode_id = f"{family}-{pl}-{var}-{seed}-{i:04d}"
-                meta = EpisodeMeta(
-                    episode_id=episode_id, family=family, variant=var, placement=pl, split=split, setting="",
-                    outcome="success", failure_mode="", fps=15.0, width=size, height=size, seed=ep_seed,
-                    provenance={"source": SOURCE, "controller": "scripted DLS-IK demonstration",
-                                "recording_seed": str(seed), "attempt": str(i)})
-                summary.kept.append(str(write_episode(out / f"{episode_id}.mcap", ep, meta)))
+                summary.kept.append(str(out / f"{episode_id}.mcap"))
             else:
                 summary.rejected[f"{family}: {ep.outcome.failure_mode}"] += 1
             if bar is not None:
