@@ -50,6 +50,7 @@ class EvalConfig:
     force: bool = False  # rescore unchanged prediction logs too
     cache_dir: Path | None = None  # real-data network features (default: <db>.features/)
     progress: bool = True
+    ray: str | None = None  # score the streams as Ray tasks (an address or scaleout.LOCAL_RAY)
 
 
 @dataclass
@@ -76,6 +77,25 @@ class EvalReport:
 
 
 # -- the run -----------------------------------------------------------------------------------------------
+def _scored(to_score: list[S.Stream], lpips: LpipsScorer | None, lpips_skip: str, config: EvalConfig):
+    """(stream, frame rows, episode rows) of every stream, in order: here, or one Ray task per stream (which
+    builds its own LPIPS network from the same weights and sends back rows, not frames)."""
+    if config.ray is None:
+        for stream in to_score:
+            S.load_frames(stream, config.size)
+            yield stream, *scoring.score_stream(stream, lpips, lpips_skip)
+        return
+    import torch
+
+    from vptwin_rt.scaleout import run_jobs
+
+    jobs = [(stream, config.size, config.weights if lpips is not None else None, lpips_skip) for stream in to_score]
+    for stream, (row, f_rows, e_rows) in zip(to_score, run_jobs(scoring.score_stream_job, jobs, ray=config.ray,
+                                                                 threads=torch.get_num_threads()), strict=True):
+        stream.row = row
+        yield stream, f_rows, e_rows
+
+
 def evaluate(paths: Iterable[str | os.PathLike], config: EvalConfig) -> EvalReport:
     """Score every prediction stream and trial log among `paths` into `config.db` (see module doc)."""
     from tqdm import tqdm
@@ -113,9 +133,9 @@ def evaluate(paths: Iterable[str | os.PathLike], config: EvalConfig) -> EvalRepo
             else:
                 to_score.append(stream)
         frame_rows, episode_rows = [], []
-        for stream in tqdm(to_score, desc="eval pixel metrics", unit="stream", disable=not config.progress):
-            S.load_frames(stream, config.size)
-            f_rows, e_rows = scoring.score_stream(stream, lpips, skipped.get("lpips", ""))
+        for stream, f_rows, e_rows in tqdm(_scored(to_score, lpips, skipped.get("lpips", ""), config),
+                                           total=len(to_score), desc="eval pixel metrics", unit="stream",
+                                           disable=not config.progress):
             frame_rows += f_rows
             episode_rows += e_rows
             report.scored.append(f"{stream.row['pred_path']}#{stream.name}")

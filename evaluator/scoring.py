@@ -11,13 +11,14 @@ from evaluator.metrics import (
     FeatureCache,
     LpipsScorer,
     SmallSampleWarning,
+    WeightsConfig,
     episode_scores,
     frame_scores,
     pooled_fid,
     pooled_fvd,
 )
 from evaluator.metrics.frechet import PooledScore
-from evaluator.streams import Stream
+from evaluator.streams import Stream, load_frames
 from vptwin_rt.errors import VPTwinError
 
 PREFIX_FRAMES = 30  # the failure ablation's "30 frames" horizon
@@ -49,6 +50,15 @@ def score_stream(stream: Stream, lpips: LpipsScorer | None, lpips_skip: str) -> 
             None if lpips_values is None else float(np.mean(lpips_values[:count])), summary.n_psnr_capped,
         ))
     return frames, episodes
+
+
+def score_stream_job(stream: Stream, size: int, lpips_weights: WeightsConfig | None, lpips_skip: str
+                     ) -> tuple[dict[str, Any], list[tuple], list[tuple]]:
+    """Load and score one stream in a worker (a Ray task): (its updated row, frame rows, episode rows)."""
+    load_frames(stream, size)
+    lpips = LpipsScorer(lpips_weights) if lpips_weights is not None else None
+    frames, episodes = score_stream(stream, lpips, lpips_skip)
+    return stream.row, frames, episodes
 
 
 def pooled_rows(key: tuple, streams: list[Stream], extractors: dict[str, Any], skipped: dict[str, str],

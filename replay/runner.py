@@ -351,16 +351,32 @@ def _existing(path: Path, name: str) -> tuple[str | None, int, bool]:
         return None, 0, True
 
 
-def replay_logs(paths: Iterable[str | os.PathLike], config: ReplayConfig, *, progress: bool = True
-                ) -> list[ReplayResult]:
-    """Replay every episode of `paths` through `config.predictor` (see module doc)."""
+def replay_logs(paths: Iterable[str | os.PathLike], config: ReplayConfig, *, progress: bool = True,
+                ray: str | None = None) -> list[ReplayResult]:
+    """Replay every episode of `paths` through `config.predictor` (see module doc); with `ray` (an address or
+    `scaleout.LOCAL_RAY`) one Ray task per episode, each with this process's torch thread count."""
     from tqdm import tqdm
 
     sources, results = gather_sources(paths, config)
     if not sources:
         raise VPTwinError("no episodes to replay" + (f" (all {len(results)} excluded: {results[0].reason})"
                                                      if results else ""))
-    replayer = Replayer(config)
-    for source in tqdm(sources, desc=f"replay {config.name}", unit="episode", disable=not progress):
-        results.append(replayer.run(source))
+    if ray is None:
+        replayer = Replayer(config)  # checked and loaded once, before any episode
+        done = (replayer.run(source) for source in sources)
+    else:
+        import torch
+
+        from vptwin_rt.scaleout import run_jobs
+
+        Replayer(config)  # a bad predictor or option fails here, in one line, before any task starts
+        done = run_jobs(replay_one, [(config, s) for s in sources], ray=ray, threads=torch.get_num_threads())
+    for result in tqdm(done, total=len(sources), desc=f"replay {config.name}", unit="episode",
+                       disable=not progress):
+        results.append(result)
     return results
+
+
+def replay_one(config: ReplayConfig, source: EpisodeSource) -> ReplayResult:
+    """One episode through a predictor loaded for it (a Ray task's unit of work)."""
+    return Replayer(config).run(source)

@@ -12,6 +12,6 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     .venv/bin/pip install -q --upgrade pip
     # torch and torchvision first, pinned: pip takes the wheels already on this machine's disk.
     .venv/bin/pip install -q torch==2.14.1 torchvision==0.29.1
-    .venv/bin/pip install -q -e ".[dev]"
+    .venv/bin/pip install -q -e ".[dev,ray]"
     echo "$want" > "$stamp"
 fi

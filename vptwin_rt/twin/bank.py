@@ -12,7 +12,6 @@ not enter training sets.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 from schemas.artifacts import BANK_MARK, bank_path, is_derived  # noqa: F401  (bank_path, is_derived: re-exported)
 from schemas.records import EpisodeMeta, SeedParams
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.scaleout import run_jobs
 from vptwin_rt.twin import author as A
 from vptwin_rt.twin import perception
 from vptwin_rt.twin import success as S
@@ -123,10 +123,6 @@ def run_seed(stage_path: str, seed: int, actions: np.ndarray, q0: np.ndarray | N
         sim.close()
 
 
-def _run_seed_job(job: tuple) -> SeedRollout:
-    return run_seed(*job)
-
-
 @dataclass
 class BankResult:
     path: Path
@@ -180,8 +176,10 @@ def write_bank(ep: Episode, plan: A.TwinPlan, samples: dict[int, tuple[SeedSampl
 
 
 def build_banks(logs: list[Path], setting: str, seeds: int = 10, workers: int = 2, overwrite: bool = False,
-                parser: perception.SceneParser | None = None, progress: bool = True) -> list[BankResult]:
-    """Bank every episode of `logs`; seed jobs of all episodes share a spawn pool of `workers` processes."""
+                parser: perception.SceneParser | None = None, progress: bool = True,
+                ray: str | None = None) -> list[BankResult]:
+    """Bank every episode of `logs`; seed jobs of all episodes share a spawn pool of `workers` processes, or
+    run as Ray tasks (`ray`: an address or `scaleout.LOCAL_RAY`) with the same bytes."""
     from tqdm import tqdm
 
     if setting not in SETTINGS:
@@ -219,14 +217,9 @@ def build_banks(logs: list[Path], setting: str, seeds: int = 10, workers: int = 
             results.append(write_bank(ep, plan, samples, done.pop(n), out, overwrite or out in redo))
 
     try:
-        if workers <= 1 or len(jobs) <= 1:
-            for job in jobs:
-                finish(job[-1], run_seed(*job[:-1]))
-        else:
-            with mp.get_context("spawn").Pool(workers) as pool:
-                handles = [(job[-1], pool.apply_async(_run_seed_job, (job[:-1],))) for job in jobs]
-                for n, h in handles:
-                    finish(n, h.get())
+        for job, roll in zip(jobs, run_jobs(run_seed, [job[:-1] for job in jobs], workers=workers, ray=ray),
+                             strict=True):
+            finish(job[-1], roll)
     finally:
         bar.close()
     return results

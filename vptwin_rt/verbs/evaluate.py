@@ -8,6 +8,7 @@ from pathlib import Path
 from schemas.records import SETTINGS
 from vptwin_rt.cli import verb
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.scaleout import add_ray_arg
 
 
 def _seed_list(text: str | None) -> list[int] | None:
@@ -53,6 +54,7 @@ def _replay_args(p) -> None:
                    help="keyword for a checkpoint predictor (e.g. decoder_steps=1) or a plugin factory "
                         "(JSON value), repeatable")
     p.add_argument("--overwrite", action="store_true", help="replace prediction logs made with other settings")
+    add_ray_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object per episode")
 
 
@@ -68,7 +70,7 @@ def replay(args) -> int:
         context_seeds=_seed_list(args.context_seeds), context_label=args.context_label, model_group=args.model,
         predictor_options=_options(args.predictor_option),
     )
-    results = replay_logs(args.logs, config, progress=not args.json)
+    results = replay_logs(args.logs, config, progress=not args.json, ray=args.ray)
     for r in results:
         if args.json:
             print(json.dumps(r.to_json()))
@@ -89,6 +91,7 @@ def _eval_args(p) -> None:
     p.add_argument("--size", type=int, default=128, help="evaluate at SIZE x SIZE (default 128; 0: native size)")
     p.add_argument("--force", action="store_true", help="rescore prediction logs that did not change")
     p.add_argument("--cache", help="folder for cached real-data features (default: DB.features/)")
+    add_ray_arg(p)
     p.add_argument("--json", action="store_true", help="print the run report as JSON")
 
 
@@ -101,7 +104,7 @@ def eval_(args) -> int:
     config = EvalConfig(
         db=Path(args.db), weights=WeightsConfig(weights_dir=Path(args.weights_dir) if args.weights_dir else None),
         skip_unavailable=args.skip_unavailable, fid_fvd=not args.no_fid_fvd, size=args.size, force=args.force,
-        cache_dir=Path(args.cache) if args.cache else None, progress=not args.json,
+        cache_dir=Path(args.cache) if args.cache else None, progress=not args.json, ray=args.ray,
     )
     report = evaluate(args.logs, config)
     print(json.dumps(report.to_json(), indent=2) if args.json else report.summary_line())

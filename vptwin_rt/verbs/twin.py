@@ -8,6 +8,7 @@ from pathlib import Path
 from schemas.records import SETTINGS
 from vptwin_rt.cli import verb
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.scaleout import add_ray_arg
 
 
 def _episode_logs(paths: list[str]) -> list[Path]:
@@ -27,8 +28,9 @@ def _rollouts_args(p) -> None:
     p.add_argument("logs", nargs="+", help="episode logs (.mcap) or folders of them")
     p.add_argument("--setting", required=True, choices=SETTINGS)
     p.add_argument("--seeds", type=int, default=10, help="seed 0 (nominal) .. N-1 (randomized); default 10")
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2; with a local --ray: its CPUs)")
     p.add_argument("--overwrite", action="store_true", help="rebuild banks that already exist")
+    add_ray_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object per episode")
 
 
@@ -38,7 +40,7 @@ def rollouts(args) -> int:
     from vptwin_rt.twin.bank import build_banks
 
     results = build_banks(_episode_logs(args.logs), args.setting, seeds=args.seeds, workers=args.workers,
-                          overwrite=args.overwrite)
+                          overwrite=args.overwrite, ray=args.ray)
     for r in results:
         if args.json:
             print(json.dumps({"path": str(r.path), "skipped": r.skipped, "accepted": r.accepted,
