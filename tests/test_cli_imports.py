@@ -9,7 +9,7 @@ import sys
 
 from tests.conftest import write_episode
 
-HEAVY = ("torch", "zenoh", "cv2", "h5py", "rerun", "duckdb", "mujoco", "pinocchio", "pxr")
+HEAVY = ("torch", "zenoh", "cv2", "h5py", "rerun", "duckdb", "mujoco", "pinocchio", "pxr", "ray")
 PROBE = """
 import json, sys
 from vptwin_rt.cli import main
