@@ -1,5 +1,5 @@
 """The CLI starts without the heavy libraries: each loads inside the verbs that use it (issue: a `vptwin log
-info` should not pay for torch, zenoh, OpenCV, HDF5, Rerun, DuckDB or MuJoCo)."""
+info` should not pay for torch, zenoh, OpenCV, HDF5, Rerun, DuckDB, MuJoCo, PyAV or pyarrow)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 
 from tests.conftest import write_episode
 
-HEAVY = ("torch", "zenoh", "cv2", "h5py", "rerun", "duckdb", "mujoco", "pinocchio", "pxr")
+HEAVY = ("torch", "zenoh", "cv2", "h5py", "rerun", "duckdb", "mujoco", "pinocchio", "pxr", "av", "pyarrow")
 PROBE = """
 import json, sys
 from vptwin_rt.cli import main
@@ -17,8 +17,8 @@ try:
     code = main(sys.argv[1:])
 except SystemExit as exc:
     code = exc.code
-print(json.dumps({"code": code, "loaded": [m for m in %r if m in sys.modules]}))
-""" % (HEAVY,)
+print(json.dumps({"code": code, "loaded": [m for m in HEAVY_NAMES if m in sys.modules]}))
+""".replace("HEAVY_NAMES", repr(HEAVY))
 
 
 def _loaded(*argv: str) -> list[str]:

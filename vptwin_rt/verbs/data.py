@@ -1,4 +1,5 @@
-"""`vptwin index`, `vptwin sql`, `vptwin import aloha-hdf5`: catalogue logs, query them, bring data in."""
+"""`vptwin index`, `vptwin sql`, `vptwin import aloha-hdf5 / lerobot`, `vptwin export lerobot`: catalogue logs,
+query them, bring data in and take it out."""
 
 from __future__ import annotations
 
@@ -95,3 +96,48 @@ def import_aloha(args) -> int:
         print(result.line())
     print(f"{len(files) - failed} of {len(files)} file(s) imported into {args.out}", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _lerobot_import_args(p) -> None:
+    p.add_argument("dataset", help="a local LeRobot dataset folder (v2.0, v2.1 or v3.0; nothing is downloaded)")
+    p.add_argument("--out", required=True, help="folder for the .mcap logs (one per episode)")
+    p.add_argument("--family", required=True, choices=FAMILIES, help="task family recorded in the metadata")
+    p.add_argument("--camera", help="video feature to import, e.g. observation.images.top or top "
+                                    "(default: the first in info.json)")
+    p.add_argument("--action-key", help="14-D feature to log as /robot/action (default: action)")
+    p.add_argument("--state-key", help="14-D feature to log as /robot/joint_state (default: observation.state)")
+    p.add_argument("--split", default="", choices=SPLITS, help="dataset split recorded in the metadata")
+    p.add_argument("--overwrite", action="store_true", help="replace existing output logs")
+
+
+@verb("import", "lerobot", help="Convert a local LeRobot dataset (v2.1 / v3.0) into VPTwin episode logs",
+      args=_lerobot_import_args)
+def import_lerobot(args) -> int:
+    from recorder.importers.lerobot import import_lerobot
+
+    results = import_lerobot(args.dataset, args.out, args.family, camera=args.camera, action_key=args.action_key,
+                             state_key=args.state_key, split=args.split, overwrite=args.overwrite)
+    for result in results:
+        print(result.line())
+    print(f"{len(results)} episode(s) imported into {args.out}", file=sys.stderr)
+    return 0
+
+
+def _lerobot_export_args(p) -> None:
+    p.add_argument("logs", nargs="+", help="episode logs, with their rollout banks and prediction logs where "
+                                           "wanted as extra cameras (files or directories)")
+    p.add_argument("--out", required=True, help="dataset folder to create (absent or empty)")
+    p.add_argument("--format", default="v3.0", choices=("v3.0", "v2.1"), help="LeRobot codebase version")
+    p.add_argument("--overwrite", action="store_true", help="replace --out when it holds a previous export")
+
+
+@verb("export", "lerobot", help="Write VPTwin episode logs as a LeRobot dataset (v3.0 or v2.1)",
+      args=_lerobot_export_args)
+def export_lerobot(args) -> int:
+    from replay.exporters.lerobot import export_lerobot
+
+    result = export_lerobot(args.logs, args.out, version=args.format, overwrite=args.overwrite)
+    for note in result.skipped:
+        print(note, file=sys.stderr)
+    print(result.line())
+    return 0

@@ -1,0 +1,1 @@
+"""Exporters of VPTwin logs into foreign dataset formats (one module per format)."""
