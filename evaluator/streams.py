@@ -63,7 +63,7 @@ def stream_row(path: Path, name: str, episodes: dict[str, Path], size: int) -> d
         meta, info = log.meta, log.prediction_info(name)
         n_predicted = log.message_count(topics.prediction_camera(name).name)
     options = dict(info.options)
-    source = _find_source(path, meta.provenance, info, episodes)
+    source = find_source(path, meta.provenance, info, episodes)
     with open_log(source) as src:
         n_source = src.message_count(topics.CAMERA.name)
     return {
@@ -83,8 +83,10 @@ def stream_row(path: Path, name: str, episodes: dict[str, Path], size: int) -> d
     }
 
 
-def _find_source(path: Path, provenance: dict[str, str], info, episodes: dict[str, Path]) -> Path:
-    """The log holding the real frames: the recorded path if its content is unchanged, else a given log."""
+def find_source(path: Path, provenance: dict[str, str], info, episodes: dict[str, Path],
+                hint: str = "pass its log to `vptwin eval` too") -> Path:
+    """The log holding the real frames: the recorded path if its content is unchanged, else a given log
+    (`episodes`: episode_id -> log); `hint` says how the user can give one (eval and view differ)."""
     recorded = provenance.get("source.path", "")
     candidates = ([Path(recorded)] if recorded else []) + (
         [episodes[info.source_episode]] if info.source_episode in episodes else [])
@@ -92,8 +94,8 @@ def _find_source(path: Path, provenance: dict[str, str], info, episodes: dict[st
         if candidate.is_file() and (not info.source_sha256 or file_sha256(candidate) == info.source_sha256):
             return candidate
     where = recorded or "(no recorded path)"
-    raise VPTwinError(f"{path}: source episode {info.source_episode!r} not found unchanged at {where}; pass its "
-                      "log to `vptwin eval` too (its sha256 must match the one recorded at replay)")
+    raise VPTwinError(f"{path}: source episode {info.source_episode!r} not found unchanged at {where}; {hint} "
+                      "(its sha256 must match the one recorded at replay)")
 
 
 def load_frames(stream: Stream, size: int) -> None:

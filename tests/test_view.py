@@ -103,3 +103,66 @@ def test_rerun_mcap_importer_opens_our_logs_without_our_code(tmp_path):
     assert rows["/camera/third_view/image"] >= 7 and rows["/sim/seed/0/image"] >= 7
     assert any("Image" in c for c in components["/camera/third_view/image"]), components["/camera/third_view/image"]
     assert rows["/robot/action"] >= 7
+
+
+def _column(path, entity: str, name: str) -> list:
+    for chunk in RrdReader(path).stream().to_chunks():
+        if chunk.entity_path == entity and name in (batch := chunk.to_record_batch()).schema.names:
+            return batch.column(name).to_pylist()
+    return []
+
+
+def test_predictions_are_shown_beside_their_ground_truth_with_psnr(tmp_path):
+    import shutil
+
+    import numpy as np
+
+    from evaluator.metrics.pixel import psnr
+    from replay.log import open_log
+    from replay.runner import ReplayConfig, replay_logs
+
+    ep = write_episode(tmp_path / "src" / "ep.mcap", n=12)
+    [result] = replay_logs([ep], ReplayConfig(predictor="copy-last", name="copy", out_dir=tmp_path / "pred"),
+                           progress=False)
+    with open_log(ep) as log:
+        real = log.frames()[1]
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    shutil.move(ep, moved / "ep.mcap")
+    out = tmp_path / "pred.rrd"
+    lost = run_cli("view", tmp_path / "pred", "--save", out)
+    assert lost.returncode == 1 and lost.stderr.count("\n") == 1 and "--sources DIR" in lost.stderr, lost.stderr
+
+    found = run_cli("view", tmp_path / "pred", "--save", out, "--sources", moved)
+    assert found.returncode == 0, found.stderr
+    rows = _rows(out)
+    for entity in ("/camera/third_view/image", "/robot/action", "/robot/joint_state"):  # from the source episode
+        assert rows.get(entity, 0) >= 12, (entity, rows)
+    with open_log(result.out) as log:
+        predicted = log.prediction_frames("copy")[1]
+    psnr_entity = topics.prediction_camera("copy").name + "/psnr"
+    # the predicted frames sit at their source frame indexes (1..11 after one context frame), not from 0
+    assert _column(out, topics.prediction_camera("copy").name, "frame") == list(range(1, 12))
+    assert _column(out, psnr_entity, "frame") == list(range(1, 12))
+    values = np.array(_column(out, psnr_entity, "Scalars:scalars"), dtype=np.float64).reshape(-1)
+    np.testing.assert_allclose(values, psnr(predicted, real[1:]))
+
+
+def test_blueprint_puts_each_prediction_beside_the_real_camera():
+    from vptwin_rt.view.rerun_view import psnr_entity
+
+    names = {topics.CAMERA.name, topics.ACTION.name, topics.prediction_camera("a").name, psnr_entity("a"),
+             topics.prediction_camera("b").name, psnr_entity("b")}
+    root = blueprint({"": names}).root_container
+    pairs = []
+
+    def walk(node):
+        if isinstance(node, rrb.Horizontal) and all(hasattr(c, "origin") for c in node.contents):
+            pairs.append([c.origin for c in node.contents])
+        for child in getattr(node, "contents", []):
+            walk(child)
+
+    walk(root)
+    for p in ("a", "b"):
+        assert [topics.CAMERA.name, topics.prediction_camera(p).name] in pairs, pairs
+        assert ("TimeSeriesView", psnr_entity(p)) in _views(root)

@@ -9,6 +9,11 @@ Timelines: `frame` (index in the episode) and `log_time` (the log's nanosecond t
 
 The blueprint is built from the topics actually present (or, live, seen so far): the real camera, the seed
 clips as a grid, one view per prediction stream, the two 14-series plots and the verdict log.
+
+A prediction log shown with its source episode (`source=`) gets the source's real frames, actions and joint
+states in the same subtree, on the source's frame indexes, and each prediction stream its per-frame PSNR
+against the real frame at the same timestamp (`<prediction image entity>/psnr`, the evaluator's convention);
+the blueprint then puts each prediction beside its ground truth with the PSNR series under them.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import rerun.blueprint as rrb
 from replay.log import EpisodeLog, image_array, joint_vector
 from schemas import messages as m
 from schemas import topics
+from vptwin_rt.errors import SchemaError
 
 APP_ID = "vptwin"
 SERIES_TOPICS = (topics.ACTION.name, topics.JOINT_STATE.name)
@@ -60,14 +66,25 @@ def episode_views(topic_names: Iterable[str], prefix: str = "", name: str = "") 
         cameras.append(rrb.Grid(*(rrb.Spatial2DView(origin=prefix + topics.seed_camera(k).name, name=f"seed {k}")
                                   for k in seeds), name="simulation seeds"))
     predictions = sorted({p for n in names if (p := _prediction_name(n)) and n == topics.prediction_camera(p).name})
-    cameras.extend(rrb.Spatial2DView(origin=prefix + topics.prediction_camera(p).name, name=f"prediction {p}")
-                   for p in predictions)
+    for p in predictions:
+        view = rrb.Spatial2DView(origin=prefix + topics.prediction_camera(p).name, name=f"prediction {p}")
+        if topics.CAMERA.name in names and psnr_entity(p) in names:
+            truth = rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="ground truth")
+            view = rrb.Vertical(rrb.Horizontal(truth, view), rrb.TimeSeriesView(origin=prefix + psnr_entity(p),
+                                                                                name=f"PSNR {p} (dB)"),
+                                row_shares=[3, 1], name=f"{p} vs ground truth")
+        cameras.append(view)
     if not cameras:
         cameras.append(rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="real camera"))
     side = rrb.Vertical(rrb.TimeSeriesView(origin=prefix + topics.ACTION.name, name="action"),
                         rrb.TimeSeriesView(origin=prefix + topics.JOINT_STATE.name, name="joint state"),
                         rrb.TextLogView(origin=prefix + topics.VERDICT.name, name="verdicts"))
     return rrb.Horizontal(rrb.Grid(*cameras, name="cameras"), side, column_shares=[3, 2], name=name or None)
+
+
+def psnr_entity(prediction: str) -> str:
+    """Where a prediction stream's per-frame PSNR goes (under its image entity, without the episode prefix)."""
+    return topics.prediction_camera(prediction).name + "/psnr"
 
 
 def _prediction_name(topic_name: str) -> str | None:
@@ -93,46 +110,84 @@ def log_series_names(rec: rr.RecordingStream, prefix: str = "") -> None:
         rec.log(prefix + topic_name, rr.SeriesLines(names=list(topics.JOINT_NAMES)), static=True)
 
 
-def log_episode(rec: rr.RecordingStream, log: EpisodeLog, prefix: str = "") -> dict[str, int]:
-    """Log every viewable channel of one episode under `prefix`; returns rows logged per entity."""
+def log_episode(rec: rr.RecordingStream, log: EpisodeLog, prefix: str = "", *, source: EpisodeLog | None = None,
+                with_source_channels: bool = True) -> dict[str, int]:
+    """Log every viewable channel of one episode under `prefix`; returns rows logged per entity.
+
+    `source`: the episode a prediction log was made from. Its frame times number the frames; its camera,
+    actions and joint states are logged too unless `with_source_channels` is False (it is logged on its own);
+    each prediction stream gets its PSNR series."""
     meta_md = "\n".join(f"- **{k}**: {v}" for k, v in log.meta.to_strings().items() if v not in ("", "{}"))
     rec.log(prefix + topics.EPISODE_META.name,
             rr.TextDocument(f"# {log.meta.episode_id}\n\n{meta_md}", media_type=rr.MediaType.MARKDOWN), static=True)
     log_series_names(rec, prefix)
-    camera_times = log.frames()[0] if topics.CAMERA.name in log.channels else None
+    timing = source if source is not None else log
+    camera_times = timing.frames()[0] if topics.CAMERA.name in timing.channels else None
     counts: dict[str, int] = {}
     for name in log.topic_names:
-        entity = entity_for(name, prefix)
-        if entity is None:
-            continue
-        times, rows = [], []
-        for _, t, msg in log.messages([name]):
-            times.append(t)
-            rows.append(msg)
-        if not times:
-            continue
-        t_arr = np.asarray(times, np.int64)
-        reference = camera_times if camera_times is not None else t_arr
-        frame_idx = np.searchsorted(reference, t_arr)
-        indexes = [rr.TimeColumn("frame", sequence=frame_idx),
-                   rr.TimeColumn("log_time", timestamp=t_arr.astype("datetime64[ns]"))]
-        schema = topics.classify(name).schema
-        if schema is m.RawImage:
-            frames = np.stack([image_array(r, name) for r in rows])
-            h, w = frames.shape[1:3]
-            fmt = rr.components.ImageFormat(width=w, height=h, color_model="RGB", channel_datatype="U8")
-            rec.log(entity, rr.Image.from_fields(format=fmt), static=True)
-            rec.send_columns(entity, indexes=indexes, columns=rr.Image.columns(buffer=frames.reshape(len(rows), -1)))
-        elif schema is m.JointStates:
-            values = np.stack([joint_vector(r, name) for r in rows]).astype(np.float64)
-            rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
-        elif schema is m.JudgeVerdict:
-            for t, fi, r in zip(t_arr, frame_idx, rows):
-                rec.set_time("frame", sequence=int(fi))
-                rec.set_time("log_time", timestamp=np.datetime64(int(t), "ns"))
-                rec.log(entity, _verdict_log(r))
-        counts[entity] = len(rows)
+        _log_topic(rec, log, name, prefix, camera_times, counts)
+    if source is not None:
+        if with_source_channels:
+            for name in (topics.CAMERA.name, *SERIES_TOPICS):
+                if name not in log.channels:
+                    _log_topic(rec, source, name, prefix, camera_times, counts)
+        for p in log.prediction_names():
+            counts[prefix + psnr_entity(p)] = _log_psnr(rec, log, source, p, prefix, camera_times)
     return counts
+
+
+def _indexes(t_arr: np.ndarray, reference: np.ndarray | None) -> tuple[np.ndarray, list]:
+    """(frame index of each time, Rerun time columns): frames are numbered by the episode's camera times."""
+    frame_idx = np.searchsorted(reference if reference is not None else t_arr, t_arr)
+    return frame_idx, [rr.TimeColumn("frame", sequence=frame_idx),
+                       rr.TimeColumn("log_time", timestamp=t_arr.astype("datetime64[ns]"))]
+
+
+def _log_topic(rec: rr.RecordingStream, log: EpisodeLog, name: str, prefix: str, camera_times: np.ndarray | None,
+               counts: dict[str, int]) -> None:
+    entity = entity_for(name, prefix)
+    if entity is None:
+        return
+    times, rows = [], []
+    for _, t, msg in log.messages([name]):
+        times.append(t)
+        rows.append(msg)
+    if not times:
+        return
+    t_arr = np.asarray(times, np.int64)
+    frame_idx, indexes = _indexes(t_arr, camera_times)
+    schema = topics.classify(name).schema
+    if schema is m.RawImage:
+        frames = np.stack([image_array(r, name) for r in rows])
+        h, w = frames.shape[1:3]
+        fmt = rr.components.ImageFormat(width=w, height=h, color_model="RGB", channel_datatype="U8")
+        rec.log(entity, rr.Image.from_fields(format=fmt), static=True)
+        rec.send_columns(entity, indexes=indexes, columns=rr.Image.columns(buffer=frames.reshape(len(rows), -1)))
+    elif schema is m.JointStates:
+        values = np.stack([joint_vector(r, name) for r in rows]).astype(np.float64)
+        rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+    elif schema is m.JudgeVerdict:
+        for t, fi, r in zip(t_arr, frame_idx, rows):
+            rec.set_time("frame", sequence=int(fi))
+            rec.set_time("log_time", timestamp=np.datetime64(int(t), "ns"))
+            rec.log(entity, _verdict_log(r))
+    counts[entity] = len(rows)
+
+
+def _log_psnr(rec: rr.RecordingStream, log: EpisodeLog, source: EpisodeLog, name: str, prefix: str,
+              camera_times: np.ndarray | None) -> int:
+    from evaluator.metrics.pixel import psnr
+
+    times, predicted = log.prediction_frames(name)
+    real_times, real = source.frames()
+    index = np.minimum(np.searchsorted(real_times, times), max(len(real_times) - 1, 0))
+    if len(times) == 0 or len(real_times) == 0 or not np.array_equal(real_times[index], times):
+        raise SchemaError(f"{log.path}: prediction {name} frames are not at the frame times of its source "
+                          f"{source.path}")
+    rec.log(prefix + psnr_entity(name), rr.SeriesLines(names=[f"PSNR {name} (dB)"]), static=True)
+    rec.send_columns(prefix + psnr_entity(name), indexes=_indexes(times, camera_times)[1],
+                     columns=rr.Scalars.columns(scalars=psnr(predicted, real[index])))
+    return len(times)
 
 
 def _verdict_log(r: m.JudgeVerdict) -> rr.TextLog:
