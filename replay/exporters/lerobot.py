@@ -122,18 +122,25 @@ class _Stats:
 
     def add(self, values: np.ndarray) -> None:
         values = np.asarray(values, np.float64)
-        self.n += len(values)
-        self.sum = self.sum + values.sum(0)
-        self.sumsq = self.sumsq + (values**2).sum(0)
-        lo, hi = values.min(0), values.max(0)
-        self.min = lo if self.min is None else np.minimum(self.min, lo)
-        self.max = hi if self.max is None else np.maximum(self.max, hi)
+        self.merge_values(len(values), values.sum(0), (values**2).sum(0), values.min(0), values.max(0))
+
+    def add_pixels(self, frames: np.ndarray) -> None:
+        """uint8 (N, H, W, 3) frames as per-channel values on [0, 1], from 256-level histograms (exact, and
+        far cheaper than float copies of every pixel)."""
+        hist = np.stack([np.bincount(frames[..., c].ravel(), minlength=256) for c in range(3)]).astype(np.float64)
+        levels = np.arange(256) / 255.0
+        seen = hist > 0
+        self.merge_values(int(hist[0].sum()), hist @ levels, hist @ levels**2,
+                          levels[seen.argmax(1)], levels[255 - seen[:, ::-1].argmax(1)])
 
     def merge(self, other: _Stats) -> None:
-        self.n += other.n
-        self.sum, self.sumsq = self.sum + other.sum, self.sumsq + other.sumsq
-        self.min = other.min if self.min is None else np.minimum(self.min, other.min)
-        self.max = other.max if self.max is None else np.maximum(self.max, other.max)
+        self.merge_values(other.n, other.sum, other.sumsq, other.min, other.max)
+
+    def merge_values(self, n: int, total, sumsq, lo, hi) -> None:
+        self.n += n
+        self.sum, self.sumsq = self.sum + total, self.sumsq + sumsq
+        self.min = lo if self.min is None else np.minimum(self.min, lo)
+        self.max = hi if self.max is None else np.maximum(self.max, hi)
 
     def to_json(self, shape: tuple[int, ...]) -> dict:
         mean = self.sum / self.n
@@ -142,11 +149,6 @@ class _Stats:
                for k, v in (("min", self.min), ("max", self.max), ("mean", mean), ("std", std))}
         out["count"] = [self.n]
         return out
-
-
-def _image_stats(frames: np.ndarray) -> np.ndarray:
-    """Per-pixel channel values on [0, 1], (N*H*W, 3): LeRobot's image stats are per channel, shape (3, 1, 1)."""
-    return frames.reshape(-1, 3).astype(np.float64) / 255.0
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
@@ -257,8 +259,8 @@ class _Writer:
             per_episode[key] = (_Stats(), (array.shape[1],))
             per_episode[key][0].add(array)
         for key, frames in cameras.items():
-            per_episode[key] = (_Stats(), (3, 1, 1))
-            per_episode[key][0].add(_image_stats(frames))
+            per_episode[key] = (_Stats(), (3, 1, 1))  # LeRobot's image stats: per channel, on [0, 1]
+            per_episode[key][0].add_pixels(frames)
         self.episode_stats.append({"episode_index": index,
                                    "stats": {k: s.to_json(shape) for k, (s, shape) in per_episode.items()}})
         for key, (stats, shape) in per_episode.items():
