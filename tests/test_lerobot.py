@@ -327,6 +327,28 @@ def test_predictions_join_their_episode_as_a_camera(tmp_path: Path) -> None:
         export_lerobot([pred.out], tmp_path / "ds2", progress=False)
 
 
+def test_rollout_bank_seeds_join_their_episode_as_cameras(tmp_path: Path) -> None:
+    from schemas.artifacts import bank_path
+    from schemas.records import SeedParams
+
+    ep = _smooth_episode(tmp_path / "ep.mcap", 6, 0)
+    bank = bank_path(ep, "measured-catalog")
+    meta = EpisodeMeta("ep.rollouts", "grasp_cup", setting="measured-catalog", source_episode="ep")
+    with EpisodeWriter(bank, meta, derived=True) as w:
+        for i in range(6):
+            for k in range(2):
+                w.add_seed_frame(k, frame_time(i), smooth_frame(i + 5 * k, 1), SeedParams(k) if i == 0 else None)
+    export_lerobot([tmp_path], tmp_path / "ds", progress=False)  # a folder: the episode and its bank
+    info = json.loads((tmp_path / "ds/meta/info.json").read_text())
+    cameras = [k for k, v in info["features"].items() if v["dtype"] == "video"]
+    assert cameras == ["observation.images.third_view", "observation.images.sim_measured-catalog_seed0",
+                       "observation.images.sim_measured-catalog_seed1"]
+    [seed1] = import_lerobot(tmp_path / "ds", tmp_path / "back", "grasp_cup", camera="sim_measured-catalog_seed1",
+                             progress=False)
+    with open_log(seed1.out) as log, open_log(bank) as b:
+        assert psnr(log.frames()[1], b.seed_frames(1)[1]) > 30
+
+
 def test_export_refuses_foreign_folders_and_replaces_only_with_overwrite(tmp_path: Path) -> None:
     ep = write_episode(tmp_path / "ep.mcap", n=4)
     foreign = tmp_path / "foreign"
