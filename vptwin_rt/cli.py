@@ -85,4 +85,7 @@ _VERB_MODULES: list[str] = [
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m vptwin_rt.cli`: the verbs register on the importable module, not on this __main__ copy of it
+    from vptwin_rt.cli import main as registered_main
+
+    sys.exit(registered_main())
