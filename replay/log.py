@@ -61,10 +61,12 @@ def image_array(msg: m.RawImage, where: str) -> np.ndarray:
     return np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, 3)
 
 
-def joint_vector(msg: m.JointStates, where: str) -> np.ndarray:
+def joint_vector(msg: m.JointStates, where: str, dtype=np.float32) -> np.ndarray:
+    """The 14 positions; float32 as the logs' arrays, or float64, the wire's full precision (a planner that
+    plans from a received state must see the state the robot sent, not a rounded one)."""
     if len(msg.joints) != topics.ACTION_DIM:
         raise SchemaError(f"{where}: {len(msg.joints)} joints, expected {topics.ACTION_DIM}")
-    return np.array([j.position for j in msg.joints], dtype=np.float32)
+    return np.array([j.position for j in msg.joints], dtype=dtype)
 
 
 @dataclass

@@ -51,3 +51,50 @@ def test_trial_through_nodes_stops_cleanly_when_a_node_dies(tmp_path, monkeypatc
     (recorded,) = outcome["rec"].written  # the bus saw the episode start and its end with the reason
     with open_log(recorded) as log:
         assert "'predictor' died" in log.meta.provenance["stopped"]
+
+
+def _messages(path) -> dict[str, list[tuple[int, object]]]:
+    with open_log(path) as log:
+        return {t: [(ts, msg) for _, ts, msg in log.messages([t])] for t in log.topic_names}
+
+
+def test_a_trial_through_the_nodes_equals_the_in_process_trial(tmp_path):
+    """The happy path end to end: the same trial planned in process and through robot, sim-pool and predictor
+    nodes (recorded from the bus as it runs) gives the same log, message for message: same topics, counts and
+    times; camera, seed, prediction, plan, verdict, pose and outcome payloads byte for byte. Two known
+    differences: the metadata's provenance says `runtime: bus`, and planned joint angles agree to 1e-5 rad
+    (not bit for bit) from the third chunk on (docs/runtime.md, "Known limits")."""
+    import numpy as np
+
+    from vptwin_rt.planner.trial import run_trials
+    from vptwin_rt.predictor.interface import load_predictor
+
+    run_trials("grasp_cup", 1, tmp_path / "local", load_predictor("sim-seed0"), seeds=2, size=32, placement="left",
+               progress=False)
+    outcome: dict = {}
+    specs = parse_nodes("robot,sim,predictor", predictor="sim-seed0")
+    with runtime(specs, [f"unixsock-stream/{tmp_path}/same.sock"], "rt", ready_timeout_s=240) as rt, \
+            open_session(connect=[rt.endpoint], mode="client") as session:
+        recorder = threading.Thread(target=lambda: outcome.update(rec=record_from_bus(
+            session, "rt", tmp_path / "recorded", episodes=1, idle_timeout_s=400)))
+        recorder.start()
+        run_bus_trials(rt.endpoint, "rt", "grasp_cup", 1, tmp_path / "bus", seeds=2, size=32, placement="left",
+                       node_timeout_s=240)
+        recorder.join(timeout=400)
+    (local,) = (tmp_path / "local").glob("*.mcap")
+    (bus,) = (tmp_path / "bus").glob("*.mcap")
+    (recorded,) = outcome["rec"].written
+    expected = _messages(local)
+    for path in (bus, recorded):
+        got = _messages(path)
+        assert sorted(got) == sorted(expected), path
+        for topic, messages in expected.items():
+            assert [t for t, _ in got[topic]] == [t for t, _ in messages], (path, topic)
+            for (_, a), (_, b) in zip(messages, got[topic], strict=True):
+                if topic == "/planner/action_chunk":
+                    np.testing.assert_allclose(b.values, a.values, atol=1e-5, rtol=0)
+                elif topic == "/episode/meta":
+                    assert b.provenance.pop("runtime") == "bus"
+                    assert b == a
+                else:
+                    assert b.SerializeToString() == a.SerializeToString(), (path, topic)

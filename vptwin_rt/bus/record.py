@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from recorder.signals import critical
@@ -179,8 +180,8 @@ def _write(writer: EpisodeWriter, topic: topics.Topic, topic_name: str, t_ns: in
         if topic_name == topics.CAMERA.name:
             writer.add_frame(t_ns, image_array(msg, topic_name))
         elif topic_name == topics.ACTION.name:
-            writer.add_action(t_ns, joint_vector(msg, topic_name))
+            writer.add_action(t_ns, joint_vector(msg, topic_name, np.float64))  # the wire's full precision
         elif topic_name == topics.JOINT_STATE.name:
-            writer.add_joint_state(t_ns, joint_vector(msg, topic_name))
+            writer.add_joint_state(t_ns, joint_vector(msg, topic_name, np.float64))
         else:
             writer.add_message(topic, t_ns, msg)

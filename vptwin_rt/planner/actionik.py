@@ -79,4 +79,6 @@ def action_ik(waypoints: list[Waypoint], q14: np.ndarray, kin: dict[str, ikm.Arm
         rows.append(block)
         q14 = block[-1].copy()
         ends.append(sum(len(r) for r in rows) - 1)
-    return Chunk(np.concatenate(rows), ends, all_vias, failures)
+    # Rounded to float32, the precision of a logged ActionChunk and of the sim pool's requests: what the twin
+    # simulates and the robot executes is exactly what the trial log holds, in process or over the bus.
+    return Chunk(np.concatenate(rows).astype(np.float32).astype(np.float64), ends, all_vias, failures)

@@ -24,7 +24,8 @@ def _image(rgb: np.ndarray, t_ns: int = 0) -> m.RawImage:
 
 
 def _rows(values, where: str) -> np.ndarray:
-    arr = np.asarray(values, np.float32)
+    """(N, 14) float64 rows of a float32 wire field: the twin computes in float64, as it does in process."""
+    arr = np.asarray(values, np.float32).astype(np.float64)
     if arr.size % topics.ACTION_DIM:
         raise SchemaError(f"{where}: {arr.size} values are not rows of {topics.ACTION_DIM}")
     return arr.reshape(-1, topics.ACTION_DIM)
@@ -140,11 +141,17 @@ class RolloutService:
                                       self._dir / "twins", q0)
             self._initial, self._key, self._prefix = list(self._twin.committed), key, b""
         prefix = _rows(req.prefix, "rollout request prefix")
-        if prefix.tobytes() != self._prefix:  # the committed prefix changed: replay it from the start state
-            self._twin.committed = list(self._initial)
-            if len(prefix):
-                self._twin.commit(self._twin.rollout(prefix, render=False))
-            self._prefix = prefix.tobytes()
+        raw = prefix.tobytes()
+        if raw != self._prefix:
+            # The planner commits one chunk at a time: roll out only the new chunk from the committed state, as
+            # the in-process twin does, so both continue from the same state. Any other change: from the start.
+            grown = raw.startswith(self._prefix)
+            if not grown:
+                self._twin.committed = list(self._initial)
+            new = prefix[len(self._prefix) // (prefix.itemsize * topics.ACTION_DIM):] if grown else prefix
+            if len(new):
+                self._twin.commit(self._twin.rollout(new, render=False))
+            self._prefix = raw
         roll = self._twin.rollout(candidate, seeds=seeds, render=not req.skip_frames)
         items: list = [(topics.ROLLOUT_STATE, m.RolloutState(
             seed=seeds[0], names=list(roll.names), positions=roll.pos.ravel().tolist(),

@@ -41,9 +41,9 @@ def _steps(items) -> list[tuple[int, np.ndarray, np.ndarray | None, np.ndarray, 
         if topic is topics.CAMERA:
             step["frame"] = image_array(msg, topic.name)
         elif topic is topics.ACTION:
-            step["action"] = joint_vector(msg, topic.name).astype(np.float64)
+            step["action"] = joint_vector(msg, topic.name, np.float64)
         elif topic is topics.JOINT_STATE:
-            step["q"] = joint_vector(msg, topic.name).astype(np.float64)
+            step["q"] = joint_vector(msg, topic.name, np.float64)
         elif topic is topics.OBJECT_POSES:
             tfs = msg.transforms
             step["poses"] = ([tf.child_frame_id for tf in tfs],
