@@ -42,6 +42,7 @@ def main() -> None:
         build_banks(logs, "measured-catalog", seeds=args.seeds, workers=args.workers, progress=False)
         local_s = time.perf_counter() - start
         start = time.perf_counter()
+        os.environ.setdefault("RAY_worker_niceness", "0")  # as `--ray` does: the pool's processes are not reniced
         ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
         init_s = time.perf_counter() - start
         start = time.perf_counter()

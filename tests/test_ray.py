@@ -3,6 +3,7 @@ outputs as the local path — the same rollout bank and prediction-log bytes, th
 
 from __future__ import annotations
 
+import os
 import shutil
 
 import duckdb
@@ -18,6 +19,7 @@ ray = pytest.importorskip("ray")  # installed by scripts/setup.sh (the `ray` ext
 
 @pytest.fixture(scope="module")
 def local_ray():
+    os.environ.setdefault("RAY_worker_niceness", "0")  # as `--ray` does
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     yield
     ray.shutdown()

@@ -63,6 +63,8 @@ def _ray_jobs(fn: Callable[..., Any], jobs: Sequence[tuple], address: str, worke
     started_here = not ray.is_initialized()
     if started_here:
         local = address == LOCAL_RAY
+        if local:  # Ray renices its workers to 15: beside any other job they would get almost no CPU
+            os.environ.setdefault("RAY_worker_niceness", "0")
         try:
             ray.init(address=None if local else address, num_cpus=(workers if workers > 1 else os.cpu_count())
                      if local else None, include_dashboard=False, log_to_driver=False,
