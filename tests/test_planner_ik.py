@@ -47,7 +47,7 @@ def test_chunk_reaches_every_waypoint(family, slot, kin, tmp_path):
         pos, rot = kin[ctx.arm].fk(chunk.actions[end, 7 * k:7 * k + 6])
         assert np.linalg.norm(pos - wp.pos) < 2e-3, wp.role
         assert np.linalg.norm(rot - wp.rot) < 0.05, wp.role
-        assert abs(chunk.actions[end, 7 * k + 6] - wp.jaw) < 1e-9
+        assert abs(chunk.actions[end, 7 * k + 6] - wp.jaw) < 1e-7  # exact to float32, an ActionChunk's precision
         assert np.linalg.norm(np.diff(vias, axis=0), axis=1).max(initial=0) <= MAX_VIA_M + 1e-9
     other = 7 * (1 - k)
     assert np.allclose(chunk.actions[:, other:other + 7], q0[other:other + 7])  # the other arm holds

@@ -9,7 +9,6 @@ from the perturbation's size. Seed 0 becomes the log's camera / joints / poses (
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ import numpy as np
 from schemas.artifacts import failure_path
 from schemas.records import EpisodeMeta
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.scaleout import run_jobs
 from vptwin_rt.twin import author as A
 from vptwin_rt.twin import bank as B
 from vptwin_rt.twin import failures as Fm
@@ -120,11 +120,7 @@ def _one(ep: B.Episode, plan: A.TwinPlan, mode: str, stage0: Path, sha0: str, ki
             continue
         samples = {k: A.author_seed(plan, k, twin_dir) for k in CONDITIONING_SEEDS}
         jobs = [(str(samples[k][1]), k, actions, ep.q0, size) for k in CONDITIONING_SEEDS]
-        if workers <= 1:
-            rolls = [B.run_seed(*j) for j in jobs]
-        else:
-            with mp.get_context("spawn").Pool(workers, initializer=B._worker_init) as pool:
-                rolls = pool.map(B._run_seed_job, jobs)
+        rolls = list(run_jobs(B.run_seed, jobs, workers=workers))
         _write(ep, plan, mode, fplan, outcome, attempt, actions, seed0, sha0, stage0, samples, rolls, out)
         return FailureResult(ep.path, mode, out, attempt + 1, outcome.reason)
     return FailureResult(ep.path, mode, None, attempts, f"no {mode} failure in {attempts} plans (last: {last_reason})")
