@@ -373,10 +373,15 @@ def test_export_refuses_foreign_folders_and_replaces_only_with_overwrite(tmp_pat
 def test_lerobot_loader_opens_the_export(tmp_path: Path) -> None:
     logs = [write_episode(tmp_path / f"ep{e}.mcap", n=6 + e) for e in range(2)]
     export_lerobot(logs, tmp_path / "ds", progress=False)
-    probe = ("import sys\nfrom lerobot.datasets.lerobot_dataset import LeRobotDataset\n"
+    probe = ("import sys\ntry:\n    from lerobot.datasets.lerobot_dataset import LeRobotDataset\n"
+             "except ImportError:  # the standalone lerobot-dataset package\n"
+             "    from ledataset.datasets.lerobot_dataset import LeRobotDataset\n"
              "ds = LeRobotDataset('local/vptwin', root=sys.argv[1])\n"
-             "item = ds[7]\nprint(len(ds), ds.num_episodes, tuple(item['action'].shape), int(item['episode_index']))")
+             # the parquet row through LeRobot's own table (ds[7] would also decode the mp4s, which needs
+             # torchcodec and a system FFmpeg, or torchvision < 0.22: neither is on every machine)
+             "item = ds.hf_dataset[7]\nprint(len(ds), ds.num_episodes, tuple(item['action'].shape), "
+             "int(item['episode_index']), sorted(ds.meta.video_keys) == sorted(ds.meta.camera_keys))")
     out = subprocess.run([os.environ["VPTWIN_LEROBOT_PYTHON"], "-c", probe, str(tmp_path / "ds")],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip().splitlines()[-1] == "13 2 (14,) 1"  # row 7 is the second episode's first
+    assert out.stdout.strip().splitlines()[-1] == "13 2 (14,) 1 True"  # row 7 is the second episode's first
