@@ -74,8 +74,6 @@ class EvalReport:
                 "skipped_metrics": self.skipped_metrics, "warnings": self.warnings}
 
 
-
-
 # -- the run -----------------------------------------------------------------------------------------------
 def _scored(to_score: list[S.Stream], lpips: LpipsScorer | None, lpips_skip: str, config: EvalConfig):
     """(stream, frame rows, episode rows) of every stream, in order: here, or one Ray task per stream (which

@@ -120,7 +120,7 @@ class RolloutService:
         self._key: tuple | None = None
         self._twin = None
         self._initial: list | None = None
-        self._prefix: bytes | None = None
+        self._prefix = np.zeros((0, topics.ACTION_DIM))  # the rows committed in this worker's twin
 
     def handle(self, data: bytes) -> bytes:
         from vptwin_rt.planner.twin import TwinRollouts
@@ -139,19 +139,17 @@ class RolloutService:
             self.close_twin()
             self._twin = TwinRollouts(req.trial_id, req.family, req.placement, req.variant, max(seeds) + 1, size,
                                       self._dir / "twins", q0)
-            self._initial, self._key, self._prefix = list(self._twin.committed), key, b""
+            self._initial, self._key = list(self._twin.committed), key
+            self._prefix = np.zeros((0, topics.ACTION_DIM))
         prefix = _rows(req.prefix, "rollout request prefix")
-        raw = prefix.tobytes()
-        if raw != self._prefix:
-            # The planner commits one chunk at a time: roll out only the new chunk from the committed state, as
-            # the in-process twin does, so both continue from the same state. Any other change: from the start.
-            grown = raw.startswith(self._prefix)
-            if not grown:
-                self._twin.committed = list(self._initial)
-            new = prefix[len(self._prefix) // (prefix.itemsize * topics.ACTION_DIM):] if grown else prefix
-            if len(new):
-                self._twin.commit(self._twin.rollout(new, render=False))
-            self._prefix = raw
+        done = self._prefix
+        if not (len(prefix) >= len(done) and np.array_equal(prefix[: len(done)], done)):
+            self._twin.committed, done = list(self._initial), prefix[:0]  # not an extension: from the start
+        if len(prefix) > len(done):
+            # The planner commits one chunk at a time: roll out only the new rows from the committed state, as
+            # the in-process twin does, so both continue from the same state.
+            self._twin.commit(self._twin.rollout(prefix[len(done):], render=False))
+        self._prefix = prefix
         roll = self._twin.rollout(candidate, seeds=seeds, render=not req.skip_frames)
         items: list = [(topics.ROLLOUT_STATE, m.RolloutState(
             seed=seeds[0], names=list(roll.names), positions=roll.pos.ravel().tolist(),
