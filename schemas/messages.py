@@ -109,6 +109,29 @@ _V1_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("executed_success", "bool", False),
         ("rounds", "int32", False),
         ("failure_mode", "string", False),
+        # True: the policy makes no acceptance decision (open loop, executed without verification; the paper's
+        # pi_0.5): `accepted` is meaningless and the critic reports "na". Absent in older logs: false (decided).
+        ("no_decision", "bool", False),
+    ],
+    # One request / reply exchange with a VLM (one attempt of one call): what was asked, what came back. Images
+    # are recorded by content (sha256, size), never their bytes; the API key is never recorded.
+    "VLMCall": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("call", "string", False),  # scene_parse | locate | propose | judge | refine | motion_note | substages
+        ("substage", "int32", False),
+        ("round", "int32", False),
+        ("attempt", "int32", False),  # 1 = first try; retries count up
+        ("backend_id", "string", False),
+        ("model", "string", False),
+        ("url", "string", False),
+        ("request", "string", False),  # the request body as JSON, each image replaced by its "sha256:..." ref
+        ("images", "string", True),  # "sha256:<hex> <W>x<H> <format> <bytes> B", in request order
+        ("reply", "string", False),  # the reply text (message content, or the raw body when it has none)
+        ("latency_s", "double", False),
+        ("http_status", "int32", False),  # 0: no HTTP answer (timeout, connection refused)
+        ("error", "string", False),  # "" when the reply parsed and validated
+        ("wall_time_ns", "int64", False),  # unix time the request was sent
     ],
     # Written by the bus recorder where a publisher's per-topic sequence numbers jump (messages lost on the way)
     # or restart under a new start epoch (the publisher was restarted). Missing range is inclusive; a restart
@@ -241,6 +264,7 @@ PredictRequest = _V1["PredictRequest"]
 RolloutState = _V1["RolloutState"]
 RobotCommand = _V1["RobotCommand"]
 RobotAck = _V1["RobotAck"]
+VLMCall = _V1["VLMCall"]
 
 # Every message class a channel may carry, by its full schema name.
 BY_SCHEMA_NAME: dict[str, type[Message]] = {
@@ -295,6 +319,7 @@ __all__ = [
     "SeedRollout",
     "SymbolicPlan",
     "TrialOutcome",
+    "VLMCall",
     "Vector3",
     "file_descriptor_set",
     "timestamp",

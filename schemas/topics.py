@@ -86,6 +86,9 @@ VERDICT = Topic(
 TRIAL_OUTCOME = Topic(
     "/planner/trial_outcome", "trial_outcome", m.TrialOutcome, "planning trial: accepted vs executed outcome"
 )
+VLM_CALL = Topic(
+    "/planner/vlm", "vlm_call", m.VLMCall, "VLM request / reply exchanges (call, model, prompt, reply, latency, error)"
+)
 BUS_GAP = Topic(
     "/bus/gap", "bus_gap", m.BusGap, "messages the bus recorder did not receive (sequence gap, publisher restart)"
 )
@@ -114,6 +117,7 @@ STATIC_TOPICS: tuple[Topic, ...] = (
     ACTION_CHUNK,
     VERDICT,
     TRIAL_OUTCOME,
+    VLM_CALL,
     BUS_GAP,
     ROLLOUT_SERVICE,
     PREDICT_SERVICE,
