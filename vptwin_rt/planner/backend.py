@@ -5,8 +5,9 @@ noise (a share of proposals carry a gross mistake, as a VLM's do: an offset past
 missed handle), judges with `planner.judge` (b_sim on the seed-0 twin state, b_vp on predicted stills, pixels
 only) and refines by pulling the parameters the failure code names back toward the note's values.
 
-An OpenAI-compatible backend implements the same three calls by filling `PROMPTS` (prompts/*.txt) and validating
-the fenced JSON against `SCHEMAS` (plan.json, verdict.json); callers do not change.
+The OpenAI-compatible backend (`planner.vlm.OpenAIBackend`) implements the same three calls by filling `PROMPTS`
+(prompts/*.txt, ours: the paper publishes only the scene-parse and success-criterion prompts, in twin/prompts/)
+and validating the fenced JSON against `SCHEMAS` (plan.json, verdict.json, ...); callers do not change.
 """
 
 from __future__ import annotations
@@ -32,8 +33,10 @@ def _load(name: str) -> str:
     return resources.files("vptwin_rt.planner.prompts").joinpath(name).read_text()
 
 
-PROMPTS: dict[str, str] = {k: _load(f"{k}.txt") for k in ("propose", "judge", "refine")}
-SCHEMAS: dict[str, dict] = {k: json.loads(_load(f"{k}.json")) for k in ("plan", "verdict")}
+PROMPTS: dict[str, str] = {k: _load(f"{k}.txt") for k in ("system", "retry", "propose", "judge", "refine", "locate",
+                                                          "motion_note", "substages")}
+SCHEMAS: dict[str, dict] = {k: json.loads(_load(f"{k}.json")) for k in ("plan", "verdict", "locate", "motion_note",
+                                                                       "substages")}
 
 WHOLE_SKILL = -1  # substage index of a whole-skill (SIMPACT-style) plan
 
@@ -70,6 +73,7 @@ class JudgeRequest:
     stills: list[np.ndarray] | None  # predicted stills at 0..100 %, None for simulation-only judging
     ctx: SceneContext
     drawer: O.Drawer | None
+    round: int = 0  # refinement round of the candidate (0: the proposal)
 
 
 @dataclass
@@ -78,6 +82,7 @@ class RefineRequest:
     failed: SymbolicPlan
     verdict: Verdict
     history: list[tuple[SymbolicPlan, Verdict]] = field(default_factory=list)
+    judged: JudgeRequest | None = None  # what the failed candidate was judged on (its stills, its rollout)
 
 
 class PlannerBackend(Protocol):

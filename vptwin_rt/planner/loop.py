@@ -29,7 +29,7 @@ from vptwin_rt.planner.notes import NOTES
 from vptwin_rt.planner.skills import SceneContext, SymbolicPlan, arm_for
 from vptwin_rt.planner.twin import TwinRollouts
 from vptwin_rt.predictor.interface import PredictionRequest, Predictor
-from vptwin_rt.twin.perception import OfflineSceneParser
+from vptwin_rt.twin.perception import OfflineSceneParser, SceneParser
 from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import rig
 
@@ -61,11 +61,12 @@ class PlanResult:
         return sum(1 for a in self.attempts if a.round > 0)
 
 
-def reconstruct_slot(family: str, i0: np.ndarray) -> str:
-    """RECONSTRUCT: the placement slot of the task's object, from the 0 % still alone."""
+def reconstruct_slot(family: str, i0: np.ndarray, parser: SceneParser | None = None) -> str:
+    """RECONSTRUCT: the placement slot of the task's object, from the 0 % still alone (offline parser default)."""
     if family not in OBJECT_KIND:
         raise VPTwinError(f"the planner supports {', '.join(OBJECT_KIND)}, not {family!r}")
-    slots = OfflineSceneParser().parse({0.0: i0}, family_hint=family)["vptwin"]["slots"]
+    parse = (parser or OfflineSceneParser()).parse({0.0: i0}, family_hint=family)
+    slots = parse.get("vptwin", {}).get("slots", {})
     slot = slots.get(OBJECT_KIND[family])
     if not slot:
         raise VPTwinError(f"{family}: the scene parser found no {OBJECT_KIND[family]} slot in I0")
@@ -120,7 +121,7 @@ def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: st
     if note is None:
         raise VPTwinError(f"no motion note for {family!r}; the planner supports {', '.join(NOTES)}")
     kin = kin or {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
-    slot = reconstruct_slot(family, i0)
+    slot = reconstruct_slot(family, i0, getattr(backend, "scene_parser", None))  # a VLM backend parses too
     use_vp = planner == "vptwin"
     twin = twin_factory(trial_id, family, slot, variant, seeds if use_vp else 1, size, twin_dir, q0)
     try:
@@ -140,7 +141,8 @@ def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: st
                 roll = twin.rollout(chunk.actions, render=use_vp)
                 predicted = predict(predictor, image, chunk, roll) if use_vp else None
                 stills = J.stills_of(image, predicted) if use_vp else None
-                verdict = backend.judge(JudgeRequest(note, index, image, i0, roll, stills, ctx, twin.drawer))
+                judged = JudgeRequest(note, index, image, i0, roll, stills, ctx, twin.drawer, round_)
+                verdict = backend.judge(judged)
                 attempt = Attempt(index, round_, plan, chunk, verdict)
                 attempts.append(attempt)
                 tried.append((attempt, roll, predicted))
@@ -148,7 +150,7 @@ def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: st
                     break
                 history.append((plan, verdict))
                 if round_ < MAX_REFINE:
-                    plan = backend.refine(RefineRequest(request, plan, verdict, list(history)))
+                    plan = backend.refine(RefineRequest(request, plan, verdict, list(history), judged))
             best, roll, predicted = tried[-1]
             if not best.verdict.passed:
                 failed.append(plan.name)
