@@ -60,10 +60,22 @@ def execute(world: ProxyRealWorld, obs, actions: np.ndarray, writer: EpisodeWrit
     return check_outcome(family, variant, PoseTrajectory.from_samples(samples))
 
 
-def planning_records(trial_id: str, result: PlanResult, t_ns: int,
-                     backend_id: str) -> list[tuple[topics.Topic, object]]:
-    """Every plan, chunk and verdict of a planning result, as (topic, message) in log order."""
+def vlm_records(backend: PlannerBackend, trial_id: str, t_ns: int) -> list[tuple[topics.Topic, object]]:
+    """The VLM exchanges of the backend since the last take (a VLM backend's `take_calls()`; none offline)."""
+    take = getattr(backend, "take_calls", None)
     out: list[tuple[topics.Topic, object]] = []
+    for call in take() if take is not None else ():
+        call.trial_id = trial_id
+        call.timestamp.CopyFrom(m.timestamp(t_ns))
+        out.append((topics.VLM_CALL, call))
+    return out
+
+
+def planning_records(trial_id: str, result: PlanResult, t_ns: int, backend_id: str,
+                     calls: list[tuple[topics.Topic, object]] = ()) -> list[tuple[topics.Topic, object]]:
+    """Every VLM exchange (`calls`, from `vlm_records`), plan, chunk and verdict of a planning result, as
+    (topic, message) in log order."""
+    out: list[tuple[topics.Topic, object]] = list(calls)
     for a in result.attempts:
         out.append((topics.PLAN, a.plan.to_message(trial_id, t_ns)))
         out.append((topics.ACTION_CHUNK, m.ActionChunk(
@@ -79,9 +91,26 @@ def planning_records(trial_id: str, result: PlanResult, t_ns: int,
     return out
 
 
-def _write_planning(writer: EpisodeWriter, trial_id: str, result: PlanResult, t_ns: int, backend_id: str) -> None:
-    for topic, msg in planning_records(trial_id, result, t_ns, backend_id):
+def _write_planning(writer: EpisodeWriter, trial_id: str, result: PlanResult, t_ns: int, backend_id: str,
+                    calls: list) -> None:
+    for topic, msg in planning_records(trial_id, result, t_ns, backend_id, calls):
         writer.add_message(topic, t_ns, msg)
+
+
+def _write_stopped(path: Path, meta: EpisodeMeta, obs, calls: list, reason: str, overwrite: bool) -> None:
+    """Planning stopped (a VLM that never gave a usable reply): a finished log of I0 and every VLM exchange, its
+    metadata saying why. It has no TrialOutcome, so critic scores skip it."""
+    meta.provenance["stopped"] = reason
+    writer = EpisodeWriter(path, meta, overwrite=overwrite)
+    try:
+        writer.add_step(obs.time_ns, frame=obs.frame, action=obs.joint_state, joint_state=obs.joint_state,
+                        object_poses=obs.object_poses)
+        for topic, msg in calls:
+            writer.add_message(topic, obs.time_ns, msg)
+    except BaseException:
+        writer.abort()
+        raise
+    writer.close(interrupted=f"planning stopped: {reason}")
 
 
 def trial_name(planner: str, family: str, seed: int, index: int) -> str:
@@ -96,8 +125,18 @@ def run_trial(index: int, family: str, placement: str, variant: str, out: Path, 
     world = ProxyRealWorld(size=(size, size))
     try:
         obs = world.reset(make_layout(family, placement, variant), seed=seed * 1000 + index)
-        result = plan_staged(backend, predictor, family, variant, obs.frame, obs.joint_state, trial_id,
-                             seed * 1000 + index, out / "twins", planner, critic, seeds, (size, size), kin)
+        try:
+            result = plan_staged(backend, predictor, family, variant, obs.frame, obs.joint_state, trial_id,
+                                 seed * 1000 + index, out / "twins", planner, critic, seeds, (size, size), kin)
+        except VPTwinError as exc:
+            calls = vlm_records(backend, trial_id, obs.time_ns)
+            if calls:  # what the VLM was asked and answered is kept, in a log that says planning stopped
+                meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement,
+                                   fps=topics.FPS, seed=seed * 1000 + index,
+                                   provenance={"planner": planner, "backend": backend.backend_id})
+                _write_stopped(path, meta, obs, calls, str(exc), overwrite)
+            raise
+        calls = vlm_records(backend, trial_id, obs.time_ns)
         provenance = {"planner": planner, "backend": backend.backend_id, "critic_mode": str(critic).lower(),
                       "predictor": predictor.model_id if predictor is not None else "",
                       "reconstructed_slot": result.slot, "seeds": str(seeds), "accepted": str(result.accepted).lower(),
@@ -106,7 +145,7 @@ def run_trial(index: int, family: str, placement: str, variant: str, out: Path, 
                            fps=topics.FPS, seed=seed * 1000 + index, provenance=provenance)
         with EpisodeWriter(path, meta, overwrite=overwrite) as writer:
             t0 = obs.time_ns
-            _write_planning(writer, trial_id, result, t0, backend.backend_id)
+            _write_planning(writer, trial_id, result, t0, backend.backend_id, calls)
             executed = result.actions is not None
             if executed:
                 outcome = execute(world, obs, result.actions, writer, family, variant)

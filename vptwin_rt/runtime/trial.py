@@ -24,7 +24,8 @@ from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import PlannerBackend
 from vptwin_rt.planner.loop import plan_staged
-from vptwin_rt.planner.trial import NOT_EXECUTED, TrialSummary, planning_records, trial_name, trial_setup
+from vptwin_rt.planner.trial import (NOT_EXECUTED, TrialSummary, planning_records, trial_name, trial_setup,
+                                    vlm_records)
 from vptwin_rt.runtime.client import RemotePredictor, RuntimeClient
 from vptwin_rt.runtime.remote_twin import RemoteTwin
 
@@ -82,7 +83,8 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
             writer.meta.provenance.update({"predictor": predictor.model_id if predictor else "",
                                            "reconstructed_slot": result.slot,
                                            "accepted": str(result.accepted).lower(), "rejection": result.rejection})
-            for topic, msg in planning_records(trial_id, result, t0, backend.backend_id):
+            calls = vlm_records(backend, trial_id, t0)
+            for topic, msg in planning_records(trial_id, result, t0, backend.backend_id, calls):
                 writer.add_message(topic, t0, msg)
                 publisher.put(topic.name, topic.schema_name, t0, msg.SerializeToString(deterministic=True))
             executed = result.actions is not None
@@ -109,6 +111,8 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
             publisher.put(topics.TRIAL_OUTCOME.name, topics.TRIAL_OUTCOME.schema_name, t0,
                           outcome.SerializeToString(deterministic=True))
         except VPTwinError as exc:  # a dead node, a bad reply: finish the log now (not .partial), saying why
+            for topic, msg in vlm_records(backend, trial_id, t0):  # the VLM exchanges not yet written
+                writer.add_message(topic, t0, msg)
             writer.meta.provenance["stopped"] = str(exc)
             writer.close(interrupted=f"trial stopped: {exc}")
             raise

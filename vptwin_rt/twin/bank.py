@@ -141,8 +141,10 @@ def seed_params(sample: SeedSample, sha: str) -> SeedParams:
 
 
 def write_bank(ep: Episode, plan: A.TwinPlan, samples: dict[int, tuple[SeedSample, Path, str]],
-               rollouts: dict[int, SeedRollout], out: Path, overwrite: bool = False) -> BankResult:
+               rollouts: dict[int, SeedRollout], out: Path, overwrite: bool = False, calls: list = ()) -> BankResult:
+    """`calls`: the VLMCall records of the scene parse (a VLM parser's), written on the registry's VLM topic."""
     from recorder import EpisodeWriter
+    from schemas import topics
 
     verdict = S.success_filter(ep.meta.family, ep.meta.variant, rollouts[0])
     accepted = verdict.accepted
@@ -163,6 +165,10 @@ def write_bank(ep: Episode, plan: A.TwinPlan, samples: dict[int, tuple[SeedSampl
             import json
 
             w.attach("twin/scene_parse.json", "application/json", json.dumps(plan.parse, indent=1).encode())
+        for call in calls:
+            call.trial_id = ep.meta.episode_id
+            call.timestamp.FromNanoseconds(int(ep.times[0]))
+            w.add_message(topics.VLM_CALL, int(ep.times[0]), call)
         for i, t in enumerate(ep.times):
             w.add_frame(int(t), ep.frames[i])
             w.add_action(int(t), ep.actions[i])
@@ -187,7 +193,7 @@ def build_banks(logs: list[Path], setting: str, seeds: int = 10, workers: int = 
     if seeds < 1:
         raise VPTwinError(f"--seeds must be at least 1, got {seeds}")
     results: list[BankResult] = []
-    todo: list[tuple[Episode, A.TwinPlan, dict, Path]] = []
+    todo: list[tuple[Episode, A.TwinPlan, dict, Path, list]] = []
     redo: set[Path] = set()  # existing banks that are not complete: rebuilt in place
     for path in logs:
         out = bank_path(path, setting)
@@ -200,21 +206,22 @@ def build_banks(logs: list[Path], setting: str, seeds: int = 10, workers: int = 
             redo.add(out)
         ep = read_episode(path)
         plan = make_plan(ep, setting, parser)
+        calls = parser.take_calls() if hasattr(parser, "take_calls") else []  # a VLM parser's exchanges
         twin_dir = path.parent / "twins"
         twin_dir.mkdir(exist_ok=True)
         samples = {k: A.author_seed(plan, k, twin_dir) for k in range(seeds)}
-        todo.append((ep, plan, samples, out))
+        todo.append((ep, plan, samples, out, calls))
     jobs = [(str(samples[k][1]), k, ep.actions, ep.q0, ep.frames.shape[1:3], n)
-            for n, (ep, _, samples, _) in enumerate(todo) for k in sorted(samples)]
+            for n, (ep, _, samples, _, _) in enumerate(todo) for k in sorted(samples)]
     done: dict[int, dict[int, SeedRollout]] = {n: {} for n in range(len(todo))}
     bar = tqdm(total=len(jobs), desc=f"rollouts ({setting})", unit="seed", file=sys.stderr, disable=not progress)
 
     def finish(n: int, roll: SeedRollout) -> None:
         done[n][roll.seed] = roll
         bar.update(1)
-        ep, plan, samples, out = todo[n]
+        ep, plan, samples, out, calls = todo[n]
         if len(done[n]) == len(samples):
-            results.append(write_bank(ep, plan, samples, done.pop(n), out, overwrite or out in redo))
+            results.append(write_bank(ep, plan, samples, done.pop(n), out, overwrite or out in redo, calls))
 
     try:
         for job, roll in zip(jobs, run_jobs(run_seed, [job[:-1] for job in jobs], workers=workers, ray=ray),

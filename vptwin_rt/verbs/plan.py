@@ -8,6 +8,7 @@ from pathlib import Path
 
 from schemas.records import PLANNING_FAMILIES
 from vptwin_rt.cli import verb
+from vptwin_rt.planner.chat import add_backend_args, config_from_args
 
 
 def _args(p) -> None:
@@ -26,6 +27,7 @@ def _args(p) -> None:
     p.add_argument("--size", type=int, default=64, help="frame and rollout size in pixels (default 64)")
     p.add_argument("--mistake-rate", type=float, default=0.3,
                    help="share of offline proposals with one gross mistake (default 0.3)")
+    add_backend_args(p)
     p.add_argument("--overwrite", action="store_true", help="replace existing trial logs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--bus", metavar="ENDPOINT", nargs="?", const="tcp/127.0.0.1:7447", default=None,
@@ -47,7 +49,14 @@ def plan_cmd(args) -> int:
 
     if not 0.0 <= args.mistake_rate <= 1.0:
         raise VPTwinError(f"--mistake-rate must be in [0, 1], got {args.mistake_rate}")
-    backend = OfflineBackend({arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}, args.mistake_rate)
+    chat = config_from_args(args)
+    kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
+    if chat is None:
+        backend = OfflineBackend(kin, args.mistake_rate)
+    else:
+        from vptwin_rt.planner.vlm import OpenAIBackend
+
+        backend = OpenAIBackend(chat, kin)
     if args.bus is not None:
         from recorder.signals import graceful_termination
         from vptwin_rt.runtime.trial import run_bus_trials

@@ -8,6 +8,7 @@ from pathlib import Path
 from schemas.records import SETTINGS
 from vptwin_rt.cli import verb
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.planner.chat import add_backend_args, config_from_args
 from vptwin_rt.scaleout import add_ray_arg
 
 
@@ -31,6 +32,7 @@ def _rollouts_args(p) -> None:
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2; with a local --ray: its CPUs)")
     p.add_argument("--overwrite", action="store_true", help="rebuild banks that already exist")
     add_ray_arg(p)
+    add_backend_args(p, what="the vlm-authored setting's scene parse")
     p.add_argument("--json", action="store_true", help="print one JSON object per episode")
 
 
@@ -40,7 +42,7 @@ def rollouts(args) -> int:
     from vptwin_rt.twin.bank import build_banks
 
     results = build_banks(_episode_logs(args.logs), args.setting, seeds=args.seeds, workers=args.workers,
-                          overwrite=args.overwrite, ray=args.ray)
+                          overwrite=args.overwrite, ray=args.ray, parser=_scene_parser(args))
     for r in results:
         if args.json:
             print(json.dumps({"path": str(r.path), "skipped": r.skipped, "accepted": r.accepted,
@@ -49,6 +51,19 @@ def rollouts(args) -> int:
             state = "exists, skipped" if r.skipped else ("accepted" if r.accepted else "rejected")
             print(f"{r.path}: {state}{' - ' + r.reason if r.reason else ''}")
     return 0
+
+
+def _scene_parser(args):
+    """The scene parser the --backend flags choose: None (the offline OpenCV parser) or a VLM's."""
+    chat = config_from_args(args)
+    if chat is None:
+        return None
+    if args.setting != "vlm-authored":
+        raise VPTwinError("--backend openai parses scenes for --setting vlm-authored only (measured-catalog twins "
+                          "use no parse)")
+    from vptwin_rt.planner.vlm import VLMSceneParser, scene_client
+
+    return VLMSceneParser(scene_client(chat))
 
 
 def _failures_args(p) -> None:
