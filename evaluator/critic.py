@@ -11,9 +11,13 @@ did the plan succeed when executed on hardware (rejected plans are executed sepa
     Success rate = TP / trials     (the "Success" column: only accepted plans are deployed normally)
 
 A ratio whose denominator is zero is undefined and returned as None (the paper's "na"), never as 0:
-precision with no accepted plan, recall with no successful execution, F1 when every trial is a TN. A policy
-without an acceptance decision (the paper's pi_0.5) passes accepted=None for every trial: then only the
-success rate (successes / trials) is defined; the counts and all critic scores are None.
+precision with no accepted plan, recall with no successful execution, F1 when every trial is a TN.
+
+A trial without an acceptance decision (an open-loop policy executed without verification, the paper's
+pi_0.5; `TrialOutcome.no_decision`) passes accepted=None. The counts, precision, recall, F1 and the acceptance
+rate are taken over the decided trials only; the success rate is over all trials (a decided trial succeeds when
+accepted and successful, an undecided one when its execution succeeded). With no decided trial every critic
+score is None ("na") and only the success rate is defined.
 """
 
 from __future__ import annotations
@@ -40,8 +44,9 @@ class CriticScores:
     precision: float | None
     recall: float | None
     f1: float | None
-    acceptance_rate: float | None
-    success_rate: float
+    acceptance_rate: float | None  # (TP + FP) / decided trials
+    success_rate: float  # over all trials
+    n_decided: int  # trials with an acceptance decision (the ones the counts are over)
 
 
 def critic_scores(trials: Iterable[CriticTrial | tuple[bool | None, bool]]) -> CriticScores:
@@ -54,17 +59,15 @@ def critic_scores(trials: Iterable[CriticTrial | tuple[bool | None, bool]]) -> C
             raise VPTwinError(
                 f"trial {index}: expected (accepted: bool or None, executed_success: bool), got {(accepted, success)}"
             )
-    decisions = {accepted is None for accepted, _ in pairs}
-    if decisions == {True, False}:
-        raise VPTwinError("trials mix planners with and without an acceptance decision (accepted=None)")
     n = len(pairs)
-    if decisions == {True}:
-        successes = sum(success for _, success in pairs)
-        return CriticScores(n, None, None, None, None, None, None, None, None, successes / n)
-    tp = sum(accepted and success for accepted, success in pairs)
-    fp = sum(accepted and not success for accepted, success in pairs)
-    tn = sum(not accepted and not success for accepted, success in pairs)
-    fn = sum(not accepted and success for accepted, success in pairs)
+    decided = [(accepted, success) for accepted, success in pairs if accepted is not None]
+    undecided_successes = sum(success for accepted, success in pairs if accepted is None)
+    if not decided:
+        return CriticScores(n, None, None, None, None, None, None, None, None, undecided_successes / n, 0)
+    tp = sum(accepted and success for accepted, success in decided)
+    fp = sum(accepted and not success for accepted, success in decided)
+    tn = sum(not accepted and not success for accepted, success in decided)
+    fn = sum(not accepted and success for accepted, success in decided)
     return CriticScores(
         n_trials=n,
         tp=tp,
@@ -74,8 +77,9 @@ def critic_scores(trials: Iterable[CriticTrial | tuple[bool | None, bool]]) -> C
         precision=_ratio(tp, tp + fp),
         recall=_ratio(tp, tp + fn),
         f1=_ratio(2 * tp, 2 * tp + fp + fn),
-        acceptance_rate=(tp + fp) / n,
-        success_rate=tp / n,
+        acceptance_rate=(tp + fp) / len(decided),
+        success_rate=(tp + undecided_successes) / n,
+        n_decided=len(decided),
     )
 
 

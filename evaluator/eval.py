@@ -243,7 +243,7 @@ def _refresh_critic_scores(con) -> None:
     for planner, family, setting, accepted, success in groups:
         s = critic_scores(list(zip(accepted, success)))
         rows.append((planner, family, setting, s.n_trials, s.tp, s.fp, s.tn, s.fn, s.precision, s.recall, s.f1,
-                     s.acceptance_rate, s.success_rate))
+                     s.acceptance_rate, s.success_rate, s.n_decided))
     D.insert(con, "critic_scores", D.CRITIC_COLUMNS, rows)
 
 

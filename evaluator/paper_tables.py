@@ -260,8 +260,8 @@ def failure_episode_table(con, order: list[str]) -> list[str]:
 
 def critic_table(con) -> list[str]:
     """Success, precision, recall, F1 per planner and family (Table "Real-robot task success")."""
-    rows = con.execute("SELECT planner, family, n_trials, tp, \"precision\", recall, f1 FROM critic_scores "
-                       "ORDER BY ALL").fetchall()
+    rows = con.execute("SELECT planner, family, n_trials, tp, \"precision\", recall, f1, success_rate "
+                       "FROM critic_scores ORDER BY ALL").fetchall()
     if not rows:
         return []
     families = sorted({r[1] for r in rows})
@@ -285,7 +285,7 @@ def critic_table(con) -> list[str]:
                 if r is None:
                     text = ""
                 elif i == 0:
-                    text = f"{r[3] if r[3] is not None else 0}/{r[2]}"
+                    text = f"{round(r[7] * r[2])}/{r[2]}"  # successes over all trials, decided or not
                 else:
                     text = "na" if value is None else f"{value:.2f}"
                 if value is not None and best.get((f, i)) == value:
@@ -299,5 +299,5 @@ def _critic_value(row, i: int) -> float | None:
     if row is None:
         return None
     if i == 0:
-        return (row[3] or 0) / row[2]
+        return row[7]
     return row[3 + i]

@@ -37,6 +37,8 @@ CREATE TABLE IF NOT EXISTS critic_scores (
     planner VARCHAR, family VARCHAR, setting VARCHAR, n_trials INTEGER, tp INTEGER, fp INTEGER, tn INTEGER,
     fn INTEGER, "precision" DOUBLE, recall DOUBLE, f1 DOUBLE, acceptance_rate DOUBLE, success_rate DOUBLE,
     PRIMARY KEY (planner, family, setting));
+-- databases written before trials could lack an acceptance decision
+ALTER TABLE critic_scores ADD COLUMN IF NOT EXISTS n_decided INTEGER;
 CREATE TABLE IF NOT EXISTS eval_runs (
     run_id VARCHAR PRIMARY KEY, started_at TIMESTAMP, finished_at TIMESTAMP, inputs VARCHAR[],
     metrics_run VARCHAR[], metrics_skipped JSON, eval_size INTEGER, n_scored INTEGER, n_unchanged INTEGER,
@@ -61,7 +63,7 @@ POOLED_COLUMNS = (*GROUP_COLUMNS, "metric", "status", "value", "n_real", "n_fake
 TRIAL_COLUMNS = ("trial_path", "trial_id", "planner", "family", "setting", "episode_id", "accepted",
                  "executed_success", "rounds", "failure_mode", "t_ns", "trial_sha256")
 CRITIC_COLUMNS = ("planner", "family", "setting", "n_trials", "tp", "fp", "tn", "fn", "precision", "recall", "f1",
-                  "acceptance_rate", "success_rate")
+                  "acceptance_rate", "success_rate", "n_decided")
 RUN_COLUMNS = ("run_id", "started_at", "finished_at", "inputs", "metrics_run", "metrics_skipped", "eval_size",
                "n_scored", "n_unchanged", "n_trial_logs", "n_pooled_groups", "warnings")
 

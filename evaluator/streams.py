@@ -120,5 +120,6 @@ def trial_rows(path: Path) -> list[tuple]:
         meta = log.meta
         outcomes = log.trial_outcomes()
     return [(str(path.resolve()), msg.trial_id, msg.planner, meta.family, meta.setting,
-             meta.source_episode or meta.episode_id, bool(msg.accepted), bool(msg.executed_success),
+             meta.source_episode or meta.episode_id, None if msg.no_decision else bool(msg.accepted),
+             bool(msg.executed_success),
              int(msg.rounds), msg.failure_mode, int(t_ns), sha) for t_ns, msg in outcomes]

@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import pytest
 
 from evaluator.critic import CriticTrial, critic_scores
+from recorder import EpisodeWriter
+from schemas import messages as m
+from schemas import topics
+from schemas.records import EpisodeMeta
 from vptwin_rt.errors import VPTwinError
 
 ACCEPT, REJECT = True, False
@@ -58,12 +65,84 @@ def test_policy_without_acceptance_decision_has_only_a_success_rate():
     scores = critic_scores(trials((None, FAIL, 6), (None, SUCCESS, 1)))
     assert scores.success_rate == pytest.approx(1 / 7)
     assert scores.acceptance_rate is None and scores.precision is None and scores.f1 is None and scores.tp is None
+    assert scores.n_decided == 0
+
+
+def test_undecided_trials_count_for_success_only():
+    # 6 decided trials (2 TP, 1 FP, 2 TN, 1 FN) and 4 open-loop trials without a decision (3 succeed)
+    scores = critic_scores(trials((ACCEPT, SUCCESS, 2), (ACCEPT, FAIL, 1), (REJECT, FAIL, 2), (REJECT, SUCCESS, 1),
+                                  (None, SUCCESS, 3), (None, FAIL, 1)))
+    assert (scores.n_trials, scores.n_decided) == (10, 6)
+    assert (scores.tp, scores.fp, scores.tn, scores.fn) == (2, 1, 2, 1)  # the decided trials alone
+    assert scores.precision == pytest.approx(2 / 3) and scores.recall == pytest.approx(2 / 3)
+    assert scores.f1 == pytest.approx(4 / 6) and scores.acceptance_rate == pytest.approx(3 / 6)
+    assert scores.success_rate == pytest.approx((2 + 3) / 10)  # accepted successes + open-loop successes, of all
+    # adding undecided trials never moves the critic scores of the decided ones
+    decided_only = critic_scores(trials((ACCEPT, SUCCESS, 2), (ACCEPT, FAIL, 1), (REJECT, FAIL, 2),
+                                        (REJECT, SUCCESS, 1)))
+    assert (decided_only.precision, decided_only.recall, decided_only.f1) == (scores.precision, scores.recall,
+                                                                            scores.f1)
+
+
+def _trial_log(path: Path, planner: str, outcomes: list[tuple[bool | None, bool]]) -> Path:
+    with EpisodeWriter(path, EpisodeMeta(path.stem, "grasp_cup", setting="vlm-authored")) as w:
+        w.add_step(0, frame=np.zeros((8, 8, 3), np.uint8), action=np.zeros(14))
+        for i, (accepted, success) in enumerate(outcomes):
+            w.add_message(topics.TRIAL_OUTCOME, 1 + i, m.TrialOutcome(
+                trial_id=f"{planner}-{i}", planner=planner, accepted=bool(accepted), no_decision=accepted is None,
+                executed_success=success))
+    return path
+
+
+def test_no_decision_trials_from_logs_to_the_critic_table(tmp_path: Path, monkeypatch):
+    """TrialOutcome.no_decision survives the log, `plan --critic`'s reader and `vptwin eval`; the paper-style
+    table shows "na" for a policy without decisions and its success over all trials."""
+    import duckdb
+
+    import evaluator.eval as E
+    from evaluator.metrics import WeightsConfig
+    from evaluator.paper_tables import critic_table
+    from vptwin_rt.planner.trial import critic_from_logs
+
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
+    monkeypatch.delenv("VPTWIN_WEIGHTS_DIR", raising=False)
+    pi05 = [(None, SUCCESS), (None, FAIL), (None, FAIL), (None, SUCCESS)]  # 2 of 4 succeed, no decision
+    ours = [(ACCEPT, SUCCESS), (ACCEPT, FAIL), (REJECT, FAIL), (None, FAIL)]  # a mixed log: 3 decided
+    logs = [_trial_log(tmp_path / "pi05.mcap", "pi05", pi05), _trial_log(tmp_path / "ours.mcap", "ours", ours)]
+    from_logs = critic_from_logs([logs[0]])
+    assert from_logs == critic_scores(pi05) and from_logs.n_decided == 0 and from_logs.success_rate == 0.5
+    mixed = critic_from_logs([logs[1]])
+    assert (mixed.tp, mixed.fp, mixed.tn, mixed.fn, mixed.n_decided) == (1, 1, 1, 0, 3)
+    assert mixed.precision == 0.5 and mixed.success_rate == pytest.approx(1 / 4)
+    db = tmp_path / "m.duckdb"
+    E.evaluate(logs, E.EvalConfig(db=db, weights=WeightsConfig(weights_dir=tmp_path), skip_unavailable=True, size=0,
+                                  progress=False))
+    con = duckdb.connect(str(db), read_only=True)
+    accepted = con.execute("SELECT accepted FROM critic_trials WHERE planner = 'pi05'").fetchall()
+    rows = {r[0]: r[1:] for r in con.execute(
+        'SELECT planner, n_trials, n_decided, tp, "precision", recall, f1, acceptance_rate, success_rate '
+        "FROM critic_scores").fetchall()}
+    table = critic_table(con)
+    con.close()
+    assert accepted == [(None,)] * 4  # NULL in SQL: no decision, not a rejection
+    assert rows["pi05"] == (4, 0, None, None, None, None, None, 0.5)
+    assert rows["ours"][:3] == (4, 3, 1) and rows["ours"][7] == pytest.approx(1 / 4)
+    assert "| pi05 | **2/4** | na | na | na |" in table  # the better success rate is bold
+    assert "| ours | 1/4 | 0.50 | 1.00 | 0.67 |" in table
+
+
+def test_logs_written_before_no_decision_read_as_decided(tmp_path: Path):
+    """An older log's TrialOutcome has no `no_decision` field: it decoded as false, the trial counts as decided."""
+    old = m.TrialOutcome(trial_id="t", planner="p", accepted=False, executed_success=False)
+    assert m.TrialOutcome.FromString(old.SerializeToString()).no_decision is False
+    names = [f.name for f in m.TrialOutcome.DESCRIPTOR.fields]
+    assert names[:7] == ["timestamp", "trial_id", "planner", "accepted", "executed_success", "rounds",
+                         "failure_mode"]  # field numbers 1..7 unchanged (append-only)
+    assert m.TrialOutcome.DESCRIPTOR.fields_by_name["no_decision"].number == 8
 
 
 def test_bad_trial_sets_are_rejected():
     with pytest.raises(VPTwinError, match="at least one"):
         critic_scores([])
-    with pytest.raises(VPTwinError, match="mix"):
-        critic_scores([(None, FAIL), (ACCEPT, SUCCESS)])
     with pytest.raises(VPTwinError, match="trial 1"):
         critic_scores([(ACCEPT, SUCCESS), (ACCEPT, "yes")])

@@ -196,14 +196,16 @@ def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None,
     return summaries
 
 
-def outcomes_from_logs(paths: list[Path]) -> list[tuple[bool, bool]]:
-    """(accepted, executed_success) of every trial in the logs (`EpisodeLog.trial_outcomes`)."""
+def outcomes_from_logs(paths: list[Path]) -> list[tuple[bool | None, bool]]:
+    """(accepted, executed_success) of every trial in the logs (`EpisodeLog.trial_outcomes`); accepted is None
+    for a trial without an acceptance decision (`TrialOutcome.no_decision`)."""
     from replay import open_log
 
     pairs = []
     for path in paths:
         with open_log(path) as log:
-            pairs += [(msg.accepted, msg.executed_success) for _, msg in log.trial_outcomes()]
+            pairs += [(None if msg.no_decision else msg.accepted, msg.executed_success)
+                      for _, msg in log.trial_outcomes()]
     return pairs
 
 

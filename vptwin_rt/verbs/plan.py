@@ -92,7 +92,9 @@ def plan_cmd(args) -> int:
               + (f" [{t.rejection}]" if t.rejection else ""))
     if scores is not None:
         fmt = lambda v: "na" if v is None else f"{v:.2f}"  # noqa: E731
-        print(f"critic: TP {scores.tp} FP {scores.fp} TN {scores.tn} FN {scores.fn}; precision {fmt(scores.precision)}"
+        count = lambda v: "na" if v is None else str(v)  # noqa: E731
+        print(f"critic: TP {count(scores.tp)} FP {count(scores.fp)} TN {count(scores.tn)} FN {count(scores.fn)} over "
+              f"{scores.n_decided} decided trials; precision {fmt(scores.precision)}"
               f" recall {fmt(scores.recall)} F1 {fmt(scores.f1)}")
     else:
         print("critic scores: run with --critic (rejected plans must be executed to score the critic)")
