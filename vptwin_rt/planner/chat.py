@@ -29,7 +29,6 @@ import hashlib
 import json
 import os
 import re
-import socket
 import time
 import urllib.error
 import urllib.parse
@@ -291,10 +290,10 @@ class ChatClient:
             hint = f" (check ${self.config.api_key_env})" if exc.code in (401, 403) else ""
             raise _Transport(f"HTTP {exc.code} {exc.reason}{hint}: {detail}", exc.code,
                              retry=exc.code == 429 or exc.code >= 500, body=detail) from None
-        except (TimeoutError, socket.timeout):
+        except TimeoutError:  # socket.timeout is TimeoutError
             raise _Transport(f"no reply within {timeout:g} s (timeout)") from None
         except urllib.error.URLError as exc:
-            if isinstance(exc.reason, TimeoutError | socket.timeout):
+            if isinstance(exc.reason, TimeoutError):
                 raise _Transport(f"no reply within {timeout:g} s (timeout)") from None
             raise _Transport(f"cannot reach the server ({exc.reason})") from None
         except (ConnectionError, OSError) as exc:  # reset mid-reply, a closed socket

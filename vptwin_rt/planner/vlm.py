@@ -28,8 +28,16 @@ import json
 import numpy as np
 
 from vptwin_rt.errors import VPTwinError
-from vptwin_rt.planner.backend import (PROMPTS, SCHEMAS, WHOLE_SKILL, JudgeRequest, ProposeRequest, RefineRequest,
-                                       Verdict, stages_of)
+from vptwin_rt.planner.backend import (
+    PROMPTS,
+    SCHEMAS,
+    WHOLE_SKILL,
+    JudgeRequest,
+    ProposeRequest,
+    RefineRequest,
+    Verdict,
+    stages_of,
+)
 from vptwin_rt.planner.chat import ChatClient, ChatConfig
 from vptwin_rt.planner.notes import MotionNote
 from vptwin_rt.planner.skills import SceneContext, SymbolicPlan, Waypoint, choose_rotation, heading
@@ -120,7 +128,7 @@ class OpenAIBackend:
     def _stage_text(self, note: MotionNote, index: int) -> dict[str, str]:
         stages = stages_of(note, index)
         lines, primitives = [], []
-        for j, stage in stages:
+        for _, stage in stages:
             primitives += [p for p in stage.primitives if p not in primitives]
             for rule in stage.waypoints:
                 prefix = f"[{stage.name}] " if index == WHOLE_SKILL else ""
@@ -151,7 +159,8 @@ class OpenAIBackend:
             for i, s in enumerate(doc["steps"]):
                 where = f"$.steps[{i}]"
                 if s["primitive"] not in allowed:
-                    out.append(f"{where}.primitive: {s['primitive']} is not allowed here ({', '.join(sorted(allowed))})")
+                    out.append(f"{where}.primitive: {s['primitive']} is not allowed here "
+                               f"({', '.join(sorted(allowed))})")
                 if s["arm"] != arm:
                     out.append(f"{where}.arm: {s['arm']!r}, the {arm} arm does this skill")
                 if s["primitive"] == "MOVE" and "tcp_m" not in s:
@@ -180,7 +189,8 @@ class OpenAIBackend:
     def refine(self, request: RefineRequest) -> SymbolicPlan:
         prop, round_ = request.propose, len(request.history)
         stage = self._stage_text(prop.note, prop.index)
-        history = "; ".join(f"round {r}: {v.code or 'failed'}: {v.feedback}" for r, (_, v) in enumerate(request.history))
+        history = "; ".join(f"round {r}: {v.code or 'failed'}: {v.feedback}"
+                            for r, (_, v) in enumerate(request.history))
         images, labels = [prop.image], ["the current image"]
         if request.judged is not None:
             extra, more = _judge_images(request.judged)

@@ -24,8 +24,7 @@ from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import PlannerBackend
 from vptwin_rt.planner.loop import plan_staged
-from vptwin_rt.planner.trial import (NOT_EXECUTED, TrialSummary, planning_records, trial_name, trial_setup,
-                                    vlm_records)
+from vptwin_rt.planner.trial import NOT_EXECUTED, TrialSummary, planning_records, trial_name, trial_setup, vlm_records
 from vptwin_rt.runtime.client import RemotePredictor, RuntimeClient
 from vptwin_rt.runtime.remote_twin import RemoteTwin
 
