@@ -110,6 +110,31 @@ def test_an_explicit_anchor_replaces_the_first_observed_latent():
                 torch.testing.assert_close(got, expected)
 
 
+def test_the_stabilization_level_option_tags_every_history_slot(monkeypatch):
+    """The inference option must reach the window's history tags (an option that is parsed but not passed on
+    would leave 15 there), only the history's: the new slot still jumps 999 -> 0. Outside the history noise
+    Stage 2 trained on (1..history_noise_max) it is refused."""
+    model = VPTwinCore(micro_config(horizon=4, context_slots=0)).eval()
+    step = RecordingStep()
+    rollout_latents(model, _unit(torch.randn(1, 1, 4, 8, 8)), torch.zeros(1, 6, 14), None, 5,
+                    torch.Generator().manual_seed(0), step, history_level=60)
+    for call in step.calls:
+        length = call["t"].shape[1]
+        assert call["t"].tolist() == [[60] * (length - 1) + [999]]
+        assert call["s"].tolist() == [[60] * (length - 1) + [0]]
+    seen = []
+    monkeypatch.setattr("vptwin_rt.predictor.predictors.rollout_latents",
+                        lambda *args, history_level=None: seen.append(history_level) or _unit(
+                            torch.randn(1, args[4], 4, 8, 8)))
+    request = PredictionRequest(np.zeros((1, 32, 32, 3), np.uint8), np.zeros((3, 14), np.float32), None, None, 15.0)
+    LearnedPredictor(model, "m", "h", stabilization_level=60).predict(request)
+    LearnedPredictor(model, "m", "h").predict(request)
+    assert seen == [60, None]
+    for bad in (0, model.config.history_noise_max + 1):
+        with pytest.raises(VPTwinError, match="stabilization_level"):
+            LearnedPredictor(model, "m", "h", stabilization_level=bad)
+
+
 def test_cycle_slots_and_context_choice():
     assert cycle_slots([0, 1, 2], 10) == [0, 1, 2, 0, 1, 2, 0, 1, 2, 0]
     assert cycle_slots([4], 3) == [4, 4, 4]
@@ -141,7 +166,7 @@ def test_predictor_feeds_k_cycled_seed_clips_and_zeros_for_k0(monkeypatch):
     model = VPTwinCore(config).eval()
     seen = {}
 
-    def fake_rollout(model, observed, actions, context, n_future, generator):
+    def fake_rollout(model, observed, actions, context, n_future, generator, history_level=None):
         seen["context"] = context
         return _unit(torch.randn(1, n_future, 4, 8, 8))
 

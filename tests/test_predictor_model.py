@@ -159,8 +159,9 @@ def _randomised(model):
     return model.eval()
 
 
-def test_terminal_only_up_half_equals_the_full_network():
-    config = micro_config(horizon=4, context_slots=2)
+@pytest.mark.parametrize("action_map", [False, True])
+def test_terminal_only_up_half_equals_the_full_network(action_map):
+    config = micro_config(horizon=4, context_slots=2, dyn_action_map=action_map)
     model = _randomised(VPTwinCore(config))
     inputs = _dynamics_inputs(config, 4)
     with torch.no_grad():
@@ -170,10 +171,11 @@ def test_terminal_only_up_half_equals_the_full_network():
     torch.testing.assert_close(shortcut, full, atol=1e-5, rtol=1e-5)
 
 
-def test_a_slot_does_not_depend_on_later_slots_or_the_window_length():
+@pytest.mark.parametrize("action_map", [False, True])
+def test_a_slot_does_not_depend_on_later_slots_or_the_window_length(action_map):
     """Per-frame normalisation + causal attention: slot j's output in a long window equals the terminal output
     of the window cut after j (GroupNorm pooled over time, or non-causal attention, would break this)."""
-    config = micro_config(horizon=4, context_slots=2)
+    config = micro_config(horizon=4, context_slots=2, dyn_action_map=action_map)
     model = _randomised(VPTwinCore(config))
     x, t, s, actions, context, anchor = _dynamics_inputs(config, 4)
     t[:, 1], s[:, 1] = 999, 0  # slot 1 is the terminal slot of the 2-slot prefix

@@ -54,6 +54,8 @@ class PredictorConfig:
     dyn_emb: int = 512  # noise-level and action embedding width (action MLP 14 -> 64 -> 128 -> 128 -> 512)
     dyn_infer_steps: int = 1  # 999 -> 0
     dyn_residual: bool = False  # F predicts the terminal latent as a step from the previous slot's (not in paper)
+    dyn_action_map: bool = False  # the action also enters as a learned per-pixel map at the bottleneck (not in
+    # paper; measured for the action-only model in docs/predictor.md, off until it earns its place)
     # --- noise schedule (sigmoid betas, v-prediction, CTM-style (t, s) jumps) ---------------------------
     timesteps: int = 1000
     noise_clip: float = 6.0  # Gaussian noise is clipped to [-6, 6]

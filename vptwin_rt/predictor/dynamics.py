@@ -2,7 +2,8 @@
 
 Input volume (channels per slot): the mixed-noise observation latent, then `context_slots` rollout latents
 (channel concatenation at the first convolution), then optionally the anchor latent. Per slot, FiLM from the
-(t, s) noise-level embedding and, separately, FiLM from the action embedding modulate every residual block.
+(t, s) noise-level embedding and, separately, FiLM from the action embedding modulate every residual block;
+with `dyn_action_map` the action embedding is also decoded to a per-pixel feature map added at the bottleneck.
 Blocks factorise space and time: (1,3,3) convolutions and spatial attention per frame, causal
 temporal attention with rotary positions across frames (so any prefix length L works).
 
@@ -172,6 +173,13 @@ class DynamicsNet(nn.Module):
             if level < len(widths) - 1:
                 self.downsample.append(
                     FrameConv(width, width, stride=2) if config.dyn_downsample else nn.Identity())
+        if config.dyn_action_map:
+            # FiLM scales and shifts every pixel alike, so from actions alone it cannot draw something that is not
+            # in the frame yet (an arm entering from off-screen); a per-pixel map of the bottleneck can.
+            side = config.latent_size // (2 ** (len(widths) - 1) if config.dyn_downsample else 1)
+            self.action_map_shape = (c_prev, side, side)
+            self.action_map = nn.Sequential(nn.Linear(emb, 4 * emb), nn.SiLU(),
+                                            zero_module(nn.Linear(4 * emb, c_prev * side * side)))
         self.mid = Level(c_prev, c_prev, 2, emb, heads, spatial=True, temporal=True)
         self.up = nn.ModuleList()
         self.upsample = nn.ModuleList()
@@ -225,6 +233,8 @@ class DynamicsNet(nn.Module):
             skips.append(h[:, :, keep])
             if level < len(self.downsample):
                 h = self.downsample[level](h)
+        if self.config.dyn_action_map:
+            h = h + self.action_map(action_emb).reshape(b, length, *self.action_map_shape).transpose(1, 2)
         h = self.mid(h, noise_emb, action_emb)[:, :, keep]
         noise_last, action_last = noise_emb[:, keep], action_emb[:, keep]
         for i, block in enumerate(self.up):

@@ -22,10 +22,12 @@ DynamicsStep = Callable[..., torch.Tensor]
 @torch.no_grad()
 def rollout_latents(model: VPTwinCore, observed: torch.Tensor, actions: torch.Tensor, context: torch.Tensor | None,
                     n_future: int, generator: torch.Generator | None = None,
-                    step: DynamicsStep | None = None, anchor: torch.Tensor | None = None) -> torch.Tensor:
+                    step: DynamicsStep | None = None, anchor: torch.Tensor | None = None,
+                    history_level: int | None = None) -> torch.Tensor:
     """observed (B, n, C, h, w) latents of frames 0..n-1; actions (B, n + n_future, 14) for every frame;
     context (B, slots, n + n_future, C, h, w) or None; anchor (B, C, h, w), the episode's first latent
-    (default: observed frame 0; used only with anchor_first_frame). Returns latents of frames n..n+n_future-1."""
+    (default: observed frame 0; used only with anchor_first_frame); history_level: the noise index history slots
+    are tagged with (default: the config's stabilization_level). Returns latents of frames n..n+n_future-1."""
     config, schedule = model.config, model.schedule
     step = step or model.dynamics_window
     b, n = observed.shape[:2]
@@ -34,6 +36,7 @@ def rollout_latents(model: VPTwinCore, observed: torch.Tensor, actions: torch.Te
     elif anchor is None:
         anchor = observed[:, 0]
     window = observed[:, -config.horizon :]
+    level = config.stabilization_level if history_level is None else history_level
     predictions = []
     for frame in range(n, n + n_future):
         fresh = schedule.noise((b, *observed.shape[2:]), generator).to(observed.device)
@@ -42,7 +45,7 @@ def rollout_latents(model: VPTwinCore, observed: torch.Tensor, actions: torch.Te
         first = frame - length + 1  # frame index of slot 0
         window_actions = actions[:, first : frame + 1]
         window_context = context[:, :, first : frame + 1] if context is not None else None
-        history = torch.full((b, length), config.stabilization_level, dtype=torch.long)
+        history = torch.full((b, length), level, dtype=torch.long)
         for t_idx, s_idx in schedule.inference_schedule(config.dyn_infer_steps):
             t, s = history.clone(), history.clone()
             t[:, -1], s[:, -1] = t_idx, s_idx

@@ -50,14 +50,19 @@ class LearnedPredictor:
     Options: context_k / context_seed / context_ids choose the rollouts shown (see `context.choose_context`;
     the chosen seeds are cycled over the slots, k = 0 is all-zero context); noise_seed fixes the Gaussian
     latents, so the same request always gives the same frames; decoder_steps overrides the number of
-    consistency-decoder jumps of the checkpoint's config (3 = the paper's 999 -> 666 -> 333 -> 0, the default).
+    consistency-decoder jumps of the checkpoint's config (3 = the paper's 999 -> 666 -> 333 -> 0, the default);
+    stabilization_level overrides the noise index history slots are tagged with (the config's by default).
     """
 
     def __init__(self, model: VPTwinCore, model_id: str, checkpoint_hash: str, context_k: int | None = None,
                  context_seed: int = 0, context_ids: list[int] | None = None, noise_seed: int = 0,
-                 decoder_steps: int | None = None):
+                 decoder_steps: int | None = None, stabilization_level: int | None = None):
         if decoder_steps is not None and not 1 <= int(decoder_steps) <= model.config.timesteps - 1:
             raise VPTwinError(f"decoder_steps must be between 1 and {model.config.timesteps - 1}, got {decoder_steps}")
+        top = model.config.history_noise_max  # history tags outside what Stage 2 trained on mean nothing to F
+        if stabilization_level is not None and not 1 <= int(stabilization_level) <= top:
+            raise VPTwinError(f"stabilization_level must be between 1 and {top} (the history noise Stage 2 "
+                              f"trained on), got {stabilization_level}")
         self.model = model.eval()
         self.model_id = model_id
         self.checkpoint_hash = checkpoint_hash
@@ -65,6 +70,7 @@ class LearnedPredictor:
         self.context_k, self.context_seed, self.context_ids = context_k, context_seed, context_ids
         self.noise_seed = noise_seed
         self.decoder_steps = None if decoder_steps is None else int(decoder_steps)
+        self.stabilization_level = None if stabilization_level is None else int(stabilization_level)
 
     @classmethod
     def from_checkpoint(cls, directory: Path, **options) -> LearnedPredictor:
@@ -92,7 +98,8 @@ class LearnedPredictor:
                        for k in dict.fromkeys(s for s in slots if s is not None)}
             zeros = torch.zeros_like(observed[0, :1]).expand(request.n_frames, *observed.shape[2:])
             context = torch.stack([encoded[k] if k is not None else zeros for k in slots])[None]
-        latents = rollout_latents(model, observed, actions, context, request.n_frames - request.n_context, generator)
+        latents = rollout_latents(model, observed, actions, context, request.n_frames - request.n_context, generator,
+                                  history_level=self.stabilization_level)
         images = decode_latents(model, latents[0], generator, steps=self.decoder_steps)
         return to_uint8_frames(images, height, width).numpy()
 
