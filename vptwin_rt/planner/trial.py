@@ -45,13 +45,22 @@ class TrialSummary:
     rounds: int
     failure_mode: str
     rejection: str
+    no_decision: bool = False  # executed without an acceptance decision (the open-loop policy)
 
 
 def execute(world: ProxyRealWorld, obs, actions: np.ndarray, writer: EpisodeWriter, family: str,
             variant: str) -> Outcome:
     """Run the trajectory on the world, logging each step (frame i is observed before action i)."""
+    return execute_closed_loop(world, obs, lambda _obs, i: actions[i], len(actions), writer, family, variant)
+
+
+def execute_closed_loop(world: ProxyRealWorld, obs, act, steps: int, writer: EpisodeWriter, family: str,
+                        variant: str) -> Outcome:
+    """Run `steps` actions on the world, `act(obs, i)` choosing action i from observation i (an open-loop policy;
+    `execute` for a planned trajectory), logging each step (frame i is observed before action i)."""
     samples = []
-    for action in actions:
+    for i in range(steps):
+        action = act(obs, i)
         writer.add_step(obs.time_ns, frame=obs.frame, action=action, joint_state=obs.joint_state,
                         object_poses=obs.object_poses)
         samples.append(obs.object_poses)

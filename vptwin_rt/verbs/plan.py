@@ -17,8 +17,12 @@ def _args(p) -> None:
     p.add_argument("--out", required=True, help="output directory for the trial logs")
     p.add_argument("--predictor", default="sim-seed0",
                    help="copy-last, sim-seed0 (default), a `vptwin train` checkpoint dir, or module:factory")
-    p.add_argument("--planner", default="vptwin", choices=("vptwin", "sim-only"),
-                   help="vptwin: staged, b_sim and b_vp; sim-only: SIMPACT-style whole-skill, simulation judge only")
+    p.add_argument("--planner", default="vptwin", choices=("vptwin", "sim-only", "open-loop"),
+                   help="vptwin: staged, b_sim and b_vp; sim-only: SIMPACT-style whole-skill, simulation judge only; "
+                        "open-loop: the --policy executed without verification (no acceptance decision)")
+    p.add_argument("--policy", metavar="DIR", help="open-loop: a `vptwin train-policy` checkpoint directory")
+    p.add_argument("--execution", default="ensemble", choices=("ensemble", "chunk"),
+                   help="open-loop: temporal ensembling of every step's chunk (default, as ACT) or chunk by chunk")
     p.add_argument("--critic", action="store_true",
                    help="plan through every substage and execute rejected plans too (for critic scores)")
     p.add_argument("--seed", type=int, default=0, help="trial seed (world physics and proposal noise)")
@@ -47,6 +51,10 @@ def plan_cmd(args) -> int:
     from vptwin_rt.world import ik as ikm
     from vptwin_rt.world import rig
 
+    if args.planner == "open-loop":
+        return _open_loop(args)
+    if args.policy is not None:
+        raise VPTwinError("--policy is only for --planner open-loop")
     if not 0.0 <= args.mistake_rate <= 1.0:
         raise VPTwinError(f"--mistake-rate must be in [0, 1], got {args.mistake_rate}")
     chat = config_from_args(args)
@@ -98,4 +106,34 @@ def plan_cmd(args) -> int:
               f" recall {fmt(scores.recall)} F1 {fmt(scores.f1)}")
     else:
         print("critic scores: run with --critic (rejected plans must be executed to score the critic)")
+    return 0
+
+
+def _open_loop(args) -> int:
+    """`--planner open-loop`: the policy runs each trial without verification; only a success rate is scored."""
+    from vptwin_rt.errors import VPTwinError
+
+    if args.policy is None:
+        raise VPTwinError("--planner open-loop needs --policy DIR (a `vptwin train-policy` checkpoint)")
+    if args.bus is not None or args.critic or args.backend != "offline":
+        raise VPTwinError("--planner open-loop takes no --bus, --critic or VLM backend: it makes no decision to judge")
+    import torch
+
+    from vptwin_rt.planner.trial import critic_from_logs
+    from vptwin_rt.policy.run import run_policy_trials
+
+    torch.set_num_threads(1)
+    trials = run_policy_trials(args.policy, args.family, args.trials, Path(args.out), args.seed, args.placement,
+                               size=args.size, execution=args.execution, overwrite=args.overwrite)
+    scores = critic_from_logs([t.path for t in trials])
+    summary = {"planner": args.planner, "policy": args.policy, "trials": len(trials), "accepted": None,
+               "executed": len(trials), "executed_successes": sum(t.executed_success for t in trials),
+               "critic": asdict(scores), "logs": [{**asdict(t), "path": str(t.path)} for t in trials]}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    print(f"open-loop on {args.family}: {summary['executed_successes']}/{len(trials)} successes "
+          f"(success rate {scores.success_rate:.2f}); no acceptance decision, critic scores na")
+    for t in trials:
+        print(f"  {t.trial_id}: {t.placement}, {'success' if t.executed_success else t.failure_mode or 'failure'}")
     return 0

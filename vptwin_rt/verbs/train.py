@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from schemas.records import FAMILIES
 from vptwin_rt.cli import verb
 from vptwin_rt.predictor.config import CONFIGS
 
@@ -71,4 +72,50 @@ def train(args: argparse.Namespace) -> int:
     else:
         print(f"stage {result.stage}: {result.steps_done} steps on {len(episodes)} episode(s) -> {result.out_dir}"
               + (f" (loss {summary['first_loss']:.4f} -> {summary['final_loss']:.4f})" if result.losses else ""))
+    return 0
+
+
+def _policy_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--family", required=True, choices=FAMILIES, help="task family; logs of other families are skipped")
+    p.add_argument("--logs", nargs="+", required=True, help="episode .mcap files or directories of them")
+    p.add_argument("--out", required=True, help="policy checkpoint directory (config.json + policy.safetensors)")
+    p.add_argument("--steps", type=int, default=2000, help="optimizer steps (default 2000)")
+    p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    p.add_argument("--batch", type=int, default=32, help="samples per step (default 32)")
+    p.add_argument("--chunk", type=int, default=15, help="K: future actions predicted per step (default 15, 1 s)")
+    p.add_argument("--image-size", type=int, default=64, help="policy input side in pixels (default 64)")
+    p.add_argument("--split", default="train",
+                   help="train on successful episodes of this split only (default train; 'any' for every split)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+@verb("train-policy", help="Train the open-loop chunked-action policy baseline (ACT-style) on recorded demos",
+      args=_policy_args)
+def train_policy_cmd(args: argparse.Namespace) -> int:
+    from vptwin_rt.errors import VPTwinError
+    from vptwin_rt.policy.model import PolicyConfig
+    from vptwin_rt.policy.train import demos_from_logs, train_policy
+
+    for name in ("steps", "batch", "chunk", "threads"):
+        if getattr(args, name) < 1:
+            raise VPTwinError(f"--{name} must be at least 1, got {getattr(args, name)}")
+    if not 16 <= args.image_size <= 256 or args.image_size % 16:
+        raise VPTwinError(f"--image-size must be a multiple of 16 in 16..256, got {args.image_size}")
+    import torch
+
+    torch.set_num_threads(args.threads)
+    demos, hashes = demos_from_logs(args.logs, args.family, None if args.split == "any" else args.split)
+    config = PolicyConfig(image_size=args.image_size, chunk=args.chunk)
+    result = train_policy(demos, args.out, args.family, config, args.steps, args.seed, args.batch,
+                          data_hashes=hashes, progress=not args.quiet)
+    summary = {"out": str(result.out_dir), "steps": result.steps, "episodes": result.episodes,
+               "first_loss": result.losses[0], "final_loss": result.losses[-1],
+               "seconds": round(result.seconds, 1)}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"policy: {result.steps} steps on {result.episodes} episode(s) -> {result.out_dir} "
+              f"(L1 {summary['first_loss']:.4f} -> {summary['final_loss']:.4f})")
     return 0
