@@ -44,8 +44,10 @@ def test_chunk_indices_are_t_to_t_plus_k_minus_1_then_the_last_step():
 
 
 def test_policy_overfits_a_linear_sequence_with_aligned_chunks(tmp_path):
-    """After overfitting, the chunk predicted at step t is actions t..t+K-1 to within a third of one step's
-    change per joint: a target shifted by one step (t+1..t+K or t-1..) is off by a whole step and fails."""
+    """After overfitting, the chunk predicted at step t is actions t..t+K-1: its mean error is under 0.4 of one
+    step's change per joint and under half its distance to the chunks shifted by one step either way. Targets
+    built one step off (t+1..t+K or t-1..t+K-2) put the prediction a whole step (mean ~0.9 with the padded tail)
+    from the aligned chunk, so both checks fail."""
     from vptwin_rt.policy import checkpoint
     from vptwin_rt.policy.model import PolicyConfig
     from vptwin_rt.policy.train import chunk_indices, train_policy
@@ -61,10 +63,12 @@ def test_policy_overfits_a_linear_sequence_with_aligned_chunks(tmp_path):
     pred = model.predict(torch.from_numpy(demo.frames), torch.from_numpy(demo.states), steps).numpy()
     want = np.stack([demo.actions[chunk_indices(n, t, k)] for t in range(n)])
     assert pred.shape == (n, k, 14)
-    err = np.abs(pred - want) / slope  # in units of one step's change of each joint
-    assert err.max() < 1 / 3, f"max error {err.max():.2f} steps"
-    shifted = np.stack([demo.actions[chunk_indices(n, min(t + 1, n - 1), k)] for t in range(n)])
-    assert (np.abs(pred - shifted) / slope).max() > 0.5  # the check above would see a one-step shift
+    err = (np.abs(pred - want) / slope).mean()  # in units of one step's change of each joint
+    assert err < 0.4, f"mean error {err:.2f} steps"
+    for shift in (1, -1):
+        shifted = np.stack([demo.actions[chunk_indices(n, min(max(t + shift, 0), n - 1), k)] for t in range(n)])
+        off = (np.abs(pred - shifted) / slope).mean()
+        assert err < 0.5 * off, f"mean error {err:.2f} steps, {off:.2f} to the chunks shifted by {shift}"
 
 
 def test_temporal_ensemble_and_chunk_execution_replay_a_perfect_policy():

@@ -124,7 +124,7 @@ def train_policy(demos: list[Demo], out_dir: str | Path, family: str, config=Non
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         optimizer.step()
         schedule.step()
-        losses.append(float(loss))
+        losses.append(loss.item())
         bar.set_postfix(l1=f"{losses[-1]:.4f}", refresh=False)
     seconds = time.perf_counter() - start
     model.eval()
