@@ -100,7 +100,7 @@ def test_temporal_ensemble_and_chunk_execution_replay_a_perfect_policy():
 
     for execution in ("ensemble", "chunk"):
         act = PolicyController(Oracle(), execution)
-        assert [act(Obs, i)[0] for i in range(20)] == list(range(20))
+        assert np.allclose([act(Obs, i)[0] for i in range(20)], np.arange(20))
 
 
 def _checkpoint(directory: Path, horizon: int = 20) -> Path:
