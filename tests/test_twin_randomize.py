@@ -117,13 +117,18 @@ def test_vlm_parameters_uniform_in_authored_interval_around_suggestion():
     assert not any(k.startswith("towel.") for s in samples for k in s.params)
 
 
-def test_vlm_towel_mass_follows_density_and_volume():
-    for s in draws("vlm-authored", 2, "wipe_table", {}, n=200):
-        p = s.params
-        mass = p["towel.density_kg_m3"] * p["towel.width_cm"] * p["towel.depth_cm"] * p["towel.height_cm"] * 1e-3
-        assert p["towel.mass_g"] == pytest.approx(np.clip(mass, 1.47, 101.47))
-    row = R.VLM_RANGES  # the paper's suggested rows are mutually consistent
-    assert 90 * 16 * 16 * 1.8 * 1e-3 == pytest.approx(row["towel.mass_g"].suggested, abs=0.01)
+def test_vlm_towel_mass_is_sampled_uniformly_from_its_own_row():
+    """The appendix samples every authored parameter uniformly from its interval, the towel-mass row included:
+    the mass draw is not replaced by density x volume (that product is not uniform and rarely equals the draw)."""
+    samples = draws("vlm-authored", 2, "wipe_table", {}, n=300)
+    row = R.VLM_RANGES["towel.mass_g"]
+    mass = np.array([s.params["towel.mass_g"] for s in samples])
+    assert mass.min() >= row.low and mass.max() <= row.high
+    assert stats.kstest(mass, stats.uniform(row.low, row.high - row.low).cdf).pvalue > 0.01
+    product = np.array([s.params["towel.density_kg_m3"] * s.params["towel.width_cm"] * s.params["towel.depth_cm"]
+                        * s.params["towel.height_cm"] * 1e-3 for s in samples])
+    assert np.mean(np.abs(mass - np.clip(product, row.low, row.high)) < 0.01) < 0.05
+    assert 90 * 16 * 16 * 1.8 * 1e-3 == pytest.approx(row.suggested, abs=0.01)  # the suggested rows agree
 
 
 def test_severity_and_errors():

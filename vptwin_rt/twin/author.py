@@ -30,6 +30,8 @@ from vptwin_rt.world.sim import CONTROL_HZ, Simulator, compile_spec
 # The paper's catalog cloth is 1.0 mm thick; the catalog twin collides with a thicker sheet (world/objects.py:
 # thinner vertex radii tunnel through cup walls), so a sampled thickness applies as an offset from 1.0 mm.
 CLOTH_PAPER_THICKNESS_MM = 1.0
+# The catalog cloth's nominal friction is O.CLOTH_FRICTION_NOMINAL on the tables' (PhysX material) scale; a
+# table value mu applies as MuJoCo friction O.cloth_contact_friction(mu) = (mu + table friction) / 2.
 # The VLM table has a dynamic effort (N) but MuJoCo's joint has viscous damping: scale the catalog damping by
 # dynamic effort / suggested dynamic effort.
 VLM_DYNAMIC_EFFORT_REF_N = R.VLM_RANGES["drawer.dynamic_effort_n"].suggested
@@ -50,7 +52,8 @@ def catalog_nominal(objects: list[O.SceneObject]) -> dict[str, float]:
 
 def apply_params(obj: O.SceneObject, params: dict[str, float], base: O.SceneObject | None = None) -> O.SceneObject:
     """`obj` with the table-keyed parameters of its kind applied (SI conversion here); `base` is the catalog
-    object offsets are measured from (cloth thickness, drawer damping)."""
+    object offsets are measured from (cloth thickness, drawer damping). A cloth friction from the tables is a
+    PhysX material value and applies through `objects.cloth_contact_friction`."""
     base = base or obj
     p = {k.split(".", 1)[1]: v for k, v in params.items() if k.split(".", 1)[0] == usd.kind_of(obj)}
     ch: dict = {}
@@ -72,6 +75,11 @@ def apply_params(obj: O.SceneObject, params: dict[str, float], base: O.SceneObje
               "travel": p.get("travel_cm", obj.travel * 100) / 100,
               "tray_mass": p.get("mass_g", obj.tray_mass * 1000) / 1000, "friction": p.get("friction", obj.friction),
               "wall": p.get("tray_wall_mm", obj.wall * 1000) / 1000,
+              "outer_wall": p.get("outer_wall_mm", obj.outer_wall * 1000) / 1000,
+              "lid_well": p.get("lid_well_mm", obj.lid_well * 1000) / 1000,
+              "side_gap": p.get("side_gap_mm", obj.side_gap * 1000) / 1000,
+              "bottom_gap": p.get("bottom_gap_mm", obj.bottom_gap * 1000) / 1000,
+              "front": p.get("front_mm", obj.front * 1000) / 1000,
               "knob_radius": p.get("handle_radius_cm", obj.knob_radius * 100) / 100}
         if "dynamic_effort_n" in p:
             ch["damping"] = base.damping * p["dynamic_effort_n"] / VLM_DYNAMIC_EFFORT_REF_N
@@ -80,8 +88,10 @@ def apply_params(obj: O.SceneObject, params: dict[str, float], base: O.SceneObje
               "size": (p.get("width_cm", obj.size[0] * 100) / 100, p.get("depth_cm", obj.size[1] * 100) / 100,
                        p.get("height_cm", obj.size[2] * 100) / 100)}
     elif isinstance(obj, O.ClothSheet):
-        ch = {"mass": p.get("mass_g", obj.mass * 1000) / 1000, "friction": p.get("friction", obj.friction),
+        ch = {"mass": p.get("mass_g", obj.mass * 1000) / 1000,
               "size": (p.get("width_cm", obj.size[0] * 100) / 100, p.get("depth_cm", obj.size[1] * 100) / 100)}
+        if "friction" in p:  # the tables' cloth friction is a PhysX material value: it acts as the PhysX average
+            ch["friction"] = O.cloth_contact_friction(p["friction"])
         if "thickness_mm" in p:
             ch["thickness"] = base.thickness + (p["thickness_mm"] - CLOTH_PAPER_THICKNESS_MM) / 1000
     return dataclasses.replace(obj, **ch)

@@ -122,12 +122,9 @@ def _vlm_params(
     objects: tuple[str, ...], suggested: dict[str, float], rng: np.random.Generator
 ) -> dict[str, float]:
     params = {key: float(rng.uniform(lo, hi)) for key, (lo, hi) in vlm_intervals(objects, suggested).items()}
-    # The table lists towel mass and density, cloth areal density but no cloth mass: mass follows from density and
-    # the sampled dimensions (the suggested rows are consistent: 90 kg/m^3 * 16*16*1.8 cm^3 = 41.47 g), kept in range.
-    if "towel" in objects:
-        volume = params["towel.width_cm"] * params["towel.depth_cm"] * params["towel.height_cm"] * 1e-6
-        lo, hi = vlm_intervals(("towel",), suggested)["towel.mass_g"]
-        params["towel.mass_g"] = float(np.clip(params["towel.density_kg_m3"] * volume * 1000.0, lo, hi))
+    # "Each parameter is sampled uniformly from its authored interval": the towel's mass row is its own draw, and
+    # it governs (as UsdPhysics MassAPI mass takes precedence over density); the density draw is recorded only.
+    # The table has a cloth areal density but no cloth mass row: cloth mass = areal density x sampled area.
     if "cloth" in objects:
         area = params["cloth.width_cm"] * params["cloth.depth_cm"] * 1e-4
         params["cloth.mass_g"] = params["cloth.areal_density_kg_m2"] * area * 1000.0

@@ -115,6 +115,10 @@ class _Author:
         _attr(p, "vptwin:mjc:friction", Sdf.ValueTypeNames.Float3, Gf.Vec3f(*m.geom_friction[g].tolist()))
         _attr(p, "vptwin:mjc:condim", Sdf.ValueTypeNames.Int, int(m.geom_condim[g]))
         _attr(p, "vptwin:mjc:priority", Sdf.ValueTypeNames.Int, int(m.geom_priority[g]))
+        group = int(m.geom_group[g])
+        _attr(p, "vptwin:mjc:group", Sdf.ValueTypeNames.Int, group)
+        if group >= O.COLLISION_GROUP:  # a contact-only shell: not for rendering
+            prim.CreatePurposeAttr(UsdGeom.Tokens.guide)
         _attr(p, "vptwin:mjc:solref", Sdf.ValueTypeNames.FloatArray, m.geom_solref[g].tolist())
         _attr(p, "vptwin:mjc:solimp", Sdf.ValueTypeNames.FloatArray, m.geom_solimp[g].tolist())
 
@@ -308,6 +312,7 @@ def _add_geom(body: mujoco.MjsBody, prim: Usd.Prim, local: Gf.Matrix4d) -> None:
     g.friction = friction
     g.condim = int(_get(prim, "vptwin:mjc:condim", 3))
     g.priority = int(_get(prim, "vptwin:mjc:priority", 0))
+    g.group = int(_get(prim, "vptwin:mjc:group", 0))
     if (solref := _get(prim, "vptwin:mjc:solref")) is not None:
         g.solref = list(solref)
     if (solimp := _get(prim, "vptwin:mjc:solimp")) is not None:

@@ -269,7 +269,7 @@ def script_place_cube_drawer(layout: Layout, poses, comp: PlanCompiler, op: Oper
     approach = rot[:, 2]
     tray_xy = np.array([dr.pos[0] + op.jitter(0.01), dr.pos[1] - dr.depth / 2 - amount / 2 + 0.01])
     carry_z = rig.TABLE_TOP_Z + dr.height + cube.edge / 2 + 0.05
-    drop = np.r_[tray_xy + (grasp[:2] - c[:2]) * 0, rig.TABLE_TOP_Z + dr.wall + cube.edge / 2 + 0.012]
+    drop = np.r_[tray_xy + (grasp[:2] - c[:2]) * 0, rig.TABLE_TOP_Z + dr.floor_top() + cube.edge / 2 + 0.006]
     pick = [
         Phase(op.t(1.2), **{arm: Target(OPEN, grasp - approach * 0.08 + [0, 0, 0.03], rot)}, name="pre_cube"),
         Phase(op.t(0.8), **{arm: Target(OPEN, grasp, rot)}, name="reach_cube"),
