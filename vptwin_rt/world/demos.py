@@ -172,6 +172,34 @@ def _pick_pitch(
     return pitch
 
 
+def _pick_pitch_for_all(
+    comp: PlanCompiler, arm: str, points: list[np.ndarray], heading: np.ndarray, op: Operator,
+    pitches: tuple[int, ...], headings: list[np.ndarray] | None = None,
+) -> float:
+    """Like `_pick_pitch`, but the pitch must reach every point of a stroke (not just its first): at the edge of
+    the workspace a pitch that reaches the press point can miss the point above it, and the arm then ends
+    somewhere else. `headings` (one per point, default `heading`) are the tool headings there. Falls back to
+    `_pick_pitch` on the first point when no listed pitch reaches them all."""
+    kin, q0 = comp.kin[arm], comp.state[arm].q
+    headings = headings or [heading] * len(points)
+
+    def reaches(pitch: float) -> bool:
+        return all(ikm.solve(kin, ikm.pitched_rotation(h, pitch), p, q0).ok for p, h in zip(points, headings))
+
+    base = next((float(p) for p in pitches if reaches(p)), None)
+    if base is None:
+        return _pick_pitch(comp, arm, points[0], heading, op, pitches)
+    pitch = base + op.jitter(4.0)
+    return pitch if reaches(pitch) else base
+
+
+def _joint_approach(comp: PlanCompiler, arm: str, pos: np.ndarray, rot: np.ndarray, grip: float) -> Target:
+    """The first move out of home as a joint-space target (IK solved from the current configuration), so the
+    way there cannot strand the warm-started Cartesian IK; falls back to the Cartesian target."""
+    res = ikm.solve(comp.kin[arm], rot, pos, comp.state[arm].q)
+    return Target(grip, q=res.q) if res.ok else Target(grip, pos, rot)
+
+
 def script_grasp_cup(layout: Layout, poses: dict[str, np.ndarray], comp: PlanCompiler, op: Operator) -> list[Phase]:
     c = poses["cup"]
     arm = _arm_for(c[0])
@@ -293,13 +321,25 @@ def script_wipe_table(layout: Layout, poses, comp: PlanCompiler, op: Operator) -
     heading = _heading(arm, c)
     lateral = np.array([-heading[1], heading[0], 0.0])
     top = c[2] + towel.size[2] / 2
-    press = np.array([c[0] + op.jitter(0.015), c[1] + op.jitter(0.015), top - 0.008 + op.jitter(0.002)])
-    pitch = _pick_pitch(comp, arm, press, heading, op, (65, 55, 75, 45, 85, 35))
+    # press ~1 cm into the pack: shallower contacts (top - 8 mm + 2 mm) could slip over it and slide it < 1 cm
+    press = np.array([c[0] + op.jitter(0.015), c[1] + op.jitter(0.015), top - 0.010 + op.jitter(0.0015)])
+    stroke = 0.048 + op.jitter(0.008)  # the pack follows about half the stroke: >= 4 cm slides it >= 1 cm
+    pitches = (65, 55, 75, 45, 85, 35)
+    # at the far marker the whole stroke may be out of reach at every pitch: come in lower over the pack, then
+    # press up to 3 cm nearer the arm's base (still >= 4 cm inside the 15 cm pack)
+    toward_base = -np.r_[heading, 0.0]
+    for shift, rise in ((sh, r) for sh in (0.0, 0.01, 0.02, 0.03) for r in (0.06, 0.045, 0.03)):
+        p0 = press + toward_base * shift
+        above = p0 + [0, 0, rise]
+        stroke_points = [p0, above, p0 + lateral * stroke, p0 - lateral * stroke]
+        if any(all(ikm.solve(comp.kin[arm], ikm.pitched_rotation(heading, p), x, comp.state[arm].q).ok
+                   for x in stroke_points) for p in pitches):
+            break
+    press = p0
+    pitch = _pick_pitch_for_all(comp, arm, stroke_points, heading, op, pitches)
     rot = ikm.pitched_rotation(heading, pitch)
-    above = press + [0, 0, 0.06]
-    stroke = 0.035 + op.jitter(0.01)
     phases = [
-        Phase(op.t(1.3), **{arm: Target(CLOSED, above, rot)}, name="above_towel"),
+        Phase(op.t(1.3), **{arm: _joint_approach(comp, arm, above, rot, CLOSED)}, name="above_towel"),
         Phase(op.t(0.8), **{arm: Target(CLOSED, press, rot)}, name="press"),
     ]
     for k in range(2):
@@ -307,7 +347,7 @@ def script_wipe_table(layout: Layout, poses, comp: PlanCompiler, op: Operator) -
         phases.append(Phase(op.t(0.7), **{arm: Target(CLOSED, press - lateral * stroke, rot)}, name=f"stroke{k}b"))
     phases += [
         Phase(op.t(0.5), **{arm: Target(CLOSED, press, rot)}, name="center"),
-        Phase(op.t(0.7), **{arm: Target(CLOSED, press + [0, 0, 0.08], rot)}, name="lift_off"),
+        Phase(op.t(0.7), **{arm: Target(CLOSED, above, rot)}, name="lift_off"),  # reachable by construction
         Phase(op.t(1.0), **{arm: _home()}, name="home"),
         Phase(0.6, name="settle"),
     ]
@@ -374,13 +414,21 @@ def script_remove_cloth(layout: Layout, poses, comp: PlanCompiler, op: Operator)
     drag = cloth.size[0] / 2 + 0.13 + op.jitter(0.01)
     press = np.array([c[0] + side * start_off, c[1] + op.jitter(0.003), 0.0])
     heading = _heading(arm, press)
-    pitch = _pick_pitch(comp, arm, press + [0, 0, rig.TABLE_TOP_Z + 0.008], heading, op, (88, 80, 70, 60))
+    end = press + [side * drag, -0.03 + op.jitter(0.01), 0.0]
+    # the pitch must also reach the raised waypoints (above the press spot, over the drag's end): near vertical
+    # (88 deg) the press reaches but 8-10 cm above it does not, and the arm then wanders off the planned path
+    low, high = rig.TABLE_TOP_Z + 0.008, rig.TABLE_TOP_Z + 0.11
+    waypoints = [press + [0, 0, low], press + [0, 0, high], end + [0, 0, low], end + [0, 0, high]]
+    end_heading = _heading(arm, end)
+    pitch = _pick_pitch_for_all(comp, arm, waypoints, heading, op, (88, 80, 70, 60),
+                                [heading, heading, end_heading, end_heading])
     # fingertip corner 3 mm over the table: into the 6 mm cloth, so the contact grips without piercing it
     press[2] = _pressing_tcp_height(pitch, 0.003 + op.jitter(0.0005))
-    end = press + [side * drag, -0.03 + op.jitter(0.01), 0.0]
+    end[2] = press[2]
     rot = ikm.pitched_rotation(heading, pitch)
     rot_end = ikm.pitched_rotation(_heading(arm, end), pitch)
-    phases = [Phase(op.t(1.3), **{arm: Target(CLOSED, press + [0, 0, 0.08], rot)}, name="above_cloth")]
+    phases = [Phase(op.t(1.3), **{arm: _joint_approach(comp, arm, press + [0, 0, 0.08], rot, CLOSED)},
+                    name="above_cloth")]
     # two strokes from the same spot: when the finger slips off partway (the grip on the coarse sheet is
     # marginal) the second stroke finishes the job; after a clean first stroke it just moves the sheet further
     for k in range(2):
