@@ -22,7 +22,6 @@ provenance key `failure.onset` written by `vptwin failures`.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import random
@@ -41,9 +40,10 @@ from schemas import topics
 from schemas.artifacts import PREDICTION_MARK, bank_path, bank_source, classify_path, prediction_path
 from schemas.records import SETTINGS, EpisodeMeta
 from vptwin_rt.errors import VPTwinError
-from vptwin_rt.files import file_sha256
+from vptwin_rt.files import content_key, file_sha256
 
 START_MODES = ("first", "perturbed")
+FAILED_POOL = "failed"  # context_seeds: each episode's failed rollouts, as its bank records them
 ONSET_KEY = "failure.onset"  # provenance key of the perturbation onset frame (vptwin_rt/twin/failures.py)
 
 
@@ -60,7 +60,7 @@ class ReplayConfig:
     overwrite: bool = False
     split: str | None = None  # only episodes of this split (None: all given)
     context_frames: int = 1  # observed frames given to the predictor
-    context_seeds: list[int] | None = None  # restrict the rollout pool (e.g. failed rollouts only)
+    context_seeds: list[int] | str | None = None  # restrict the rollout pool; FAILED_POOL: each bank's failed ones
     context_label: str = ""  # names the pool in reports, e.g. "fail"
     model_group: str = ""  # the model this run belongs to (several training seeds share one); default: name
     predictor_options: dict[str, Any] = field(default_factory=dict)  # keywords for a plugin or checkpoint predictor
@@ -192,7 +192,8 @@ class Replayer:
         self.is_checkpoint = Path(config.predictor).is_dir()
         if self.is_checkpoint:  # the learned predictor selects and cycles the context itself, with the same rule
             options = {"context_k": config.context_k, "context_seed": config.seed,
-                       "context_ids": config.context_seeds, "noise_seed": config.seed,
+                       "context_ids": None if config.context_seeds == FAILED_POOL else config.context_seeds,
+                       "noise_seed": config.seed,
                        **config.predictor_options}  # e.g. decoder_steps
         elif ":" in config.predictor:
             options = dict(config.predictor_options)
@@ -210,7 +211,7 @@ class Replayer:
                  "spec": c.predictor, "context_k": c.context_k, "start": c.start, "seed": c.seed,
                  "context_frames": c.context_frames, "context_seeds": c.context_seeds,
                  "options": c.predictor_options, "source_sha256": source_sha}
-        return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
+        return content_key(parts)
 
     # -- one episode ---------------------------------------------------------------------------------------
     def run(self, source: EpisodeSource) -> ReplayResult:
@@ -238,7 +239,13 @@ class Replayer:
         if start + n_context >= len(t_ns):
             raise VPTwinError(f"{source.given}: {len(t_ns)} frames leave nothing to predict after frame "
                               f"{start} + {n_context} context frame(s)")
-        seed_ids, seed_frames, rollouts_sha = self._context(source, t_ns, start)
+        only = self._pool(source)
+        if only is not None and c.context_seeds == FAILED_POOL and len(only) < max(c.context_k or 1, 1):
+            return ReplayResult(source.given, None, "excluded", f"{len(only)} failed rollout(s) in its bank, "
+                                f"k={c.context_k or 1} asked for")
+        if self.is_checkpoint and c.context_seeds == FAILED_POOL:
+            self.predictor.context_ids = only  # the learned predictor picks the k lowest-index of these itself
+        seed_ids, seed_frames, rollouts_sha = self._context(source, t_ns, start, only)
         self._seed_rngs()
         from vptwin_rt.predictor.interface import PredictionRequest
 
@@ -249,7 +256,7 @@ class Replayer:
         if predicted.shape != expected or predicted.dtype != np.uint8:
             raise VPTwinError(f"predictor {c.predictor!r} returned {predicted.dtype} {predicted.shape} for "
                               f"{source.episode_id}, expected uint8 {expected}")
-        chosen = self._chosen_seeds(seed_ids)
+        chosen = self._chosen_seeds(seed_ids, only)
         info = m.PredictionInfo(
             name=c.name, model_id=self.predictor.model_id, checkpoint_hash=self.predictor.checkpoint_hash,
             context_k=len(chosen), start_frame=start, source_episode=source.episode_id,
@@ -263,7 +270,23 @@ class Replayer:
                 writer.add_prediction_frame(c.name, int(t), frame, info=info if i == 0 else None)
         return ReplayResult(source.given, out, "written", "", len(times), time.perf_counter() - started)
 
-    def _context(self, source: EpisodeSource, t_ns: np.ndarray, start: int
+    def _pool(self, source: EpisodeSource) -> list[int] | None:
+        """The seeds the context may come from: the configured list, or the episode's failed rollouts."""
+        if self.config.context_seeds != FAILED_POOL:
+            return self.config.context_seeds
+        from vptwin_rt.twin.bank import failed_seeds
+
+        if source.rollouts_path is None or source.is_failure:
+            raise VPTwinError(f"{source.given}: --context-seeds {FAILED_POOL} needs a successful episode's "
+                              "rollout bank")
+        with open_log(source.rollouts_path) as bank:
+            failed = failed_seeds(bank.meta, source.rollouts_path)
+        if failed is None:
+            raise VPTwinError(f"{source.rollouts_path}: the bank records no per-seed outcomes; rebuild it with "
+                              "`vptwin rollouts --overwrite`")
+        return failed
+
+    def _context(self, source: EpisodeSource, t_ns: np.ndarray, start: int, only: list[int] | None = None
                  ) -> tuple[list[int] | None, np.ndarray | None, str]:
         """(seed ids, (K, T-start, H, W, 3) clips, rollout file sha256) the request carries."""
         from vptwin_rt.predictor.context import choose_context, conditioning_seeds
@@ -276,7 +299,7 @@ class Replayer:
         with open_log(source.rollouts_path) as bank:
             pool = conditioning_seeds(bank.seed_ids(), source.is_failure)
             wanted = pool if self.is_checkpoint else choose_context(pool, self.config.context_k, self.config.seed,
-                                                                    self.config.context_seeds)
+                                                                    only)
             if not wanted:
                 return [], None, file_sha256(source.rollouts_path)
             clips = [self._aligned_seed(bank, k, t_ns) for k in wanted]
@@ -289,14 +312,14 @@ class Replayer:
             raise VPTwinError(f"{bank.path}: seed {k} frames are not at the episode's {len(t_ns)} frame times")
         return clip
 
-    def _chosen_seeds(self, seed_ids: list[int] | None) -> list[int]:
+    def _chosen_seeds(self, seed_ids: list[int] | None, only: list[int] | None = None) -> list[int]:
         """The distinct rollouts the predictor was shown (what `context_k` in the log means)."""
         if not seed_ids:
             return []
         if self.is_checkpoint:
             from vptwin_rt.predictor.context import choose_context
 
-            return choose_context(seed_ids, self.config.context_k, self.config.seed, self.config.context_seeds)
+            return choose_context(seed_ids, self.config.context_k, self.config.seed, only)
         return list(seed_ids)
 
     def _options(self, n_context: int, chosen: list[int], key: str, rollouts_sha: str,

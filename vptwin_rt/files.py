@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
+from typing import Any
 
 from schemas.artifacts import PARTIAL_SUFFIX
 
@@ -18,6 +20,14 @@ def file_sha256(path: str | os.PathLike) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def content_key(parts: Mapping[str, Any]) -> str:
+    """The one definition of a job's identity: hex sha256 over the canonical JSON of everything that determines
+    its output (parameters, and the content hashes of its inputs). `vptwin replay` stores it in each
+    prediction log's PredictionInfo (`replay_key`); `vptwin bench` stores it in each step's stamp. A job whose
+    stored key equals the key computed now, and whose outputs are whole, is done."""
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
 
 
 @contextlib.contextmanager
