@@ -27,6 +27,21 @@ from vptwin_rt.twin import perception
 from vptwin_rt.twin import success as S
 from vptwin_rt.twin.randomize import SETTINGS, SeedSample
 
+FAILED_SEEDS_KEY = "bank.failed_seeds"  # provenance: seeds whose rollout fails the family's success check
+
+
+def failed_seeds(meta: EpisodeMeta, path: Path | None = None) -> list[int] | None:
+    """The bank's failed rollouts in seed order (the fail-context pool), or None for a bank written before
+    banks recorded them (rebuild it with `vptwin rollouts --overwrite`)."""
+    raw = meta.provenance.get(FAILED_SEEDS_KEY)
+    if raw is None:
+        return None
+    try:
+        return [int(v) for v in raw.split(",") if v.strip()]
+    except ValueError:
+        raise VPTwinError(f"{path or meta.episode_id}: provenance[{FAILED_SEEDS_KEY!r}] = {raw!r} is not a seed list"
+                          ) from None
+
 
 def bank_incomplete(bank: Path, source: Path, seeds: int) -> str:
     """Why an existing bank is not the complete result of banking `source` with `seeds` seeds ("" if it is)."""
@@ -140,6 +155,11 @@ def seed_params(sample: SeedSample, sha: str) -> SeedParams:
                       perturbation_mm=float(sample.placement.mm), twin_usd=sha)
 
 
+def _failed(family: str, variant: str, rollouts: dict[int, SeedRollout]) -> list[int]:
+    """Seeds whose rollout fails the family's success check (the same filter seed 0 passes through)."""
+    return [k for k, roll in sorted(rollouts.items()) if not S.success_filter(family, variant, roll).accepted]
+
+
 def write_bank(ep: Episode, plan: A.TwinPlan, samples: dict[int, tuple[SeedSample, Path, str]],
                rollouts: dict[int, SeedRollout], out: Path, overwrite: bool = False) -> BankResult:
     from recorder import EpisodeWriter
@@ -152,7 +172,8 @@ def write_bank(ep: Episode, plan: A.TwinPlan, samples: dict[int, tuple[SeedSampl
         setting=plan.setting, outcome=ep.meta.outcome, failure_mode=ep.meta.failure_mode, fps=ep.meta.fps,
         seed=0, source_episode=ep.meta.episode_id,
         provenance={**verdict.record(), "twin.usd_seed0": samples[0][2], "bank.seeds": str(len(rollouts)),
-                    "twin.dir": "twins"},
+                    "twin.dir": "twins",
+                    FAILED_SEEDS_KEY: ",".join(map(str, _failed(ep.meta.family, ep.meta.variant, rollouts)))},
     )
     if plan.parse is not None:
         meta.provenance["twin.scene_slots"] = ",".join(f"{k}={v}" for k, v in plan.parse["vptwin"]["slots"].items())
