@@ -11,13 +11,18 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.scaleout import add_ray_arg
 
 
-def _seed_list(text: str | None) -> list[int] | None:
+def _seed_list(text: str | None) -> list[int] | str | None:
+    from replay.runner import FAILED_POOL
+
     if not text:
         return None
+    if text.strip() == FAILED_POOL:
+        return FAILED_POOL
     try:
         return [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise VPTwinError(f"--context-seeds: expected a comma list of seed numbers, got {text!r}") from None
+        raise VPTwinError(f"--context-seeds: expected a comma list of seed numbers or 'failed', got {text!r}"
+                          ) from None
 
 
 def _options(pairs: list[str]) -> dict:
@@ -40,7 +45,8 @@ def _replay_args(p) -> None:
     p.add_argument("--name", required=True, help="prediction stream name (letters, digits, _ - .)")
     p.add_argument("--out", required=True, help="folder for <episode_id>.pred-<NAME>.mcap")
     p.add_argument("--context-k", type=int, help="distinct simulation rollouts shown (default: all; 0: none)")
-    p.add_argument("--context-seeds", help="restrict the rollout pool to these seeds, e.g. 3,5,7 (failed rollouts)")
+    p.add_argument("--context-seeds", help="restrict the rollout pool to these seeds, e.g. 0,1,2; 'failed': each "
+                   "bank's failed rollouts (with --context-k K: the K lowest-index ones, the fail-context ablation)")
     p.add_argument("--context-label", default="", help="name of that pool in reports, e.g. fail")
     p.add_argument("--context-frames", type=int, default=1, help="observed frames given to the predictor (1)")
     p.add_argument("--start", choices=["first", "perturbed"], default="first",
@@ -117,6 +123,7 @@ def _report_args(p) -> None:
     p.add_argument("--baseline", help="model shown first / as Baseline (default: the action-only model if known)")
     p.add_argument("--ours", help="model shown as Ours (default: the simulation-conditioned model if known)")
     p.add_argument("--no-plots", action="store_true", help="Markdown tables only")
+    p.add_argument("--steps", help="a `vptwin bench` step list (JSON) whose wall times the report lists")
 
 
 @verb("report", help="Write Markdown tables laid out like the paper's and PNG plots from the metric tables",
@@ -125,7 +132,7 @@ def report(args) -> int:
     from evaluator.report import write_report
 
     written = write_report(Path(args.db), Path(args.out), baseline=args.baseline, ours=args.ours,
-                           plots=not args.no_plots)
+                           plots=not args.no_plots, steps=Path(args.steps) if args.steps else None)
     for path in written:
         print(path)
     return 0
