@@ -29,6 +29,26 @@ FAMILY_TITLES = {"wipe_table": "Wipe Table", "grasp_cup": "Grasp Cup", "pickup_c
                  "place_cube_drawer": "Place Cube into Drawer"}
 PIXEL = ("mse", "lpips", "psnr", "ssim", "uiqi")
 POOLED = ("fid", "fvd")
+# Predictions of recorded (successful) episodes; failure episodes only enter their own table.
+SUCCESS = "coalesce(p.outcome, '') <> 'failure'"
+SUCCESS_Q = SUCCESS.replace("p.", "q.")
+MAIN = f"p.context_label = '' AND p.start_mode = 'first' AND {SUCCESS}"  # the main tables' predictions
+PSNR_GOAL_DB = 3.0  # VPTwin-Core >= action-only + 3.0 dB (the paper: +2.99 / +3.32 dB family-averaged)
+SMALL_N = 2  # fail-context cases with n <= 2 are marked (tab:fail_k_548)
+
+
+def skipped_metrics(con) -> frozenset[str]:
+    """Metrics recorded as skipped (no weights, or not requested) and never computed."""
+    pooled = {m for m, in con.execute("SELECT DISTINCT metric FROM pooled_metrics GROUP BY metric "
+                                      "HAVING bool_and(status = 'skipped')").fetchall()}
+    lpips = con.execute("SELECT count(*) FILTER (WHERE lpips_status = 'ok'), count(*) FROM predictions").fetchone()
+    return frozenset(pooled | ({"lpips"} if lpips[1] and not lpips[0] else set()))
+
+
+def n_text(per_family: dict[str, int]) -> str:
+    """Test episodes behind a family-averaged mean: the total and each family's count."""
+    counts = [per_family[f] for f in sorted(per_family)]
+    return f"{sum(counts)} ({', '.join(map(str, counts))})" if len(counts) > 1 else str(sum(counts))
 
 
 def arrow(metric: str) -> str:
@@ -52,9 +72,10 @@ class Cell:
     std: float | None = None
     bold: bool = False
 
-    def text(self, metric: str, with_std: bool = True, digits: int | None = None) -> str:
+    def text(self, metric: str, with_std: bool = True, digits: int | None = None,
+             skipped: frozenset[str] | set[str] = frozenset()) -> str:
         if self.mean is None:
-            return "—"
+            return "skipped" if metric in skipped else "—"
         d = DIGITS[metric] if digits is None else digits
         body = f"{self.mean:.{d}f}"
         if with_std and self.std is not None:
@@ -68,6 +89,7 @@ class ScoreSet:
 
     scores: dict = field(default_factory=lambda: defaultdict(lambda: defaultdict(lambda: defaultdict(dict))))
     episodes: dict = field(default_factory=lambda: defaultdict(dict))  # setting -> family -> n test episodes
+    n: dict = field(default_factory=lambda: defaultdict(lambda: defaultdict(dict)))  # setting -> model -> family -> n
 
 
 def _mean_std(values: list[float]) -> Cell:
@@ -101,7 +123,7 @@ def family_scores(con, where: str = "TRUE", params: list | None = None, main: bo
     """Family scores of the predictions matching `where` (on table `p`); `main`: each model's largest k only."""
     params = params or []
     k_filter = ("AND p.context_k = (SELECT max(q.context_k) FROM predictions q WHERE q.model = p.model "
-                "AND q.context_label = '' AND q.start_mode = 'first')") if main else ""
+                f"AND q.context_label = '' AND q.start_mode = 'first' AND {SUCCESS_Q})") if main else ""
     pixel = con.execute(f"""
         SELECT p.setting, p.model, p.family, p.name, p.eval_seed, p.context_k,
                count(*), {', '.join(f'avg(e.{m}), stddev_samp(e.{m})' for m in PIXEL)}
@@ -122,6 +144,7 @@ def family_scores(con, where: str = "TRUE", params: list | None = None, main: bo
             runs[(setting, model, family)][metric].append(values[2 * i])
             spread[(setting, model, family)][metric].append(values[2 * i + 1])
         out.episodes[setting][family] = max(out.episodes[setting].get(family, 0), n)
+        out.n[setting][model][family] = max(out.n[setting][model].get(family, 0), n)
     for setting, model, family, _name, _seed, _k, metric, value in pooled:
         runs[(setting, model, family)][metric].append(value)
     for (setting, model, family), by_metric in runs.items():
@@ -142,23 +165,49 @@ def _header(columns: list[str]) -> list[str]:
     return ["| " + " | ".join(columns) + " |", "|" + "|".join(["---"] + [":---:"] * (len(columns) - 1)) + "|"]
 
 
-def family_averaged_table(scores: ScoreSet, order: list[str]) -> list[str]:
-    """Table 1: mean +- std across family scores, one row per model, per setting."""
-    lines = _header(["Model"] + [arrow(m) for m in METRICS])
+def family_averaged_table(scores: ScoreSet, order: list[str], skipped: frozenset[str] = frozenset()) -> list[str]:
+    """Table 1: mean +- std across family scores, one row per model, per setting; n = test episodes (total and
+    per family, in family order)."""
+    lines = _header(["Model", "n"] + [arrow(m) for m in METRICS])
     for setting in sorted(scores.scores):
         families = sorted({f for model in scores.scores[setting].values() for f in model})
-        lines.append(f"| *{setting_title(setting)} ({len(families)} families)* |" + " |" * len(METRICS))
+        lines.append(f"| *{setting_title(setting)} ({len(families)} families)* | |" + " |" * len(METRICS))
         models = [m for m in order if m in scores.scores[setting]]
         cells = {m: {metric: _mean_std([scores.scores[setting][m][f].get(metric, Cell(None)).mean
                                         for f in scores.scores[setting][m]]) for metric in METRICS} for m in models}
         for metric in METRICS:
             _mark_best([cells[m][metric] for m in models], metric)
         for m in models:
-            lines.append(f"| {m} | " + " | ".join(cells[m][metric].text(metric) for metric in METRICS) + " |")
+            lines.append(f"| {m} | {n_text(scores.n[setting][m])} | "
+                         + " | ".join(cells[m][metric].text(metric, skipped=skipped) for metric in METRICS) + " |")
     return lines
 
 
-def per_family_table(scores: ScoreSet, order: list[str]) -> list[str]:
+def sample_count_table(con, where: str = MAIN) -> list[str]:
+    """tab:fid_fvd_protocol: per setting and family, test episodes n, frames for FID and 16-frame clips for FVD
+    (stride 8 plus a final clip ending at the last frame), counted from the scored episodes of one model."""
+    from evaluator.metrics.fvd import clip_starts
+
+    rows = con.execute(f"""
+        SELECT p.setting, p.family, p.model, list(e.n_frames ORDER BY e.episode_id)
+        FROM episode_metrics e JOIN predictions p USING (pred_path, name)
+        WHERE e.horizon = 'full' AND p.eval_seed = 0 AND {where} GROUP BY ALL ORDER BY ALL""").fetchall()
+    counts: dict[tuple[str, str], tuple[int, int, int]] = {}
+    for setting, family, _model, frames in rows:
+        n = (len(frames), sum(frames), sum(len(clip_starts(f)) if f >= 16 else 0 for f in frames))
+        counts[(setting, family)] = max(counts.get((setting, family), n), n)
+    if not counts:
+        return []
+    lines = _header(["Task family", "n", "N frame (FID)", "N clip (FVD)"])
+    for setting in sorted({s for s, _ in counts}):
+        lines.append(f"| *{setting_title(setting)}* | | | |")
+        for (s_, family), (n, frames, clips) in sorted(counts.items()):
+            if s_ == setting:
+                lines.append(f"| {family_title(family)} | {n} | {frames} | {clips} |")
+    return lines
+
+
+def per_family_table(scores: ScoreSet, order: list[str], skipped: frozenset[str] = frozenset()) -> list[str]:
     """Per-family scores; each cell lists the models in order ("Baseline / Ours"), the better one bold."""
     lines = _header(["Task family", "n"] + [arrow(m) for m in METRICS])
     for setting in sorted(scores.scores):
@@ -172,90 +221,183 @@ def per_family_table(scores: ScoreSet, order: list[str]) -> list[str]:
                 cells = [Cell(c.mean, c.std) for c in cells]
                 _mark_best(cells, metric)
                 digits = 4 if metric == "mse" else None
-                row.append(" / ".join(c.text(metric, with_std=metric in PIXEL, digits=digits) for c in cells))
+                row.append(" / ".join(c.text(metric, with_std=metric in PIXEL, digits=digits, skipped=skipped)
+                                      for c in cells))
             lines.append("| " + " | ".join(row) + " |")
     return lines
 
 
-def context_k_table(con, order: list[str]) -> list[str]:
-    """Context-count ablation: family-averaged mean +- std per k, for models shown several k."""
-    rows = con.execute("SELECT DISTINCT model, context_k FROM predictions WHERE uses_seeds AND context_label = '' "
-                       "AND start_mode = 'first' ORDER BY ALL").fetchall()
+def _family_mean(scores: ScoreSet, setting: str, model: str, metric: str) -> Cell:
+    fams = scores.scores.get(setting, {}).get(model, {})
+    return _mean_std([fams[f].get(metric, Cell(None)).mean for f in fams])
+
+
+def context_k_table(con, order: list[str], skipped: frozenset[str] = frozenset()) -> list[str]:
+    """Context-count ablation (fig:dest_ablation a, b; tab:dest_count_avg): family-averaged mean +- std per k,
+    each family's score averaged over the evaluation seeds of that k first; n = test episodes per k."""
+    rows = con.execute(f"SELECT DISTINCT p.model, p.context_k FROM predictions p WHERE p.uses_seeds AND "
+                       f"{MAIN} ORDER BY ALL").fetchall()
     ks_of: dict[str, list[int]] = defaultdict(list)
     for model, k in rows:
         ks_of[model].append(k)
     lines: list[str] = []
     for model in [m for m in order if len(ks_of.get(m, [])) > 1]:
         ks = ks_of[model]
-        per_k = {k: family_scores(con, "p.model = ? AND p.context_k = ? AND p.context_label = '' "
-                                       "AND p.start_mode = 'first'", [model, k], main=False) for k in ks}
-        lines += [f"**{model}**", ""] + _header(["Metric"] + [f"k={k}" for k in ks])
+        per_k = {k: family_scores(con, f"p.model = ? AND p.context_k = ? AND {MAIN}", [model, k], main=False)
+                 for k in ks}
+        seeds = dict(con.execute(f"SELECT p.context_k, count(DISTINCT p.eval_seed) FROM predictions p "
+                                 f"WHERE p.model = ? AND {MAIN} GROUP BY 1", [model]).fetchall())
+        lines += [f"**{model}** (evaluation seeds per k: "
+                  f"{', '.join(f'k={k}: {seeds.get(k, 0)}' for k in ks)})", ""]
+        lines += _header(["Metric"] + [f"k={k}" for k in ks])
         settings = sorted({s for sc in per_k.values() for s in sc.scores})
         for setting in settings:
             lines.append(f"| *{setting_title(setting)}* |" + " |" * len(ks))
+            lines.append("| n | " + " | ".join(n_text(per_k[k].n.get(setting, {}).get(model, {})) or "—"
+                                                for k in ks) + " |")
             for metric in METRICS:
-                cells = []
-                for k in ks:
-                    fams = per_k[k].scores.get(setting, {}).get(model, {})
-                    cells.append(_mean_std([fams[f].get(metric, Cell(None)).mean for f in fams]))
-                lines.append(f"| {arrow(metric)} | " + " | ".join(c.text(metric) for c in cells) + " |")
+                cells = [_family_mean(per_k[k], setting, model, metric) for k in ks]
+                lines.append(f"| {arrow(metric)} | " + " | ".join(c.text(metric, skipped=skipped) for c in cells)
+                             + " |")
         lines.append("")
     return lines
 
 
 def fail_context_table(con, order: list[str]) -> list[str]:
-    """Fail-context ablation: per family and k, Baseline (B) vs failed-rollout context (C) and C - B."""
-    labelled = con.execute("SELECT DISTINCT model, context_k FROM predictions WHERE context_label <> '' "
-                           "ORDER BY ALL").fetchall()
-    if not labelled:
+    """Fail-context ablation (tab:fail_k_548): per family and k, the baseline on the same episodes (B), the
+    model shown only the k lowest-index failed rollouts (C) and C - B; n is each k's episode count, marked *
+    when n <= 2."""
+    labelled = con.execute("SELECT DISTINCT p.model, p.context_k FROM predictions p WHERE p.context_label = 'fail' "
+                           f"AND {SUCCESS} ORDER BY ALL").fetchall()
+    if not labelled or not order:
         return []
-    baseline = order[0] if order else None
-    base = family_scores(con, "p.model = ? AND p.context_label = '' AND p.start_mode = 'first'", [baseline]) \
-        if baseline else ScoreSet()
+    baseline = order[0]
     ks = sorted({k for _, k in labelled})
-    lines = _header(["Family", "Metric"] + [f"{h} (k={k})" for k in ks for h in ("B", "C", "Δ")])
-    models = sorted({m for m, _ in labelled})
-    for model in models:
-        per_k = {k: family_scores(con, "p.model = ? AND p.context_k = ? AND p.context_label <> ''", [model, k],
+    lines = _header(["Family", "Metric"] + [f"{h} (k={k})" for k in ks for h in ("n", "B", "C", "Δ")])
+    for model in sorted({m for m, _ in labelled}):
+        same = ("p.episode_id IN (SELECT q.episode_id FROM predictions q WHERE q.model = ? AND q.context_k = ? "
+                "AND q.context_label = 'fail' AND q.setting = p.setting)")
+        per_k = {k: family_scores(con, "p.model = ? AND p.context_k = ? AND p.context_label = 'fail'", [model, k],
                                   main=False) for k in ks}
+        base_k = {k: family_scores(con, f"p.model = ? AND {MAIN} AND {same}", [baseline, model, k]) for k in ks}
         for setting in sorted({s for sc in per_k.values() for s in sc.scores}):
             families = sorted({f for sc in per_k.values() for f in sc.scores.get(setting, {}).get(model, {})})
             for family in families:
                 for metric in METRICS:
                     row = [f"{family_title(family)} ({model}, {setting_title(setting)})", arrow(metric)]
                     for k in ks:
-                        b = base.scores.get(setting, {}).get(baseline, {}).get(family, {}).get(metric, Cell(None))
+                        n = per_k[k].n.get(setting, {}).get(model, {}).get(family, 0)
+                        b = base_k[k].scores.get(setting, {}).get(baseline, {}).get(family, {}).get(metric, Cell(None))
                         c = per_k[k].scores.get(setting, {}).get(model, {}).get(family, {}).get(metric, Cell(None))
                         b, c = Cell(b.mean), Cell(c.mean)
                         _mark_best([b, c], metric)
                         delta = "—" if b.mean is None or c.mean is None else f"{c.mean - b.mean:+.{DIGITS[metric]}f}"
-                        row += [b.text(metric, False), c.text(metric, False), delta]
+                        row += [f"{n}{'*' if 0 < n <= SMALL_N else ''}", b.text(metric, False), c.text(metric, False),
+                                delta]
                     lines.append("| " + " | ".join(row) + " |")
     return lines
 
 
-def failure_episode_table(con, order: list[str]) -> list[str]:
-    """Failure episodes, PSNR (dB): start (first / perturbed frame) x family, 30-frame prefix and full rollout."""
+def controls_table(con) -> list[str]:
+    """The matched-context controls (tab:context3_vs10_psnr): every model shown the same three rollouts
+    (seeds 0-2, label `first3`) — the 10-slot model (10 -> 3) and the model trained with 3 slots (3 -> 3)."""
     rows = con.execute("""
-        SELECT p.start_mode, p.family, p.model, e.horizon, avg(e.psnr)
+        SELECT p.setting, p.family, p.model, count(*), avg(e.psnr), avg(e.ssim)
+        FROM episode_metrics e JOIN predictions p USING (pred_path, name)
+        WHERE e.horizon = 'full' AND p.context_label = 'first3' GROUP BY ALL ORDER BY ALL""").fetchall()
+    if not rows:
+        return []
+    models = sorted({r[2] for r in rows})
+    by = {(r[0], r[1], r[2]): r[3:] for r in rows}
+    lines = _header(["Setting", "Task family", "n"] + [f"{m} {h}" for m in models for h in ("PSNR ↑", "SSIM ↑")])
+    for setting, family in sorted({(r[0], r[1]) for r in rows}):
+        n = max(by.get((setting, family, m), (0,))[0] for m in models)
+        psnr = [Cell(by.get((setting, family, m), (0, None, None))[1]) for m in models]
+        ssim = [Cell(by.get((setting, family, m), (0, None, None))[2]) for m in models]
+        _mark_best(psnr, "psnr")
+        _mark_best(ssim, "ssim")
+        cells = [t for p, q in zip(psnr, ssim) for t in (p.text("psnr", False), q.text("ssim", False))]
+        lines.append(f"| {setting_title(setting)} | {family_title(family)} | {n} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def failure_episode_table(con, order: list[str]) -> list[str]:
+    """tab:failmix_277: failure episodes, PSNR (dB), start (first / perturbed frame) x family, 30-frame prefix and
+    full rollout; n = test failure episodes."""
+    rows = con.execute("""
+        SELECT p.start_mode, p.family, p.model, e.horizon, avg(e.psnr), count(*)
         FROM episode_metrics e JOIN predictions p USING (pred_path, name)
         WHERE p.outcome = 'failure' GROUP BY ALL ORDER BY ALL""").fetchall()
     if not rows:
         return []
-    values = {(s, f, m, h): v for s, f, m, h, v in rows}
-    models = [m for m in order if any(k[2] == m for k in values)]
+    values = {(s, f, m, h): v for s, f, m, h, v, _ in rows}
+    counts = {(s, f): n for s, f, _, h, _, n in rows if h == "full"}
+    present = {k[2] for k in values}
+    models = [m for m in order if m in present] + sorted(present - set(order))
+    models = sorted(models, key=lambda m: m != "failmix")  # Failmix first, as the paper
     horizons = (f"prefix{30}", "full")
-    lines = _header(["Start", "Task"] + [f"{m} ({'30 frames' if h != 'full' else 'full'})"
-                                         for h in horizons for m in models])
+    lines = _header(["Start", "Task", "n"] + [f"{m} ({'30 frames' if h != 'full' else 'full'})"
+                                              for h in horizons for m in models])
     for start in ("first", "perturbed"):
         for family in sorted({f for s, f, _, _ in values if s == start}):
-            row = ["First frame" if start == "first" else "Perturbed frame", family_title(family)]
+            row = ["First frame" if start == "first" else "Perturbed frame", family_title(family),
+                   str(counts.get((start, family), 0))]
             for h in horizons:
                 cells = [Cell(values.get((start, family, m, h))) for m in models]
                 _mark_best(cells, "psnr")
                 row += [c.text("psnr", False) for c in cells]
             lines.append("| " + " | ".join(row) + " |")
     return lines
+
+
+def goal_lines(con, main: ScoreSet, order: list[str]) -> list[str]:
+    """The bench's goals, each `met` or `MISSED` with the numbers behind it (a goal without data: `no data`)."""
+    ids = model_ids(con)
+    ours = next((m for m in order if ids.get(m, "").startswith("vptwin-core")), None)
+    base = next((m for m in order if ids.get(m, "").startswith("iws-action-only")), None)
+    lines = []
+
+    def verdict(ok: bool | None) -> str:
+        return "no data" if ok is None else ("met" if ok else "MISSED")
+
+    for setting in sorted(main.scores):
+        o = _family_mean(main, setting, ours, "psnr").mean if ours else None
+        b = _family_mean(main, setting, base, "psnr").mean if base else None
+        ok = None if o is None or b is None else o >= b + PSNR_GOAL_DB
+        detail = "" if ok is None else f": {o:.2f} vs {b:.2f} dB ({o - b:+.2f})"
+        lines.append(f"- VPTwin-Core >= action-only + {PSNR_GOAL_DB:.1f} dB, {setting_title(setting)}, "
+                     f"family-averaged PSNR{detail} — **{verdict(ok)}**")
+    if ours:
+        k0 = family_scores(con, f"p.model = ? AND p.context_k = 0 AND {MAIN}", [ours], main=False)
+        k1 = family_scores(con, f"p.model = ? AND p.context_k = 1 AND {MAIN}", [ours], main=False)
+        for setting in sorted(set(k0.scores) | set(k1.scores)) or ["—"]:
+            a = _family_mean(k0, setting, ours, "psnr").mean
+            c = _family_mean(k1, setting, ours, "psnr").mean
+            ok = None if a is None or c is None else a < c
+            detail = "" if ok is None else f": {a:.2f} vs {c:.2f} dB"
+            lines.append(f"- k=0 below k=1 ({ours}), {setting_title(setting)}, PSNR{detail} — **{verdict(ok)}**")
+    rows = con.execute("""
+        SELECT p.start_mode, p.model, avg(e.psnr) FROM episode_metrics e JOIN predictions p USING (pred_path, name)
+        WHERE p.outcome = 'failure' AND p.family = 'open_close_drawer' AND e.horizon = 'full' GROUP BY ALL
+        ORDER BY ALL""").fetchall()
+    by = {(s, m): v for s, m, v in rows}
+    for start in ("first", "perturbed"):
+        f, s = by.get((start, "failmix")), by.get((start, ours)) if ours else None
+        ok = None if f is None or s is None else f >= s
+        detail = "" if ok is None else f": {f:.2f} vs {s:.2f} dB"
+        lines.append(f"- failmix >= success-only on drawer failures, {start} frame, full horizon{detail} — "
+                     f"**{verdict(ok)}**")
+    return lines
+
+
+def steps_table(steps: list[dict]) -> list[str]:
+    """The bench's steps: number, title, the command, and the wall time of its last run."""
+    lines = _header(["#", "Step", "Wall time (s)", "Command"])
+    for s in steps:
+        command = s["command"] if len(s["command"]) <= 160 else s["command"][:157] + "..."
+        lines.append(f"| {s['number']} | {s['title']} | {s['seconds']:.1f} | `{command}` |")
+    total = sum(s["seconds"] for s in steps)
+    return lines + [f"| | total | {total:.1f} | |"]
 
 
 def critic_table(con) -> list[str]:

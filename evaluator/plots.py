@@ -25,9 +25,10 @@ def psnr_timeline(con, out: Path, order: list[str]) -> Path | None:
     rows = con.execute("""
         SELECT p.setting, p.family, p.model, f.progress, f.psnr
         FROM frame_metrics f JOIN predictions p USING (pred_path, name)
-        WHERE p.start_mode = 'first' AND p.context_label = ''
+        WHERE p.start_mode = 'first' AND p.context_label = '' AND coalesce(p.outcome, '') <> 'failure'
           AND p.context_k = (SELECT max(q.context_k) FROM predictions q WHERE q.model = p.model
-                             AND q.context_label = '' AND q.start_mode = 'first')""").fetchall()
+                             AND q.context_label = '' AND q.start_mode = 'first'
+                             AND coalesce(q.outcome, '') <> 'failure')""").fetchall()
     if not rows:
         return None
     data: dict = defaultdict(lambda: defaultdict(list))
@@ -72,6 +73,7 @@ def metric_vs_k(con, out: Path, order: list[str], metric: str = "psnr") -> Path 
         SELECT p.setting, p.model, p.context_k, p.family, avg(e.{metric})
         FROM episode_metrics e JOIN predictions p USING (pred_path, name)
         WHERE e.horizon = 'full' AND p.uses_seeds AND p.context_label = '' AND p.start_mode = 'first'
+          AND coalesce(p.outcome, '') <> 'failure'
         GROUP BY ALL ORDER BY ALL""").fetchall()
     series: dict = defaultdict(lambda: defaultdict(list))
     for setting, model, k, _family, value in rows:
@@ -106,6 +108,7 @@ def frame_strips(con, out: Path, order: list[str]) -> list[Path]:
     rows = con.execute("""
         SELECT p.family, p.episode_id, p.model, p.name, p.pred_path, p.source_path, p.rollouts_path
         FROM predictions p WHERE p.start_mode = 'first' AND p.context_label = ''
+          AND coalesce(p.outcome, '') <> 'failure'
         ORDER BY p.family, p.episode_id, p.model, p.name""").fetchall()
     by_family: dict = defaultdict(list)
     for row in rows:

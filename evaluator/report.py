@@ -11,8 +11,10 @@ from vptwin_rt.files import atomic_write_text
 
 
 def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str | None = None,
-                 plots: bool = True) -> list[Path]:
-    """Write `out/report.md` (and the plots); return the files written."""
+                 plots: bool = True, steps: Path | None = None) -> list[Path]:
+    """Write `out/report.md` (and the plots); return the files written. `steps`: a `vptwin bench` step list
+    (JSON: number, title, command, seconds) whose wall times the report lists."""
+    step_rows = _read_steps(steps) if steps is not None else None
     con = connect(db, read_only=True)
     try:
         names = {r[0] for r in con.execute("SELECT table_name FROM information_schema.tables").fetchall()}
@@ -28,32 +30,56 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
                  f"{' / '.join(order) or 'none'}.", ""]
         written: list[Path] = []
         if models:
-            main = T.family_scores(con, "p.context_label = '' AND p.start_mode = 'first'")
+            skipped = T.skipped_metrics(con)
+            main = T.family_scores(con, T.MAIN)
+            lines += ["## Goals", ""] + T.goal_lines(con, main, order) + [""]
             lines += ["## Full-episode video prediction (family-averaged)", "",
                       "Mean ± std across task families of each family's score (averaged over training and "
-                      "evaluation seeds); bold is the better mean.", ""]
-            lines += T.family_averaged_table(main, order) + [""]
+                      "evaluation seeds); n = test episodes (total, then per family); bold is the better mean; "
+                      "a metric whose weights are not installed reads `skipped`.", ""]
+            lines += T.family_averaged_table(main, order, skipped) + [""]
+            counts = T.sample_count_table(con)
+            if counts:
+                lines += ["Sample counts per family (tab:fid_fvd_protocol): test episodes n, frames for FID, "
+                          "16-frame clips (stride 8) for FVD; the same for every model and the ground truth.", ""]
+                lines += counts + [""]
             lines += ["## Per-family full-episode scores", "",
                       "Each cell lists the models in column order; pixel metrics are mean ± std over test episodes, "
                       "FID / FVD pooled over the family. The better value is bold.", ""]
-            lines += T.per_family_table(main, order) + [""]
+            lines += T.per_family_table(main, order, skipped) + [""]
             lines += _sample_counts(con) + _skips(con)
-            k_lines = T.context_k_table(con, order)
+            k_lines = T.context_k_table(con, order, skipped)
             if k_lines:
-                lines += ["## Context-count ablation (k distinct rollouts cycled over the slots)", ""] + k_lines
+                lines += ["## Context-count ablation (k distinct rollouts cycled over the slots)", "",
+                          "k=0 is zero context; k=1..9 average the evaluation seeds listed; the largest k is the "
+                          "main run.", ""] + k_lines
             fail_lines = T.fail_context_table(con, order)
             if fail_lines:
-                lines += ["## Fail-context ablation", "", "B: baseline on the same episodes; C: the model shown "
-                          "only the labelled (failed) rollouts; Δ = C − B. Bold is the better of B and C.", ""]
+                lines += ["## Fail-context ablation", "", "On successful test episodes whose bank holds failed "
+                          "rollouts. B: baseline on the same episodes; C: the model shown only the k lowest-index "
+                          "failed rollouts, cycled over its slots; Δ = C − B; n: episodes (* when n ≤ 2). Bold is "
+                          "the better of B and C.", ""]
                 lines += fail_lines + [""]
+            control_lines = T.controls_table(con)
+            if control_lines:
+                lines += ["## Matched test context: 10 → 3 and 3 → 3", "", "Full-rollout scores with seeds 0-2 "
+                          "shown to each model (cycled over the slots): the model trained with ten slots (10 → 3) "
+                          "and the one trained with `--context-slots 3` (3 → 3).", ""]
+                lines += control_lines + [""]
             failure_lines = T.failure_episode_table(con, order)
             if failure_lines:
-                lines += ["## Failure episodes, PSNR (dB)", ""] + failure_lines + [""]
+                lines += ["## Failure episodes, PSNR (dB)", "", "Failmix (trained on successes and failures) "
+                          "against the success-only model on the test failure episodes (each inherits its parent "
+                          "episode's split), from the first and the perturbed frame.", ""]
+                lines += failure_lines + [""]
         critic = T.critic_table(con)
         if critic:
             lines += ["## Planner critic agreement", "", "Success = accepted plans that succeeded / trials; "
                       "precision, recall, F1 as Appendix \"Critic agreement\" (na: undefined).", ""]
             lines += critic + [""]
+        if step_rows is not None:
+            lines += ["## Bench steps", "", "Wall time of each step's last run (a cached step keeps the time it "
+                      "took when it ran).", ""] + T.steps_table(step_rows) + [""]
         if plots and models:
             from evaluator import plots as P
 
@@ -68,6 +94,19 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
     report = out / "report.md"
     atomic_write_text(report, "\n".join(lines) + "\n")
     return [report, *written]
+
+
+def _read_steps(path: Path) -> list[dict]:
+    import json
+
+    try:
+        rows = json.loads(Path(path).read_text())
+        return [{"number": int(r["number"]), "title": str(r["title"]), "command": str(r["command"]),
+                 "seconds": float(r["seconds"])} for r in rows]
+    except FileNotFoundError:
+        raise VPTwinError(f"{path}: no such file (--steps)") from None
+    except (ValueError, TypeError, KeyError) as exc:
+        raise VPTwinError(f"{path}: not a bench step list (number, title, command, seconds): {exc}") from None
 
 
 def _sample_counts(con) -> list[str]:
