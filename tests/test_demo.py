@@ -1,4 +1,5 @@
-"""The README's main job: `vptwin demo --quick` runs every step, as a user types it, and writes the report."""
+"""The README's main job: `vptwin demo --quick` (the bench's micro scale, plus planning trials and a Rerun
+recording) runs every step, as a user types it, and writes the report; a second run redoes nothing."""
 
 from __future__ import annotations
 
@@ -12,12 +13,17 @@ def test_quick_demo_end_to_end(tmp_path):
     out = tmp_path / "demo"
     result = run_cli("demo", "--quick", "--out", out, timeout=1800)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    for step in ("$ vptwin record", "$ vptwin rollouts", "$ vptwin failures", "$ vptwin train --stage 2",
+    for step in ("$ vptwin record", "$ vptwin rollouts", "$ vptwin failures", "$ vptwin train", "--stage 2",
                  "$ vptwin replay", "$ vptwin plan", "$ vptwin eval", "$ vptwin report", "$ vptwin view"):
         assert step in result.stdout, step
     report = (out / "report" / "report.md").read_text()
     for model in ("vptwin", "iws", "copy-last", "sim-seed0"):
-        assert model in report
-    assert "Precision" in report or "precision" in report  # the critic table from the planning trials
-    assert (out / "demo.rrd").stat().st_size > 0
+        assert f"| {model} |" in report, model
+    assert "Precision" in report  # the critic table from the planning trials
+    assert "## Bench steps" in report and "## Goals" in report
+    assert (out / "bench.rrd").stat().st_size > 0
     assert run_cli("log", "validate", out / "real").returncode == 0
+    again = run_cli("demo", "--quick", "--out", out, timeout=900)
+    assert again.returncode == 0 and "(0 of" not in again.stdout
+    assert again.stdout.count("   cached") + again.stdout.count("no episodes for this step") == \
+        again.stdout.count("\n== [")

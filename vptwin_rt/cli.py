@@ -71,6 +71,7 @@ def _load_verbs() -> None:
 # One line per module that defines verbs. Keep in the order they appear in `vptwin --help`.
 _VERB_MODULES: list[str] = [
     "vptwin_rt.verbs.demo",
+    "vptwin_rt.verbs.bench",
     "vptwin_rt.verbs.record",
     "vptwin_rt.verbs.log",
     "vptwin_rt.verbs.data",

@@ -1,0 +1,374 @@
+"""`vptwin bench`: the content cache, the fail-context rule, the paper-style tables, and the micro scale end to
+end (record -> rollouts -> failures -> train -> replay -> ablations -> eval -> report, then a second run that
+does nothing and a changed episode that redoes only its own work)."""
+
+from __future__ import annotations
+
+import random
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import run_cli, write_episode
+
+# -- the cache, on a pipeline of plain file-writing steps (no verbs: fast) ------------------------------------
+
+
+def _toy_bench(tmp_path: Path, calls: list[list[str]]):
+    """A bench whose steps copy files: `split` per episode (item step), then `merge` over all outputs."""
+    from vptwin_rt.bench.pipeline import Bench, Step
+    from vptwin_rt.bench.plan import get_scale
+
+    src, out = tmp_path / "src", tmp_path / "out"
+
+    def call(argv: list[str]) -> int:
+        calls.append(argv)
+        if argv[0] == "split":
+            for name in argv[1:]:
+                (out / f"{name}.half").write_bytes((src / name).read_bytes()[::2])
+        else:
+            (out / "merged").write_bytes(b"".join(p.read_bytes() for p in sorted(out.glob("*.half"))))
+        return 0
+
+    class Toy(Bench):
+        def steps(self):
+            def items():
+                return {p.name: ({"src": self.cache.sha256(p)}, lambda p=p: [out / f"{p.name}.half"])
+                        for p in sorted(src.iterdir())}
+
+            split = Step("split", "halve every episode", {"v": 1},
+                         lambda ids: ["split", *(ids if ids is not None else sorted(items()))], items=items)
+            merge = Step("merge", "merge the halves", {"v": 1}, lambda _: ["merge"],
+                         inputs=lambda: {"split": self.keys["split"]}, outputs=lambda: [out / "merged"])
+            return [split, merge]
+
+    out.mkdir(exist_ok=True)
+    return Toy(get_scale("micro"), out, call=call, echo=lambda line: None)
+
+
+def test_cache_second_run_does_nothing_and_a_changed_input_redoes_only_its_item(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    for i in range(3):
+        (src / f"ep{i}").write_bytes(bytes(range(i, i + 40)))
+    calls: list[list[str]] = []
+    first = _toy_bench(tmp_path, calls).run()
+    assert [r.status for r in first.steps] == ["ran", "ran"]
+    assert calls == [["split", "ep0", "ep1", "ep2"], ["merge"]]
+    outputs = sorted((tmp_path / "out").glob("*.half")) + [tmp_path / "out" / "merged"]
+    mtimes = {p: p.stat().st_mtime_ns for p in outputs}
+
+    calls.clear()
+    second = _toy_bench(tmp_path, calls).run()  # a fresh process: only the stamps on disk say what is done
+    assert [r.status for r in second.steps] == ["cached", "cached"]
+    assert calls == []
+    assert {p: p.stat().st_mtime_ns for p in outputs} == mtimes
+
+    (src / "ep1").touch()  # a new mtime, the same bytes: nothing to redo
+    assert [r.status for r in _toy_bench(tmp_path, calls).run().steps] == ["cached", "cached"]
+
+    (src / "ep1").write_bytes(b"changed content")
+    calls.clear()
+    third = _toy_bench(tmp_path, calls).run()
+    assert calls == [["split", "ep1"], ["merge"]]  # ep0 and ep2 are not redone; the step after them is
+    assert third.steps[0].redone == 1 and third.steps[0].items == 3
+    assert (tmp_path / "out" / "ep0.half").stat().st_mtime_ns == mtimes[tmp_path / "out" / "ep0.half"]
+
+    (tmp_path / "out" / "ep2.half").write_bytes(b"damaged")  # an output that no longer hashes as stamped
+    calls.clear()
+    _toy_bench(tmp_path, calls).run()
+    assert calls == [["split", "ep2"], ["merge"]]
+
+
+def test_a_stamp_is_written_atomically_and_a_damaged_one_means_not_done(tmp_path):
+    from vptwin_rt.bench.cache import Cache, Stamp
+
+    cache = Cache(tmp_path)
+    (tmp_path / "a").write_text("x")
+    cache.write(Stamp("s/1", "k", cache.hashes([tmp_path / "a"]), {}, 1.5, "vptwin x"))
+    assert cache.done("s/1", "k") is not None
+    assert cache.done("s/1", "other key") is None
+    assert not list(cache.dir.glob("*.partial"))
+    cache.stamp_path("s/1").write_text("{ not json")
+    assert cache.done("s/1", "k") is None
+
+
+def test_replay_keys_use_the_shared_content_key(tmp_path, episode):
+    """The bench's stamps and replay's PredictionInfo are keyed by the one helper (same bytes as before)."""
+    import hashlib
+    import json
+
+    from replay.runner import ReplayConfig, Replayer
+    from vptwin_rt.files import content_key
+
+    replayer = Replayer(ReplayConfig("copy-last", "c", tmp_path))
+    parts = {"model_id": replayer.predictor.model_id, "checkpoint_hash": replayer.predictor.checkpoint_hash,
+             "spec": "copy-last", "context_k": None, "start": "first", "seed": 0, "context_frames": 1,
+             "context_seeds": None, "options": {}, "source_sha256": "abc"}
+    assert replayer.replay_key("abc") == content_key(parts)
+    assert content_key(parts) == hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
+
+
+# -- the fail-context rule (Appendix, fail-dest ablation) -------------------------------------------------------
+
+
+def _appendix_rule(failed: set[int], k: int, slots: int = 10) -> list[int]:
+    """'Concat receives the k lowest-index failed dests, cycled into all 10 slots', written out directly."""
+    lowest = []
+    for seed in range(100):
+        if seed in failed and len(lowest) < k:
+            lowest.append(seed)
+    return [lowest[j % k] for j in range(slots)]
+
+
+def test_fail_context_is_the_k_lowest_index_failed_rollouts_cycled_for_every_eval_seed():
+    from vptwin_rt.predictor.context import choose_context, cycle_slots
+
+    rng = random.Random(7)
+    for _ in range(200):
+        failed = set(rng.sample(range(10), rng.randint(1, 6)))
+        order = list(range(10))
+        for k in range(1, len(failed) + 1):
+            for eval_seed in (0, 1, 2):
+                chosen = choose_context(order, k, eval_seed, sorted(failed, key=lambda _: rng.random()))
+                assert cycle_slots(chosen, 10) == _appendix_rule(failed, k), (failed, k, eval_seed)
+
+
+class SeedEcho:
+    """A plugin that records the rollout seeds each request carried."""
+
+    model_id, checkpoint_hash, uses_seeds = "seed-echo", "", True
+    seen: list[list[int]] = []
+
+    def predict(self, request):
+        SeedEcho.seen.append(list(request.seed_ids))
+        return np.repeat(request.context_frames[-1:], request.n_frames - request.n_context, axis=0)
+
+
+def make_seed_echo(**_options):
+    return SeedEcho()
+
+
+def test_replay_context_seeds_failed_reads_each_bank_and_skips_banks_with_too_few(tmp_path):
+    from replay import open_log
+    from replay.runner import FAILED_POOL, ReplayConfig, replay_logs
+    from vptwin_rt.twin.bank import FAILED_SEEDS_KEY
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for name, failed in (("a", "7,2,5"), ("b", "4")):
+        path = write_episode(logs / f"{name}.mcap", n=6, seeds=10)
+        from recorder import EpisodeWriter  # rewrite with the bank's per-seed outcomes in its metadata
+
+        with open_log(path) as log:
+            meta, (t_ns, frames, actions) = log.meta, log.frames_and_actions()
+            seeds = {k: log.seed_frames(k)[1] for k in log.seed_ids()}
+        meta.provenance[FAILED_SEEDS_KEY] = failed
+        with EpisodeWriter(path, meta, overwrite=True) as w:
+            for i, t in enumerate(t_ns):
+                w.add_frame(int(t), frames[i])
+                w.add_action(int(t), actions[i])
+                for k, clip in seeds.items():
+                    w.add_seed_frame(k, int(t), clip[i])
+    SeedEcho.seen.clear()
+    config = ReplayConfig("tests.test_bench:make_seed_echo", "fail", tmp_path / "pred", context_k=2,
+                          context_seeds=FAILED_POOL, context_label="fail")
+    results = {r.source.name: r for r in replay_logs([logs], config, progress=False)}
+    assert results["a.mcap"].status == "written"
+    assert results["b.mcap"].status == "excluded" and "1 failed rollout" in results["b.mcap"].reason
+    assert SeedEcho.seen == [[2, 5]]  # the two lowest-index failed seeds of a, not 7
+    with open_log(results["a.mcap"].out) as pred:
+        assert dict(pred.prediction_info("fail").options)["context_seeds"] == "2,5"
+    assert run_cli("replay", logs, "--predictor", "copy-last", "--name", "x", "--out", tmp_path / "p2",
+                   "--context-seeds", "2,x").returncode == 1
+
+
+# -- the tables, from a hand-made metric database -----------------------------------------------------------------
+
+
+def _pred_row(D, name, model, model_id, family, episode, *, setting="measured-catalog", k=10, label="",
+              start="first", seed=0, outcome="success", uses_seeds=True):
+    row = {c: None for c in D.PREDICTION_COLUMNS}
+    row.update(pred_path=f"/p/{setting}/{episode}.pred-{name}.mcap", name=name, model=model, model_id=model_id,
+               family=family, setting=setting, split="test", outcome=outcome, start_mode=start, context_k=k,
+               context_label=label, eval_seed=seed, uses_seeds=uses_seeds, episode_id=episode,
+               lpips_status="skipped", lpips_reason="no weights")
+    return row
+
+
+def _metric_db(tmp_path: Path) -> Path:
+    from evaluator import schema as D
+    from evaluator.sql import connect
+
+    # Family PSNR (full horizon), per model: vptwin grasp 30 (2 episodes: 29, 31), drawer 26 (3 episodes);
+    # iws grasp 25, drawer 23. k ablation of vptwin on grasp: k=0 (seed 0): 20; k=1 seeds 0..2: 27, 28, 29.
+    episodes = {"grasp_cup": ["g1", "g2"], "open_close_drawer": ["d1", "d2", "d3"]}
+    psnr = {("vptwin", "grasp_cup"): [29.0, 31.0], ("vptwin", "open_close_drawer"): [25.0, 26.0, 27.0],
+            ("iws", "grasp_cup"): [25.0, 25.0], ("iws", "open_close_drawer"): [23.0, 23.0, 23.0]}
+    ids = {"vptwin": "vptwin-core-tiny", "iws": "iws-action-only-tiny"}
+    preds, rows = [], []
+
+    def add(pred, value, ssim=0.8):
+        preds.append(pred)
+        for horizon in ("full", "prefix30"):
+            row = {c: None for c in D.EPISODE_COLUMNS}
+            row.update(pred_path=pred["pred_path"], name=pred["name"], horizon=horizon, episode_id=pred["episode_id"],
+                       family=pred["family"], setting=pred["setting"], model=pred["model"], n_frames=40,
+                       mse=0.01, psnr=value, ssim=ssim, uiqi=0.3, lpips=None)
+            rows.append(row)
+
+    for (model, family), values in psnr.items():
+        for episode, value in zip(episodes[family], values):
+            add(_pred_row(D, model, model, ids[model], family, episode, uses_seeds=model == "vptwin",
+                          k=10 if model == "vptwin" else 0), value)
+    add(_pred_row(D, "k0", "vptwin", ids["vptwin"], "grasp_cup", "g1", k=0), 20.0)
+    for seed, value in enumerate((27.0, 28.0, 29.0)):
+        add(_pred_row(D, f"k1-e{seed}", "vptwin", ids["vptwin"], "grasp_cup", "g1", k=1, seed=seed), value)
+    # fail-context, k=1 on one grasp episode only (g2): the baseline must be scored on g2 alone (25), not g1+g2
+    add(_pred_row(D, "fail-k1", "vptwin", ids["vptwin"], "grasp_cup", "g2", k=1, label="fail"), 27.5)
+    # failure episodes of the drawer: failmix 21.0 vs success-only 20.0 (full), first frame
+    add(_pred_row(D, "fm", "failmix", ids["vptwin"], "open_close_drawer", "f1", label="", outcome="failure"), 21.0)
+    add(_pred_row(D, "so", "vptwin", ids["vptwin"], "open_close_drawer", "f1", label="", outcome="failure"), 20.0)
+    db = tmp_path / "metrics.duckdb"
+    con = connect(db, read_only=False)
+    D.ensure_tables(con)
+    D.insert(con, "predictions", D.PREDICTION_COLUMNS, [tuple(p[c] for c in D.PREDICTION_COLUMNS) for p in preds])
+    D.insert(con, "episode_metrics", D.EPISODE_COLUMNS, [tuple(r[c] for c in D.EPISODE_COLUMNS) for r in rows])
+    pooled = []
+    for p in preds:
+        for metric in ("fid", "fvd"):
+            pooled.append((p["family"], p["setting"], p["model"], p["name"], p["context_k"], p["start_mode"],
+                           p["eval_seed"], p["context_label"], metric, "skipped", None, None, None, "frames", 2048, 1,
+                           ["weights missing"], "", ""))
+    D.insert(con, "pooled_metrics", D.POOLED_COLUMNS, list({r[:9]: r for r in pooled}.values()))
+    con.close()
+    return db
+
+
+def _row(text: str, first_cell: str) -> list[str]:
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if cells and cells[0] == first_cell:
+            return cells
+    raise AssertionError(f"no table row starting with {first_cell!r}")
+
+
+def test_report_tables_laid_out_as_the_paper(tmp_path):
+    from evaluator.report import write_report
+
+    db = _metric_db(tmp_path)
+    steps = tmp_path / "steps.json"
+    steps.write_text('[{"number": 1, "title": "record", "command": "vptwin record", "seconds": 12.5}]')
+    write_report(db, tmp_path / "report", plots=False, steps=steps)
+    text = (tmp_path / "report" / "report.md").read_text()
+    main = text.split("## Full-episode video prediction (family-averaged)")[1].split("##")[0]
+    # Family scores vptwin: grasp 30, drawer 26 -> 28.00 +- 2.83 (sample std of two); iws: 25, 23 -> 24.00 +- 1.41.
+    vptwin = _row(main, "vptwin")
+    iws = _row(main, "iws")
+    header = _row(main, "Model")
+    col = {name.split()[0]: i for i, name in enumerate(header)}
+    assert vptwin[col["PSNR"]] == f"**28.00 ± {np.std([30.0, 26.0], ddof=1):.2f}**"
+    assert iws[col["PSNR"]] == f"24.00 ± {np.std([25.0, 23.0], ddof=1):.2f}"
+    assert vptwin[col["n"]] == "5 (3, 2)"  # test episodes: total, then per family (drawer, grasp: sorted)
+    assert vptwin[col["FID"]] == "skipped" and vptwin[col["LPIPS"]] == "skipped"
+    assert header.index("PSNR ↑") > header.index("FVD ↓")  # the paper's column order
+    counts = text.split("Sample counts per family")[1]
+    assert _row(counts, "Grasp Cup")[1:] == ["2", "80", "6"]  # two 40-frame episodes: clips at 0, 8, 16, 24 -> 3 each
+    # context k: k=1 averages its three evaluation seeds (27, 28, 29 -> 28.00); k=0 is 20
+    k_table = text.split("## Context-count ablation")[1].split("##")[0]
+    assert _row(k_table, "PSNR ↑")[1:3] == ["20.00 ± 0.00", "28.00 ± 0.00"]
+    # fail-context: B is iws on g2 only (25.00), C 27.50, n=1 marked as a small sample
+    fail = _row(text.split("## Fail-context ablation")[1], "Grasp Cup (vptwin, Measured-catalog)")
+    assert fail[2:6] == ["1*", "25.00", "**27.50**", "+2.50"]
+    failure = text.split("## Failure episodes")[1].split("##")[0]
+    assert "failmix" in _row(failure, "Start")[3]  # Failmix first, as the paper
+    assert _row(failure, "First frame")[:3] == ["First frame", "Open and Close Drawer", "1"]
+    goals = text.split("## Goals")[1].split("##")[0]
+    assert re.search(r"VPTwin-Core >= action-only \+ 3\.0 dB, Measured-catalog.*28\.00 vs 24\.00.*\*\*met\*\*", goals)
+    assert re.search(r"k=0 below k=1.*20\.00 vs 28\.00 dB — \*\*met\*\*", goals)
+    assert re.search(r"failmix >= success-only on drawer failures, first frame.*21\.00 vs 20\.00 dB — \*\*met\*\*",
+                     goals)
+    assert "**no data**" in goals  # the perturbed start was never replayed
+    assert "| 1 | record | 12.5 | `vptwin record` |" in text
+
+
+# -- the micro scale, end to end ---------------------------------------------------------------------------------
+
+
+def _statuses(stdout: str) -> dict[str, str]:
+    """Step title -> 'cached' | seconds line, from the bench's progress output."""
+    found, title = {}, None
+    for line in stdout.splitlines():
+        if line.startswith("== ["):
+            title = line.split("] ", 1)[1]
+        elif title and line.startswith("   "):
+            found[title] = line.strip()
+            title = None
+    return found
+
+
+@pytest.mark.slow
+def test_bench_micro_end_to_end_then_cached_then_one_changed_episode(tmp_path):
+    out = tmp_path / "bench"
+    first = run_cli("bench", "--scale", "micro", "--out", out, timeout=1800)
+    assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
+    for command in ("$ vptwin record", "$ vptwin rollouts", "$ vptwin failures", "$ vptwin train --family",
+                    "--context none", "--context sim", "$ vptwin replay", "--context-seeds failed",
+                    "--context-slots 3", "--failmix", "--start perturbed", "$ vptwin eval", "$ vptwin report"):
+        assert command in first.stdout, command
+    report = (out / "report" / "report.md").read_text()
+    for part in ("## Goals", "## Full-episode video prediction", "Sample counts per family",
+                 "## Context-count ablation", "## Matched test context", "## Bench steps", "skipped"):
+        assert part in report, part
+    for model in ("vptwin", "iws", "copy-last", "sim-seed0"):
+        assert f"| {model} |" in report, model
+
+    files = [p for p in out.rglob("*") if p.is_file() and ".bench" not in p.parts]
+    mtimes = {p: p.stat().st_mtime_ns for p in files}
+    second = run_cli("bench", "--scale", "micro", "--out", out, timeout=900)
+    assert second.returncode == 0, second.stderr[-3000:]
+    statuses = _statuses(second.stdout)
+    assert statuses and all(s.startswith(("cached", "no episodes")) for s in statuses.values()), statuses
+    assert {p: p.stat().st_mtime_ns for p in files} == mtimes
+
+    # Change one test episode's log (same frames, one more provenance entry): its banks, failures and
+    # replays are redone, training (train split only) is not.
+    from replay import open_log
+    from schemas.artifacts import is_derived
+
+    test_logs = []
+    for p in sorted((out / "real").glob("*.mcap")):
+        if not is_derived(p):
+            with open_log(p) as log:
+                if log.meta.split == "test":
+                    test_logs.append(p)
+    changed = test_logs[0]
+    _rewrite_with_provenance(changed)
+    third = run_cli("bench", "--scale", "micro", "--out", out, timeout=1800)
+    assert third.returncode == 0, third.stdout[-3000:] + third.stderr[-3000:]
+    statuses = _statuses(third.stdout)
+    for title, status in statuses.items():
+        if title.startswith("train"):
+            assert status == "cached", (title, status)
+        if title.startswith(("build the", "replay the")):
+            assert status.endswith("1 of 1 episodes)") or "1 of" in status, (title, status)
+    assert changed.name in third.stdout
+
+
+def _rewrite_with_provenance(path: Path) -> None:
+    """The same frames, actions, joint states and object poses; one more provenance entry (new bytes)."""
+    from recorder import EpisodeWriter
+    from replay import open_log
+
+    with open_log(path) as log:
+        meta = log.meta
+        t_ns, frames, actions = log.frames_and_actions()
+        _, q = log.joint_states()
+        _, names, pos, quat = log.object_poses()
+    meta.provenance["edited"] = "by the test"
+    with EpisodeWriter(path, meta, overwrite=True) as w:
+        for i, t in enumerate(t_ns):
+            w.add_step(int(t), frame=frames[i], action=actions[i], joint_state=q[i],
+                       object_poses=(names, pos[i], quat[i]))

@@ -1,0 +1,44 @@
+"""The bench: the paper's video-prediction protocol on the proxy-real world as one resumable pipeline.
+
+`plan` holds the scales, `cache` the content keys and stamps that say a step is done, `pipeline` the steps.
+`run_bench` is what `vptwin bench` and `vptwin demo` call.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import TextIO
+
+
+def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = None, dry_run: bool = False,
+              planner_trials: int = 0, recording: bool = False, stream: TextIO | None = None) -> int:
+    """Run (or with `dry_run` print and check) the bench of `scale_name` into `out`; returns 0."""
+    from vptwin_rt.bench.pipeline import Bench, check_config
+    from vptwin_rt.bench.plan import get_scale
+
+    stream = stream or sys.stdout
+
+    def echo(line: str) -> None:
+        print(line, file=stream, flush=True)
+
+    scale = get_scale(scale_name, families)
+    bench = Bench(scale, Path(out), planner_trials=planner_trials, recording=recording, echo=echo)
+    echo(f"bench scale {scale.name}: families {', '.join(scale.families)}; settings {', '.join(scale.settings)}; "
+         f"{scale.size} px, {scale.seeds} rollout seeds, config {scale.config}, "
+         f"{scale.stage1_steps} + {scale.stage2_steps} steps, training seeds {list(scale.train_seeds)}")
+    result = bench.run(dry_run=dry_run)
+    if dry_run:
+        check_config(scale, echo)
+        echo(f"\n{len(result.steps)} steps planned (per-episode steps run on the episodes recorded first)")
+        return 0
+    cached = sum(r.status in ("cached", "empty") for r in result.steps)
+    echo(f"\nbench finished in {result.seconds:.0f} s ({cached} of {len(result.steps)} steps cached); "
+         f"report: {bench.layout.report / 'report.md'}")
+    report = bench.layout.report / "report.md"
+    if report.is_file():
+        goals = [line for line in report.read_text().splitlines() if line.startswith("- ") and "**" in line
+                 and line.rstrip().endswith(("**met**", "**MISSED**", "**no data**"))]
+        for line in goals:
+            echo(line.replace("**", ""))
+    return 0

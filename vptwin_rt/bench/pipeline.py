@@ -1,0 +1,568 @@
+"""`vptwin bench`: the paper's video-prediction protocol on the proxy-real world as one resumable pipeline.
+
+record -> rollouts (measured-catalog: every family; vlm-authored: the paper's four) -> failures -> train
+(per family one stage 1; per setting VPTwin-Core `--context sim` and the action-only baseline `--context
+none` from it, same budget) -> replay of the test split (vptwin, iws, copy-last, sim-seed0) -> ablation
+replays (context count k, fail-context, 10 -> 3 and 3 -> 3, failmix vs success-only on failure episodes)
+-> eval -> report. Every step is a `vptwin ...` command run in this process (the same verbs a user types);
+the bench only decides which to run, on which episodes, and when a step is already done (`cache`).
+
+Paths of every artifact are spelled once, in `Layout`; file names come from `schemas.artifacts`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from schemas.artifacts import bank_path, failure_path, is_derived
+from vptwin_rt.bench.cache import Cache, Item, Stamp, step_key
+from vptwin_rt.bench.plan import ABLATION_EVAL_SEEDS, CONTROL_SEEDS, Scale
+from vptwin_rt.errors import VPTwinError
+from vptwin_rt.files import atomic_write_text, content_key
+
+FAILED_POOL = "failed"  # `vptwin replay --context-seeds failed`: each bank's failed rollouts
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each artifact of a bench run lives, under its --out folder."""
+
+    root: Path
+
+    @property
+    def real(self) -> Path:
+        return self.root / "real"  # episode logs; their rollout banks lie next to them
+
+    @property
+    def failures(self) -> Path:
+        return self.root / "failures"
+
+    def model(self, family: str, setting: str | None, name: str) -> Path:
+        return self.root / "models" / family / (setting or "") / name
+
+    def predictions(self, setting: str) -> Path:
+        return self.root / "predictions" / setting
+
+    @property
+    def trials(self) -> Path:
+        return self.root / "trials"
+
+    @property
+    def db(self) -> Path:
+        return self.root / "metrics.duckdb"
+
+    @property
+    def report(self) -> Path:
+        return self.root / "report"
+
+    @property
+    def steps_file(self) -> Path:
+        return self.root / "bench_steps.json"  # the steps' commands and wall times, read by the report
+
+    @property
+    def recording(self) -> Path:
+        return self.root / "bench.rrd"
+
+
+@dataclass
+class Step:
+    """One `vptwin` command of the pipeline.
+
+    Plain steps: `inputs()` gives the content hashes the key covers, `argv(None)` the command, `outputs()` the
+    files it wrote. Per-episode steps: `items()` gives {item id: (its inputs, its output finder)}; `argv(ids)`
+    is the command for those items only, so a changed episode redoes its own item and nothing else.
+    """
+
+    id: str
+    title: str
+    params: dict
+    argv: Callable[[list[str] | None], list[str]]
+    inputs: Callable[[], dict[str, str]] = lambda: {}
+    outputs: Callable[[], list[Path]] = lambda: []
+    items: Callable[[], dict[str, tuple[dict[str, str], Callable[[], list[Path]]]]] | None = None
+    source: bool = False  # outputs are the bench's data (recorded logs): a changed one feeds later steps
+    model_step: str | None = None  # per-episode replays: the training step whose key enters every item's key
+
+
+@dataclass
+class StepReport:
+    number: int
+    id: str
+    title: str
+    command: str
+    status: str  # "cached" | "ran" | "empty" | "planned"
+    seconds: float  # wall time of the step's last real run (from its stamp when cached)
+    redone: int | None = None  # per-episode steps: items run this time
+    items: int | None = None
+
+    def to_json(self) -> dict:
+        return {"number": self.number, "id": self.id, "title": self.title, "command": self.command,
+                "seconds": round(self.seconds, 1), "items": self.items}
+
+
+@dataclass
+class BenchResult:
+    steps: list[StepReport] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def _shown(path: Path) -> str:
+    """A path as short as it can be while still naming the same file from this working directory."""
+    text = os.path.relpath(path)
+    return text if not text.startswith("../..") else str(path)
+
+
+class Bench:
+    """The pipeline of one scale into one output folder (see module doc)."""
+
+    def __init__(self, scale: Scale, out: Path, *, planner_trials: int = 0, recording: bool = False,
+                 echo: Callable[[str], None] = print, call: Callable[[list[str]], int] | None = None) -> None:
+        self.scale, self.layout, self.echo = scale, Layout(Path(out)), echo
+        self.call = call  # runs one `vptwin` argv and returns its exit code (default: the CLI, in process)
+        self.planner_trials, self.recording = planner_trials, recording
+        self.cache = Cache(Path(out))
+        self.keys: dict[str, str] = {}  # step id -> key, as the steps are reached
+        self._meta: dict[tuple[str, str], object] = {}
+
+    # -- what is on disk -------------------------------------------------------------------------------------
+    def meta(self, path: Path):
+        from replay import open_log
+
+        sha = self.cache.sha256(path) or ""
+        key = (str(path), sha)
+        if key not in self._meta:
+            with open_log(path) as log:
+                self._meta[key] = log.meta
+        return self._meta[key]
+
+    def episodes(self, family: str | None = None) -> list[Path]:
+        from replay import expand_logs
+
+        if not self.layout.real.is_dir():
+            return []
+        logs = [p for p in expand_logs([self.layout.real]) if not is_derived(p) and p.parent == self.layout.real]
+        return [p for p in logs if family is None or self.meta(p).family == family]
+
+    def banks(self, family: str, setting: str, split: str | None) -> list[Path]:
+        """The family's rollout banks of `setting` whose split is `split` (VLM-rejected banks have none)."""
+        found = [bank_path(p, setting) for p in self.episodes(family)]
+        return [b for b in found if b.is_file() and (split is None or self.meta(b).split == split)]
+
+    def failure_logs(self, family: str, split: str) -> list[Path]:
+        from replay import expand_logs
+
+        if not self.layout.failures.is_dir():
+            return []
+        return [p for p in expand_logs([self.layout.failures])
+                if not p.name.endswith(".partial") and self.meta(p).family == family and self.meta(p).split == split]
+
+    def failed_seeds(self, bank: Path) -> list[int]:
+        from vptwin_rt.twin.bank import failed_seeds
+
+        return failed_seeds(self.meta(bank), bank) or []
+
+    # -- the steps ---------------------------------------------------------------------------------------------
+    def steps(self) -> list[Step]:
+        s, L = self.scale, self.layout
+        steps: list[Step] = []
+        for family in s.families:
+            steps.append(self._record(family))
+        for setting in s.settings:
+            steps.append(self._rollouts(setting))
+        if s.failure_families:
+            steps.append(self._failures())
+        for family in s.families:
+            steps += self._training(family)
+        for setting in s.settings:
+            for family in s.families_of(setting):
+                steps += self._main_replays(family, setting)
+        for setting in s.settings:
+            for family in s.families_of(setting):
+                if family in s.ablation_families:
+                    steps += self._ablation_replays(family, setting)
+        if self.planner_trials:
+            steps += self._planning()
+        steps.append(self._eval())
+        steps.append(self._report())
+        if self.recording:
+            setting = s.settings[0]
+            steps.append(Step("view", "save a Rerun recording of the test episodes and their predictions",
+                              {"step": "view"}, lambda _: ["view", _shown(L.predictions(setting)), "--save",
+                                                           _shown(L.recording)],
+                              inputs=lambda: {"eval": self.keys["eval"]}, outputs=lambda: [L.recording]))
+        return steps
+
+    def _record(self, family: str) -> Step:
+        s, L = self.scale, self.layout
+        argv = ["record", "--family", family, "--episodes", str(s.attempts_of(family)), "--size", str(s.size),
+                "--seed", "0", "--out", _shown(L.real)]
+        return Step(f"record/{family}", f"record {family} trials from the proxy-real world", {"argv": argv[:-1]},
+                    lambda _: argv, outputs=lambda: self.episodes(family), source=True)
+
+    def _rollouts(self, setting: str) -> Step:
+        s = self.scale
+        families = s.families_of(setting)
+
+        def items():
+            return {p.name: ({"log": self.cache.sha256(p)}, lambda p=p: [bank_path(p, setting)])
+                    for f in families for p in self.episodes(f)}
+
+        def argv(ids):
+            logs = [_shown(self.layout.real / i) for i in (ids if ids is not None else items())]
+            return ["rollouts", *logs, "--setting", setting, "--seeds", str(s.seeds), "--overwrite"]
+
+        return Step(f"rollouts/{setting}", f"build the {setting} rollout banks ({', '.join(families)})",
+                    {"setting": setting, "seeds": s.seeds}, argv, items=items)
+
+    def _failures(self) -> Step:
+        from vptwin_rt.twin.failures import MODES
+
+        s, L = self.scale, self.layout
+
+        def items():
+            return {p.name: ({"log": self.cache.sha256(p)},
+                             lambda p=p: [q for m in MODES if (q := failure_path(L.failures, p, m)).is_file()])
+                    for f in s.failure_families if f in s.families for p in self.episodes(f)}
+
+        def argv(ids):
+            logs = [_shown(L.real / i) for i in (ids if ids is not None else items())]
+            return ["failures", *logs, "--out", _shown(L.failures), "--setting", s.failmix_setting,
+                    "--attempts", str(s.failure_attempts), "--overwrite"]
+
+        return Step("failures", f"synthesize counterfactual failures ({', '.join(s.failure_families)})",
+                    {"setting": s.failmix_setting, "attempts": s.failure_attempts}, argv, items=items)
+
+    def _train(self, step_id: str, title: str, family: str, out: Path, logs: Callable[[], list[Path]],
+               extra: list[str], needs: list[str]) -> Step:
+        s = self.scale
+
+        def argv(_):
+            return ["train", "--family", family, "--logs", *map(_shown, logs()), "--out", _shown(out),
+                    "--config", s.config, *extra, "--quiet"]
+
+        def inputs():
+            return {**self.cache.hashes(logs()), **{n: self.keys[n] for n in needs}}
+
+        return Step(step_id, title, {"family": family, "config": s.config, "extra": extra}, argv, inputs=inputs,
+                    outputs=lambda: sorted(p for p in out.iterdir() if p.is_file()) if out.is_dir() else [])
+
+    def _training(self, family: str) -> list[Step]:
+        s, L = self.scale, self.layout
+        core = L.model(family, None, "core")
+        steps = [self._train(f"train/{family}/stage1", f"train stage 1 of {family} (encoder + consistency decoder)",
+                             family, core, lambda: [p for p in self.episodes(family) if self.meta(p).split == "train"],
+                             ["--stage", "1", "--steps", str(s.stage1_steps), "--seed", "0"], [])]
+        stage1 = steps[0].id
+        for setting in s.settings:
+            if family not in s.families_of(setting):
+                continue
+            def train_banks(st=setting):
+                return self.banks(family, st, "train")
+
+            for model, context in (("vptwin", "sim"), ("iws", "none")):
+                for seed in s.train_seeds:
+                    label = "VPTwin-Core" if context == "sim" else "the action-only baseline (IWS)"
+                    steps.append(self._train(
+                        f"train/{family}/{setting}/{model}-s{seed}",
+                        f"train stage 2 of {label}, {family}, {setting}, training seed {seed}", family,
+                        L.model(family, setting, f"{model}-s{seed}"), train_banks,
+                        ["--stage", "2", "--context", context, "--stage1", _shown(core), "--steps",
+                         str(s.stage2_steps), "--seed", str(seed)], [stage1]))
+            if family in s.ablation_families and setting == s.settings[0] and s.seeds >= len(CONTROL_SEEDS):
+                steps.append(self._train(
+                    f"train/{family}/{setting}/vptwin3slot-s0",
+                    f"train stage 2 of VPTwin-Core with 3 conditioning slots (the 3 -> 3 control), {family}",
+                    family, L.model(family, setting, "vptwin3slot-s0"), train_banks,
+                    ["--stage", "2", "--context", "sim", "--context-slots", str(len(CONTROL_SEEDS)), "--stage1",
+                     _shown(core), "--steps", str(s.stage2_steps), "--seed", "0"], [stage1]))
+            if family in s.failure_families and setting == s.failmix_setting:
+                steps.append(self._train(
+                    f"train/{family}/{setting}/failmix-s0",
+                    f"train stage 2 of VPTwin-Core on successes + failures (failmix), {family}", family,
+                    L.model(family, setting, "failmix-s0"),
+                    lambda st=setting: self.banks(family, st, "train") + self.failure_logs(family, "train"),
+                    ["--stage", "2", "--context", "sim", "--failmix", "--stage1", _shown(core), "--steps",
+                     str(s.stage2_steps), "--seed", "0"], [stage1, "failures"]))
+        return steps
+
+    def _replay(self, step_id: str, title: str, setting: str, sources: Callable[[], list[Path]], name: str,
+                predictor: str, model_step: str | None, options: list[str]) -> Step:
+        out = self.layout.predictions(setting)
+
+        def items():
+            from schemas.artifacts import prediction_path
+
+            result = {}
+            for p in sources():
+                episode = self.meta(p).source_episode if self.meta(p).outcome != "failure" else ""
+                episode = episode or self.meta(p).episode_id
+                result[p.name] = ({"source": self.cache.sha256(p)},
+                                  lambda e=episode: [q for q in [prediction_path(out, e, name)] if q.is_file()])
+            return result
+
+        def argv(ids):
+            by_name = {p.name: p for p in sources()}
+            chosen = [by_name[i] for i in (ids if ids is not None else by_name)]
+            return ["replay", *map(_shown, chosen), "--predictor", predictor, "--name", name, "--out", _shown(out),
+                    *options, "--overwrite"]
+
+        params = {"name": name, "predictor": predictor, "options": options, "setting": setting}
+        return Step(step_id, title, params, argv, items=items, model_step=model_step)
+
+    def _model(self, family: str, setting: str, name: str) -> tuple[str, str]:
+        """(checkpoint dir, training step id) of a trained model."""
+        return _shown(self.layout.model(family, setting, name)), f"train/{family}/{setting}/{name}"
+
+    def _main_replays(self, family: str, setting: str) -> list[Step]:
+        s = self.scale
+        def test():
+            return self.banks(family, setting, "test")
+
+        common = ["--setting", setting, "--split", "test"]
+        steps = []
+        for model in ("vptwin", "iws"):
+            for seed in s.train_seeds:
+                name = model if seed == 0 else f"{model}-s{seed}"
+                ckpt, train = self._model(family, setting, f"{model}-s{seed}")
+                steps.append(self._replay(f"replay/{setting}/{family}/{name}",
+                                          f"replay the {family} test episodes ({setting}) through {name}",
+                                          setting, test, name, ckpt, train, [*common, "--model", model]))
+        for name in ("copy-last", "sim-seed0"):
+            steps.append(self._replay(f"replay/{setting}/{family}/{name}",
+                                      f"replay the {family} test episodes ({setting}) through {name}", setting,
+                                      test, name, name, None, common))
+        return steps
+
+    def _ablation_replays(self, family: str, setting: str) -> list[Step]:
+        s = self.scale
+        def test():
+            return self.banks(family, setting, "test")
+
+        common = ["--setting", setting, "--split", "test", "--model", "vptwin"]
+        ckpt, train = self._model(family, setting, "vptwin-s0")
+        steps = []
+        for k in s.context_ks[:-1]:  # the largest k is the main run
+            for seed in (ABLATION_EVAL_SEEDS if k > 0 else (0,)):
+                name = f"vptwin-k{k}-e{seed}"
+                steps.append(self._replay(f"replay/{setting}/{family}/{name}",
+                                          f"context-count ablation: {family} ({setting}), k={k}, evaluation seed "
+                                          f"{seed}", setting, test, name, ckpt, train,
+                                          [*common, "--context-k", str(k), "--seed", str(seed)]))
+        for k in s.fail_ks:
+            name = f"vptwin-fail-k{k}"
+            steps.append(self._replay(
+                f"replay/{setting}/{family}/{name}",
+                f"fail-context ablation: {family} ({setting}), the {k} lowest-index failed rollouts", setting,
+                lambda k=k: [b for b in test() if len(self.failed_seeds(b)) >= k], name, ckpt, train,
+                [*common, "--context-k", str(k), "--context-seeds", FAILED_POOL, "--context-label", "fail"]))
+        controls = ",".join(map(str, CONTROL_SEEDS))
+        if setting == s.settings[0] and s.seeds >= len(CONTROL_SEEDS):
+            steps.append(self._replay(f"replay/{setting}/{family}/vptwin-10to3",
+                                      f"10 -> 3 control: {family}, seeds {controls} shown to the 10-slot model",
+                                      setting, test, "vptwin-10to3", ckpt, train,
+                                      [*common, "--context-k", "3", "--context-seeds", controls,
+                                       "--context-label", "first3"]))
+            ckpt3, train3 = self._model(family, setting, "vptwin3slot-s0")
+            steps.append(self._replay(f"replay/{setting}/{family}/vptwin3slot-3to3",
+                                      f"3 -> 3 control: {family}, seeds {controls} shown to the 3-slot model",
+                                      setting, test, "vptwin3slot-3to3", ckpt3, train3,
+                                      ["--setting", setting, "--split", "test", "--model", "vptwin-3slot",
+                                       "--context-k", "3", "--context-seeds", controls, "--context-label",
+                                       "first3"]))
+        if family in s.failure_families and setting == s.failmix_setting:
+            def failures():
+                return self.failure_logs(family, "test")
+
+            ckpt_fm, train_fm = self._model(family, setting, "failmix-s0")
+            for start in ("first", "perturbed"):
+                for model, (c, t) in (("failmix", (ckpt_fm, train_fm)), ("vptwin", (ckpt, train))):
+                    name = f"{model}-failure-{start}"
+                    who = "failmix" if model == "failmix" else "success-only VPTwin-Core"
+                    steps.append(self._replay(f"replay/{setting}/{family}/{name}",
+                                              f"failure episodes of {family} through {who}, from the {start} frame",
+                                              setting, failures, name, c, t,
+                                              ["--split", "test", "--model", model, "--start", start]))
+        return steps
+
+    def _planning(self) -> list[Step]:
+        s, L = self.scale, self.layout
+        from schemas.records import PLANNING_FAMILIES
+
+        family = next((f for f in s.families if f in PLANNING_FAMILIES), None)
+        if family is None:
+            return []
+        setting = s.settings[0]
+        ckpt, train = self._model(family, setting, "vptwin-s0")
+        steps = []
+        for planner in ("vptwin", "sim-only"):
+            argv = ["plan", "--family", family, "--trials", str(self.planner_trials), "--critic", "--planner",
+                    planner, "--predictor", ckpt, "--size", str(s.size), "--seeds", str(s.seeds), "--seed", "0",
+                    "--out", _shown(L.trials / planner), "--overwrite"]
+            out = L.trials / planner
+            steps.append(Step(f"plan/{planner}", f"plan {self.planner_trials} {family} trials with the {planner} "
+                              "planner in critic mode (execute even when rejected)", {"argv": argv},
+                              lambda _, a=argv: a, inputs=lambda t=train: {"model": self.keys[t]},
+                              outputs=lambda o=out: sorted(o.glob("*.mcap")) if o.is_dir() else []))
+        return steps
+
+    def _eval(self) -> Step:
+        s, L = self.scale, self.layout
+
+        def scored() -> list[Path]:
+            paths = []
+            for step_id in self.keys:
+                if step_id.startswith(("replay/", "plan/")):
+                    stamp = self.cache.read(step_id)
+                    for item in (stamp.items.values() if stamp else []):
+                        paths += [self.layout.root / n for n in item.outputs]
+                    paths += [self.layout.root / n for n in (stamp.outputs if stamp else {})]
+            return paths
+
+        targets = [L.root / "predictions"] + ([L.trials] if self.planner_trials else [])
+        argv = ["eval", *map(_shown, targets), "--db", _shown(L.db), "--skip-unavailable", "--size",
+                str(s.eval_size), *([] if s.fid_fvd else ["--no-fid-fvd"])]
+        return Step("eval", "score every prediction (and planner critic) into DuckDB (LPIPS / FID / FVD skipped "
+                    "unless their weights are installed)", {"argv": argv}, lambda _: argv,
+                    inputs=lambda: self.cache.hashes(scored()), outputs=lambda: [L.db])
+
+    def _report(self) -> Step:
+        L = self.layout
+        argv = ["report", "--db", _shown(L.db), "--out", _shown(L.report), "--steps", _shown(L.steps_file)]
+        return Step("report", "write the report: the paper's tables, goal lines, step wall times, plots",
+                    {"argv": argv}, lambda _: argv,
+                    inputs=lambda: {"eval": self.keys["eval"], **self.cache.hashes([L.steps_file])},
+                    outputs=lambda: sorted(p for p in L.report.iterdir() if p.is_file()) if L.report.is_dir() else [])
+
+    # -- running -----------------------------------------------------------------------------------------------
+    def run(self, dry_run: bool = False) -> BenchResult:
+        from vptwin_rt.cli import main as cli_main
+
+        main = self.call or cli_main
+        started = time.monotonic()
+        steps = self.steps()
+        result = BenchResult()
+        self.layout.root.mkdir(parents=True, exist_ok=True)
+        for number, step in enumerate(steps, start=1):
+            if step.id == "report" and not dry_run:
+                atomic_write_text(self.layout.steps_file, json.dumps([r.to_json() for r in result.steps], indent=1))
+            report = self._run_step(number, len(steps), step, main, dry_run)
+            result.steps.append(report)
+        result.seconds = time.monotonic() - started
+        return result
+
+    def _run_step(self, number: int, total: int, step: Step, main, dry_run: bool) -> StepReport:
+        head = f"\n== [{number}/{total}] {step.title}"
+        if dry_run:
+            command = "vptwin " + shlex.join(self._dry_argv(step))
+            self.echo(f"{head}\n$ {command}")
+            return StepReport(number, step.id, step.title, command, "planned", 0.0)
+        if step.items is None:
+            return self._run_plain(number, head, step, main)
+        return self._run_items(number, head, step, main)
+
+    def _dry_argv(self, step: Step) -> list[str]:
+        try:
+            return step.argv(None) if step.items is None else step.argv([]) + ["<episodes>"]
+        except KeyError:
+            return [step.id, "<after the steps before it>"]
+
+    def _run_plain(self, number: int, head: str, step: Step, main) -> StepReport:
+        key = step_key(step.params, step.inputs())
+        argv = step.argv(None)
+        command = "vptwin " + shlex.join(argv)
+        self.echo(f"{head}\n$ {command}")
+        stamp = self.cache.read(step.id) if step.source else self.cache.done(step.id, key)
+        if stamp is not None and stamp.key == key and (not step.source or all(
+                (self.layout.root / n).is_file() for n in stamp.outputs)):
+            self.keys[step.id] = key if not step.source else content_key(
+                {"key": key, "outputs": self.cache.hashes(step.outputs())})
+            self.echo("   cached")
+            return StepReport(number, step.id, step.title, command, "cached", stamp.seconds)
+        seconds = self._call(main, argv, number)
+        outputs = self.cache.hashes(step.outputs())
+        self.cache.write(Stamp(step.id, key, outputs, {}, seconds, command))
+        self.keys[step.id] = content_key({"key": key, "outputs": outputs}) if step.source else key
+        self.echo(f"   ({seconds:.1f} s)")
+        return StepReport(number, step.id, step.title, command, "ran", seconds)
+
+    def _run_items(self, number: int, head: str, step: Step, main) -> StepReport:
+        items = step.items()
+        extra = {"model": self.keys[step.model_step]} if step.model_step else {}
+        keys = {i: step_key(step.params, {**inputs, **extra}) for i, (inputs, _) in items.items()}
+        key = content_key({"params": step.params, "items": keys})
+        full = "vptwin " + shlex.join(step.argv(list(items)))
+        old = self.cache.read(step.id)
+        stale = self.cache.stale_items(step.id, keys)
+        if not items:
+            self.echo(f"{head}\n$ {full}\n   no episodes for this step")
+            self.cache.write(Stamp(step.id, key, {}, {}, 0.0, full))
+            self.keys[step.id] = key
+            return StepReport(number, step.id, step.title, full, "empty", 0.0, 0, 0)
+        if not stale and old is not None:
+            self.echo(f"{head}\n$ {full}\n   cached ({len(items)} episodes)")
+            if old.key != key:  # items removed (an episode no longer exists): record the new set
+                old = Stamp(step.id, key, {}, {i: old.items[i] for i in keys}, old.seconds, full)
+                self.cache.write(old)
+            self.keys[step.id] = key
+            return StepReport(number, step.id, step.title, full, "cached", old.seconds, 0, len(items))
+        argv = step.argv(stale)
+        command = "vptwin " + shlex.join(argv)
+        self.echo(f"{head}\n$ {command}")
+        seconds = self._call(main, argv, number)
+        kept = {i: old.items[i] for i in keys if old is not None and i in old.items and i not in stale}
+        for i in stale:
+            kept[i] = Item(keys[i], self.cache.hashes(items[i][1]()))
+        self.cache.write(Stamp(step.id, key, {}, {i: kept[i] for i in keys}, seconds, full))
+        self.keys[step.id] = key
+        self.echo(f"   ({seconds:.1f} s; {len(stale)} of {len(items)} episodes)")
+        return StepReport(number, step.id, step.title, full, "ran", seconds, len(stale), len(items))
+
+    @staticmethod
+    def _call(main, argv: list[str], number: int) -> float:
+        started = time.monotonic()
+        code = main(argv)
+        if code != 0:
+            raise VPTwinError(f"step {number} (`vptwin {argv[0]}`) failed with exit code {code}")
+        return time.monotonic() - started
+
+
+def check_config(scale: Scale, echo: Callable[[str], None] = print) -> dict:
+    """`--dry-run`: the scale's predictor config at its frame size, checked by one training step per stage on
+    synthetic episodes (shapes, parameter counts, seconds per step), without any recorded data."""
+    import tempfile
+
+    import torch
+
+    from vptwin_rt.predictor.config import make_config
+    from vptwin_rt.predictor.model import VPTwinCore
+    from vptwin_rt.predictor.synthetic import synthetic_episodes
+    from vptwin_rt.predictor.training import train_stage1, train_stage2
+
+    config = make_config(scale.config, image_size=scale.size, checkpoint_every=10**9)
+    if config.image_size % 2 ** config.latent_downsample:
+        raise VPTwinError(f"scale {scale.name}: {scale.size} px is not divisible by {2 ** config.latent_downsample}")
+    model = VPTwinCore(config, with_dynamics=True)
+    n_params = sum(p.numel() for p in model.parameters())
+    episodes = synthetic_episodes(2, frames=config.horizon + 2, size=scale.size, seeds=scale.seeds)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        train_stage1(episodes, tmp, config, scale.families[0], steps=1, progress=False)
+        t1 = time.perf_counter()
+        result = train_stage2(episodes, tmp, steps=1, context="sim", progress=False)
+        t2 = time.perf_counter()
+    facts = {"config": config.name, "image_size": config.image_size, "latent": [config.latent_channels,
+             config.latent_size, config.latent_size], "horizon": config.horizon, "context_slots":
+             config.context_slots, "parameters": n_params, "stage1_steps": scale.stage1_steps,
+             "stage2_steps": scale.stage2_steps, "stage1_seconds_per_step": round(t1 - t0, 2),
+             "stage2_seconds_per_step": round(t2 - t1, 2), "stage2_loss": result.losses[-1],
+             "threads": torch.get_num_threads()}
+    models = len(scale.train_seeds) * 2 * sum(len(scale.families_of(st)) for st in scale.settings)
+    facts["stage2_models"] = models
+    echo(f"\nconfiguration check ({scale.name}): " + json.dumps(facts))
+    return facts

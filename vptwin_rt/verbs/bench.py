@@ -1,0 +1,29 @@
+"""`vptwin bench`: the paper's video-prediction protocol as one resumable pipeline (vptwin_rt/bench/)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from vptwin_rt.bench.plan import SCALE_NAMES
+from vptwin_rt.cli import verb
+
+
+def _args(p) -> None:
+    p.add_argument("--scale", default="micro", choices=SCALE_NAMES,
+                   help="micro: CI, one family, minutes; small: a 2-core machine, hours; paper: the published "
+                        "sizes, for a GPU (default micro)")
+    p.add_argument("--families", help="comma list of task families (default: the scale's)")
+    p.add_argument("--out", type=Path, default=Path("bench_out"), help="output folder (default bench_out/)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="print every step's command, then check the scale's predictor config with one training "
+                        "step per stage on synthetic data; records nothing")
+
+
+@verb("bench", help="Run the paper's video-prediction protocol as one resumable pipeline: record, rollouts, "
+      "failures, train, replay, ablations, eval, report", args=_args)
+def bench(args) -> int:
+    from vptwin_rt.bench import run_bench
+
+    families = tuple(f.strip() for f in args.families.split(",") if f.strip()) if args.families else None
+    return run_bench(args.scale, args.out, families=families, dry_run=args.dry_run, stream=sys.stdout)
