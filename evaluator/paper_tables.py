@@ -189,11 +189,11 @@ def sample_count_table(con, where: str = MAIN) -> list[str]:
     from evaluator.metrics.fvd import clip_starts
 
     rows = con.execute(f"""
-        SELECT p.setting, p.family, p.model, list(e.n_frames ORDER BY e.episode_id)
+        SELECT p.setting, p.family, p.name, list(e.n_frames ORDER BY e.episode_id)
         FROM episode_metrics e JOIN predictions p USING (pred_path, name)
-        WHERE e.horizon = 'full' AND p.eval_seed = 0 AND {where} GROUP BY ALL ORDER BY ALL""").fetchall()
-    counts: dict[tuple[str, str], tuple[int, int, int]] = {}
-    for setting, family, _model, frames in rows:
+        WHERE e.horizon = 'full' AND {where} GROUP BY ALL ORDER BY ALL""").fetchall()
+    counts: dict[tuple[str, str], tuple[int, int, int]] = {}  # the largest run (stream name) of the family
+    for setting, family, _name, frames in rows:
         n = (len(frames), sum(frames), sum(len(clip_starts(f)) if f >= 16 else 0 for f in frames))
         counts[(setting, family)] = max(counts.get((setting, family), n), n)
     if not counts:
@@ -352,9 +352,9 @@ def failure_episode_table(con, order: list[str]) -> list[str]:
 
 def goal_lines(con, main: ScoreSet, order: list[str]) -> list[str]:
     """The bench's goals, each `met` or `MISSED` with the numbers behind it (a goal without data: `no data`)."""
-    ids = model_ids(con)
-    ours = next((m for m in order if ids.get(m, "").startswith("vptwin-core")), None)
-    base = next((m for m in order if ids.get(m, "").startswith("iws-action-only")), None)
+    ids = model_ids(con)  # `order` is baseline first, ours last (model_order)
+    ours = order[-1] if order and ids.get(order[-1], "").startswith("vptwin-core") else None
+    base = order[0] if order and ids.get(order[0], "").startswith("iws-action-only") else None
     lines = []
 
     def verdict(ok: bool | None) -> str:

@@ -24,7 +24,11 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
         for given, flag in ((baseline, "--baseline"), (ours, "--ours")):
             if given and given not in models:
                 raise VPTwinError(f"{flag} {given!r} is not a model in {db} (models: {', '.join(models) or 'none'})")
-        order = T.model_order(models, T.model_ids(con), baseline, ours)
+        # Column order from the models of the main tables (the failmix and 3-slot models have no main rows).
+        main_models = [r[0] for r in con.execute(f"SELECT DISTINCT p.model FROM predictions p WHERE {T.MAIN} "
+                                                 "ORDER BY 1").fetchall()]
+        order = T.model_order(sorted({*main_models, *(m for m in (baseline, ours) if m)}) or models,
+                              T.model_ids(con), baseline, ours)
         out.mkdir(parents=True, exist_ok=True)
         lines = ["# VPTwin evaluation report", "", f"Database: `{db}`. Models, in column order: "
                  f"{' / '.join(order) or 'none'}.", ""]

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import run_cli, write_episode
+from tests.conftest import run_cli
 
 # -- the cache, on a pipeline of plain file-writing steps (no verbs: fast) ------------------------------------
 
@@ -79,7 +79,8 @@ def test_cache_second_run_does_nothing_and_a_changed_input_redoes_only_its_item(
     (tmp_path / "out" / "ep2.half").write_bytes(b"damaged")  # an output that no longer hashes as stamped
     calls.clear()
     _toy_bench(tmp_path, calls).run()
-    assert calls == [["split", "ep2"], ["merge"]]
+    assert calls == [["split", "ep2"]]  # redone; its inputs did not change, so neither does the merge's key
+    assert (tmp_path / "out" / "ep2.half").read_bytes() == bytes(range(2, 42))[::2]
 
 
 def test_a_stamp_is_written_atomically_and_a_damaged_one_means_not_done(tmp_path):
@@ -152,26 +153,25 @@ def make_seed_echo(**_options):
 
 
 def test_replay_context_seeds_failed_reads_each_bank_and_skips_banks_with_too_few(tmp_path):
+    from recorder import EpisodeWriter
     from replay import open_log
     from replay.runner import FAILED_POOL, ReplayConfig, replay_logs
+    from schemas.records import EpisodeMeta, SeedParams
+    from tests.conftest import frame_time, synthetic_frame
     from vptwin_rt.twin.bank import FAILED_SEEDS_KEY
 
     logs = tmp_path / "logs"
     logs.mkdir()
-    for name, failed in (("a", "7,2,5"), ("b", "4")):
-        path = write_episode(logs / f"{name}.mcap", n=6, seeds=10)
-        from recorder import EpisodeWriter  # rewrite with the bank's per-seed outcomes in its metadata
-
-        with open_log(path) as log:
-            meta, (t_ns, frames, actions) = log.meta, log.frames_and_actions()
-            seeds = {k: log.seed_frames(k)[1] for k in log.seed_ids()}
-        meta.provenance[FAILED_SEEDS_KEY] = failed
-        with EpisodeWriter(path, meta, overwrite=True) as w:
-            for i, t in enumerate(t_ns):
-                w.add_frame(int(t), frames[i])
-                w.add_action(int(t), actions[i])
-                for k, clip in seeds.items():
-                    w.add_seed_frame(k, int(t), clip[i])
+    for name, failed in (("a", "7,2,5"), ("b", "4")):  # a bank (seeds 0-9) with its failed seeds recorded
+        meta = EpisodeMeta(name, "grasp_cup", split="test", outcome="success",
+                           provenance={FAILED_SEEDS_KEY: failed})
+        with EpisodeWriter(logs / f"{name}.mcap", meta) as w:
+            for i in range(6):
+                w.add_frame(frame_time(i), synthetic_frame(i))
+                w.add_action(frame_time(i), np.full(14, i * 0.01))
+                for k in range(10):
+                    w.add_seed_frame(k, frame_time(i), synthetic_frame(i, seed=k + 1),
+                                     SeedParams(k, setting="measured-catalog") if i == 0 else None)
     SeedEcho.seen.clear()
     config = ReplayConfig("tests.test_bench:make_seed_echo", "fail", tmp_path / "pred", context_k=2,
                           context_seeds=FAILED_POOL, context_label="fail")
@@ -247,9 +247,13 @@ def _metric_db(tmp_path: Path) -> Path:
     return db
 
 
+def _cells(line: str) -> list[str]:
+    return [c.strip() for c in line.strip().strip("|").split("|")]
+
+
 def _row(text: str, first_cell: str) -> list[str]:
     for line in text.splitlines():
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        cells = _cells(line)
         if cells and cells[0] == first_cell:
             return cells
     raise AssertionError(f"no table row starting with {first_cell!r}")
@@ -271,17 +275,18 @@ def test_report_tables_laid_out_as_the_paper(tmp_path):
     col = {name.split()[0]: i for i, name in enumerate(header)}
     assert vptwin[col["PSNR"]] == f"**28.00 ± {np.std([30.0, 26.0], ddof=1):.2f}**"
     assert iws[col["PSNR"]] == f"24.00 ± {np.std([25.0, 23.0], ddof=1):.2f}"
-    assert vptwin[col["n"]] == "5 (3, 2)"  # test episodes: total, then per family (drawer, grasp: sorted)
+    assert vptwin[col["n"]] == "5 (2, 3)"  # test episodes: total, then per family in name order (grasp, drawer)
     assert vptwin[col["FID"]] == "skipped" and vptwin[col["LPIPS"]] == "skipped"
     assert header.index("PSNR ↑") > header.index("FVD ↓")  # the paper's column order
     counts = text.split("Sample counts per family")[1]
-    assert _row(counts, "Grasp Cup")[1:] == ["2", "80", "6"]  # two 40-frame episodes: clips at 0, 8, 16, 24 -> 3 each
+    assert _row(counts, "Grasp Cup")[1:] == ["2", "80", "8"]  # two 40-frame episodes: clips at 0, 8, 16, 24 each
     # context k: k=1 averages its three evaluation seeds (27, 28, 29 -> 28.00); k=0 is 20
     k_table = text.split("## Context-count ablation")[1].split("##")[0]
     assert _row(k_table, "PSNR ↑")[1:3] == ["20.00 ± 0.00", "28.00 ± 0.00"]
     # fail-context: B is iws on g2 only (25.00), C 27.50, n=1 marked as a small sample
-    fail = _row(text.split("## Fail-context ablation")[1], "Grasp Cup (vptwin, Measured-catalog)")
-    assert fail[2:6] == ["1*", "25.00", "**27.50**", "+2.50"]
+    fail = [r for r in (_cells(line) for line in text.split("## Fail-context ablation")[1].splitlines())
+            if r[:2] == ["Grasp Cup (vptwin, Measured-catalog)", "PSNR ↑"]]
+    assert fail[0][2:6] == ["1*", "25.00", "**27.50**", "+2.50"]
     failure = text.split("## Failure episodes")[1].split("##")[0]
     assert "failmix" in _row(failure, "Start")[3]  # Failmix first, as the paper
     assert _row(failure, "First frame")[:3] == ["First frame", "Open and Close Drawer", "1"]

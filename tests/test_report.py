@@ -44,14 +44,14 @@ def test_report_tables_and_plots(tmp_path: Path, monkeypatch) -> None:
     db = _build_db(tmp_path, monkeypatch)
     written = write_report(db, tmp_path / "report", baseline="copy", ours="sim")
     text = (tmp_path / "report" / "report.md").read_text()
-    assert "| Model | MSE ↓ | LPIPS ↓ | FID ↓ | FVD ↓ | PSNR ↑ | SSIM ↑ | UIQI ↑ |" in text
+    assert "| Model | n | MSE ↓ | LPIPS ↓ | FID ↓ | FVD ↓ | PSNR ↑ | SSIM ↑ | UIQI ↑ |" in text
     assert "| *no setting (2 families)* |" in text
     table1 = [line for line in text.splitlines() if line.startswith("| copy |") or line.startswith("| sim |")]
     assert len(table1) == 2
     assert table1[1].count("**") >= 2 or table1[0].count("**") >= 2  # the better mean is bold
     assert "Open and Close Drawer | 2 |" in text and " / " in text  # per-family Baseline / Ours cells
     assert "| Metric | k=1 | k=2 | k=3 |" in text
-    assert "FID: missing pretrained weights" in text and "— / —" in text  # skipped shown as —, not 0
+    assert "FID: missing pretrained weights" in text and "skipped / skipped" in text  # never as 0
     assert "| simpact | 1/3 | 0.50 | 1.00 | 0.67 |" in text
     pngs = [p for p in written if p.suffix == ".png"]
     assert {p.name for p in pngs} >= {"psnr_timeline.png", "psnr_vs_k.png", "strip_grasp_cup.png",
