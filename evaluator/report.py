@@ -135,7 +135,7 @@ def _skips(con) -> list[str]:
                         ).fetchall()
     if not rows:
         return []
-    lines = ["Skipped metrics (shown as —, never as zeros):", ""]
+    lines = ["Skipped metrics (shown as `skipped`, never as zeros):", ""]
     seen = set()
     for metric, reason in rows:
         if metric in seen:

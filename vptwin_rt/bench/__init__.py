@@ -32,9 +32,9 @@ def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = 
         check_config(scale, echo)
         echo(f"\n{len(result.steps)} steps planned (per-episode steps run on the episodes recorded first)")
         return 0
-    cached = sum(r.status in ("cached", "empty") for r in result.steps)
-    echo(f"\nbench finished in {result.seconds:.0f} s ({cached} of {len(result.steps)} steps cached); "
-         f"report: {bench.layout.report / 'report.md'}")
+    count = {status: sum(r.status == status for r in result.steps) for status in ("ran", "cached", "empty")}
+    echo(f"\nbench finished in {result.seconds:.0f} s: {count['ran']} step(s) ran, {count['cached']} cached, "
+         f"{count['empty']} without episodes; report: {bench.layout.report / 'report.md'}")
     report = bench.layout.report / "report.md"
     if report.is_file():
         goals = [line for line in report.read_text().splitlines() if line.startswith("- ") and "**" in line

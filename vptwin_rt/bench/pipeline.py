@@ -113,7 +113,7 @@ class BenchResult:
 
 
 def _shown(path: Path) -> str:
-    """A path as short as it can be while still naming the same file from this working directory."""
+    """A path as the commands spell it: relative to the working directory (the bench's output folder)."""
     text = os.path.relpath(path)
     return text if not text.startswith("../..") else str(path)
 
@@ -123,7 +123,8 @@ class Bench:
 
     def __init__(self, scale: Scale, out: Path, *, planner_trials: int = 0, recording: bool = False,
                  echo: Callable[[str], None] = print, call: Callable[[list[str]], int] | None = None) -> None:
-        self.scale, self.layout, self.echo = scale, Layout(Path(out)), echo
+        out = Path(out).absolute()  # the steps run with this as the working directory (see run)
+        self.scale, self.layout, self.echo = scale, Layout(out), echo
         self.call = call  # runs one `vptwin` argv and returns its exit code (default: the CLI, in process)
         self.planner_trials, self.recording = planner_trials, recording
         self.cache = Cache(Path(out))
@@ -445,14 +446,22 @@ class Bench:
 
         main = self.call or cli_main
         started = time.monotonic()
-        steps = self.steps()
         result = BenchResult()
         self.layout.root.mkdir(parents=True, exist_ok=True)
-        for number, step in enumerate(steps, start=1):
-            if step.id == "report" and not dry_run:
-                atomic_write_text(self.layout.steps_file, json.dumps([r.to_json() for r in result.steps], indent=1))
-            report = self._run_step(number, len(steps), step, main, dry_run)
-            result.steps.append(report)
+        # Every command runs in the output folder and names its files relative to it, so the commands, and the
+        # keys made from them, are the same wherever the bench is started from.
+        here = os.getcwd()
+        os.chdir(self.layout.root)
+        try:
+            self.echo(f"(commands run in {self.layout.root})")
+            steps = self.steps()
+            for number, step in enumerate(steps, start=1):
+                if step.id == "report" and not dry_run:
+                    atomic_write_text(self.layout.steps_file,
+                                      json.dumps([r.to_json() for r in result.steps], indent=1))
+                result.steps.append(self._run_step(number, len(steps), step, main, dry_run))
+        finally:
+            os.chdir(here)
         result.seconds = time.monotonic() - started
         return result
 
