@@ -377,3 +377,20 @@ def _rewrite_with_provenance(path: Path) -> None:
         for i, t in enumerate(t_ns):
             w.add_step(int(t), frame=frames[i], action=actions[i], joint_state=q[i],
                        object_poses=(names, pos[i], quat[i]))
+
+
+def test_bench_commands_do_not_depend_on_the_callers_working_directory(tmp_path, monkeypatch):
+    """Steps name files relative to the output folder, so their commands (and keys) are the same from any cwd."""
+    from vptwin_rt.bench.pipeline import Bench
+    from vptwin_rt.bench.plan import get_scale
+
+    printed = []
+    for cwd in (tmp_path, tmp_path / "a" / "b"):
+        cwd.mkdir(parents=True, exist_ok=True)
+        monkeypatch.chdir(cwd)
+        lines: list[str] = []
+        result = Bench(get_scale("micro"), tmp_path / "out", echo=lines.append).run(dry_run=True)
+        assert all(r.status == "planned" for r in result.steps)
+        printed.append([line for line in lines if line.startswith("$ vptwin")])
+    assert printed[0] == printed[1] and len(printed[0]) == len(result.steps)
+    assert "--out real" in " ".join(printed[0])

@@ -457,13 +457,19 @@ class Bench:
             steps = self.steps()
             for number, step in enumerate(steps, start=1):
                 if step.id == "report" and not dry_run:
-                    atomic_write_text(self.layout.steps_file,
-                                      json.dumps([r.to_json() for r in result.steps], indent=1))
+                    self._write_steps(result.steps)
                 result.steps.append(self._run_step(number, len(steps), step, main, dry_run))
         finally:
             os.chdir(here)
         result.seconds = time.monotonic() - started
         return result
+
+    def _write_steps(self, reports: list[StepReport]) -> None:
+        """The step list the report shows; left alone when unchanged (a cached run rewrites nothing)."""
+        text = json.dumps([r.to_json() for r in reports], indent=1)
+        path = self.layout.steps_file
+        if not path.is_file() or path.read_text() != text:
+            atomic_write_text(path, text)
 
     def _run_step(self, number: int, total: int, step: Step, main, dry_run: bool) -> StepReport:
         head = f"\n== [{number}/{total}] {step.title}"
