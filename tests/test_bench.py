@@ -338,8 +338,7 @@ def test_bench_micro_end_to_end_then_cached_then_one_changed_episode(tmp_path):
     assert statuses and all(s.startswith(("cached", "no episodes")) for s in statuses.values()), statuses
     assert {p: p.stat().st_mtime_ns for p in files} == mtimes
 
-    # Change one test episode's log (same frames, one more provenance entry): its banks, failures and
-    # replays are redone, training (train split only) is not.
+    # Change one test episode's log: its banks and replays are redone, training (train split only) is not.
     from replay import open_log
     from schemas.artifacts import is_derived
 
@@ -350,7 +349,7 @@ def test_bench_micro_end_to_end_then_cached_then_one_changed_episode(tmp_path):
                 if log.meta.split == "test":
                     test_logs.append(p)
     changed = test_logs[0]
-    _rewrite_with_provenance(changed)
+    _rewrite_one_pixel(changed)
     third = run_cli("bench", "--scale", "micro", "--out", out, timeout=1800)
     assert third.returncode == 0, third.stdout[-3000:] + third.stderr[-3000:]
     statuses = _statuses(third.stdout)
@@ -362,8 +361,9 @@ def test_bench_micro_end_to_end_then_cached_then_one_changed_episode(tmp_path):
     assert changed.name in third.stdout
 
 
-def _rewrite_with_provenance(path: Path) -> None:
-    """The same frames, actions, joint states and object poses; one more provenance entry (new bytes)."""
+def _rewrite_one_pixel(path: Path) -> None:
+    """The same actions, joint states and object poses; one pixel of every frame changed (new bytes, and a
+    bank that repeats the frames changes with it)."""
     from recorder import EpisodeWriter
     from replay import open_log
 
@@ -372,7 +372,8 @@ def _rewrite_with_provenance(path: Path) -> None:
         t_ns, frames, actions = log.frames_and_actions()
         _, q = log.joint_states()
         _, names, pos, quat = log.object_poses()
-    meta.provenance["edited"] = "by the test"
+    frames = frames.copy()
+    frames[:, 0, 0, 0] ^= 1
     with EpisodeWriter(path, meta, overwrite=True) as w:
         for i, t in enumerate(t_ns):
             w.add_step(int(t), frame=frames[i], action=actions[i], joint_state=q[i],

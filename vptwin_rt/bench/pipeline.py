@@ -233,11 +233,13 @@ class Bench:
 
         def argv(ids):
             logs = [_shown(L.real / i) for i in (ids if ids is not None else items())]
+            modes = ["--modes", ",".join(s.failure_modes)] if s.failure_modes else []
             return ["failures", *logs, "--out", _shown(L.failures), "--setting", s.failmix_setting,
-                    "--attempts", str(s.failure_attempts), "--overwrite"]
+                    "--attempts", str(s.failure_attempts), *modes, "--overwrite"]
 
         return Step("failures", f"synthesize counterfactual failures ({', '.join(s.failure_families)})",
-                    {"setting": s.failmix_setting, "attempts": s.failure_attempts}, argv, items=items)
+                    {"setting": s.failmix_setting, "attempts": s.failure_attempts, "modes": s.failure_modes}, argv,
+                    items=items)
 
     def _train(self, step_id: str, title: str, family: str, out: Path, logs: Callable[[], list[Path]],
                extra: list[str], needs: list[str]) -> Step:

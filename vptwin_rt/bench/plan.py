@@ -41,6 +41,7 @@ class Scale:
     train_seeds: tuple[int, ...]  # training seeds per model (the paper: five)
     ablation_families: tuple[str, ...]  # context k, fail-context, 10 -> 3 / 3 -> 3, failmix
     failure_attempts: int  # perturbation plans tried per failure mode
+    failure_modes: tuple[str, ...]  # `vptwin failures --modes` (empty: every mode of the family)
     eval_size: int  # frames scored at this size (0: native)
     fid_fvd: bool  # pooled FID / FVD (slow on a CPU; skipped without weights in any case)
 
@@ -101,7 +102,7 @@ SCALES: dict[str, Scale] = {
     "micro": Scale(name="micro", families=("open_close_drawer",), vlm_families=VLM_FAMILIES,
                    attempts=(("open_close_drawer", 6),), size=32, seeds=3, config="micro",
                    stage1_steps=4, stage2_steps=4, train_seeds=(0,), ablation_families=("open_close_drawer",),
-                   failure_attempts=2, eval_size=0, fid_fvd=False),
+                   failure_attempts=2, failure_modes=("never_open",), eval_size=0, fid_fvd=False),
     # This 2-core machine: tiny config at 128 px. results/predictor/: 100 grasp attempts keep 93 (69/12/12),
     # stage 1 3000 steps ~14 min and stage 2 3000 steps ~25 min on one core. 60 attempts keep ~55; stage 1
     # 1500 steps (~7 min, shared by both settings) + 2 x 1000 stage-2 steps (~17 min) + replays keep the main
@@ -109,8 +110,8 @@ SCALES: dict[str, Scale] = {
     "small": Scale(name="small", families=FAMILIES, vlm_families=VLM_FAMILIES,
                    attempts=tuple((f, 60) for f in FAMILIES), size=128, seeds=10, config="tiny",
                    stage1_steps=1500, stage2_steps=1000, train_seeds=(0,),
-                   ablation_families=("grasp_cup", "open_close_drawer"), failure_attempts=12, eval_size=128,
-                   fid_fvd=True),
+                   ablation_families=("grasp_cup", "open_close_drawer"), failure_attempts=12, failure_modes=(),
+                   eval_size=128, fid_fvd=True),
 }
 
 
@@ -123,7 +124,7 @@ def paper_scale() -> Scale:
     return Scale(name="paper", families=FAMILIES, vlm_families=VLM_FAMILIES, attempts=_paper_attempts(),
                  size=paper.image_size, seeds=10, config="paper", stage1_steps=paper.stage1_steps,
                  stage2_steps=paper.stage2_steps, train_seeds=(0, 1, 2, 3, 4), ablation_families=FAMILIES,
-                 failure_attempts=12, eval_size=128, fid_fvd=True)
+                 failure_attempts=12, failure_modes=(), eval_size=128, fid_fvd=True)
 
 
 SCALE_NAMES: tuple[str, ...] = ("micro", "small", "paper")
