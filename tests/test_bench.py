@@ -395,3 +395,15 @@ def test_bench_commands_do_not_depend_on_the_callers_working_directory(tmp_path,
         printed.append([line for line in lines if line.startswith("$ vptwin")])
     assert printed[0] == printed[1] and len(printed[0]) == len(result.steps)
     assert "--out real" in " ".join(printed[0])
+
+
+def test_bench_bad_input_is_one_line_and_exit_1(tmp_path, capsys):
+    from vptwin_rt.cli import main
+
+    assert main(["bench", "--families", "grasp_cup,nope", "--out", str(tmp_path / "o"), "--dry-run"]) == 1
+    err = capsys.readouterr().err
+    assert err.strip() == ("vptwin bench: --families: unknown family 'nope'; expected some of wipe_table, grasp_cup, "
+                           "pickup_cup_cloth, remove_cloth, open_close_drawer, place_cube_drawer")
+    (tmp_path / "file").write_text("x")
+    assert main(["bench", "--out", str(tmp_path / "file")]) == 1
+    assert "exists and is not a directory" in capsys.readouterr().err

@@ -22,6 +22,10 @@ def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = 
     def echo(line: str) -> None:
         print(line, file=stream, flush=True)
 
+    from vptwin_rt.errors import VPTwinError
+
+    if Path(out).exists() and not Path(out).is_dir():
+        raise VPTwinError(f"--out {out}: exists and is not a directory")
     scale = get_scale(scale_name, families)
     bench = Bench(scale, Path(out), planner_trials=planner_trials, recording=recording, echo=echo)
     echo(f"bench scale {scale.name}: families {', '.join(scale.families)}; settings {', '.join(scale.settings)}; "
