@@ -392,7 +392,7 @@ def test_bench_commands_do_not_depend_on_the_callers_working_directory(tmp_path,
         lines: list[str] = []
         result = Bench(get_scale("micro"), tmp_path / "out", echo=lines.append).run(dry_run=True)
         assert all(r.status == "planned" for r in result.steps)
-        printed.append([line for line in lines if line.startswith("$ vptwin")])
+        printed.append([line for text in lines for line in text.splitlines() if line.startswith("$ vptwin")])
     assert printed[0] == printed[1] and len(printed[0]) == len(result.steps)
     assert "--out real" in " ".join(printed[0])
 
