@@ -291,7 +291,8 @@ class Bench:
                     L.model(family, setting, "failmix-s0"),
                     lambda st=setting: self.banks(family, st, "train") + self.failure_logs(family, "train"),
                     ["--stage", "2", "--context", "sim", "--failmix", "--stage1", _shown(core), "--steps",
-                     str(s.stage2_steps), "--seed", "0"], [stage1, "failures"]))
+                     str(s.stage2_steps), "--seed", "0"], [stage1]))  # the failure logs' own hashes, not the
+                #   failures step's key: a test episode's new failure leaves this model alone
         return steps
 
     def _replay(self, step_id: str, title: str, setting: str, sources: Callable[[], list[Path]], name: str,
