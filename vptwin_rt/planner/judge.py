@@ -24,7 +24,8 @@ from vptwin_rt.world import outcomes as OC
 from vptwin_rt.world import rig
 
 STILLS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)  # predicted stills shown to JUDGE (both families)
-TCP_AT_OBJECT_MAX = 0.015
+SIM_WINDOW = (0.0, 0.5, 1.0)  # the seed-0 simulation window shown to JUDGE
+BASELINE_STILLS = STILLS  # the baseline's seed-0 stills
 DISTURB_MAX = 0.01
 VACATED_MIN = 0.6  # the cup has left its spot: this much of its I0 base region shows bare table
 VACATED_MAX_PLACED = 0.45
@@ -41,66 +42,85 @@ class Check:
     code: str  # "" on pass
     text: str
     score: float
+    shortfall: list[float] | None = None  # world metres the failed action fell short by (b_sim only)
 
 
 def _pass(text: str, score: float = 1.0) -> Check:
     return Check(True, "", text, score)
 
 
-def _fail(code: str, text: str, score: float) -> Check:
-    return Check(False, code, text, float(np.clip(score, 0.0, 0.99)))
+def _fail(code: str, text: str, score: float, shortfall: list[float] | None = None) -> Check:
+    return Check(False, code, text, float(np.clip(score, 0.0, 0.99)), shortfall)
 
 
 # ---- b_sim ------------------------------------------------------------------------------------------------------
-def sim_check(family: str, index: int, roll, arm: str, start: np.ndarray, drawer: O.Drawer | None) -> Check:
-    """Substage `index`'s test on the seed-0 rollout `roll` (planner.twin.Rollout); `start` is the object's
-    position before the first substage."""
+HAND_TOL = 0.02  # the fingertip within this of the demonstrated offset (or 3 demo spreads, if larger)
+MOVED_SHARE = 0.75  # the held object moves at least this share of the shortest demonstration
+
+
+def object_track(roll, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    i = roll.names.index(kind)
+    return roll.pos[:, i], roll.quat[:, i]
+
+
+def sim_check(test, roll, arm: str, kind: str, start: np.ndarray, expect: dict) -> Check:
+    """A substage's derived `SuccessTest` on the seed-0 rollout `roll` (planner.twin.Rollout). `start` is the
+    object's position before the first substage; `expect` holds the matched demo's numbers in world metres:
+    `hand` (the fingertip's target offset from the object's start), `goal` (where the object rests after the
+    held moves), `tol` (position tolerance). A failing check carries `shortfall`: the world vector the action
+    fell short by."""
+    p, q = object_track(roll, kind)
     tcp = roll.tcp[arm][-1]
-    if family == "grasp_cup":
-        p, q = roll.pos[:, roll.names.index("cup")], roll.quat[:, roll.names.index("cup")]
-        moved = float(np.linalg.norm(p[-1, :2] - start[:2]))
-        tilt = float(OC.tilt_deg(q[-1]))
-        rise = float(p[-1, 2] - start[2])
-        if index == 0:
-            off = float(np.linalg.norm(tcp[:2] - p[-1, :2]))
-            height = float(tcp[2] - rig.TABLE_TOP_Z)
-            if moved > DISTURB_MAX or tilt > 8:
-                return _fail("object_disturbed", f"sim: cup pushed {moved * 100:.1f} cm / tilted {tilt:.0f} deg",
-                             0.3)
-            if off > TCP_AT_OBJECT_MAX or not 0.025 < height < 0.07:
-                return _fail("missed_object", f"sim: fingers {off * 100:.1f} cm from the cup axis at "
-                             f"{height * 100:.1f} cm height", 0.5 - off)
-            return _pass(f"sim: fingers around the cup ({off * 100:.1f} cm off axis)")
-        if index == 1:
-            if rise < OC.LIFT_MIN:
-                return _fail("not_lifted", f"sim: cup base {rise * 100:.1f} cm up (needs 5)", rise / OC.LIFT_MIN)
-            return _pass(f"sim: cup lifted {rise * 100:.1f} cm")
-        if tilt > OC.UPRIGHT_TILT_MAX_DEG:
-            return _fail("tipped_over", f"sim: cup tilted {tilt:.0f} deg", 0.2)
-        if rise > OC.ON_TABLE_TOL:
-            return _fail("not_placed", f"sim: cup base still {rise * 100:.1f} cm up", 0.4)
-        if moved > OC.NEAR_START_MAX:
-            return _fail("misplaced", f"sim: cup {moved * 100:.1f} cm from its start", 0.5)
-        if np.linalg.norm(tcp - p[-1]) < 0.05:
-            return _fail("not_released", "sim: hand still at the cup", 0.7)
-        return _pass(f"sim: cup upright {moved * 100:.1f} cm from its start")
-    opening = float(roll.opening[-1])
-    if index == 0:
-        knob = drawer.knob_world(opening)
-        off = float(np.linalg.norm(tcp - knob))
-        if opening > DISTURB_MAX:
-            return _fail("object_disturbed", f"sim: drawer pushed to {opening * 100:.1f} cm", 0.3)
-        if off > TCP_AT_OBJECT_MAX:
-            return _fail("missed_object", f"sim: fingers {off * 100:.1f} cm from the knob stem", 0.5 - off)
-        return _pass(f"sim: fingers at the knob ({off * 100:.1f} cm)")
-    if index == 1:
-        if opening < OC.DRAWER_OPEN_MIN:
-            return _fail("not_opened", f"sim: drawer open {opening * 100:.1f} cm (needs 8)",
-                         opening / OC.DRAWER_OPEN_MIN)
-        return _pass(f"sim: drawer open {opening * 100:.1f} cm")
-    if opening > OC.DRAWER_CLOSED_MAX:
-        return _fail("not_closed", f"sim: drawer still {opening * 100:.1f} cm open", 1 - opening / 0.15)
-    return _pass(f"sim: drawer closed to {opening * 100:.1f} cm")
+    tilt = float(OC.tilt_deg(q[-1]))
+    during = float(np.linalg.norm(p[-1] - p[0]))
+    if test.kind == "hand_at":
+        if during > DISTURB_MAX or tilt > OC.UPRIGHT_TILT_MAX_DEG:
+            return _fail("object_disturbed", f"sim: the {kind} was pushed {during * 100:.1f} cm / tilted "
+                         f"{tilt:.0f} deg before the grip", 0.3, shortfall=(start - p[-1]).tolist())
+        want = p[-1] + expect["hand"]
+        off = want - tcp
+        if np.linalg.norm(off) > expect["tol"]:
+            return _fail("missed_object", f"sim: fingertip {np.linalg.norm(off) * 100:.1f} cm from its place at the "
+                         f"{kind} (short by {_cm(off)})", 0.5 - float(np.linalg.norm(off)), shortfall=off.tolist())
+        return _pass(f"sim: fingertip at the {kind} ({np.linalg.norm(off) * 100:.1f} cm off)")
+    if test.kind == "object_moved":
+        d = np.asarray(test.params["direction"], float)
+        head = expect["head"]
+        d = head @ d
+        moved = float((p[-1] - p[0]) @ d)
+        need = MOVED_SHARE * float(test.params["min_m"])
+        if moved < need:
+            return _fail("not_moved", f"sim: the {kind} moved {moved * 100:.1f} cm along the demonstrated direction "
+                         f"(needs {need * 100:.1f})", max(moved, 0.0) / need, shortfall=((need - moved) * d).tolist())
+        return _pass(f"sim: the {kind} moved {moved * 100:.1f} cm")
+    goal = expect["goal"]
+    miss = goal - p[-1]
+    if tilt > OC.UPRIGHT_TILT_MAX_DEG:
+        return _fail("tipped_over", f"sim: the {kind} tilted {tilt:.0f} deg", 0.2)
+    if test.kind == "object_at":
+        if abs(miss[2]) > OC.ON_TABLE_TOL or np.linalg.norm(miss[:2]) > expect["place_tol"]:
+            return _fail("misplaced", f"sim: the {kind} is {_cm(-miss)} from where the demonstration set it",
+                         0.5, shortfall=miss.tolist())
+        return _pass(f"sim: the {kind} rests {np.linalg.norm(miss) * 100:.1f} cm from the demonstrated spot")
+    if during > DISTURB_MAX or np.linalg.norm(miss[:2]) > expect["place_tol"]:
+        return _fail("object_disturbed", f"sim: the {kind} moved {during * 100:.1f} cm while the hand let go",
+                     0.5, shortfall=(p[0] - p[-1]).tolist())
+    if test.kind == "released":
+        jaw = float(roll.end_q[7 * rig.ARMS.index(arm) + 6])
+        if jaw < 0.5 * expect["open_jaw"]:
+            return _fail("not_released", f"sim: jaw at {jaw * 100:.1f} cm", 0.6)
+        return _pass(f"sim: jaw open ({jaw * 100:.1f} cm), the {kind} stays")
+    away = float(np.linalg.norm(tcp - p[-1]))
+    need = 0.5 * float(test.params.get("min_m", 0.0))
+    if away < need:
+        return _fail("not_withdrawn", f"sim: the hand is {away * 100:.1f} cm from the {kind} (needs "
+                     f"{need * 100:.1f})", away / max(need, 1e-9), shortfall=((tcp - p[-1]) / max(away, 1e-9)
+                                                                              * (need - away)).tolist())
+    return _pass(f"sim: the hand withdrew {away * 100:.1f} cm, the {kind} stays")
+
+
+def _cm(v: np.ndarray) -> str:
+    return "(" + ", ".join(f"{x * 100:+.1f}" for x in v) + ") cm"
 
 
 # ---- b_vp (pixels only) -------------------------------------------------------------------------------------------
@@ -191,43 +211,54 @@ def tray_cover(rgb: np.ndarray, drawer: O.Drawer) -> float:
     return float(1.0 - table_like(rgb, strip)[strip].mean())
 
 
-def vp_check(family: str, index: int, stills: list[np.ndarray], slot_xy: np.ndarray,
-             drawer: O.Drawer | None) -> Check:
-    """Substage `index`'s test on predicted stills (the last one is the substage's end)."""
+def vp_check(family: str, test_kind: str, stills: list[np.ndarray], slot_xy: np.ndarray, goal_xy: np.ndarray,
+             drawer: O.Drawer | None, contact: bool = False) -> Check:
+    """A substage's test on the predicted stills at 0, 20, ..., 100 % (pixels only: the slot from RECONSTRUCT,
+    the place the note sets the object down, `goal_xy`, and the catalog drawer of the reconstructed scene).
+    `contact`: this hand_at substage ends with the fingers at the object (the approach, not the standoff)."""
     end = stills[-1]
     cam = Camera(end.shape[1], end.shape[0])
     if family == "grasp_cup":
-        gone = vacated(end, slot_xy)
-        dark = gripper_near(end, cup_region(cam, slot_xy, 0.0, 0.10))
-        if index == 0:
-            if gone > VACATED_MIN:
-                return _fail("object_disturbed", f"video: the cup left its spot ({gone:.2f} of its base is table)",
-                             0.3)
-            if dark < DARK_NEAR_MIN:
+        gone = [vacated(f, slot_xy) for f in stills]
+        if test_kind == "hand_at":
+            if max(gone) > VACATED_MIN:
+                return _fail("object_disturbed", f"video: the cup left its spot ({max(gone):.2f} of its base is "
+                             "table in some still)", 0.3)
+            dark = gripper_near(end, cup_region(cam, slot_xy, 0.0, 0.10))
+            if contact and dark < DARK_NEAR_MIN:
                 return _fail("missed_object", f"video: no gripper at the cup ({dark} px)", 0.5)
-            return _pass(f"video: gripper at the standing cup ({dark} px)")
-        if index == 1:
-            if gone < VACATED_MIN:
-                return _fail("not_lifted", f"video: the cup still stands on its spot ({gone:.2f} vacated)", gone)
-            return _pass(f"video: the cup is up, its spot is bare ({gone:.2f})")
-        if gone > VACATED_MAX_PLACED:
-            return _fail("misplaced", f"video: no cup back on its spot ({gone:.2f} vacated)", 1 - gone)
-        if not upright(end, slot_xy):
+            return _pass(f"video: the cup stands, gripper {dark} px at it")
+        if test_kind == "object_moved":
+            if gone[-1] < VACATED_MIN:
+                return _fail("not_moved", f"video: the cup still stands on its spot ({gone[-1]:.2f} vacated)",
+                             gone[-1])
+            return _pass(f"video: the cup is up, its spot is bare ({gone[-1]:.2f})")
+        back = vacated(end, goal_xy)
+        if back > VACATED_MAX_PLACED:
+            return _fail("misplaced", f"video: no cup on the spot it is set down at ({back:.2f} vacated)", 1 - back)
+        if not upright(end, goal_xy):
             return _fail("tipped_over", "video: no upright cup at the end", 0.2)
-        return _pass(f"video: cup standing on its spot ({gone:.2f} vacated)")
-    cover = tray_cover(end, drawer)
+        if test_kind == "withdrawn":
+            dark = gripper_near(end, cup_region(cam, goal_xy, 0.0, 0.10))
+            if dark >= DARK_NEAR_MIN:
+                return _fail("not_withdrawn", f"video: the gripper is still at the cup ({dark} px)", 0.6)
+        return _pass(f"video: cup standing on its spot ({back:.2f} vacated)")
+    cover = [tray_cover(f, drawer) for f in stills]
     knob = knob_pixels(end, cam.project(drawer.knob_world(0.0)))
-    if index == 0:
-        if knob >= KNOB_VISIBLE_MIN:
+    if test_kind == "hand_at":
+        if max(cover) > TRAY_COVER_CLOSED:
+            return _fail("object_disturbed", f"video: the tray moved ({max(cover):.2f} of the strip covered)", 0.3)
+        if contact and knob >= KNOB_VISIBLE_MIN:
             return _fail("missed_object", f"video: the knob is in plain view ({knob} px), no hand at it", 0.5)
-        return _pass(f"video: the hand covers the knob ({knob} px visible)")
-    if index == 1:  # weak from this camera: the forearm hides the drawer front (see docs/planner.md)
-        if cover < TRAY_COVER_OPEN or knob >= KNOB_VISIBLE_MIN:
-            return _fail("not_opened", f"video: strip in front {cover:.2f} covered, knob at rest {knob} px", cover)
-        return _pass(f"video: strip in front covered ({cover:.2f}), knob left its rest")
-    if cover > TRAY_COVER_CLOSED:
-        return _fail("not_closed", f"video: tray still covers {cover:.2f} of the strip", 1 - cover)
-    return _pass(f"video: drawer front back in place ({cover:.2f})")
+        return _pass(f"video: drawer closed, knob {knob} px visible")
+    if test_kind == "object_moved":  # weak from this camera: the forearm hides the drawer front (docs/planner.md)
+        if cover[-1] < TRAY_COVER_OPEN or knob >= KNOB_VISIBLE_MIN:
+            return _fail("not_moved", f"video: strip in front {cover[-1]:.2f} covered, knob at rest {knob} px",
+                         cover[-1])
+        return _pass(f"video: strip in front covered ({cover[-1]:.2f}), knob left its rest")
+    if cover[-1] > TRAY_COVER_CLOSED:
+        return _fail("misplaced", f"video: tray still covers {cover[-1]:.2f} of the strip", 1 - cover[-1])
+    return _pass(f"video: drawer front back in place ({cover[-1]:.2f})")
 
 
 def knob_pixels(rgb: np.ndarray, uv: np.ndarray, radius: int = 2) -> int:

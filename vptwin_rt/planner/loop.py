@@ -8,9 +8,10 @@
         none passes: planning ends without execution (normal mode), or — critic mode — the best-ranked
         candidate is committed, planning goes on, and the plan keeps its rejection verdict
 
-The baseline (`planner="sim-only"`) proposes the whole skill at once with the same proposer, judges seed-0
-simulation only (no predictor, b_vp unused) against the whole-skill success test, with up to 3 revisions;
-it rolls out seed 0 only, since nothing else reads the other seeds.
+The baseline (`planner="sim-only"`, SIMPACT as published) gets no motion note, no teleop strips, no substages
+and no predictor: ten whole-skill plans from I0, each rolled out in seed 0 and judged on its stills at 0, 20,
+..., 100 % against the whole-skill success text; the first passing plan is accepted, else the best-ranked one is
+revised up to three times.
 """
 
 from __future__ import annotations
@@ -24,18 +25,28 @@ import numpy as np
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner import judge as J
 from vptwin_rt.planner.actionik import Chunk, action_ik
-from vptwin_rt.planner.backend import WHOLE_SKILL, JudgeRequest, PlannerBackend, ProposeRequest, RefineRequest, Verdict
-from vptwin_rt.planner.notes import NOTES
+from vptwin_rt.planner.backend import (
+    BASELINE_SAMPLES,
+    OBJECT_KIND,
+    WHOLE_SKILL,
+    JudgeRequest,
+    PlannerBackend,
+    ProposeRequest,
+    RefineRequest,
+    Verdict,
+)
+from vptwin_rt.planner.notes import DemoTrace, MotionNote
 from vptwin_rt.planner.skills import SceneContext, SymbolicPlan, arm_for
 from vptwin_rt.planner.twin import TwinRollouts
 from vptwin_rt.predictor.interface import PredictionRequest, Predictor
 from vptwin_rt.twin.perception import OfflineSceneParser, SceneParser
 from vptwin_rt.world import ik as ikm
+from vptwin_rt.world import outcomes as OC
 from vptwin_rt.world import rig
+from vptwin_rt.world.families import relocation_target
 
 MAX_REFINE = 3
 PLANNERS = ("vptwin", "sim-only")
-OBJECT_KIND = {"grasp_cup": "cup", "open_close_drawer": "drawer"}  # one per records.PLANNING_FAMILIES
 
 
 @dataclass
@@ -73,17 +84,53 @@ def reconstruct_slot(family: str, i0: np.ndarray, parser: SceneParser | None = N
     return slot
 
 
+def whole_skill_success(family: str, variant: str) -> str:
+    """The whole-skill success text both planners receive (from the world's outcome thresholds)."""
+    if family == "grasp_cup":
+        where = "at the relocation spot" if variant.endswith("relocate") else "near its start"
+        return (f"the cup is lifted at least {OC.LIFT_MIN * 100:.0f} cm, then stands upright on the table {where} "
+                "after the gripper releases and withdraws")
+    return (f"the drawer opens at least {OC.DRAWER_OPEN_MIN * 100:.0f} cm and then closes to within "
+            f"{OC.DRAWER_CLOSED_MAX * 100:.0f} cm")
+
+
+def match_demo(note: MotionNote, slot: str, variant: str) -> DemoTrace:
+    """MatchDemo: the cached demonstration of the same task (relocate or not) at the same slot, else the nearest
+    slot's; VPTwinError when the cache holds no demonstration of the task."""
+    from vptwin_rt.planner.derive import is_relocate
+
+    same = [d for d in note.demos if is_relocate(d.variant) == is_relocate(variant)]
+    if not same:
+        task = "relocate" if is_relocate(variant) else "put back"
+        raise VPTwinError(f"{note.family}: the cached motion note has no demonstration of the {task} task "
+                          f"(variant {variant!r}); record one into --demos")
+    xy = np.asarray(rig.MARKERS[slot])
+    return min(same, key=lambda d: (d.placement != slot, float(np.linalg.norm(np.asarray(rig.MARKERS[d.placement])
+                                                                              - xy))))
+
+
 def initial_context(family: str, variant: str, slot: str, q0: np.ndarray, twin: TwinRollouts,
-                    kin: dict[str, ikm.ArmKinematics]) -> SceneContext:
+                    kin: dict[str, ikm.ArmKinematics], demo: DemoTrace | None = None) -> SceneContext:
     xy = np.asarray(rig.MARKERS[slot], float)
     tcp = {arm: kin[arm].fk(q0[7 * k:7 * k + 6])[0] for k, arm in enumerate(rig.ARMS)}
+    names, pos, _ = twin.initial_object_poses()
+    kind = OBJECT_KIND[family]
+    start = pos[names.index(kind)].copy()
+    arm = demo.arm if demo is not None else arm_for(family, xy)
+    ctx = SceneContext(family, variant, slot, xy, np.asarray(q0, float).copy(), tcp, start, start.copy(), arm=arm)
+    # the baseline's scene numbers: the contact point and size of the reconstructed object, the travel and
+    # direction its success text asks for, the jaw's full opening
+    obj = next(o for o in twin.objects if o.name == kind)
     if family == "grasp_cup":
-        names, pos, _ = twin.initial_object_poses()
-        start = pos[names.index("cup")].copy()
+        ctx.extras = {"contact": start + np.r_[0.0, 0.0, obj.height / 2], "size": obj.height,
+                      "travel": OC.LIFT_MIN, "direction": np.array([0.0, 0.0, 1.0])}
+        if variant.endswith("relocate"):
+            ctx.extras["goal_xy"] = relocation_target(start[:2])
     else:
-        start = twin.drawer.knob_world(0.0)
-    return SceneContext(family, variant, slot, xy, np.asarray(q0, float).copy(), tcp, start, start.copy(),
-                        arm=arm_for(family, xy))
+        ctx.extras = {"contact": twin.drawer.knob_world(0.0), "size": twin.drawer.depth,
+                      "travel": OC.DRAWER_OPEN_MIN, "direction": np.array([0.0, -1.0, 0.0])}
+    ctx.extras["open_jaw"] = rig.GRIPPER_MAX_OPENING
+    return ctx
 
 
 def _advance(ctx: SceneContext, attempt: Attempt, roll, twin: TwinRollouts) -> SceneContext:
@@ -92,11 +139,9 @@ def _advance(ctx: SceneContext, attempt: Attempt, roll, twin: TwinRollouts) -> S
     nxt.q = attempt.chunk.end_q
     nxt.rot = next((w.rot for w in reversed(attempt.plan.waypoints) if w.rot is not None), ctx.rot)
     nxt.tcp = {arm: roll.tcp[arm][-1].copy() for arm in rig.ARMS}
-    if ctx.family == "grasp_cup":
-        nxt.object_now = roll.pos[-1, roll.names.index("cup")].copy()
-    else:
+    nxt.object_now = roll.pos[-1, roll.names.index(OBJECT_KIND[ctx.family])].copy()
+    if roll.opening is not None:
         nxt.drawer_opening = float(roll.opening[-1])
-        nxt.object_now = twin.drawer.knob_world(nxt.drawer_opening)
     return nxt
 
 
@@ -107,41 +152,61 @@ def predict(predictor: Predictor, image: np.ndarray, chunk: Chunk, roll) -> np.n
     return predictor.predict(request)
 
 
+def _crop(strip: np.ndarray | None, demo: DemoTrace, index: int) -> np.ndarray | None:
+    """The teleop strip's stills that fall inside substage `index` of the demo."""
+    if strip is None:
+        return None
+    a, b = demo.substage_frames[index]
+    keep = [i for i, f in enumerate(demo.strip) if a <= f <= b]
+    return strip[keep] if keep else strip[:0]
+
+
 def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: str, variant: str,
                 i0: np.ndarray, q0: np.ndarray, trial_id: str, trial_seed: int, twin_dir: Path,
                 planner: str = "vptwin", critic: bool = False, seeds: int = 10,
                 size: tuple[int, int] = (64, 64), kin: dict[str, ikm.ArmKinematics] | None = None,
-                twin_factory=TwinRollouts) -> PlanResult:
-    """`twin_factory` builds the rollout engine (TwinRollouts in process; the sim pool's client at run time)."""
+                twin_factory=TwinRollouts, note: MotionNote | None = None,
+                strips: dict[str, np.ndarray] | None = None) -> PlanResult:
+    """`twin_factory` builds the rollout engine (TwinRollouts in process; the sim pool's client at run time);
+    `note` is the family's cached motion note (`planner.derive.derive_note`), `strips` its teleop strips by
+    episode name (`planner.derive.load_strips`); the baseline takes neither."""
     if planner not in PLANNERS:
         raise VPTwinError(f"unknown planner {planner!r}; expected one of {', '.join(PLANNERS)}")
-    if planner == "vptwin" and predictor is None:
+    if family not in OBJECT_KIND:
+        raise VPTwinError(f"the planner supports {', '.join(OBJECT_KIND)}, not {family!r}")
+    use_vp = planner == "vptwin"
+    if use_vp and predictor is None:
         raise VPTwinError("the vptwin planner needs a predictor")
-    note = NOTES[family] if family in NOTES else None
-    if note is None:
-        raise VPTwinError(f"no motion note for {family!r}; the planner supports {', '.join(NOTES)}")
+    if use_vp and (note is None or note.family != family):
+        raise VPTwinError(f"the vptwin planner needs the cached motion note of {family} (derive it from recorded "
+                          "demonstrations: vptwin plan --demos DIR)")
     kin = kin or {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
     slot = reconstruct_slot(family, i0, getattr(backend, "scene_parser", None))  # a VLM backend parses too
-    use_vp = planner == "vptwin"
+    demo = match_demo(note, slot, variant) if use_vp else None
+    strip = (strips or {}).get(demo.episode) if demo is not None else None
+    task = whole_skill_success(family, variant)
     twin = twin_factory(trial_id, family, slot, variant, seeds if use_vp else 1, size, twin_dir, q0)
     try:
-        ctx = initial_context(family, variant, slot, q0, twin, kin)
+        ctx = initial_context(family, variant, slot, q0, twin, kin, demo)
+        if not use_vp:
+            return _plan_baseline(backend, twin, ctx, i0, trial_seed, task, slot, kin)
         image = i0
         committed: list[np.ndarray] = []
         attempts: list[Attempt] = []
         failed: list[str] = []
         rejection = ""
-        for index in (range(len(note.substages)) if use_vp else [WHOLE_SKILL]):
-            request = ProposeRequest(note, index, ctx, image, trial_seed)
+        for index in range(len(note.substages)):
+            sim_frame = twin.render_current() if hasattr(twin, "render_current") else None
+            request = ProposeRequest(note, index, ctx, image, trial_seed, demo, strip, sim_frame, task)
             plan = backend.propose(request)
             history: list[tuple[SymbolicPlan, Verdict]] = []
             tried: list[tuple[Attempt, object, np.ndarray | None]] = []
             for round_ in range(MAX_REFINE + 1):
                 chunk = action_ik(plan.waypoints, ctx.q, kin)
-                roll = twin.rollout(chunk.actions, render=use_vp)
-                predicted = predict(predictor, image, chunk, roll) if use_vp else None
-                stills = J.stills_of(image, predicted) if use_vp else None
-                judged = JudgeRequest(note, index, image, i0, roll, stills, ctx, twin.drawer, round_)
+                roll = twin.rollout(chunk.actions, render=True)
+                predicted = predict(predictor, image, chunk, roll)
+                stills = J.stills_of(image, predicted)
+                judged = JudgeRequest(note, index, image, i0, roll, stills, ctx, twin.drawer, round_, demo, task)
                 verdict = backend.judge(judged)
                 attempt = Attempt(index, round_, plan, chunk, verdict)
                 attempts.append(attempt)
@@ -150,7 +215,8 @@ def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: st
                     break
                 history.append((plan, verdict))
                 if round_ < MAX_REFINE:
-                    plan = backend.refine(RefineRequest(request, plan, verdict, list(history), judged))
+                    plan = backend.refine(RefineRequest(request, plan, verdict, list(history), judged,
+                                                        _crop(strip, demo, index)))
             best, roll, predicted = tried[-1]
             if not best.verdict.passed:
                 failed.append(plan.name)
@@ -161,8 +227,41 @@ def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: st
             twin.commit(roll)
             committed.append(best.chunk.actions)
             ctx = _advance(ctx, best, roll, twin)
-            if predicted is not None:
-                image = predicted[-1]
+            image = predicted[-1]
         return PlanResult(not failed, np.concatenate(committed), attempts, slot, failed, rejection)
     finally:
         twin.close()
+
+
+def _plan_baseline(backend: PlannerBackend, twin, ctx: SceneContext, i0: np.ndarray, trial_seed: int, task: str,
+                   slot: str, kin) -> PlanResult:
+    """SIMPACT: ten whole-skill plans from I0, the first that passes the seed-0 stills is accepted; else the
+    best-ranked is revised up to three times."""
+    attempts: list[Attempt] = []
+    best: tuple[Attempt, ProposeRequest, JudgeRequest] | None = None
+    for k in range(BASELINE_SAMPLES):
+        request = ProposeRequest(None, WHOLE_SKILL, ctx, i0, trial_seed, task=task, sample=k)
+        plan = backend.propose(request)
+        chunk = action_ik(plan.waypoints, ctx.q, kin)
+        roll = twin.rollout(chunk.actions, render=False)
+        judged = JudgeRequest(None, WHOLE_SKILL, i0, i0, roll, None, ctx, twin.drawer, 0, None, task)
+        verdict = backend.judge(judged)
+        attempts.append(Attempt(WHOLE_SKILL, 0, plan, chunk, verdict))
+        if verdict.passed:
+            return PlanResult(True, chunk.actions, attempts, slot)
+        if best is None or verdict.score > best[0].verdict.score:
+            best = (attempts[-1], request, judged)
+    attempt, request, judged = best
+    history = [(attempt.plan, attempt.verdict)]
+    plan = attempt.plan
+    for round_ in range(1, MAX_REFINE + 1):
+        plan = backend.refine(RefineRequest(request, plan, history[-1][1], list(history), judged))
+        chunk = action_ik(plan.waypoints, ctx.q, kin)
+        roll = twin.rollout(chunk.actions, render=False)
+        judged = JudgeRequest(None, WHOLE_SKILL, i0, i0, roll, None, ctx, twin.drawer, round_, None, task)
+        verdict = backend.judge(judged)
+        attempts.append(Attempt(WHOLE_SKILL, round_, plan, chunk, verdict))
+        if verdict.passed:
+            return PlanResult(True, chunk.actions, attempts, slot)
+        history.append((plan, verdict))
+    return PlanResult(False, None, attempts, slot, ["whole_skill"], f"whole_skill: {attempts[-1].verdict.feedback}")

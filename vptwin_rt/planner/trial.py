@@ -119,7 +119,7 @@ def trial_name(planner: str, family: str, seed: int, index: int) -> str:
 
 def run_trial(index: int, family: str, placement: str, variant: str, out: Path, backend: PlannerBackend,
               predictor: Predictor | None, planner: str, critic: bool, seed: int, seeds: int, size: int,
-              kin: dict, overwrite: bool = False) -> TrialSummary:
+              kin: dict, overwrite: bool = False, note=None, strips=None) -> TrialSummary:
     trial_id = trial_name(planner, family, seed, index)
     path = out / f"{trial_id}.mcap"
     world = ProxyRealWorld(size=(size, size))
@@ -127,7 +127,8 @@ def run_trial(index: int, family: str, placement: str, variant: str, out: Path, 
         obs = world.reset(make_layout(family, placement, variant), seed=seed * 1000 + index)
         try:
             result = plan_staged(backend, predictor, family, variant, obs.frame, obs.joint_state, trial_id,
-                                 seed * 1000 + index, out / "twins", planner, critic, seeds, (size, size), kin)
+                                 seed * 1000 + index, out / "twins", planner, critic, seeds, (size, size), kin,
+                                 note=note, strips=strips)
         except VPTwinError as exc:
             calls = vlm_records(backend, trial_id, obs.time_ns)
             if calls:  # what the VLM was asked and answered is kept, in a log that says planning stopped
@@ -184,7 +185,8 @@ def trial_setup(family: str, trials: int, out: Path, seeds: int, placement: str 
 def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None, planner: str = "vptwin",
                critic: bool = False, seed: int = 0, placement: str | None = None, variant: str | None = None,
                seeds: int = 10, size: int = 64, backend: PlannerBackend | None = None, overwrite: bool = False,
-               progress: bool = True) -> list[TrialSummary]:
+               progress: bool = True, note=None, strips=None) -> list[TrialSummary]:
+    """`note` / `strips`: the family's cached motion note and teleop strips (`planner.derive`), for vptwin."""
     from tqdm import tqdm
 
     schedule, kin, backend = trial_setup(family, trials, out, seeds, placement, variant, backend)
@@ -192,7 +194,7 @@ def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None,
     for i, (pl, var) in enumerate(tqdm(schedule, desc=f"plan {family} ({planner})", unit="trial",
                                        file=sys.stderr, disable=not progress)):
         summaries.append(run_trial(i, family, pl, var, out, backend, predictor, planner, critic, seed, seeds, size,
-                                   kin, overwrite))
+                                   kin, overwrite, note, strips))
     return summaries
 
 

@@ -18,7 +18,8 @@ except where noted:
   window at 0 / 50 / 100 % (when rendered) and the seed-0 state as numbers;
 * refine: the propose context, the failed plan, feedback and history, and the failed candidate's stills;
 * `write_motion_note` / `write_substages`: the two cached passes over teleop stills (prompts motion_note.txt,
-  substages.txt); the returned documents are not yet turned into `planner.notes.MotionNote` data.
+  substages.txt); the returned documents are not yet turned into `planner.notes.MotionNote` data (the planner
+  runs on the note `planner.derive` derives from the recorded demonstrations).
 """
 
 from __future__ import annotations
@@ -39,12 +40,15 @@ from vptwin_rt.planner.backend import (
     stages_of,
 )
 from vptwin_rt.planner.chat import ChatClient, ChatConfig
-from vptwin_rt.planner.notes import MotionNote
-from vptwin_rt.planner.skills import SceneContext, SymbolicPlan, Waypoint, choose_rotation, heading
+from vptwin_rt.planner.notes import MotionNote, heading_frame
+from vptwin_rt.planner.skills import SceneContext, SymbolicPlan, Waypoint
 from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import rig
 
+PITCH_SWEEP_DEG = tuple(range(60, -1, -10))  # wrist pitches tried when a plan gives none
 PRIMITIVES = ("MOVE", "GRIP", "RELEASE", "HOLD", "HOME")
+FAILURE_CODES = ("object_disturbed", "missed_object", "not_moved", "misplaced", "tipped_over", "not_released",
+                 "not_withdrawn")  # planner.judge's codes
 SIM_WINDOW = (0.0, 0.5, 1.0)  # seed-0 simulation frames shown to JUDGE
 STATE_AT = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 WORKSPACE_M = 1.0  # |x|, |y| of a plausible TCP target (the table is 1.2 x 0.8 m)
@@ -119,6 +123,7 @@ class OpenAIBackend:
         self.client = scene_client(config)
         self.kin = kin
         self.scene_parser = VLMSceneParser(self.client)
+        self._task = ""
 
     def take_calls(self) -> list:
         """The VLMCall records since the last take (one per attempt), for the trial log."""
@@ -132,17 +137,22 @@ class OpenAIBackend:
             primitives += [p for p in stage.primitives if p not in primitives]
             for rule in stage.waypoints:
                 prefix = f"[{stage.name}] " if index == WHOLE_SKILL else ""
-                lines.append(f"  {len(lines) + 1}. {prefix}role={rule.role} where={rule.where} jaw={rule.jaw:.3f} m "
-                             f"primitive={rule.primitive} duration~{rule.duration_s:g} s")
+                lines.append(f"  {len(lines) + 1}. {prefix}role={rule.role} where={rule.where} "
+                             f"primitive={rule.primitive}")
         whole = index == WHOLE_SKILL
+        if whole:  # the baseline: no note, no substages, the primitive schema and the whole-skill text only
+            primitives = list(PRIMITIVES)
         return {"index": str(index), "substage": "whole_skill" if whole else stages[0][1].name,
-                "primitives": ", ".join(primitives), "waypoints": "\n".join(lines),
-                "success": note.whole_skill_success if whole else stages[0][1].success}
+                "primitives": ", ".join(primitives), "waypoints": "\n".join(lines) or "  (none given)",
+                "success": self._task if whole else stages[0][1].success}
 
     def _propose_text(self, request: ProposeRequest) -> str:
         ctx = request.ctx
+        self._task = request.task
+        note = request.note
         return PROMPTS["propose"].format(
-            note=request.note.text, reminder=request.note.reminder, **self._stage_text(request.note, request.index),
+            note=note.text if note else "(none)", reminder=note.reminder if note else "(none)",
+            **self._stage_text(note, request.index),
             slot=ctx.slot, slot_xy=_vec(ctx.object_xy), arm=ctx.arm, tcp=_vec(ctx.tcp[ctx.arm]),
             object_now=_vec(ctx.object_now), images="the current image")
 
@@ -205,9 +215,10 @@ class OpenAIBackend:
 
     # -- judge --------------------------------------------------------------------------------------------------
     def judge(self, request: JudgeRequest) -> Verdict:
+        self._task = request.task
         stage = self._stage_text(request.note, request.index)
         images, labels = _judge_images(request)
-        codes = sorted({c for _, s in stages_of(request.note, request.index) for c in s.refine})
+        codes = list(FAILURE_CODES)
         text = PROMPTS["judge"].format(index=stage["index"], substage=stage["substage"], success=stage["success"],
                                        images=", ".join(["the current image", *labels]),
                                        sim_state=sim_state_text(request), codes=", ".join(codes) or "any")
@@ -257,9 +268,9 @@ def waypoints_from_steps(steps: list[dict], ctx: SceneContext, note: MotionNote,
                          kin: dict[str, ikm.ArmKinematics]) -> list[Waypoint]:
     """plan.json steps -> executable waypoints. A step without tcp_m holds the previous target (or the joints,
     after HOME); the wrist keeps the committed rotation unless a step gives pitch_deg; with neither, the note's
-    first reachable pitch at the first target (as the offline proposer chooses it)."""
+    first reachable pitch at the first target (PITCH_SWEEP_DEG, steepest first)."""
     arm = ctx.arm
-    head = heading(arm, ctx.family, ctx.object_xy)
+    head = heading_frame(arm, ctx.object_start)[:2, 0]
     q6 = ctx.q[7 * rig.ARMS.index(arm):7 * rig.ARMS.index(arm) + 6]
     cur: np.ndarray | None = ctx.tcp[arm].copy()
     rot = ctx.rot
@@ -277,8 +288,9 @@ def waypoints_from_steps(steps: list[dict], ctx: SceneContext, note: MotionNote,
             continue
         if "pitch_deg" in s:
             rot = ikm.pitched_rotation(head, float(s["pitch_deg"]))
-        elif rot is None:
-            rot = choose_rotation(kin[arm], note, cur, head, q6)
+        elif rot is None:  # the first reachable pitch, steepest first
+            found = ikm.reachable_pitch(kin[arm], cur, head, q6, PITCH_SWEEP_DEG)
+            rot = ikm.pitched_rotation(head, found[0] if found else PITCH_SWEEP_DEG[0])
         out.append(Waypoint(s["role"], prim, arm, jaw, dur, cur.copy(), rot))
     return out
 

@@ -124,9 +124,10 @@ def outcome_of(family: str, variant: str, names: list[str], pos: np.ndarray, qua
     return check_outcome(family, variant, PoseTrajectory(list(names), pos, quat))
 
 
-def judge_stills(family: str, variant: str, tr: PoseTrajectory) -> Outcome:
-    """The family's success condition judged on the inspection stills of a trajectory."""
-    idx = still_indices(len(tr.pos), inspection_fractions(family))
+def judge_stills(family: str, variant: str, tr: PoseTrajectory, fractions=None) -> Outcome:
+    """The family's success condition judged on the inspection stills of a trajectory (by default the family's
+    inspection fractions; the planner's baseline passes 0, 20, ..., 100 %)."""
+    idx = still_indices(len(tr.pos), fractions or inspection_fractions(family))
     return _JUDGES[family](variant, PoseTrajectory(tr.names, tr.pos[idx], tr.quat[idx]))
 
 

@@ -15,8 +15,14 @@ def _args(p) -> None:
     p.add_argument("--family", required=True, choices=PLANNING_FAMILIES)
     p.add_argument("--trials", type=int, required=True, help="planning trials (layouts cycle over placements)")
     p.add_argument("--out", required=True, help="output directory for the trial logs")
-    p.add_argument("--predictor", default="sim-seed0",
-                   help="copy-last, sim-seed0 (default), a `vptwin train` checkpoint dir, or module:factory")
+    p.add_argument("--predictor", default=None,
+                   help="vptwin: a stage-2 `vptwin train` checkpoint dir trained for the family (required)")
+    p.add_argument("--reference-predictor", action="store_true",
+                   help="debugging: let --predictor be copy-last, sim-seed0 or module:factory (b_vp then does not "
+                        "judge a learned real-domain prediction)")
+    p.add_argument("--demos", default=None,
+                   help="vptwin: recorded training episodes of the family (`vptwin record`); the motion note and six "
+                        "substages are derived from them and cached in DIR/.vptwin-cache")
     p.add_argument("--planner", default="vptwin", choices=("vptwin", "sim-only"),
                    help="vptwin: staged, b_sim and b_vp; sim-only: SIMPACT-style whole-skill, simulation judge only")
     p.add_argument("--critic", action="store_true",
@@ -25,8 +31,6 @@ def _args(p) -> None:
     p.add_argument("--placement", default=None, help="one marker slot; default: cycle over the family's slots")
     p.add_argument("--seeds", type=int, default=10, help="twin rollout seeds per candidate (default 10, as the paper)")
     p.add_argument("--size", type=int, default=64, help="frame and rollout size in pixels (default 64)")
-    p.add_argument("--mistake-rate", type=float, default=0.3,
-                   help="share of offline proposals with one gross mistake (default 0.3)")
     add_backend_args(p)
     p.add_argument("--overwrite", action="store_true", help="replace existing trial logs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -47,12 +51,23 @@ def plan_cmd(args) -> int:
     from vptwin_rt.world import ik as ikm
     from vptwin_rt.world import rig
 
-    if not 0.0 <= args.mistake_rate <= 1.0:
-        raise VPTwinError(f"--mistake-rate must be in [0, 1], got {args.mistake_rate}")
+    note = strips = None
+    if args.planner == "vptwin":
+        from vptwin_rt.planner.derive import check_checkpoint, derive_note, load_strips
+
+        if args.bus is None and not args.reference_predictor:
+            check_checkpoint(args.predictor, args.family)
+        if args.predictor is None and args.bus is None:
+            raise VPTwinError("--predictor is required with --planner vptwin")
+        if args.demos is None:
+            raise VPTwinError(f"--planner vptwin needs --demos DIR: recorded training episodes of {args.family} "
+                              f"(vptwin record --families {args.family} --out DIR)")
+        note = derive_note(Path(args.demos), args.family)
+        strips = load_strips(Path(args.demos), note)
     chat = config_from_args(args)
     kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
     if chat is None:
-        backend = OfflineBackend(kin, args.mistake_rate)
+        backend = OfflineBackend(kin)
     else:
         from vptwin_rt.planner.vlm import OpenAIBackend
 
@@ -65,12 +80,13 @@ def plan_cmd(args) -> int:
         with graceful_termination():  # SIGTERM finishes the running trial's log, flagged, instead of killing it
             trials = run_bus_trials(args.bus, args.session, args.family, args.trials, Path(args.out), args.planner,
                                     args.critic, args.seed, args.placement, seeds=args.seeds, size=args.size,
-                                    backend=backend, overwrite=args.overwrite, node_timeout_s=args.node_timeout)
+                                    backend=backend, overwrite=args.overwrite, node_timeout_s=args.node_timeout,
+                                    note=note, strips=strips)
     else:
         predictor = load_predictor(args.predictor) if args.planner == "vptwin" else None
         trials = run_trials(args.family, args.trials, Path(args.out), predictor, args.planner, args.critic,
                             args.seed, args.placement, seeds=args.seeds, size=args.size, backend=backend,
-                            overwrite=args.overwrite)
+                            overwrite=args.overwrite, note=note, strips=strips)
     scores = critic_from_logs([t.path for t in trials]) if args.critic else None
     summary = {
         "planner": args.planner, "predictor": predictor.model_id if predictor else ("bus" if args.bus else ""),
