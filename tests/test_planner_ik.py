@@ -3,15 +3,13 @@ and ROLLOUT from a snapshot equals replaying the committed prefix from the start
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pytest
 
 from vptwin_rt.planner.actionik import MAX_VIA_M, action_ik, cartesian_vias
 from vptwin_rt.planner.loop import initial_context
-from vptwin_rt.planner.notes import NOTES
-from vptwin_rt.planner.skills import build_waypoints
+from vptwin_rt.planner.notes import heading_frame
+from vptwin_rt.planner.skills import Waypoint
 from vptwin_rt.planner.twin import TwinRollouts
 from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import rig
@@ -32,14 +30,18 @@ def test_cartesian_vias_spacing_against_closed_form():
 
 @pytest.mark.parametrize("family,slot", [("grasp_cup", "left"), ("grasp_cup", "far"), ("open_close_drawer", "center")])
 def test_chunk_reaches_every_waypoint(family, slot, kin, tmp_path):
-    note = NOTES[family]
     q0 = rig.home_q14()
     twin = TwinRollouts("ik", family, slot, "", 1, (32, 32), tmp_path, q0)
     ctx = initial_context(family, "", slot, q0, twin, kin)
     twin.close()
-    stage = note.substages[0]
-    params = {k: p.nominal for k, p in stage.params.items()}
-    wps = build_waypoints(note, 0, stage, params, copy.deepcopy(ctx), kin)
+    # a standoff then the contact point, at a reachable wrist pitch (what a derived reach substage writes)
+    contact = np.asarray(ctx.extras["contact"], float)
+    head = heading_frame(ctx.arm, ctx.object_start)[:2, 0]
+    q6 = q0[7 * rig.ARMS.index(ctx.arm):7 * rig.ARMS.index(ctx.arm) + 6]
+    rot = ikm.pitched_rotation(head, ikm.reachable_pitch(kin[ctx.arm], contact, head, q6, (40, 30, 20, 50))[0])
+    standoff = contact - rot[:, 2] * 0.09 + [0, 0, 0.02]
+    wps = [Waypoint("pre", "MOVE", ctx.arm, 0.08, 1.3, standoff, rot),
+           Waypoint("contact", "MOVE", ctx.arm, 0.08, 0.9, contact, rot)]
     chunk = action_ik(wps, q0, kin)
     assert chunk.actions.shape == (sum(int(round(w.duration_s * 15)) for w in wps), 14)
     k = rig.ARMS.index(ctx.arm)

@@ -23,9 +23,9 @@ def test_vp_sees_the_cup_lifted_only_while_it_is_up(grasp):
     rise = grasp.poses.p("cup")[:, 2] - grasp.poses.p("cup")[0, 2]
     up, rest = int(np.argmax(rise)), 0
     assert rise[up] > 0.05
-    assert J.vp_check("grasp_cup", 1, [grasp.frames[up]], xy, None).ok
-    assert not J.vp_check("grasp_cup", 1, [grasp.frames[rest]], xy, None).ok
-    end = J.vp_check("grasp_cup", 2, [grasp.frames[-1]], xy, None)
+    assert J.vp_check("grasp_cup", "object_moved", [grasp.frames[up]], xy, xy, None).ok
+    assert not J.vp_check("grasp_cup", "object_moved", [grasp.frames[rest]], xy, xy, None).ok
+    end = J.vp_check("grasp_cup", "withdrawn", [grasp.frames[-1]], xy, xy, None)
     assert end.ok, end.text  # the demo set the cup back down upright and went home
 
 
@@ -35,10 +35,12 @@ def test_vp_drawer_open_and_closed():
     opening = drawer_openings(demo.poses)
     widest = int(np.argmax(opening))
     assert opening[widest] > 0.08
-    assert J.vp_check("open_close_drawer", 1, [demo.frames[widest]], np.zeros(2), drawer).ok
-    assert not J.vp_check("open_close_drawer", 1, [demo.frames[0]], np.zeros(2), drawer).ok
-    assert J.vp_check("open_close_drawer", 2, [demo.frames[-1]], np.zeros(2), drawer).ok
-    assert not J.vp_check("open_close_drawer", 0, [demo.frames[0]], np.zeros(2), drawer).ok  # knob in plain view
+    z = np.zeros(2)
+    assert J.vp_check("open_close_drawer", "object_moved", [demo.frames[widest]], z, z, drawer).ok
+    assert not J.vp_check("open_close_drawer", "object_moved", [demo.frames[0]], z, z, drawer).ok
+    assert J.vp_check("open_close_drawer", "withdrawn", [demo.frames[-1]], z, z, drawer).ok
+    # at the approach's end the knob in plain view means no hand at it
+    assert not J.vp_check("open_close_drawer", "hand_at", [demo.frames[0]], z, z, drawer, contact=True).ok
 
 
 def test_stills_are_taken_at_the_paper_fractions():

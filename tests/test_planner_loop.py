@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.planner_notes import tiny_note
 from vptwin_rt.planner.backend import Verdict
 from vptwin_rt.planner.loop import MAX_REFINE, plan_staged
 from vptwin_rt.planner.skills import SymbolicPlan, Waypoint
@@ -66,7 +67,8 @@ def scene():
 def _plan(scene, backend, tmp_path, critic=False):
     frame, q0, kin = scene
     return plan_staged(backend, load_predictor("sim-seed0"), "grasp_cup", "green", frame, q0, "t", 0,
-                       tmp_path / "twins", critic=critic, seeds=2, size=frame.shape[:2], kin=kin)
+                       tmp_path / "twins", critic=critic, seeds=2, size=frame.shape[:2], kin=kin,
+                       note=tiny_note(names=("s0", "s1", "s2")))
 
 
 def test_refinement_stops_after_three_rounds_and_nothing_executes(scene, tmp_path):

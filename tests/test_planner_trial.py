@@ -40,9 +40,15 @@ def test_critic_scores_from_logs_match_the_evaluator(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("family,placement", [("grasp_cup", "left"), ("open_close_drawer", "center")])
 def test_one_trial_through_the_cli(family, placement, tmp_path, capsys):
-    out = tmp_path / "trials"
+    from vptwin_rt.twin.demo_logs import record_demo
+
+    out, demos = tmp_path / "trials", tmp_path / "demos"
+    demos.mkdir()
+    for seed in (1, 2):  # training demonstrations the motion note is derived from
+        record_demo(demos / f"{family}-{seed}.mcap", family, placement, None, seed=seed, size=64)
     rc = main(["plan", "--family", family, "--trials", "1", "--out", str(out), "--placement", placement,
-               "--seeds", "3", "--critic", "--json"])
+               "--seeds", "3", "--critic", "--json", "--demos", str(demos), "--predictor", "sim-seed0",
+               "--reference-predictor"])
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     (trial,) = summary["logs"]
@@ -51,11 +57,11 @@ def test_one_trial_through_the_cli(family, placement, tmp_path, capsys):
     with open_log(path) as log:
         plans, chunks, verdicts = (log.records(t) for t in (topics.PLAN, topics.ACTION_CHUNK, topics.VERDICT))
         (_, outcome), = log.records(topics.TRIAL_OUTCOME)
-        assert len(plans) == len(chunks) == len(verdicts) >= 3  # at least one candidate per substage
-        assert {v.substage for _, v in verdicts} == {0, 1, 2}
-        assert all(v.backend_id == "offline-rules/v1" for _, v in verdicts)
+        assert len(plans) == len(chunks) == len(verdicts) >= 6  # at least one candidate per substage
+        assert {v.substage for _, v in verdicts} == set(range(6))
+        assert all(v.backend_id == "offline-rules/v2" for _, v in verdicts)
         assert outcome.accepted == trial["accepted"] == all(
-            any(v.accepted for _, v in verdicts if v.substage == s) for s in (0, 1, 2))
+            any(v.accepted for _, v in verdicts if v.substage == s) for s in range(6))
         # critic mode executes: the executed trajectory is the committed chunks, one per substage
         _, actions = log.actions()
         lengths: dict[int, list[int]] = {}
@@ -78,6 +84,10 @@ def test_sim_only_baseline_judges_the_whole_skill_without_video(tmp_path, capsys
     with open_log(path) as log:
         verdicts = [v for _, v in log.records(topics.VERDICT)]
         assert verdicts and all(v.substage == -1 and "b_vp not judged" in v.feedback for v in verdicts)
+        plans = [p for _, p in log.records(topics.PLAN)]
+        first = len([p for p in plans if p.round == 0])  # ten whole-skill samples, unless one passed before
+        assert first == 10 or (verdicts[-1].accepted and first == len(plans))
+        assert len(plans) - first <= 3  # up to three whole-skill revisions
         assert log.meta.provenance["predictor"] == ""
         (_, outcome), = log.records(topics.TRIAL_OUTCOME)
         assert outcome.planner == "sim-only" and outcome.accepted == verdicts[-1].accepted

@@ -235,15 +235,15 @@ def test_every_exchange_goes_to_the_trial_log_and_the_key_never_does(serve, tmp_
 
 
 def _propose_request():
+    from tests.planner_notes import tiny_note
     from vptwin_rt.planner.backend import ProposeRequest
-    from vptwin_rt.planner.notes import NOTES
     from vptwin_rt.planner.skills import SceneContext
 
     cup = np.array([0.0, 0.0, 0.744])
     ctx = SceneContext("grasp_cup", "", "center", np.zeros(2), np.zeros(14),
                        {"left": np.array([-0.3, -0.2, 0.9]), "right": np.array([0.3, -0.2, 0.9])}, cup, cup.copy(),
                        arm="right")
-    return ProposeRequest(NOTES["grasp_cup"], 0, ctx, np.zeros((16, 16, 3), np.uint8), 7)
+    return ProposeRequest(tiny_note(), 0, ctx, np.zeros((16, 16, 3), np.uint8), 7)
 
 
 def test_propose_turns_a_plan_into_waypoints_and_checks_it_against_the_substage(serve):

@@ -52,7 +52,7 @@ DEMO_COUNT = {"grasp_cup": 5, "open_close_drawer": 3}  # the paper's appendix: f
 OBJECT_KIND = {"grasp_cup": "cup", "open_close_drawer": "drawer"}
 STRIP = np.linspace(0.0, 1.0, 21)  # the teleop strip: stills at 0, 5, ..., 100 %
 STILL_FRAC = 1e-3  # a joint step under this share of the path's peak step is "at rest"
-MOVED_M = 5e-3  # a phase whose fingertip travels less than this is not a MOVE
+MOVED_M = 6e-3  # a phase whose fingertip travels less than this (a few millimetres) is not a MOVE
 MIN_WINDOW = 6  # frames either side a speed minimum is compared with
 DEEP_MIN = 0.25  # a minimum this far under both neighbouring peaks separates two moves
 SUBSTAGE_COUNT = 6
@@ -346,7 +346,10 @@ def check_checkpoint(spec: str | None, family: str) -> None:
     if not path.is_dir():
         raise VPTwinError(f"--predictor {spec}: not a checkpoint directory; VPTwin mode judges b_vp with a trained "
                           f"VPTwin-Core (run: {train}; --reference-predictor allows {spec} for debugging)")
-    manifest = ckpt.read_manifest(path)
+    try:
+        manifest = ckpt.read_manifest(path)
+    except VPTwinError as exc:
+        raise VPTwinError(f"--predictor {spec}: {exc} (run: {train})") from None
     if manifest.get("family") != family or "2" not in manifest.get("stages", {}) or manifest.get("context") != "sim":
         raise VPTwinError(f"--predictor {spec}: not a stage-2, simulation-conditioned checkpoint for {family} "
                           f"(family {manifest.get('family')!r}, stages {sorted(manifest.get('stages', {}))}, context "

@@ -236,7 +236,7 @@ def vp_check(family: str, test_kind: str, stills: list[np.ndarray], slot_xy: np.
         back = vacated(end, goal_xy)
         if back > VACATED_MAX_PLACED:
             return _fail("misplaced", f"video: no cup on the spot it is set down at ({back:.2f} vacated)", 1 - back)
-        if not upright(end, goal_xy):
+        if test_kind != "object_at" and not upright(end, goal_xy):  # while held, the hand hides the silhouette
             return _fail("tipped_over", "video: no upright cup at the end", 0.2)
         if test_kind == "withdrawn":
             dark = gripper_near(end, cup_region(cam, goal_xy, 0.0, 0.10))

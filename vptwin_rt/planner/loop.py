@@ -189,7 +189,7 @@ def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: st
     try:
         ctx = initial_context(family, variant, slot, q0, twin, kin, demo)
         if not use_vp:
-            return _plan_baseline(backend, twin, ctx, i0, trial_seed, task, slot, kin)
+            return _plan_baseline(backend, twin, ctx, i0, trial_seed, task, slot, kin, critic)
         image = i0
         committed: list[np.ndarray] = []
         attempts: list[Attempt] = []
@@ -234,9 +234,9 @@ def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: st
 
 
 def _plan_baseline(backend: PlannerBackend, twin, ctx: SceneContext, i0: np.ndarray, trial_seed: int, task: str,
-                   slot: str, kin) -> PlanResult:
+                   slot: str, kin, critic: bool = False) -> PlanResult:
     """SIMPACT: ten whole-skill plans from I0, the first that passes the seed-0 stills is accepted; else the
-    best-ranked is revised up to three times."""
+    best-ranked is revised up to three times (critic mode then executes the best-ranked candidate)."""
     attempts: list[Attempt] = []
     best: tuple[Attempt, ProposeRequest, JudgeRequest] | None = None
     for k in range(BASELINE_SAMPLES):
@@ -264,4 +264,6 @@ def _plan_baseline(backend: PlannerBackend, twin, ctx: SceneContext, i0: np.ndar
         if verdict.passed:
             return PlanResult(True, chunk.actions, attempts, slot)
         history.append((plan, verdict))
-    return PlanResult(False, None, attempts, slot, ["whole_skill"], f"whole_skill: {attempts[-1].verdict.feedback}")
+    ranked = max(attempts, key=lambda a: a.verdict.score)
+    return PlanResult(False, ranked.chunk.actions if critic else None, attempts, slot, ["whole_skill"],
+                      f"whole_skill: {attempts[-1].verdict.feedback}")
