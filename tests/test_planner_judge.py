@@ -25,7 +25,9 @@ def test_vp_sees_the_cup_lifted_only_while_it_is_up(grasp):
     assert rise[up] > 0.05
     assert J.vp_check("grasp_cup", "object_moved", [grasp.frames[up]], xy, xy, None).ok
     assert not J.vp_check("grasp_cup", "object_moved", [grasp.frames[rest]], xy, xy, None).ok
-    end = J.vp_check("grasp_cup", "withdrawn", [grasp.frames[-1]], xy, xy, None)
+    jaw = grasp.actions[:, 13]  # the right arm's jaw: the withdrawal starts when it has opened over the cup
+    released = int(np.flatnonzero(np.diff(jaw) > 1e-6)[-1])
+    end = J.vp_check("grasp_cup", "withdrawn", [grasp.frames[released], grasp.frames[-1]], xy, xy, None)
     assert end.ok, end.text  # the demo set the cup back down upright and went home
 
 

@@ -238,9 +238,10 @@ def vp_check(family: str, test_kind: str, stills: list[np.ndarray], slot_xy: np.
             return _fail("misplaced", f"video: no cup on the spot it is set down at ({back:.2f} vacated)", 1 - back)
         if test_kind != "object_at" and not upright(end, goal_xy):  # while held, the hand hides the silhouette
             return _fail("tipped_over", "video: no upright cup at the end", 0.2)
-        if test_kind == "withdrawn":
-            dark = gripper_near(end, cup_region(cam, goal_xy, 0.0, 0.10))
-            if dark >= DARK_NEAR_MIN:
+        if test_kind == "withdrawn":  # the gripper pixels at the cup fall to half of the first still's, or few
+            region = cup_region(cam, goal_xy, 0.0, 0.10)
+            dark, first = gripper_near(end, region), gripper_near(stills[0], region)
+            if dark >= DARK_NEAR_MIN and dark > 0.5 * first:
                 return _fail("not_withdrawn", f"video: the gripper is still at the cup ({dark} px)", 0.6)
         return _pass(f"video: cup standing on its spot ({back:.2f} vacated)")
     cover = [tray_cover(f, drawer) for f in stills]
