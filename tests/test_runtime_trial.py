@@ -8,6 +8,7 @@ import threading
 import time
 
 from replay import open_log
+from tests.planner_notes import tiny_note
 from vptwin_rt.bus.record import record_from_bus
 from vptwin_rt.bus.session import open_session
 from vptwin_rt.errors import NodeDied
@@ -29,7 +30,7 @@ def test_trial_through_nodes_stops_cleanly_when_a_node_dies(tmp_path, monkeypatc
         def trial():
             try:
                 run_bus_trials(rt.endpoint, "rt", "grasp_cup", 1, tmp_path / "trials", seeds=1, size=32,
-                               placement="left", node_timeout_s=60)
+                               placement="left", node_timeout_s=60, note=tiny_note(placement="left", arm="left"))
             except Exception as exc:  # noqa: BLE001 - inspected below
                 outcome["error"] = exc
 
@@ -69,8 +70,9 @@ def test_a_trial_through_the_nodes_equals_the_in_process_trial(tmp_path):
     from vptwin_rt.planner.trial import run_trials
     from vptwin_rt.predictor.interface import load_predictor
 
+    note = tiny_note(placement="left", arm="left")
     run_trials("grasp_cup", 1, tmp_path / "local", load_predictor("sim-seed0"), seeds=2, size=32, placement="left",
-               progress=False)
+               progress=False, note=note)
     outcome: dict = {}
     specs = parse_nodes("robot,sim,predictor", predictor="sim-seed0")
     with runtime(specs, [f"unixsock-stream/{tmp_path}/same.sock"], "rt", ready_timeout_s=240) as rt, \
@@ -79,7 +81,7 @@ def test_a_trial_through_the_nodes_equals_the_in_process_trial(tmp_path):
             session, "rt", tmp_path / "recorded", episodes=1, idle_timeout_s=400)))
         recorder.start()
         run_bus_trials(rt.endpoint, "rt", "grasp_cup", 1, tmp_path / "bus", seeds=2, size=32, placement="left",
-                       node_timeout_s=240)
+                       node_timeout_s=240, note=note)
         recorder.join(timeout=400)
     (local,) = (tmp_path / "local").glob("*.mcap")
     (bus,) = (tmp_path / "bus").glob("*.mcap")

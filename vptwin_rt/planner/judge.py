@@ -34,6 +34,7 @@ KNOB_VISIBLE_MIN = 2
 CUP_RADIUS = 0.03
 TRAY_COVER_OPEN = 0.85  # fraction of the strip in front of the cabinet the extended tray covers
 TRAY_COVER_CLOSED = 0.25
+PUSH_UNCOVER = 0.2  # while the hand still hides part of the strip, the push must uncover at least this share
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,7 @@ def _fail(code: str, text: str, score: float, shortfall: list[float] | None = No
 # ---- b_sim ------------------------------------------------------------------------------------------------------
 HAND_TOL = 0.02  # the fingertip within this of the demonstrated offset (or 3 demo spreads, if larger)
 MOVED_SHARE = 0.75  # the held object moves at least this share of the shortest demonstration
+RELEASED_SHARE = 0.3  # the measured jaw has opened to this share of the demo's opening (it lags the command)
 
 
 def object_track(roll, kind: str) -> tuple[np.ndarray, np.ndarray]:
@@ -107,7 +109,7 @@ def sim_check(test, roll, arm: str, kind: str, start: np.ndarray, expect: dict) 
                      0.5, shortfall=(p[0] - p[-1]).tolist())
     if test.kind == "released":
         jaw = float(roll.end_q[7 * rig.ARMS.index(arm) + 6])
-        if jaw < 0.5 * expect["open_jaw"]:
+        if jaw < RELEASED_SHARE * expect["open_jaw"]:
             return _fail("not_released", f"sim: jaw at {jaw * 100:.1f} cm", 0.6)
         return _pass(f"sim: jaw open ({jaw * 100:.1f} cm), the {kind} stays")
     away = float(np.linalg.norm(tcp - p[-1]))
@@ -246,9 +248,7 @@ def vp_check(family: str, test_kind: str, stills: list[np.ndarray], slot_xy: np.
         return _pass(f"video: cup standing on its spot ({back:.2f} vacated)")
     cover = [tray_cover(f, drawer) for f in stills]
     knob = knob_pixels(end, cam.project(drawer.knob_world(0.0)))
-    if test_kind == "hand_at":
-        if max(cover) > TRAY_COVER_CLOSED:
-            return _fail("object_disturbed", f"video: the tray moved ({max(cover):.2f} of the strip covered)", 0.3)
+    if test_kind == "hand_at":  # the approaching forearm covers the strip in front: only the knob is seen
         if contact and knob >= KNOB_VISIBLE_MIN:
             return _fail("missed_object", f"video: the knob is in plain view ({knob} px), no hand at it", 0.5)
         return _pass(f"video: drawer closed, knob {knob} px visible")
@@ -257,9 +257,14 @@ def vp_check(family: str, test_kind: str, stills: list[np.ndarray], slot_xy: np.
             return _fail("not_moved", f"video: strip in front {cover[-1]:.2f} covered, knob at rest {knob} px",
                          cover[-1])
         return _pass(f"video: strip in front covered ({cover[-1]:.2f}), knob left its rest")
-    if cover[-1] > TRAY_COVER_CLOSED:
+    if test_kind == "withdrawn" and cover[-1] > TRAY_COVER_CLOSED:
         return _fail("misplaced", f"video: tray still covers {cover[-1]:.2f} of the strip", 1 - cover[-1])
-    return _pass(f"video: drawer front back in place ({cover[-1]:.2f})")
+    if test_kind == "object_at" and cover[-1] > TRAY_COVER_CLOSED and cover[-1] > cover[0] - PUSH_UNCOVER:
+        return _fail("misplaced", f"video: the tray did not go back ({cover[0]:.2f} -> {cover[-1]:.2f} covered)",
+                     1 - cover[-1])
+    if test_kind == "released" and cover[-1] >= TRAY_COVER_OPEN:  # the hand still hides the strip: only "not open"
+        return _fail("misplaced", f"video: the tray is still out ({cover[-1]:.2f} covered)", 0.4)
+    return _pass(f"video: drawer front back ({cover[-1]:.2f} of the strip covered; the hand may hide the rest)")
 
 
 def knob_pixels(rgb: np.ndarray, uv: np.ndarray, radius: int = 2) -> int:

@@ -108,6 +108,11 @@ class TwinRollouts:
         clip_arr = np.stack(clips) if clips else np.zeros((0,), np.uint8)
         return Rollout(clip_arr, list(seeds), end_states=end_states, end_q=end_q, **rec)
 
+    def render_current(self) -> np.ndarray:
+        """One seed-0 frame of the committed state (what PROPOSE is shown next to the current image)."""
+        _set_state(self.sims[0], self.committed[0])
+        return self.sims[0].render()
+
     def commit(self, rollout: Rollout) -> None:
         for k, state in zip(rollout.seed_ids, rollout.end_states):
             self.committed[k] = state
