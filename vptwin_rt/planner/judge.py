@@ -238,7 +238,7 @@ def vp_check(family: str, test_kind: str, stills: list[np.ndarray], slot_xy: np.
         back = vacated(end, goal_xy)
         if back > VACATED_MAX_PLACED:
             return _fail("misplaced", f"video: no cup on the spot it is set down at ({back:.2f} vacated)", 1 - back)
-        if test_kind != "object_at" and not upright(end, goal_xy):  # while held, the hand hides the silhouette
+        if test_kind == "withdrawn" and not upright(end, goal_xy):  # until then the hand hides the silhouette
             return _fail("tipped_over", "video: no upright cup at the end", 0.2)
         if test_kind == "withdrawn":  # the gripper pixels at the cup fall to half of the first still's, or few
             region = cup_region(cam, goal_xy, 0.0, 0.10)
