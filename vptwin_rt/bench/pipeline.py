@@ -405,8 +405,11 @@ class Bench:
         ckpt, train = self._model(family, setting, "vptwin-s0")
         steps = []
         for planner in ("vptwin", "sim-only"):
+            # VPTwin derives its motion note from the recorded demos and judges with the trained model;
+            # the SIMPACT-style baseline gets neither
+            learned = ["--demos", _shown(L.real), "--predictor", ckpt] if planner == "vptwin" else []
             argv = ["plan", "--family", family, "--trials", str(self.planner_trials), "--critic", "--planner",
-                    planner, "--predictor", ckpt, "--size", str(s.size), "--seeds", str(s.seeds), "--seed", "0",
+                    planner, *learned, "--size", str(s.size), "--seeds", str(s.seeds), "--seed", "0",
                     "--out", _shown(L.trials / planner), "--overwrite"]
             out = L.trials / planner
             steps.append(Step(f"plan/{planner}", f"plan {self.planner_trials} {family} trials with the {planner} "
