@@ -265,12 +265,15 @@ def _sha(path: Path) -> str:
 def select_demos(demo_dir: Path, family: str, count: int | None = None) -> list[Path]:
     """The family's recorded training successes, covering distinct (task, slot) pairs first, in name order."""
     from replay import open_log
+    from schemas.artifacts import classify_path
 
     if not demo_dir.is_dir():
         raise VPTwinError(f"--demos {demo_dir}: not a directory of recorded episodes")
     count = count or DEMO_COUNT[family]
     found = []
     for path in sorted(demo_dir.glob("*.mcap")):
+        if classify_path(path) != "episode":  # rollout banks and predictions beside the episodes are no demos
+            continue
         with open_log(path) as log:
             meta = log.meta
         if meta.family == family and meta.split == "train" and meta.outcome == "success":
