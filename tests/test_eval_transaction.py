@@ -94,7 +94,7 @@ def test_inserts_name_their_columns(tmp_path):
     con = duckdb.connect(str(tmp_path / "x.duckdb"))
     D.ensure_tables(con)
     D.insert(con, "critic_scores", tuple(reversed(D.CRITIC_COLUMNS)),
-              [tuple(reversed(("p", "f", "s", 1, 1, 0, 0, 0, 1.0, 1.0, 1.0, 1.0, 1.0)))])
+              [tuple(reversed(("p", "f", "s", 1, 1, 0, 0, 0, 1.0, 1.0, 1.0, 1.0, 1.0, 1)))])
     assert con.execute("SELECT planner, n_trials FROM critic_scores").fetchall() == [("p", 1)]
     with pytest.raises(ValueError):
         D.insert(con, "critic_scores", D.CRITIC_COLUMNS, [("p", "f")])
