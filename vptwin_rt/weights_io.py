@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import pickle
 import zipfile
+from pathlib import Path
 
 from safetensors import SafetensorError
+
+from vptwin_rt.errors import MissingWeightsError, VPTwinError
 
 # torch.load: zip/stream errors and state-dict mismatches (RuntimeError), the weights-only unpickler's refusals
 # (UnpicklingError) and its stack running dry on garbage (IndexError), a cut file (EOFError); safetensors:
@@ -33,3 +36,17 @@ def load_error_line(exc: BaseException) -> str:
     first = text.splitlines()[0] if text else type(exc).__name__
     # torch's zip reader explains its own message at length after the first sentence
     return first.split(". ", 1)[0].rstrip(".")
+
+
+def read_safetensors(path: Path, train_hint: str) -> dict:
+    """The tensors of a checkpoint's weights file, or one line: missing (with `train_hint`, the command that
+    writes it) or unreadable (a torn or foreign file)."""
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise MissingWeightsError(f"{path.parent}: missing {path.name} (train it with `{train_hint}`)")
+    try:
+        return load_file(str(path))
+    except LOAD_ERRORS as exc:
+        raise VPTwinError(f"{path}: unreadable weights ({load_error_line(exc)})") from exc

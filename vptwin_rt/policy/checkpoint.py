@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from vptwin_rt.errors import MissingWeightsError, VPTwinError
+from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_path, atomic_write_text, file_sha256
 
 FORMAT = "vptwin-policy/1"
@@ -51,10 +51,8 @@ def save(directory: str | Path, model, manifest: dict) -> None:
 
 def load(directory: str | Path):
     """(ChunkPolicy in eval mode, manifest) from a checkpoint directory, or VPTwinError with one line."""
-    from safetensors.torch import load_file
-
     from vptwin_rt.policy.model import ChunkPolicy, PolicyConfig
-    from vptwin_rt.weights_io import LOAD_ERRORS, load_error_line
+    from vptwin_rt.weights_io import read_safetensors
 
     directory = Path(directory)
     manifest = read_manifest(directory)
@@ -63,13 +61,7 @@ def load(directory: str | Path):
     except (KeyError, TypeError, ValueError) as exc:
         raise VPTwinError(f"{directory / CONFIG_FILE}: bad policy config ({exc})") from None
     path = directory / WEIGHTS_FILE
-    if not path.is_file():
-        raise MissingWeightsError(f"{directory}: missing {WEIGHTS_FILE} (train it with `vptwin train-policy --out "
-                                  f"{directory}`)")
-    try:
-        tensors = load_file(str(path))
-    except LOAD_ERRORS as exc:  # a torn or foreign file (SafetensorError), or the OS
-        raise VPTwinError(f"{path}: unreadable weights ({load_error_line(exc)})") from exc
+    tensors = read_safetensors(path, f"vptwin train-policy --out {directory}")
     model = ChunkPolicy(config)
     try:
         model.load_state_dict(tensors, strict=True)

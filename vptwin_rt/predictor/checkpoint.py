@@ -15,12 +15,12 @@ import os
 from pathlib import Path
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
-from vptwin_rt.errors import MissingWeightsError, VPTwinError
+from vptwin_rt.errors import VPTwinError
 from vptwin_rt.predictor.config import PredictorConfig, config_from_dict
 from vptwin_rt.predictor.model import VPTwinCore
-from vptwin_rt.weights_io import LOAD_ERRORS, load_error_line
+from vptwin_rt.weights_io import LOAD_ERRORS, load_error_line, read_safetensors
 
 FORMAT = "vptwin-predictor/1"
 CONFIG_FILE = "config.json"
@@ -78,13 +78,7 @@ def save_weights(directory: Path, model: VPTwinCore, stage: int) -> None:
 
 def load_weights(directory: Path, model: VPTwinCore, stage: int) -> None:
     path = Path(directory) / weights_file(stage)
-    if not path.is_file():
-        raise MissingWeightsError(f"{directory}: missing {weights_file(stage)} (train it with "
-                                  f"`vptwin train --stage {stage} --out {directory}`)")
-    try:
-        tensors = load_file(str(path))
-    except LOAD_ERRORS as exc:  # a torn or foreign file (SafetensorError), or the OS
-        raise VPTwinError(f"{path}: unreadable weights ({load_error_line(exc)})") from exc
+    tensors = read_safetensors(path, f"vptwin train --stage {stage} --out {directory}")
     modules = {"encoder": model.encoder, "decoder": model.decoder} if stage == 1 else {"dynamics": model.dynamics}
     for name, module in modules.items():
         prefix = name + "."
