@@ -27,9 +27,9 @@ import torch
 from evaluator.metrics.pixel import frame_scores
 from replay import expand_logs, open_log
 from vptwin_rt.predictor import checkpoint as ckpt
-from vptwin_rt.predictor.data import encode_video
 from vptwin_rt.predictor.encoder import to_uint8_frames
 from vptwin_rt.predictor.inference import decode_latents
+from vptwin_rt.predictor.latents import encode_video
 from vptwin_rt.predictor.model import VPTwinCore
 
 

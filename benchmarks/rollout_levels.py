@@ -45,9 +45,9 @@ def _episodes(logs: list[str], split: str, limit: int | None) -> list[Path]:
 
 @torch.no_grad()
 def rollout_main(args: argparse.Namespace) -> None:
-    from vptwin_rt.predictor.data import encode_video
     from vptwin_rt.predictor.encoder import to_uint8_frames
     from vptwin_rt.predictor.inference import decode_latents, rollout_latents
+    from vptwin_rt.predictor.latents import encode_video
     from vptwin_rt.predictor.predictors import LearnedPredictor
 
     torch.set_num_threads(1)

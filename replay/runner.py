@@ -64,6 +64,7 @@ class ReplayConfig:
     context_label: str = ""  # names the pool in reports, e.g. "fail"
     model_group: str = ""  # the model this run belongs to (several training seeds share one); default: name
     predictor_options: dict[str, Any] = field(default_factory=dict)  # keywords for a plugin or checkpoint predictor
+    latent_cache: Path | None = None  # checkpoint predictors: keep encoded seed clips here (changes no frame)
 
 
 @dataclass
@@ -193,7 +194,7 @@ class Replayer:
         if self.is_checkpoint:  # the learned predictor selects and cycles the context itself, with the same rule
             options = {"context_k": config.context_k, "context_seed": config.seed,
                        "context_ids": None if config.context_seeds == FAILED_POOL else config.context_seeds,
-                       "noise_seed": config.seed,
+                       "noise_seed": config.seed, "latent_cache": config.latent_cache,
                        **config.predictor_options}  # e.g. decoder_steps
         elif ":" in config.predictor:
             options = dict(config.predictor_options)

@@ -329,6 +329,8 @@ def test_bench_micro_end_to_end_then_cached_then_one_changed_episode(tmp_path):
         assert part in report, part
     for model in ("vptwin", "iws", "copy-last", "sim-seed0"):
         assert f"| {model} |" in report, model
+    # Stage 2 and the checkpoint replays share the family's encoded clips (one entry per clip, not per model).
+    assert "--latent-cache latents" in first.stdout and any((out / "latents").rglob("*.safetensors"))
 
     files = [p for p in out.rglob("*") if p.is_file() and ".bench" not in p.parts]
     mtimes = {p: p.stat().st_mtime_ns for p in files}

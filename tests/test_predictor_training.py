@@ -87,6 +87,29 @@ def test_same_seed_same_model_and_resume_matches_uninterrupted(tmp_path, episode
         train_stage2(episodes, c, steps=8, seed=8, resume=True, progress=False)
 
 
+def test_resume_with_stage1_keeps_the_stage2_run_and_refuses_before_encoding(tmp_path, episodes, monkeypatch):
+    """`train --stage 2 --stage1 S --resume` (the command line of the first run plus --resume) once copied S
+    over the checkpoint and dropped its Stage-2 record, so the resume failed after encoding every clip."""
+    config = micro_config()
+    s1, whole, parts, other = tmp_path / "s1", tmp_path / "whole", tmp_path / "parts", tmp_path / "other"
+    train_stage1(episodes, s1, config, "grasp_cup", steps=2, seed=1, progress=False)
+    train_stage2(episodes, whole, steps=6, stage1_from=s1, progress=False)
+    train_stage2(episodes, parts, steps=3, stage1_from=s1, progress=False)
+    train_stage2(episodes, parts, steps=6, stage1_from=s1, resume=True, progress=False)
+    assert (parts / "stage2.safetensors").read_bytes() == (whole / "stage2.safetensors").read_bytes()
+    train_stage1(episodes, other, config, "grasp_cup", steps=2, seed=2, progress=False)
+    with pytest.raises(VPTwinError, match="stage-1 weights differ"):
+        train_stage2(episodes, parts, steps=9, stage1_from=other, resume=True, progress=False)
+
+    import vptwin_rt.predictor.training as training
+
+    monkeypatch.setattr(training, "Stage2Data", lambda *a, **k: pytest.fail("encoded before refusing"))
+    with pytest.raises(VPTwinError, match="training data differ"):
+        train_stage2(episodes[:1], parts, steps=9, resume=True, progress=False, data_hashes={"x": "y"})
+    with pytest.raises(VPTwinError, match="nothing to resume"):
+        train_stage2(episodes, tmp_path / "fresh", steps=9, stage1_from=s1, resume=True, progress=False)
+
+
 def test_checkpoint_round_trip_gives_identical_predictions(tmp_path, episodes):
     train_stage1(episodes, tmp_path, micro_config(), "grasp_cup", steps=2, progress=False)
     train_stage2(episodes, tmp_path, steps=2, progress=False)

@@ -25,6 +25,13 @@ def verb(*path: str, help: str, args: Callable[[argparse.ArgumentParser], None] 
     return register
 
 
+def add_latent_cache_arg(parser: argparse.ArgumentParser) -> None:
+    """`--latent-cache DIR`, shared by train and replay (vptwin_rt/predictor/latents.py)."""
+    parser.add_argument("--latent-cache", metavar="DIR",
+                        help="keep clips encoded by the stage-1 encoder in DIR and reuse them (models sharing one "
+                             "stage 1 encode each clip once; ~16 KiB per frame at 128 px; changes no result)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vptwin", description=__doc__.splitlines()[0])
     subparsers = parser.add_subparsers(dest="verb", required=True, metavar="VERB")

@@ -12,7 +12,8 @@ from typing import TextIO
 
 
 def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = None, dry_run: bool = False,
-              planner_trials: int = 0, recording: bool = False, stream: TextIO | None = None) -> int:
+              planner_trials: int = 0, recording: bool = False, stream: TextIO | None = None,
+              threads: int | None = None) -> int:
     """Run (or with `dry_run` print and check) the bench of `scale_name` into `out`; returns 0."""
     from vptwin_rt.bench.pipeline import Bench, check_config
     from vptwin_rt.bench.plan import get_scale
@@ -27,7 +28,9 @@ def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = 
     if Path(out).exists() and not Path(out).is_dir():
         raise VPTwinError(f"--out {out}: exists and is not a directory")
     scale = get_scale(scale_name, families)
-    bench = Bench(scale, Path(out), planner_trials=planner_trials, recording=recording, echo=echo)
+    if threads is not None and threads < 1:
+        raise VPTwinError(f"--threads must be at least 1, got {threads}")
+    bench = Bench(scale, Path(out), planner_trials=planner_trials, recording=recording, echo=echo, threads=threads)
     echo(f"bench scale {scale.name}: families {', '.join(scale.families)}; settings {', '.join(scale.settings)}; "
          f"{scale.size} px, {scale.seeds} rollout seeds, config {scale.config}, "
          f"{scale.stage1_steps} + {scale.stage2_steps} steps, training seeds {list(scale.train_seeds)}")

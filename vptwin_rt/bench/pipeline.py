@@ -69,6 +69,10 @@ class Layout:
     def recording(self) -> Path:
         return self.root / "bench.rrd"
 
+    @property
+    def latents(self) -> Path:
+        return self.root / "latents"  # clips encoded by each family's stage 1, shared by its models and replays
+
 
 @dataclass
 class Step:
@@ -122,9 +126,11 @@ class Bench:
     """The pipeline of one scale into one output folder (see module doc)."""
 
     def __init__(self, scale: Scale, out: Path, *, planner_trials: int = 0, recording: bool = False,
-                 echo: Callable[[str], None] = print, call: Callable[[list[str]], int] | None = None) -> None:
+                 echo: Callable[[str], None] = print, call: Callable[[list[str]], int] | None = None,
+                 threads: int | None = None) -> None:
         out = Path(out).absolute()  # the steps run with this as the working directory (see run)
         self.scale, self.layout, self.echo = scale, Layout(out), echo
+        self.threads = threads or os.cpu_count() or 1  # torch threads of the training steps (`train --threads`)
         self.call = call  # runs one `vptwin` argv and returns its exit code (default: the CLI, in process)
         self.planner_trials, self.recording = planner_trials, recording
         self.cache = Cache(Path(out))
@@ -245,9 +251,13 @@ class Bench:
                extra: list[str], needs: list[str]) -> Step:
         s = self.scale
 
+        # How it runs, not what it computes: the latent cache and the thread count stay out of the step's key.
+        how = ["--threads", str(self.threads)]
+        how += ["--latent-cache", _shown(self.layout.latents)] if "--stage1" in extra else []
+
         def argv(_):
             return ["train", "--family", family, "--logs", *map(_shown, logs()), "--out", _shown(out),
-                    "--config", s.config, *extra, "--quiet"]
+                    "--config", s.config, *extra, *how, "--quiet"]
 
         def inputs():
             return {**self.cache.hashes(logs()), **{n: self.keys[n] for n in needs}}
@@ -313,8 +323,9 @@ class Bench:
         def argv(ids):
             by_name = {p.name: p for p in sources()}
             chosen = [by_name[i] for i in (ids if ids is not None else by_name)]
+            cache = ["--latent-cache", _shown(self.layout.latents)] if model_step else []  # changes no frame
             return ["replay", *map(_shown, chosen), "--predictor", predictor, "--name", name, "--out", _shown(out),
-                    *options, "--overwrite"]
+                    *options, *cache, "--overwrite"]
 
         params = {"name": name, "predictor": predictor, "options": options, "setting": setting}
         return Step(step_id, title, params, argv, items=items, model_step=model_step)

@@ -26,6 +26,7 @@ from vptwin_rt.files import file_sha256
 from vptwin_rt.predictor.config import PredictorConfig
 from vptwin_rt.predictor.context import conditioning_seeds, cycle_slots
 from vptwin_rt.predictor.encoder import to_model_images
+from vptwin_rt.predictor.latents import LatentCache, encoder_for
 from vptwin_rt.predictor.model import VPTwinCore
 
 
@@ -166,35 +167,26 @@ class Stage1Data:
         return to_model_images(torch.from_numpy(np.stack(frames)), self.config.image_size)
 
 
-@torch.no_grad()
-def encode_video(model: VPTwinCore, frames: np.ndarray, batch: int = 2) -> torch.Tensor:
-    """uint8 (N, H, W, 3) -> latents (N, C, h, w) with the (frozen) encoder. Small batches keep the
-    full-resolution activations in cache: on one CPU thread, 2 frames at a time encode ~1.6x faster than 8
-    and 2-3x faster than 64 (the seed clips are most of VPTwin-Core's inference time)."""
-    out = []
-    for start in range(0, len(frames), batch):
-        chunk = torch.from_numpy(frames[start : start + batch])
-        out.append(model.encode(to_model_images(chunk, model.config.image_size)))
-    return torch.cat(out)
-
-
 class Stage2Data:
-    """Aligned H-frame windows of cached latents: observation, actions, conditioning clips per slot."""
+    """Aligned H-frame windows of latents encoded up front: observation, actions, conditioning clips per slot.
+    With `cache`, clips another model already encoded with the same Stage 1 are read back instead."""
 
-    def __init__(self, episodes: list[Episode], model: VPTwinCore, progress: bool = False):
+    def __init__(self, episodes: list[Episode], model: VPTwinCore, progress: bool = False,
+                 cache: LatentCache | None = None):
         config = model.config
+        encode = encoder_for(model, cache)
         self.config = config
         self.sampler = EpisodeSampler(episodes, config.horizon)
         self.latents, self.actions, self.context = [], [], []
         for ep in tqdm(self.sampler.episodes, desc="encoding latents", unit="episode", file=sys.stderr,
                        disable=not progress):
-            self.latents.append(encode_video(model, ep.observation))
+            self.latents.append(encode(ep.observation))
             self.actions.append(torch.from_numpy(np.asarray(ep.actions, np.float32)))
             if config.context_slots:
                 if not ep.conditioning_order:
                     raise VPTwinError(f"episode {ep.episode_id} has no rollout seeds for the sim-conditioned "
                                       "model (train with --context none, or add rollouts)")
-                encoded = {k: encode_video(model, ep.conditioning[k]) for k in ep.conditioning_order}
+                encoded = {k: encode(ep.conditioning[k]) for k in ep.conditioning_order}
                 slots = cycle_slots(ep.conditioning_order, config.context_slots)
                 self.context.append(torch.stack([encoded[k] for k in slots]))  # (slots, N, C, h, w)
 

@@ -11,10 +11,10 @@ import torch
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.predictor import checkpoint as ckpt
 from vptwin_rt.predictor.context import choose_context, cycle_slots
-from vptwin_rt.predictor.data import encode_video
 from vptwin_rt.predictor.encoder import to_uint8_frames
 from vptwin_rt.predictor.inference import decode_latents, rollout_latents
 from vptwin_rt.predictor.interface import PredictionRequest
+from vptwin_rt.predictor.latents import LatentCache, encode_video, encoder_for
 from vptwin_rt.predictor.model import VPTwinCore
 
 
@@ -51,12 +51,14 @@ class LearnedPredictor:
     the chosen seeds are cycled over the slots, k = 0 is all-zero context); noise_seed fixes the Gaussian
     latents, so the same request always gives the same frames; decoder_steps overrides the number of
     consistency-decoder jumps of the checkpoint's config (3 = the paper's 999 -> 666 -> 333 -> 0, the default);
-    stabilization_level overrides the noise index history slots are tagged with (the config's by default).
+    stabilization_level overrides the noise index history slots are tagged with (the config's by default);
+    latent_cache is a folder where encoded seed clips are kept (`latents.LatentCache`; it changes no frame).
     """
 
     def __init__(self, model: VPTwinCore, model_id: str, checkpoint_hash: str, context_k: int | None = None,
                  context_seed: int = 0, context_ids: list[int] | None = None, noise_seed: int = 0,
-                 decoder_steps: int | None = None, stabilization_level: int | None = None):
+                 decoder_steps: int | None = None, stabilization_level: int | None = None,
+                 latent_cache: str | Path | None = None):
         if decoder_steps is not None and not 1 <= int(decoder_steps) <= model.config.timesteps - 1:
             raise VPTwinError(f"decoder_steps must be between 1 and {model.config.timesteps - 1}, got {decoder_steps}")
         top = model.config.history_noise_max  # history tags outside what Stage 2 trained on mean nothing to F
@@ -71,6 +73,7 @@ class LearnedPredictor:
         self.noise_seed = noise_seed
         self.decoder_steps = None if decoder_steps is None else int(decoder_steps)
         self.stabilization_level = None if stabilization_level is None else int(stabilization_level)
+        self.encode_clip = encoder_for(model, None if latent_cache is None else LatentCache(latent_cache, model))
 
     @classmethod
     def from_checkpoint(cls, directory: Path, **options) -> LearnedPredictor:
@@ -94,7 +97,7 @@ class LearnedPredictor:
         context = None
         if self.uses_seeds:
             slots = self.slot_seeds(request)
-            encoded = {k: encode_video(model, request.seed_frames[request.seed_ids.index(k)])
+            encoded = {k: self.encode_clip(request.seed_frames[request.seed_ids.index(k)])
                        for k in dict.fromkeys(s for s in slots if s is not None)}
             zeros = torch.zeros_like(observed[0, :1]).expand(request.n_frames, *observed.shape[2:])
             context = torch.stack([encoded[k] if k is not None else zeros for k in slots])[None]

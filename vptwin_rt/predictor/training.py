@@ -17,10 +17,12 @@ import torch
 from tqdm import tqdm
 
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.files import file_sha256
 from vptwin_rt.predictor import checkpoint as ckpt
 from vptwin_rt.predictor.config import PredictorConfig
 from vptwin_rt.predictor.data import Episode, Stage1Data, Stage2Data
 from vptwin_rt.predictor.inference import rollout_latents
+from vptwin_rt.predictor.latents import LatentCache
 from vptwin_rt.predictor.model import VPTwinCore
 
 
@@ -51,6 +53,19 @@ def make_optimizer(params, config: PredictorConfig) -> torch.optim.AdamW:
     return torch.optim.AdamW(params, lr=config.lr, betas=config.betas, weight_decay=config.weight_decay)
 
 
+def check_resume(out_dir: Path, manifest: dict, stage: int, data_hashes: dict[str, str], seed: int) -> None:
+    """Refuse to resume a stage on other data or another seed; checked before any data are encoded."""
+    record = manifest["stages"].get(str(stage))
+    if record is None:
+        raise VPTwinError(f"{out_dir}: nothing to resume: no stage {stage} checkpoint (drop --resume)")
+    if record.get("data") != data_hashes:
+        raise VPTwinError(f"{out_dir}: cannot resume stage {stage}: the training data differ from the "
+                          "checkpoint's (see data hashes in config.json)")
+    if record.get("seed") != seed:
+        raise VPTwinError(f"{out_dir}: cannot resume stage {stage} with --seed {seed}: it was trained with "
+                          f"--seed {record.get('seed')}")
+
+
 def _loop(stage: int, model: VPTwinCore, params: list[torch.nn.Parameter], loss_fn, out_dir: Path,
           manifest: dict, total_steps: int, seed: int, resume: bool, data_hashes: dict[str, str],
           progress: bool) -> TrainResult:
@@ -60,13 +75,6 @@ def _loop(stage: int, model: VPTwinCore, params: list[torch.nn.Parameter], loss_
     torch.manual_seed(seed)
     done = 0
     if resume:
-        record = manifest["stages"].get(str(stage), {})
-        if record.get("data") != data_hashes:
-            raise VPTwinError(f"{out_dir}: cannot resume stage {stage}: the training data differ from the "
-                              "checkpoint's (see data hashes in config.json)")
-        if record.get("seed") != seed:
-            raise VPTwinError(f"{out_dir}: cannot resume stage {stage} with --seed {seed}: it was trained with "
-                              f"--seed {record.get('seed')}")
         ckpt.load_weights(out_dir, model, stage)
         state = ckpt.load_state(out_dir, stage)
         optimizer.load_state_dict(state["optimizer"])
@@ -113,6 +121,7 @@ def train_stage1(episodes: list[Episode], out_dir: str | Path, config: Predictor
     out_dir.mkdir(parents=True, exist_ok=True)
     if resume:
         manifest = ckpt.read_manifest(out_dir)
+        check_resume(out_dir, manifest, 1, data_hashes or {}, seed)
         config = ckpt.manifest_config(manifest)
     else:
         manifest = ckpt.new_manifest(config, family)
@@ -139,25 +148,34 @@ def with_own_history(model: VPTwinCore, latents: torch.Tensor, actions: torch.Te
 def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None = None, seed: int = 0,
                  resume: bool = False, context: str = "sim", context_slots: int | None = None,
                  anchor: bool | None = None, stage1_from: str | Path | None = None,
-                 data_hashes: dict[str, str] | None = None, progress: bool = True) -> TrainResult:
-    """Train F with E and D frozen (read from out_dir, or copied there from `stage1_from`)."""
+                 data_hashes: dict[str, str] | None = None, progress: bool = True,
+                 latent_cache: str | Path | None = None) -> TrainResult:
+    """Train F with E and D frozen (read from out_dir, or copied there from `stage1_from`); with
+    `latent_cache`, clips already encoded by the same Stage 1 are read back (`latents.LatentCache`)."""
     out_dir = Path(out_dir)
     if context not in ("sim", "none"):
         raise VPTwinError(f"--context must be sim or none, not {context!r}")
     if stage1_from is not None and Path(stage1_from).resolve() != out_dir.resolve():
-        source = ckpt.read_manifest(Path(stage1_from))
-        if not (Path(stage1_from) / ckpt.weights_file(1)).is_file():
+        source_dir, here = Path(stage1_from), out_dir / ckpt.weights_file(1)
+        source = ckpt.read_manifest(source_dir)
+        if not (source_dir / ckpt.weights_file(1)).is_file():
             raise VPTwinError(f"{stage1_from}: no {ckpt.weights_file(1)} to start Stage 2 from")
-        out_dir.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(Path(stage1_from) / ckpt.weights_file(1), out_dir / ckpt.weights_file(1))
-        manifest = {**source, "stages": {"1": source["stages"].get("1", {})}}
-        ckpt.write_manifest(out_dir, manifest)
+        if resume and here.is_file():  # keep the Stage-2 record; only check that it sits on this Stage 1
+            if file_sha256(source_dir / ckpt.weights_file(1)) != file_sha256(here):
+                raise VPTwinError(f"{out_dir}: cannot resume stage 2 on --stage1 {stage1_from}: its stage-1 "
+                                  "weights differ from the ones this checkpoint was trained on")
+        else:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(source_dir / ckpt.weights_file(1), here)
+            ckpt.write_manifest(out_dir, {**source, "stages": {"1": source["stages"].get("1", {})}})
     manifest = ckpt.read_manifest(out_dir) if (out_dir / ckpt.CONFIG_FILE).is_file() else None
     if manifest is None or "1" not in manifest["stages"]:
         raise VPTwinError(f"{out_dir}: no Stage-1 checkpoint; run `vptwin train --stage 1 --out {out_dir}` "
                           "first or pass --stage1 DIR")
     config = ckpt.manifest_config(manifest)
-    if not resume:
+    if resume:
+        check_resume(out_dir, manifest, 2, data_hashes or {}, seed)
+    else:
         slots = 0 if context == "none" else (config.context_slots if context_slots is None else context_slots)
         if context == "sim" and slots == 0:
             raise VPTwinError("--context sim needs at least one conditioning slot")
@@ -173,7 +191,7 @@ def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None
         p.requires_grad_(False)
     model.encoder.eval()
     model.decoder.eval()
-    data = Stage2Data(episodes, model, progress)
+    data = Stage2Data(episodes, model, progress, None if latent_cache is None else LatentCache(latent_cache, model))
     model.dynamics.set_action_bounds(*data.action_bounds())
 
     def loss_fn(generator: torch.Generator) -> torch.Tensor:

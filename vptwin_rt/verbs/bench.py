@@ -15,6 +15,9 @@ def _args(p) -> None:
                         "sizes, for a GPU (default micro)")
     p.add_argument("--families", help="comma list of task families (default: the scale's)")
     p.add_argument("--out", type=Path, default=Path("bench_out"), help="output folder (default bench_out/)")
+    p.add_argument("--threads", type=int,
+                   help="torch CPU threads of each training step (default: every core; stage 2 runs ~1.8x "
+                        "faster on two threads than on one when both cores are free)")
     p.add_argument("--dry-run", action="store_true",
                    help="print every step's command, then check the scale's predictor config with one training "
                         "step per stage on synthetic data; records nothing")
@@ -26,4 +29,5 @@ def bench(args) -> int:
     from vptwin_rt.bench import run_bench
 
     families = tuple(f.strip() for f in args.families.split(",") if f.strip()) if args.families else None
-    return run_bench(args.scale, args.out, families=families, dry_run=args.dry_run, stream=sys.stdout)
+    return run_bench(args.scale, args.out, families=families, dry_run=args.dry_run, stream=sys.stdout,
+                     threads=args.threads)

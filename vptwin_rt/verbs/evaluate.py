@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from schemas.records import SETTINGS
-from vptwin_rt.cli import verb
+from vptwin_rt.cli import add_latent_cache_arg, verb
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.scaleout import add_ray_arg
 
@@ -60,6 +60,7 @@ def _replay_args(p) -> None:
                    help="keyword for a checkpoint predictor (e.g. decoder_steps=1) or a plugin factory "
                         "(JSON value), repeatable")
     p.add_argument("--overwrite", action="store_true", help="replace prediction logs made with other settings")
+    add_latent_cache_arg(p)
     add_ray_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object per episode")
 
@@ -75,6 +76,7 @@ def replay(args) -> int:
         seed=args.seed, overwrite=args.overwrite, split=args.split, context_frames=args.context_frames,
         context_seeds=_seed_list(args.context_seeds), context_label=args.context_label, model_group=args.model,
         predictor_options=_options(args.predictor_option),
+        latent_cache=Path(args.latent_cache) if args.latent_cache else None,
     )
     results = replay_logs(args.logs, config, progress=not args.json, ray=args.ray)
     for r in results:

@@ -6,7 +6,7 @@ import argparse
 import json
 
 from schemas.records import FAMILIES
-from vptwin_rt.cli import verb
+from vptwin_rt.cli import add_latent_cache_arg, verb
 from vptwin_rt.predictor.config import CONFIGS
 
 
@@ -31,6 +31,7 @@ def _args(p: argparse.ArgumentParser) -> None:
                         "config's, on in tiny)")
     p.add_argument("--split", default="train",
                    help="train on episodes of this split only (default train; 'any' for every split)")
+    add_latent_cache_arg(p)
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: the tiny nets gain little from more, and on a shared "
                         "2-core machine extra threads contend badly)")
@@ -47,6 +48,8 @@ def train(args: argparse.Namespace) -> int:
 
     if args.steps is not None and args.steps < 1:
         raise VPTwinError(f"--steps must be at least 1, got {args.steps}")
+    if args.stage == 1 and args.latent_cache:
+        raise VPTwinError("--latent-cache is for stage 2 (stage 1 trains the encoder it would key on)")
     if args.threads < 1:
         raise VPTwinError(f"--threads must be at least 1, got {args.threads}")
     import torch
@@ -61,7 +64,7 @@ def train(args: argparse.Namespace) -> int:
                               args.resume, hashes, progress)
     else:
         result = train_stage2(episodes, args.out, args.steps, args.seed, args.resume, args.context,
-                              args.context_slots, args.anchor, args.stage1, hashes, progress)
+                              args.context_slots, args.anchor, args.stage1, hashes, progress, args.latent_cache)
     summary = {"stage": result.stage, "out": str(result.out_dir), "steps": result.steps_done,
                "episodes": len(episodes), "failures": sum(ep.is_failure for ep in episodes),
                "first_loss": result.losses[0] if result.losses else None,
