@@ -22,6 +22,9 @@ from vptwin_rt.predictor.interface import PredictionRequest, load_predictor
 from vptwin_rt.predictor.model import VPTwinCore
 from vptwin_rt.predictor.predictors import LearnedPredictor
 from vptwin_rt.predictor.synthetic import synthetic_episodes
+from vptwin_rt.predictor.training import stage2_batch_loss
+
+STAGE2_STEPS = 40
 
 
 def best_of(fn, repeats: int) -> float:
@@ -74,11 +77,16 @@ def main() -> None:
 
         s1 = best_of(lambda: step(lambda: model.stage1_loss(stage1.batch(config.stage1_batch, generator),
                                                             generator)), args.repeats + 2)
-        s2 = best_of(lambda: step(lambda: model.stage2_loss(*stage2.batch(config.stage2_batch, generator),
-                                                            generator)), args.repeats + 2)
+        # Stage-2 steps differ (short prefixes, own-history rollouts in half of them): the mean of many, not
+        # the best of a few.
+        started = time.perf_counter()
+        for _ in range(STAGE2_STEPS):
+            step(lambda: stage2_batch_loss(model, stage2, generator))
+        s2 = (time.perf_counter() - started) / STAGE2_STEPS
     print(f"  training stage 1 (batch {config.stage1_batch}): {1 / s1:5.2f} steps/s -> "
           f"{config.stage1_steps} steps in {config.stage1_steps * s1 / 60:5.1f} min")
-    print(f"  training stage 2 (batch {config.stage2_batch}, 10 slots): {1 / s2:5.2f} steps/s -> "
+    print(f"  training stage 2 (batch {config.stage2_batch}, 10 slots, own history {config.own_history_steps}, "
+          f"mean of {STAGE2_STEPS} steps): {1 / s2:5.2f} steps/s -> "
           f"{config.stage2_steps} steps in {config.stage2_steps * s2 / 60:5.1f} min")
 
 

@@ -4,12 +4,15 @@ full-episode scores of the four predictors, per family.
     .venv/bin/python benchmarks/predictor_results.py recon --checkpoint runs/grasp --logs data/grasp \
         [--split val] [--every 10] [--jumps 1,3]
     .venv/bin/python benchmarks/predictor_results.py fit --checkpoint runs/grasp --logs data/grasp
-    .venv/bin/python benchmarks/predictor_results.py episodes --db data/metrics.duckdb \
-        [--csv results/predictor/episode_scores.csv] [--split test]
+    .venv/bin/python benchmarks/predictor_results.py episodes \
+        --db data/grasp/metrics.duckdb data/drawer/metrics.duckdb [--csv scores.csv] [--split test]
+    .venv/bin/python benchmarks/predictor_results.py progress --predictions data/grasp/pred-test \
+        --logs data/grasp/real [--names vptwin,iws,copy-last,sim-seed0] [--split test] [--parts 5]
 
 `recon`: encode -> decode of every `--every`-th real frame of the split's episodes, PSNR and SSIM with the
 evaluator's own metrics, for each number of decoder jumps. `fit`: the Stage-2 loss on the same fixed windows
-of train and val episodes (how much of the training loss is memorised). `episodes`: the full-episode,
+of train and val episodes (how much of the training loss is memorised). `progress`: the same
+scores by fifths of the episode, from the prediction logs. `episodes`: the full-episode,
 first-frame-start rows of `episode_metrics` of one split (one per episode and model), and the per-family table
 of means with the number of episodes.
 """
@@ -103,27 +106,63 @@ def fit_main(args: argparse.Namespace) -> None:
 def episodes_main(args: argparse.Namespace) -> None:
     import duckdb
 
-    con = duckdb.connect(args.db, read_only=True)
-    rows = con.execute(
-        "SELECT e.family, e.setting, e.model, e.episode_id, e.context_k, e.start_mode, e.horizon, e.n_frames, "
-        "round(e.psnr, 3) AS psnr, round(e.ssim, 4) AS ssim FROM episode_metrics e "
-        "JOIN predictions p USING (pred_path, name) "
-        "WHERE e.horizon = 'full' AND e.start_mode = 'first' AND p.split = ? "
-        "ORDER BY e.family, e.model, e.episode_id", [args.split]).fetchall()
-    names = [d[0] for d in con.description]
-    if not rows:
-        sys.exit(f"{args.db}: no full-episode first-frame rows of the {args.split!r} split in episode_metrics")
-    records = [dict(zip(names, r, strict=True)) for r in rows]
+    where = "WHERE e.horizon = 'full' AND e.start_mode = 'first' AND p.split = ?"
+    records, tables = [], []
+    for db in args.db:  # one database per family (each family's own eval)
+        con = duckdb.connect(db, read_only=True)
+        rows = con.execute(
+            "SELECT e.family, e.setting, e.model, e.episode_id, e.context_k, e.start_mode, e.horizon, e.n_frames, "
+            "round(e.psnr, 3) AS psnr, round(e.ssim, 4) AS ssim FROM episode_metrics e "
+            f"JOIN predictions p USING (pred_path, name) {where} ORDER BY e.family, e.model, e.episode_id",
+            [args.split]).fetchall()
+        names = [d[0] for d in con.description]
+        if not rows:
+            sys.exit(f"{db}: no full-episode first-frame rows of the {args.split!r} split in episode_metrics")
+        records += [dict(zip(names, r, strict=True)) for r in rows]
+        tables += con.execute("SELECT e.family, e.model, count(*), avg(e.psnr), avg(e.ssim) FROM episode_metrics e "
+                              f"JOIN predictions p USING (pred_path, name) {where} "
+                              "GROUP BY ALL ORDER BY e.family, avg(e.psnr) DESC", [args.split]).fetchall()
     if args.csv:
         write_csv(Path(args.csv), records)
     print(f"full episode, first-frame start, {args.split} split (PSNR dB / SSIM, mean over episodes)")
     print(f"{'family':18s} {'model':14s} {'episodes':>8s} {'PSNR':>7s} {'SSIM':>7s}")
-    for family, model, n, psnr, ssim in con.execute(
-            "SELECT e.family, e.model, count(*), avg(e.psnr), avg(e.ssim) FROM episode_metrics e "
-            "JOIN predictions p USING (pred_path, name) "
-            "WHERE e.horizon = 'full' AND e.start_mode = 'first' AND p.split = ? "
-            "GROUP BY ALL ORDER BY e.family, avg(e.psnr) DESC", [args.split]).fetchall():
+    for family, model, n, psnr, ssim in tables:
         print(f"{family:18s} {model:14s} {n:8d} {psnr:7.2f} {ssim:7.3f}")
+
+
+def progress_main(args: argparse.Namespace) -> None:
+    """Mean per-frame PSNR / SSIM by part of the episode (fifths by default), over the split's episodes."""
+    sources = {}
+    for path in expand_logs(args.logs):
+        with open_log(path) as log:
+            meta = log.meta
+            recorded = not meta.source_episode and meta.outcome != "failure" and not log.seed_ids()
+            if meta.split == args.split and recorded:
+                sources[meta.episode_id] = path
+    names = args.names.split(",")
+    parts = {n: [[[], []] for _ in range(args.parts)] for n in names}
+    counted = dict.fromkeys(names, 0)
+    for episode, source in sorted(sources.items()):
+        with open_log(source) as log:
+            real = log.frames()[1]
+        for name in names:
+            path = Path(args.predictions) / f"{episode}.pred-{name}.mcap"
+            if not path.is_file():
+                continue
+            with open_log(path, require_meta=False) as log:
+                pred = log.prediction_frames(name)[1]
+            scores = frame_scores(pred, real[len(real) - len(pred):])
+            for i, (psnr, ssim) in enumerate(zip(scores.psnr, scores.ssim, strict=True)):
+                part = parts[name][min(args.parts - 1, args.parts * i // len(pred))]
+                part[0].append(psnr)
+                part[1].append(ssim)
+            counted[name] += 1
+    edges = [f"{100 * k // args.parts}-{100 * (k + 1) // args.parts} %" for k in range(args.parts)]
+    print(f"{args.predictions}, {args.split} split: mean per-frame PSNR dB / SSIM by part of the episode")
+    print(f"{'model':12s} {'episodes':>8s}  " + "  ".join(f"{e:>13s}" for e in edges))
+    for name in names:
+        cells = [f"{np.mean(p):6.2f} / {np.mean(q):.3f}" if p else f"{'-':>13s}" for p, q in parts[name]]
+        print(f"{name:12s} {counted[name]:8d}  " + "  ".join(cells))
 
 
 def write_csv(path: Path, rows: list[dict], append: bool = False) -> None:
@@ -154,11 +193,17 @@ def main() -> None:
     f.add_argument("--episodes", type=int, default=12, help="episodes of each split (default 12)")
     f.add_argument("--threads", type=int, default=2)
     e = sub.add_parser("episodes")
-    e.add_argument("--db", required=True)
+    g = sub.add_parser("progress", help="per-frame scores of prediction logs by part of the episode")
+    g.add_argument("--predictions", required=True, help="folder of <episode>.pred-<name>.mcap")
+    g.add_argument("--logs", nargs="+", required=True, help="the recorded episodes")
+    g.add_argument("--names", default="vptwin,iws,copy-last,sim-seed0")
+    g.add_argument("--split", default="test")
+    g.add_argument("--parts", type=int, default=5)
+    e.add_argument("--db", nargs="+", required=True, help="metric databases (e.g. one per family)")
     e.add_argument("--split", default="test")
     e.add_argument("--csv")
     args = parser.parse_args()
-    {"recon": recon_main, "fit": fit_main, "episodes": episodes_main}[args.cmd](args)
+    {"recon": recon_main, "fit": fit_main, "episodes": episodes_main, "progress": progress_main}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -103,10 +103,11 @@ SCALES: dict[str, Scale] = {
                    attempts=(("open_close_drawer", 6),), size=32, seeds=3, config="micro",
                    stage1_steps=4, stage2_steps=4, train_seeds=(0,), ablation_families=("open_close_drawer",),
                    failure_attempts=2, failure_modes=("never_open",), eval_size=0, fid_fvd=False),
-    # This 2-core machine: tiny config at 128 px. results/predictor/: 100 grasp attempts keep 93 (69/12/12),
-    # stage 1 3000 steps ~14 min and stage 2 3000 steps ~25 min on one core. 60 attempts keep ~55; stage 1
-    # 1500 steps (~7 min, shared by both settings) + 2 x 1000 stage-2 steps (~17 min) + replays keep the main
-    # table of one family and setting under 25 minutes.
+    # This 2-core machine: tiny config at 128 px. results/predictor/: 100 grasp attempts keep 93 (69/12/12);
+    # on two threads stage 1 runs 4.47 steps/s and stage 2 (own history over 9 slots) 1.95 steps/s. 60
+    # attempts keep ~55; stage 1 1500 steps (~6 min, shared by both settings) + 2 x 1000 stage-2 steps
+    # (~17 min) + encoding once (latent cache) + replays: about 28 minutes for one family and setting's main
+    # table, over the 25 the bench issue asks (docs/bench.md).
     "small": Scale(name="small", families=FAMILIES, vlm_families=VLM_FAMILIES,
                    attempts=tuple((f, 60) for f in FAMILIES), size=128, seeds=10, config="tiny",
                    stage1_steps=1500, stage2_steps=1000, train_seeds=(0,),

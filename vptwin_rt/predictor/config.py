@@ -55,7 +55,7 @@ class PredictorConfig:
     dyn_infer_steps: int = 1  # 999 -> 0
     dyn_residual: bool = False  # F predicts the terminal latent as a step from the previous slot's (not in paper)
     dyn_action_map: bool = False  # the action also enters as a learned per-pixel map at the bottleneck (not in
-    # paper; measured for the action-only model in docs/predictor.md, off until it earns its place)
+    # paper; on in tiny, see docs/predictor.md)
     # --- noise schedule (sigmoid betas, v-prediction, CTM-style (t, s) jumps) ---------------------------
     timesteps: int = 1000
     noise_clip: float = 6.0  # Gaussian noise is clipped to [-6, 6]
@@ -119,12 +119,14 @@ class TinyConfig(PredictorConfig):
     lr: float = 1e-3  # short runs: the paper's 8e-5 with a 1e4-step warm-up would never leave warm-up
     warmup_steps: int = 100
     lr_decay: str = "cosine"
-    stage1_steps: int = 3000  # 33.7 dB / SSIM 0.91 on held-out frames (results/predictor/); ~14 min on one core
+    stage1_steps: int = 3000  # 33.7 dB / SSIM 0.91 on held-out frames (results/predictor/); ~20 min on one core
     stage2_steps: int = 3000
     stage1_batch: int = 8
     stage2_batch: int = 8
     short_prefix_prob: float = 0.2
     own_history_prob: float = 0.5  # trained only on true history, the action-only model drifts on a still scene
+    own_history_steps: int = 9  # the whole history but the first slot: 3 left the action-only model below
+    dyn_action_map: bool = True  # copy-last on grasp_cup (val); both help it most together (docs/predictor.md)
     checkpoint_every: int = 500
 
 

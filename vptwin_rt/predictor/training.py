@@ -145,6 +145,20 @@ def with_own_history(model: VPTwinCore, latents: torch.Tensor, actions: torch.Te
     return torch.cat([latents[:, :keep], predicted, latents[:, -1:]], dim=1)
 
 
+def stage2_batch_loss(model: VPTwinCore, data: Stage2Data, generator: torch.Generator) -> torch.Tensor:
+    """The loss of one Stage-2 batch as training draws it: a window (or, with short_prefix_prob, a shorter
+    prefix), half the time on F's own history (own_history_prob), then the paper's objective."""
+    config = model.config
+    length = config.horizon
+    if config.short_prefix_prob and float(torch.rand(1, generator=generator)) < config.short_prefix_prob:
+        length = int(torch.randint(2, config.horizon, (1,), generator=generator))
+    latents, actions, ctx, anchor_latent = data.batch(config.stage2_batch, generator, length)
+    own = min(config.own_history_steps, length - 2)
+    if own > 0 and config.own_history_prob and float(torch.rand(1, generator=generator)) < config.own_history_prob:
+        latents = with_own_history(model, latents, actions, ctx, anchor_latent, own, generator)
+    return model.stage2_loss(latents, actions, ctx, anchor_latent, generator)
+
+
 def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None = None, seed: int = 0,
                  resume: bool = False, context: str = "sim", context_slots: int | None = None,
                  anchor: bool | None = None, stage1_from: str | Path | None = None,
@@ -194,16 +208,5 @@ def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None
     data = Stage2Data(episodes, model, progress, None if latent_cache is None else LatentCache(latent_cache, model))
     model.dynamics.set_action_bounds(*data.action_bounds())
 
-    def loss_fn(generator: torch.Generator) -> torch.Tensor:
-        length = config.horizon
-        if config.short_prefix_prob and float(torch.rand(1, generator=generator)) < config.short_prefix_prob:
-            length = int(torch.randint(2, config.horizon, (1,), generator=generator))
-        latents, actions, ctx, anchor_latent = data.batch(config.stage2_batch, generator, length)
-        own = min(config.own_history_steps, length - 2)
-        if own > 0 and config.own_history_prob and float(torch.rand(1, generator=generator)) < config.own_history_prob:
-            latents = with_own_history(model, latents, actions, ctx, anchor_latent, own, generator)
-        return model.stage2_loss(latents, actions, ctx, anchor_latent, generator)
-
-    result = _loop(2, model, list(model.dynamics.parameters()), loss_fn, out_dir, manifest,
-                   steps or config.stage2_steps, seed, resume, data_hashes or {}, progress)
-    return result
+    return _loop(2, model, list(model.dynamics.parameters()), lambda g: stage2_batch_loss(model, data, g), out_dir,
+                 manifest, steps or config.stage2_steps, seed, resume, data_hashes or {}, progress)
