@@ -7,11 +7,13 @@ import signal
 import threading
 import time
 
+import pytest
+
 from replay import open_log
 from tests.planner_notes import tiny_note
 from vptwin_rt.bus.record import record_from_bus
 from vptwin_rt.bus.session import open_session
-from vptwin_rt.errors import NodeDied
+from vptwin_rt.errors import NodeDied, VPTwinError
 from vptwin_rt.runtime.supervisor import parse_nodes, runtime
 from vptwin_rt.runtime.trial import run_bus_trials
 
@@ -83,6 +85,14 @@ def test_a_trial_through_the_nodes_equals_the_in_process_trial(tmp_path):
         run_bus_trials(rt.endpoint, "rt", "grasp_cup", 1, tmp_path / "bus", seeds=2, size=32, placement="left",
                        node_timeout_s=240, note=note)
         recorder.join(timeout=400)
+        # `plan --bus` without --reference-predictor: a node serving sim-seed0 stops the trial at its first
+        # prediction, and the finished log says why.
+        with pytest.raises(VPTwinError, match="serves 'sim-seed0', not a VPTwin-Core checkpoint for grasp_cup"):
+            run_bus_trials(rt.endpoint, "rt", "grasp_cup", 1, tmp_path / "refused", seeds=2, size=32,
+                           placement="left", node_timeout_s=240, note=note, require_core=True)
+    (refused,) = (tmp_path / "refused").glob("*.mcap")
+    with open_log(refused) as log:
+        assert "not a VPTwin-Core checkpoint" in log.meta.provenance["stopped"]
     (local,) = (tmp_path / "local").glob("*.mcap")
     (bus,) = (tmp_path / "bus").glob("*.mcap")
     (recorded,) = outcome["rec"].written

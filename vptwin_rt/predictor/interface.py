@@ -65,6 +65,8 @@ class Predictor(Protocol):
 
 
 BUILTIN = ("copy-last", "sim-seed0")
+# The model-id prefixes of checkpoint predictors: "<kind>:<family>:<checkpoint folder>".
+VPTWIN_CORE, ACTION_ONLY = "vptwin-core", "iws-action-only"
 
 
 def load_predictor(spec: str, **options) -> Predictor:

@@ -13,7 +13,7 @@ from vptwin_rt.predictor import checkpoint as ckpt
 from vptwin_rt.predictor.context import choose_context, cycle_slots
 from vptwin_rt.predictor.encoder import to_uint8_frames
 from vptwin_rt.predictor.inference import decode_latents, rollout_latents
-from vptwin_rt.predictor.interface import PredictionRequest
+from vptwin_rt.predictor.interface import ACTION_ONLY, VPTWIN_CORE, PredictionRequest
 from vptwin_rt.predictor.latents import LatentCache, encode_video, encoder_for
 from vptwin_rt.predictor.model import VPTwinCore
 
@@ -78,7 +78,7 @@ class LearnedPredictor:
     @classmethod
     def from_checkpoint(cls, directory: Path, **options) -> LearnedPredictor:
         model, manifest = ckpt.load_model(directory)
-        kind = "vptwin-core" if model.config.context_slots else "iws-action-only"
+        kind = VPTWIN_CORE if model.config.context_slots else ACTION_ONLY
         return cls(model, f"{kind}:{manifest.get('family', '')}:{directory.name}", ckpt.checkpoint_hash(directory),
                    **options)
 

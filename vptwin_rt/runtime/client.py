@@ -12,7 +12,7 @@ import zenoh
 from schemas import topics
 from vptwin_rt.bus.session import key_for, topic_of
 from vptwin_rt.errors import NodeDied, VPTwinError
-from vptwin_rt.predictor.interface import PredictionRequest
+from vptwin_rt.predictor.interface import VPTWIN_CORE, PredictionRequest
 from vptwin_rt.runtime import services, wire
 
 PREDICTOR, SIM, ROBOT = "predictor", "sim", "robot"  # the node names `vptwin up` gives by default
@@ -112,15 +112,24 @@ class RuntimeClient:
 
 
 class RemotePredictor:
-    """A `Predictor` whose `predict` runs in the predictor node: the planner uses it unchanged."""
+    """A `Predictor` whose `predict` runs in the predictor node: the planner uses it unchanged. With
+    `require_family`, a node that does not serve a VPTwin-Core checkpoint of that family is refused at its first
+    reply (the bus form of `plan --predictor`'s checkpoint check; the node's model id says what it serves)."""
 
     uses_seeds = True
 
-    def __init__(self, client: RuntimeClient, node: str = PREDICTOR, name: str = "runtime") -> None:
+    def __init__(self, client: RuntimeClient, node: str = PREDICTOR, name: str = "runtime",
+                 require_family: str | None = None) -> None:
         self.client, self.node, self.name = client, node, name
         self.model_id, self.checkpoint_hash = f"remote:{node}", ""
+        self.require_family = require_family
 
     def predict(self, request: PredictionRequest) -> np.ndarray:
         info, frames = self.client.predict(request, self.name, self.node)
         self.model_id, self.checkpoint_hash = info.model_id, info.checkpoint_hash
+        family = self.require_family
+        if family is not None and not info.model_id.startswith(f"{VPTWIN_CORE}:{family}:"):
+            raise VPTwinError(f"predictor node {self.node!r} serves {info.model_id!r}, not a VPTwin-Core checkpoint "
+                              f"for {family}: start it with `vptwin up --predictor CKPT` (--reference-predictor "
+                              "allows it for debugging)")
         return frames

@@ -61,7 +61,8 @@ def _ack(items) -> m.RobotAck:
 
 def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, family: str, placement: str,
                   variant: str, out: Path, backend: PlannerBackend, planner: str, critic: bool, seed: int,
-                  seeds: int, size: int, kin: dict, overwrite: bool = False, note=None, strips=None) -> TrialSummary:
+                  seeds: int, size: int, kin: dict, overwrite: bool = False, note=None, strips=None,
+                  require_core: bool = False) -> TrialSummary:
     trial_id, trial_seed = trial_name(planner, family, seed, index), seed * 1000 + index
     path = out / f"{trial_id}.mcap"
     meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement, fps=topics.FPS,
@@ -76,7 +77,8 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
                                                 variant=variant, seed=trial_seed, width=size, height=size))
             ((t0, i0, _, q0, _),) = _steps(reply)
             publisher.put(meta_topic.name, meta_topic.schema_name, t0, meta.to_proto(t0).SerializeToString(), "start")
-            predictor = RemotePredictor(client) if planner == "vptwin" else None
+            predictor = RemotePredictor(client, require_family=family if require_core else None) \
+                if planner == "vptwin" else None
             result = plan_staged(backend, predictor, family, variant, i0, q0, trial_id, trial_seed, out / "twins",
                                  planner, critic, seeds, (size, size), kin, twin_factory=partial(RemoteTwin, client),
                                  note=note, strips=strips)
@@ -126,9 +128,11 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
 def run_bus_trials(endpoint: str, bus: str, family: str, trials: int, out: Path, planner: str = "vptwin",
                    critic: bool = False, seed: int = 0, placement: str | None = None, variant: str | None = None,
                    seeds: int = 10, size: int = 64, backend: PlannerBackend | None = None, overwrite: bool = False,
-                   node_timeout_s: float = 120.0, note=None, strips=None) -> list[TrialSummary]:
+                   node_timeout_s: float = 120.0, note=None, strips=None,
+                   require_core: bool = False) -> list[TrialSummary]:
     """`vptwin plan --bus`: every trial of the schedule through the nodes; a dead node stops the run (NodeDied)
-    after its trial's log is finished with the reason."""
+    after its trial's log is finished with the reason. With `require_core`, a predictor node that does not
+    serve a VPTwin-Core checkpoint of `family` stops the first trial the same way."""
     from vptwin_rt.bus.session import check_endpoint, open_session
 
     schedule, kin, backend = trial_setup(family, trials, out, seeds, placement, variant, backend)
@@ -139,7 +143,8 @@ def run_bus_trials(endpoint: str, bus: str, family: str, trials: int, out: Path,
         try:
             client.wait_for(needed, node_timeout_s)
             return [run_bus_trial(client, publisher, i, family, pl, var, out, backend, planner, critic, seed, seeds,
-                                  size, kin, overwrite, note, strips) for i, (pl, var) in enumerate(schedule)]
+                                  size, kin, overwrite, note, strips, require_core)
+                    for i, (pl, var) in enumerate(schedule)]
         finally:
             publisher.close()
             client.close()

@@ -18,8 +18,8 @@ def _args(p) -> None:
     p.add_argument("--predictor", default=None,
                    help="vptwin: a stage-2 `vptwin train` checkpoint dir trained for the family (required)")
     p.add_argument("--reference-predictor", action="store_true",
-                   help="debugging: let --predictor be copy-last, sim-seed0 or module:factory (b_vp then does not "
-                        "judge a learned real-domain prediction)")
+                   help="debugging: let --predictor (or, with --bus, the predictor node) be copy-last, sim-seed0 or "
+                        "module:factory (b_vp then does not judge a learned real-domain prediction)")
     p.add_argument("--demos", default=None,
                    help="vptwin: recorded training episodes of the family (`vptwin record`); the motion note and six "
                         "substages are derived from them and cached in DIR/.vptwin-cache")
@@ -89,7 +89,8 @@ def plan_cmd(args) -> int:
             trials = run_bus_trials(args.bus, args.session, args.family, args.trials, Path(args.out), args.planner,
                                     args.critic, args.seed, args.placement, seeds=args.seeds, size=args.size,
                                     backend=backend, overwrite=args.overwrite, node_timeout_s=args.node_timeout,
-                                    note=note, strips=strips)
+                                    note=note, strips=strips,
+                                    require_core=args.planner == "vptwin" and not args.reference_predictor)
     else:
         predictor = load_predictor(args.predictor) if args.planner == "vptwin" else None
         trials = run_trials(args.family, args.trials, Path(args.out), predictor, args.planner, args.critic,
