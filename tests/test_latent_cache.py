@@ -9,6 +9,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from vptwin_rt.errors import VPTwinError
 from vptwin_rt.predictor import PredictionRequest
 from vptwin_rt.predictor.latents import LatentCache, encode_video
 from vptwin_rt.predictor.model import VPTwinCore
@@ -63,6 +64,17 @@ def test_a_bad_entry_is_encoded_again_and_replaced(tmp_path, capsys, damage):
     assert torch.equal(again.encode(clip), expected) and again.misses == 1
     assert "encoding again" in capsys.readouterr().err
     assert torch.equal(load_file(str(entry))["latents"], expected)  # the entry was rewritten whole
+
+
+def test_a_cache_folder_that_is_a_file_or_unwritable_is_one_line(tmp_path):
+    model = _model()
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(VPTwinError, match="exists and is not a directory"):
+        LatentCache(tmp_path / "file", model)
+    blocked = LatentCache(tmp_path / "ro", model)
+    (tmp_path / "ro").write_text("")  # the folder became a file after the check: the write names the cache
+    with pytest.raises(VPTwinError, match="cannot write an entry"):
+        blocked.encode(_clip())
 
 
 def test_stage2_trains_the_same_weights_with_a_cold_or_warm_cache(tmp_path):

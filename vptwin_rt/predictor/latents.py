@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vptwin_rt.errors import VPTwinError
 from vptwin_rt.predictor.encoder import to_model_images
 from vptwin_rt.weights_io import LOAD_ERRORS, load_error_line
 
@@ -54,6 +55,8 @@ class LatentCache:
 
     def __init__(self, root: str | os.PathLike, model):
         self.root = Path(root)
+        if self.root.exists() and not self.root.is_dir():
+            raise VPTwinError(f"--latent-cache {self.root}: exists and is not a directory")
         self.model = model
         self.fingerprint = encoder_fingerprint(model, model.config.image_size)
         self.hits = 0
@@ -85,8 +88,11 @@ class LatentCache:
     def write(self, path: Path, latents: torch.Tensor) -> None:
         from safetensors.torch import save_file
 
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        except OSError as exc:
+            raise VPTwinError(f"--latent-cache {self.root}: cannot write an entry ({exc.strerror or exc})") from None
         os.close(fd)
         try:
             save_file({"latents": latents.contiguous()}, tmp)

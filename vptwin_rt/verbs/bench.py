@@ -16,7 +16,7 @@ def _args(p) -> None:
     p.add_argument("--families", help="comma list of task families (default: the scale's)")
     p.add_argument("--out", type=Path, default=Path("bench_out"), help="output folder (default bench_out/)")
     p.add_argument("--threads", type=int,
-                   help="torch CPU threads of each training step (default: every core; stage 2 runs ~1.8x "
+                   help="torch CPU threads of each training step (default: every core; stage 2 runs ~1.7x "
                         "faster on two threads than on one when both cores are free)")
     p.add_argument("--dry-run", action="store_true",
                    help="print every step's command, then check the scale's predictor config with one training "
