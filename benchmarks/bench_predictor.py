@@ -1,10 +1,10 @@
 """VPTwin-Core speed on this machine (printed, not asserted).
 
-Tiny config at 128 x 128: autoregressive inference frames/s through `Predictor.predict` (encode, one dynamics
-jump per frame, three decoder jumps per frame), against the copy-last reference measured in the same run, and
-training steps/s of both stages. Untrained weights: speed does not depend on training.
+Tiny config at 128 x 128 (or `--size`): autoregressive inference frames/s through `Predictor.predict` (encode,
+one dynamics jump per frame, three decoder jumps per frame), against the copy-last reference measured in the
+same run, and training steps/s of both stages. Untrained weights: speed does not depend on training.
 
-    .venv/bin/python benchmarks/bench_predictor.py [--threads 2] [--frames 40]
+    .venv/bin/python benchmarks/bench_predictor.py [--threads 2] [--frames 40] [--size 128]
 """
 
 from __future__ import annotations
@@ -42,14 +42,15 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--size", type=int, default=128, help="frame width = height in px (the bench's scales)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    config = TinyConfig()
-    episode = synthetic_episodes(1, frames=args.frames, size=128, seeds=10)[0]
+    config = TinyConfig(image_size=args.size)
+    episode = synthetic_episodes(1, frames=args.frames, size=args.size, seeds=10)[0]
     seeds = np.stack([episode.conditioning[k] for k in episode.conditioning_order])
     request = PredictionRequest(episode.observation[:1], episode.actions, seeds, episode.conditioning_order, 15.0)
     n_pred = args.frames - 1
-    print(f"threads={args.threads}, {n_pred} predicted frames at 128x128, best of {args.repeats}")
+    print(f"threads={args.threads}, {n_pred} predicted frames at {args.size}x{args.size}, best of {args.repeats}")
 
     copy_s = best_of(lambda: load_predictor("copy-last").predict(request), args.repeats)
     for slots, label in ((10, "VPTwin-Core (10 rollout slots)"), (0, "action-only IWS baseline")):
@@ -62,7 +63,7 @@ def main() -> None:
         print(f"  {label:34s} {n_pred / seconds:7.1f} fps  ({1000 * seconds / n_pred:6.1f} ms/frame; "
               f"copy-last {n_pred / copy_s:9.0f} fps, ratio {seconds / copy_s:8.0f}x)")
 
-    episodes = synthetic_episodes(4, frames=30, size=128, seeds=10)
+    episodes = synthetic_episodes(4, frames=30, size=args.size, seeds=10)
     generator = torch.Generator().manual_seed(0)
     with tempfile.TemporaryDirectory():
         model = VPTwinCore(config)

@@ -1,6 +1,6 @@
 """A planning trial through the runtime nodes against the same trial in process, same run (printed only).
 
-The nodes (robot, sim pool with one worker, predictor) are started once, outside the timing; each repeat runs
+The nodes (robot, sim pool with one worker, predictor, judge) are started once, outside the timing; each repeat runs
 the in-process trial and the bus trial back to back, so the machine's load hits both alike. Per-trial wall
 time and, from the trial logs, the substages planned; the goal is bus / in-process <= 1.2x.
 
@@ -35,7 +35,7 @@ def main() -> None:
     strips = load_strips(args.demos, note)
     local_s, bus_s = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        specs = parse_nodes("robot,sim,predictor", predictor="sim-seed0")
+        specs = parse_nodes("robot,sim,predictor,judge", predictor="sim-seed0")
         with runtime(specs, [f"unixsock-stream/{tmp}/bench.sock"], "bench", ready_timeout_s=240) as rt, \
                 open_session(connect=[rt.endpoint], mode="client"):
             for r in range(args.repeats):

@@ -227,6 +227,34 @@ def per_family_table(scores: ScoreSet, order: list[str], skipped: frozenset[str]
     return lines
 
 
+def training_seed_table(con, order: list[str]) -> list[str]:
+    """Full-episode PSNR / SSIM of each training seed (one prediction run per model name) for the families where
+    a model has more than one, and the spread across them (max - min); the main tables average these runs."""
+    rows = con.execute(f"""
+        SELECT p.setting, p.family, p.model, p.name, avg(e.psnr), avg(e.ssim), count(*)
+        FROM episode_metrics e JOIN predictions p USING (pred_path, name)
+        WHERE e.horizon = 'full' AND {MAIN} AND p.context_k = (
+              SELECT max(q.context_k) FROM predictions q WHERE q.model = p.model AND q.context_label = ''
+              AND q.start_mode = 'first' AND {SUCCESS_Q})
+        GROUP BY ALL ORDER BY ALL""").fetchall()
+    runs: dict = defaultdict(list)
+    for setting, family, model, name, psnr, ssim, n in rows:
+        runs[(setting, family, model)].append((name, psnr, ssim, n))
+    multi = {key: r for key, r in runs.items() if len(r) > 1}
+    if not multi:
+        return []
+    lines = _header(["Setting", "Task family", "Model", "n", "PSNR per training seed", "PSNR spread",
+                     "SSIM per training seed", "SSIM spread"])
+    rank = {m: i for i, m in enumerate(order)}
+    for (setting, family, model), r in sorted(multi.items(), key=lambda kv: (kv[0][0], kv[0][1],
+                                                                          rank.get(kv[0][2], len(rank)))):
+        psnr, ssim = [x[1] for x in r], [x[2] for x in r]
+        lines.append(f"| {setting_title(setting)} | {family_title(family)} | {model} | {r[0][3]} | "
+                     f"{' / '.join(f'{v:.2f}' for v in psnr)} | {max(psnr) - min(psnr):.2f} | "
+                     f"{' / '.join(f'{v:.3f}' for v in ssim)} | {max(ssim) - min(ssim):.3f} |")
+    return lines
+
+
 def _family_mean(scores: ScoreSet, setting: str, model: str, metric: str) -> Cell:
     fams = scores.scores.get(setting, {}).get(model, {})
     return _mean_std([fams[f].get(metric, Cell(None)).mean for f in fams])

@@ -52,6 +52,11 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
                       "FID / FVD pooled over the family. The better value is bold.", ""]
             lines += T.per_family_table(main, order, skipped) + [""]
             lines += _sample_counts(con) + _skips(con)
+            seed_lines = T.training_seed_table(con, order)
+            if seed_lines:
+                lines += ["## Spread over training seeds", "", "Full-episode means over the test episodes of each "
+                          "training seed's model (run names in seed order); spread = max − min. The tables above "
+                          "average these runs.", ""] + seed_lines + [""]
             k_lines = T.context_k_table(con, order, skipped)
             if k_lines:
                 lines += ["## Context-count ablation (k distinct rollouts cycled over the slots)", "",

@@ -100,6 +100,10 @@ _V1_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("accepted", "bool", False),
         ("feedback", "string", False),
         ("backend_id", "string", False),
+        ("failure_code", "string", False),  # "" when both checks pass
+        ("score", "double", False),  # closeness to success, what critic mode ranks candidates by
+        ("shortfall", "double", True),  # world metres the failed action fell short by (empty: not measured)
+        ("vp_judged", "bool", False),  # false: no predicted video was judged (b_vp is then meaningless)
     ],
     "TrialOutcome": [
         ("timestamp", "timestamp", False),
@@ -165,6 +169,17 @@ _V1_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("prefix", "float", True),
         ("candidate", "float", True),
         ("skip_frames", "bool", False),  # only the seed-0 state is wanted (no rendering)
+    ],
+    # The judge node's service: one candidate's verdict. The head carries what the judge reads besides images
+    # and the seed-0 state, as JSON (`context`: the motion note, the scene context, the drawer geometry and the
+    # matched demo's episode id); the batch then holds the images and the RolloutState.
+    "JudgeRequest": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),
+        ("substage", "int32", False),  # -1: the whole-skill baseline
+        ("round", "int32", False),
+        ("task", "string", False),
+        ("context", "string", False),
     ],
     # The first requested seed's state along a rollout, what the judge's b_sim reads: object poses
     # (frames x objects x 3 / x 4 wxyz), TCP positions per arm (frames x 3), drawer opening, final joint state.
@@ -262,6 +277,7 @@ BusGap = _V1["BusGap"]
 RolloutRequest = _V1["RolloutRequest"]
 PredictRequest = _V1["PredictRequest"]
 RolloutState = _V1["RolloutState"]
+JudgeRequest = _V1["JudgeRequest"]
 RobotCommand = _V1["RobotCommand"]
 RobotAck = _V1["RobotAck"]
 VLMCall = _V1["VLMCall"]

@@ -102,6 +102,9 @@ PREDICT_SERVICE = Topic(
 ROBOT_SERVICE = Topic(
     "/service/robot/command", "robot_service", m.RobotCommand, "robot: reset / execute a chunk / hold -> ack"
 )
+JUDGE_SERVICE = Topic(
+    "/service/judge/verdict", "judge_service", m.JudgeRequest, "judge: a candidate's stills and seed-0 state -> verdict"
+)
 ROBOT_ACK = Topic("/robot/ack", "robot_ack", m.RobotAck, "robot acknowledgement of a command (and its outcome)")
 ROLLOUT_STATE = Topic(
     "/sim/rollout_state", "rollout_state", m.RolloutState, "seed-0 twin state along a rollout (what b_sim reads)"
@@ -122,6 +125,7 @@ STATIC_TOPICS: tuple[Topic, ...] = (
     ROLLOUT_SERVICE,
     PREDICT_SERVICE,
     ROBOT_SERVICE,
+    JUDGE_SERVICE,
     ROBOT_ACK,
     ROLLOUT_STATE,
 )

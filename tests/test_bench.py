@@ -198,7 +198,7 @@ def _pred_row(D, name, model, model_id, family, episode, *, setting="measured-ca
     return row
 
 
-def _metric_db(tmp_path: Path) -> Path:
+def _metric_db(tmp_path: Path, second_seed: bool = False) -> Path:
     from evaluator import schema as D
     from evaluator.sql import connect
 
@@ -223,6 +223,9 @@ def _metric_db(tmp_path: Path) -> Path:
         for episode, value in zip(episodes[family], values):
             add(_pred_row(D, model, model, ids[model], family, episode, uses_seeds=model == "vptwin",
                           k=10 if model == "vptwin" else 0), value)
+    if second_seed:  # training seed 1 of VPTwin-Core on grasp: 26 and 28 (family 27), SSIM 0.7
+        for episode, value in zip(episodes["grasp_cup"], (26.0, 28.0)):
+            add(_pred_row(D, "vptwin-s1", "vptwin", ids["vptwin"], "grasp_cup", episode), value, ssim=0.7)
     add(_pred_row(D, "k0", "vptwin", ids["vptwin"], "grasp_cup", "g1", k=0), 20.0)
     for seed, value in enumerate((27.0, 28.0, 29.0)):
         add(_pred_row(D, f"k1-e{seed}", "vptwin", ids["vptwin"], "grasp_cup", "g1", k=1, seed=seed), value)
@@ -297,6 +300,25 @@ def test_report_tables_laid_out_as_the_paper(tmp_path):
                      goals)
     assert "**no data**" in goals  # the perturbed start was never replayed
     assert "| 1 | record | 12.5 | `vptwin record` |" in text
+
+
+def test_training_seeds_are_averaged_in_the_main_table_and_their_spread_reported(tmp_path):
+    from evaluator.report import write_report
+
+    write_report(_metric_db(tmp_path, second_seed=True), tmp_path / "report", plots=False)
+    text = (tmp_path / "report" / "report.md").read_text()
+    main = text.split("## Full-episode video prediction (family-averaged)")[1].split("##")[0]
+    col = {name.split()[0]: i for i, name in enumerate(_row(main, "Model"))}
+    # grasp: seed 0 scores 30, seed 1 27 -> 28.5; drawer 26 -> 27.25 family-averaged
+    assert _row(main, "vptwin")[col["PSNR"]].startswith("**27.25 ±")
+    seeds = text.split("## Spread over training seeds")[1].split("##")[0]
+    assert _row(seeds, "Measured-catalog")[1:] == ["Grasp Cup", "vptwin", "2", "30.00 / 27.00", "3.00",
+                                                   "0.800 / 0.700", "0.100"]
+    assert "Open and Close Drawer" not in seeds  # one training seed there: no spread to report
+    one_seed = tmp_path / "one-seed"
+    one_seed.mkdir()
+    write_report(_metric_db(one_seed), one_seed / "report", plots=False)
+    assert "## Spread over training seeds" not in (one_seed / "report" / "report.md").read_text()
 
 
 # -- the micro scale, end to end ---------------------------------------------------------------------------------

@@ -21,7 +21,7 @@ from vptwin_rt.runtime.trial import run_bus_trials
 def test_trial_through_nodes_stops_cleanly_when_a_node_dies(tmp_path, monkeypatch):
     marker = tmp_path / "predicting"
     monkeypatch.setenv("VPTWIN_TEST_MARKER", str(marker))
-    specs = parse_nodes("robot,sim,predictor", predictor="tests.slow_predictor:make")
+    specs = parse_nodes("robot,sim,predictor,judge", predictor="tests.slow_predictor:make")
     outcome: dict = {}
     with runtime(specs, [f"unixsock-stream/{tmp_path}/trial.sock"], "rt", ready_timeout_s=240) as rt, \
             open_session(connect=[rt.endpoint], mode="client") as session:
@@ -76,7 +76,7 @@ def test_a_trial_through_the_nodes_equals_the_in_process_trial(tmp_path):
     run_trials("grasp_cup", 1, tmp_path / "local", load_predictor("sim-seed0"), seeds=2, size=32, placement="left",
                progress=False, note=note)
     outcome: dict = {}
-    specs = parse_nodes("robot,sim,predictor", predictor="sim-seed0")
+    specs = parse_nodes("robot,sim,predictor,judge", predictor="sim-seed0")
     with runtime(specs, [f"unixsock-stream/{tmp_path}/same.sock"], "rt", ready_timeout_s=240) as rt, \
             open_session(connect=[rt.endpoint], mode="client") as session:
         recorder = threading.Thread(target=lambda: outcome.update(rec=record_from_bus(

@@ -33,7 +33,8 @@ def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = 
     bench = Bench(scale, Path(out), planner_trials=planner_trials, recording=recording, echo=echo, threads=threads)
     echo(f"bench scale {scale.name}: families {', '.join(scale.families)}; settings {', '.join(scale.settings)}; "
          f"{scale.size} px, {scale.seeds} rollout seeds, config {scale.config}, "
-         f"{scale.stage1_steps} + {scale.stage2_steps} steps, training seeds {list(scale.train_seeds)}")
+         f"{scale.stage1_steps} + {scale.stage2_steps} steps, training seeds {list(scale.train_seeds)} "
+         f"({', '.join(scale.ablation_families)}; seed 0 elsewhere)")
     result = bench.run(dry_run=dry_run)
     if dry_run:
         check_config(scale, echo)

@@ -279,7 +279,7 @@ class Bench:
                 return self.banks(family, st, "train")
 
             for model, context in (("vptwin", "sim"), ("iws", "none")):
-                for seed in s.train_seeds:
+                for seed in s.train_seeds_of(family):
                     label = "VPTwin-Core" if context == "sim" else "the action-only baseline (IWS)"
                     steps.append(self._train(
                         f"train/{family}/{setting}/{model}-s{seed}",
@@ -342,7 +342,7 @@ class Bench:
         common = ["--setting", setting, "--split", "test"]
         steps = []
         for model in ("vptwin", "iws"):
-            for seed in s.train_seeds:
+            for seed in s.train_seeds_of(family):
                 name = model if seed == 0 else f"{model}-s{seed}"
                 ckpt, train = self._model(family, setting, f"{model}-s{seed}")
                 steps.append(self._replay(f"replay/{setting}/{family}/{name}",
@@ -594,7 +594,7 @@ def check_config(scale: Scale, echo: Callable[[str], None] = print) -> dict:
              "stage2_steps": scale.stage2_steps, "stage1_seconds_per_step": round(t1 - t0, 2),
              "stage2_seconds_per_step": round(t2 - t1, 2), "stage2_loss": result.losses[-1],
              "threads": torch.get_num_threads()}
-    models = len(scale.train_seeds) * 2 * sum(len(scale.families_of(st)) for st in scale.settings)
+    models = sum(2 * len(scale.train_seeds_of(f)) for st in scale.settings for f in scale.families_of(st))
     facts["stage2_models"] = models
     echo(f"\nconfiguration check ({scale.name}): " + json.dumps(facts))
     return facts

@@ -38,7 +38,7 @@ class Scale:
     config: str  # predictor config (vptwin_rt.predictor.config.CONFIGS)
     stage1_steps: int
     stage2_steps: int
-    train_seeds: tuple[int, ...]  # training seeds per model (the paper: five)
+    train_seeds: tuple[int, ...]  # training seeds of the ablation families' models (the paper: five); others: 0
     ablation_families: tuple[str, ...]  # context k, fail-context, 10 -> 3 / 3 -> 3, failmix
     failure_attempts: int  # perturbation plans tried per failure mode
     failure_modes: tuple[str, ...]  # `vptwin failures --modes` (empty: every mode of the family)
@@ -62,6 +62,10 @@ class Scale:
     def context_ks(self) -> tuple[int, ...]:
         """The ablation's k values this bank can show (k <= seeds); the largest is the main run itself."""
         return tuple(k for k in CONTEXT_KS if k <= self.seeds)
+
+    def train_seeds_of(self, family: str) -> tuple[int, ...]:
+        """Every training seed for the ablation families (the seed spread is reported there), seed 0 elsewhere."""
+        return self.train_seeds if family in self.ablation_families else self.train_seeds[:1]
 
     @property
     def fail_ks(self) -> tuple[int, ...]:
@@ -103,16 +107,17 @@ SCALES: dict[str, Scale] = {
                    attempts=(("open_close_drawer", 6),), size=32, seeds=3, config="micro",
                    stage1_steps=4, stage2_steps=4, train_seeds=(0,), ablation_families=("open_close_drawer",),
                    failure_attempts=2, failure_modes=("never_open",), eval_size=0, fid_fvd=False),
-    # This 2-core machine: tiny config at 128 px. results/predictor/: 100 grasp attempts keep 93 (69/12/12);
-    # on two threads stage 1 runs 4.47 steps/s and stage 2 (own history over 9 slots) 1.95 steps/s. 60
-    # attempts keep ~55; stage 1 1500 steps (~6 min, shared by both settings) + 2 x 1000 stage-2 steps
-    # (~17 min) + encoding once (latent cache) + replays: about 28 minutes for one family and setting's main
-    # table, over the 25 the bench issue asks (docs/bench.md).
+    # This 2-core machine: the tiny config at 64 px, where it trains three times as fast as at 128 px (on two
+    # threads stage 1 15.8 and stage 2 5.7 steps/s, inference 42 fps: benchmarks/bench_predictor.py --size
+    # 64), rollouts take ~4 s per episode and setting. 28 attempts keep ~26 (~19 train / 3-4 val / 3-4 test).
+    # One family and setting's main table: stage 1 (~1.6 min, shared by both settings) + two stage-2 models
+    # (~3.5 min) + rollouts (~2 min) + replays: ~8 minutes; grasp_cup and open_close_drawer also train a second
+    # seed, a 3-slot and a failmix model and run the ablations (docs/bench.md).
     "small": Scale(name="small", families=FAMILIES, vlm_families=VLM_FAMILIES,
-                   attempts=tuple((f, 60) for f in FAMILIES), size=128, seeds=10, config="tiny",
-                   stage1_steps=1500, stage2_steps=1000, train_seeds=(0,),
+                   attempts=tuple((f, 28) for f in FAMILIES), size=64, seeds=10, config="tiny",
+                   stage1_steps=1500, stage2_steps=600, train_seeds=(0, 1),
                    ablation_families=("grasp_cup", "open_close_drawer"), failure_attempts=12, failure_modes=(),
-                   eval_size=128, fid_fvd=True),
+                   eval_size=64, fid_fvd=True),
 }
 
 

@@ -23,6 +23,7 @@ from typing import Protocol
 
 import numpy as np
 
+from schemas import messages as m
 from vptwin_rt.planner import judge as J
 from vptwin_rt.planner.notes import DemoTrace, MotionNote, Substage, heading_frame
 from vptwin_rt.planner.skills import SceneContext, SymbolicPlan, Waypoint, demo_waypoints
@@ -59,6 +60,26 @@ class Verdict:
     @property
     def passed(self) -> bool:
         return self.b_sim and self.b_vp is not False
+
+
+NOT_JUDGED = " (b_vp not judged)"  # appended to the logged feedback when no predicted video was judged
+
+
+def verdict_message(v: Verdict, trial_id: str, substage: int, round_: int, t_ns: int,
+                    backend_id: str) -> m.JudgeVerdict:
+    """A verdict as the trial log (and the judge node's reply) carries it."""
+    return m.JudgeVerdict(timestamp=m.timestamp(t_ns), trial_id=trial_id, substage=substage, round=round_,
+                          b_sim=v.b_sim, b_vp=bool(v.b_vp), accepted=v.passed,
+                          feedback=v.feedback + ("" if v.b_vp is not None else NOT_JUDGED), backend_id=backend_id,
+                          failure_code=v.code, score=float(v.score),
+                          shortfall=[] if v.shortfall is None else [float(x) for x in v.shortfall],
+                          vp_judged=v.b_vp is not None)
+
+
+def verdict_from_message(msg: m.JudgeVerdict) -> Verdict:
+    feedback = msg.feedback.removesuffix(NOT_JUDGED) if not msg.vp_judged else msg.feedback
+    return Verdict(msg.b_sim, msg.b_vp if msg.vp_judged else None, msg.failure_code, feedback, msg.score,
+                   list(msg.shortfall) if len(msg.shortfall) else None)
 
 
 @dataclass

@@ -108,6 +108,28 @@ def config_from_args(args) -> ChatConfig | None:
     return ChatConfig(args.base_url, args.model or "", timeout_s=args.vlm_timeout, retries=args.vlm_retries).check()
 
 
+def backend_from_args(args, kin=None):
+    """The planner backend the `add_backend_args` flags ask for: the offline rules or the OpenAI-compatible VLM."""
+    from vptwin_rt.planner.backend import OfflineBackend
+    from vptwin_rt.world import ik as ikm
+    from vptwin_rt.world import rig
+
+    chat = config_from_args(args)
+    kin = kin or {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
+    if chat is None:
+        return OfflineBackend(kin)
+    from vptwin_rt.planner.vlm import OpenAIBackend
+
+    return OpenAIBackend(chat, kin)
+
+
+def backend_argv(args) -> list[str]:
+    """The `add_backend_args` flags of `args` as arguments again (for a node process)."""
+    out = ["--backend", args.backend, "--vlm-timeout", str(args.vlm_timeout), "--vlm-retries", str(args.vlm_retries)]
+    out += ["--base-url", args.base_url] if args.base_url else []
+    return out + (["--model", args.model] if args.model else [])
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # replies: the JSON inside
 # ---------------------------------------------------------------------------------------------------------------

@@ -21,7 +21,7 @@ from schemas import messages as m
 from schemas import topics
 from schemas.records import EpisodeMeta
 from vptwin_rt.errors import VPTwinError
-from vptwin_rt.planner.backend import OfflineBackend, PlannerBackend
+from vptwin_rt.planner.backend import OfflineBackend, PlannerBackend, verdict_message
 from vptwin_rt.planner.loop import PlanResult, plan_staged
 from vptwin_rt.predictor.interface import Predictor
 from vptwin_rt.world import ik as ikm
@@ -91,12 +91,7 @@ def planning_records(trial_id: str, result: PlanResult, t_ns: int, backend_id: s
             timestamp=m.timestamp(t_ns), trial_id=trial_id, substage=a.substage, round=a.round,
             joint_names=list(topics.JOINT_NAMES), values=a.chunk.actions.astype(np.float32).ravel().tolist(),
             frames=len(a.chunk.actions), fps=topics.FPS)))
-        v = a.verdict
-        out.append((topics.VERDICT, m.JudgeVerdict(
-            timestamp=m.timestamp(t_ns), trial_id=trial_id, substage=a.substage, round=a.round, b_sim=v.b_sim,
-            b_vp=bool(v.b_vp), accepted=v.passed, feedback=v.feedback + ("" if v.b_vp is not None else
-                                                                        " (b_vp not judged)"),
-            backend_id=backend_id)))
+        out.append((topics.VERDICT, verdict_message(a.verdict, trial_id, a.substage, a.round, t_ns, backend_id)))
     return out
 
 

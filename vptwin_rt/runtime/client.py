@@ -15,7 +15,7 @@ from vptwin_rt.errors import NodeDied, VPTwinError
 from vptwin_rt.predictor.interface import VPTWIN_CORE, PredictionRequest
 from vptwin_rt.runtime import services, wire
 
-PREDICTOR, SIM, ROBOT = "predictor", "sim", "robot"  # the node names `vptwin up` gives by default
+PREDICTOR, SIM, ROBOT, JUDGE = "predictor", "sim", "robot", "judge"  # the node names `vptwin up` gives by default
 DEATH_GRACE_S = 1.0  # how long an unanswered call waits for the node's token to go before calling it silent
 
 
@@ -107,6 +107,10 @@ class RuntimeClient:
         data = services.predict_request(name, request)
         return services.read_prediction(self.call(node, topics.PREDICT_SERVICE, data), name)
 
+    def judge(self, trial_id: str, request, node: str = JUDGE):
+        """(Verdict, VLMCall records) of the judge node for a `planner.backend.JudgeRequest`."""
+        return services.read_verdict(self.call(node, topics.JUDGE_SERVICE, services.judge_request(trial_id, request)))
+
     def close(self) -> None:
         self._watch.undeclare()
 
@@ -133,3 +137,26 @@ class RemotePredictor:
                               f"for {family}: start it with `vptwin up --predictor CKPT` (--reference-predictor "
                               "allows it for debugging)")
         return frames
+
+
+class RemoteJudge:
+    """A `PlannerBackend` whose JUDGE runs in the judge node; PROPOSE, REFINE and the scene parse stay with the
+    wrapped backend. The judge's VLM exchanges come back with each verdict and are merged, in time order, with
+    the wrapped backend's own (`take_calls`), so the trial log holds every exchange either way."""
+
+    def __init__(self, client: RuntimeClient, backend, trial_id: str, node: str = JUDGE) -> None:
+        self.client, self.backend, self.trial_id, self.node = client, backend, trial_id, node
+        self._calls: list = []
+
+    def judge(self, request):
+        verdict, calls = self.client.judge(self.trial_id, request, self.node)
+        self._calls += calls
+        return verdict
+
+    def take_calls(self) -> list:
+        take = getattr(self.backend, "take_calls", None)
+        calls, self._calls = [*(take() if take is not None else ()), *self._calls], []
+        return sorted(calls, key=lambda c: c.wall_time_ns)
+
+    def __getattr__(self, name: str):  # propose, refine, backend_id, scene_parser: the wrapped backend's
+        return getattr(self.backend, name)

@@ -5,6 +5,8 @@ liveliness token (so "alive" means "ready to serve"), and serves until SIGTERM/S
   predictor  a queryable around any predictor plugin (`--predictor` spec: checkpoint dir, copy-last, ...)
   sim        the sim pool: a queryable in front of `--workers` worker processes (spawned, never forked)
   robot      the proxy-real world (any RobotDriver) executing action chunks, publishing each step on the bus
+  judge      a queryable around a planner backend's JUDGE (`--backend offline|openai ...`): stills and the
+             seed-0 state of one candidate in, its verdict (and the VLM exchanges it took) out
 """
 
 from __future__ import annotations
@@ -22,8 +24,9 @@ from recorder.signals import graceful_termination
 from schemas import topics
 from vptwin_rt.bus.session import Inbox, check_wire_name, key_for, open_session
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.planner.chat import add_backend_args
 
-KINDS = ("predictor", "sim", "robot")
+KINDS = ("predictor", "sim", "robot", "judge")
 
 
 @dataclass
@@ -100,7 +103,15 @@ def run_robot(node: Node, args) -> None:
         publisher.close()
 
 
-RUN = {"predictor": run_predictor, "sim": run_sim, "robot": run_robot}
+def run_judge(node: Node, args) -> None:
+    from vptwin_rt.planner.chat import backend_from_args
+    from vptwin_rt.runtime.services import serve_judge
+
+    backend = backend_from_args(args)
+    node.serve(topics.JUDGE_SERVICE, lambda data: serve_judge(backend, data))
+
+
+RUN = {"predictor": run_predictor, "sim": run_sim, "robot": run_robot, "judge": run_judge}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--session", default="default", help="bus session name")
     p.add_argument("--predictor", default="copy-last", help="predictor spec (predictor nodes)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (sim nodes)")
+    add_backend_args(p, what="the judge node's verdicts")
     args = p.parse_args(argv)
     try:
         name = topics.check_name(check_wire_name(args.name, "node name"))

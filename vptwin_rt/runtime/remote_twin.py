@@ -11,6 +11,7 @@ import numpy as np
 from schemas import topics
 from vptwin_rt.planner.twin import Rollout
 from vptwin_rt.runtime.client import SIM, RuntimeClient
+from vptwin_rt.runtime.services import state_arrays
 from vptwin_rt.twin import author as A
 from vptwin_rt.world import objects as O
 
@@ -40,14 +41,8 @@ class RemoteTwin:
         seeds = self.seed_ids if seeds is None else seeds
         ids, clips, st = self.client.rollout(*self.args, seeds, self.size, self.q0, self._prefix_actions(), actions,
                                              render, node=self.node)
-        frames, n = len(st.left_tcp) // 3, len(st.names)
-        return RemoteRollout(
-            clips=clips, seed_ids=ids, names=list(st.names),
-            pos=np.asarray(st.positions).reshape(frames, n, 3), quat=np.asarray(st.quaternions).reshape(frames, n, 4),
-            tcp={"left": np.asarray(st.left_tcp).reshape(frames, 3),
-                 "right": np.asarray(st.right_tcp).reshape(frames, 3)},
-            opening=np.asarray(st.opening) if len(st.opening) else None, end_states=[],
-            end_q=np.asarray(st.end_q), actions=np.asarray(actions, np.float32))
+        return RemoteRollout(clips=clips, seed_ids=ids, end_states=[], actions=np.asarray(actions, np.float32),
+                             **state_arrays(st))
 
     def initial_object_poses(self) -> tuple[list[str], np.ndarray, np.ndarray]:
         hold = np.tile(self.q0, (1, 1)).reshape(1, topics.ACTION_DIM)

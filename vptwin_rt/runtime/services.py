@@ -3,6 +3,7 @@ their replies: pure functions over batches (`wire.py`), so they are tested witho
 
 from __future__ import annotations
 
+import json
 import shutil
 import tempfile
 from pathlib import Path
@@ -95,6 +96,29 @@ def rollout_request(trial_id: str, family: str, placement: str, variant: str, se
     return wire.encode([(topics.ROLLOUT_SERVICE, req)])
 
 
+def rollout_state(roll, seed: int) -> m.RolloutState:
+    """The seed-0 state of a `planner.twin.Rollout` (what b_sim reads) as its wire message."""
+    return m.RolloutState(
+        seed=seed, names=list(roll.names), positions=np.asarray(roll.pos).ravel().tolist(),
+        quaternions=np.asarray(roll.quat).ravel().tolist(), left_tcp=np.asarray(roll.tcp["left"]).ravel().tolist(),
+        right_tcp=np.asarray(roll.tcp["right"]).ravel().tolist(),
+        opening=[] if roll.opening is None else np.asarray(roll.opening).tolist(),
+        end_q=np.asarray(roll.end_q).tolist())
+
+
+def state_arrays(st: m.RolloutState) -> dict:
+    """A RolloutState's arrays, shaped as `planner.twin.Rollout` holds them."""
+    frames, n = len(st.left_tcp) // 3, len(st.names)
+    if len(st.positions) != frames * n * 3 or len(st.quaternions) != frames * n * 4 or \
+            len(st.right_tcp) != frames * 3 or (len(st.opening) and len(st.opening) != frames):
+        raise SchemaError(f"rollout state: array lengths do not fit {frames} frames x {n} objects")
+    return {"names": list(st.names), "pos": np.asarray(st.positions).reshape(frames, n, 3),
+            "quat": np.asarray(st.quaternions).reshape(frames, n, 4),
+            "tcp": {"left": np.asarray(st.left_tcp).reshape(frames, 3),
+                    "right": np.asarray(st.right_tcp).reshape(frames, 3)},
+            "opening": np.asarray(st.opening) if len(st.opening) else None, "end_q": np.asarray(st.end_q)}
+
+
 def read_rollout(data: bytes) -> tuple[list[int], np.ndarray, m.RolloutState]:
     """(seed ids, clips (K, T, H, W, 3), the first seed's state) of a sim pool reply (no clips: K = 0)."""
     items = wire.decode_batch(data)
@@ -151,11 +175,7 @@ class RolloutService:
             self._twin.commit(self._twin.rollout(prefix[len(done):], render=False))
         self._prefix = prefix
         roll = self._twin.rollout(candidate, seeds=seeds, render=not req.skip_frames)
-        items: list = [(topics.ROLLOUT_STATE, m.RolloutState(
-            seed=seeds[0], names=list(roll.names), positions=roll.pos.ravel().tolist(),
-            quaternions=roll.quat.ravel().tolist(), left_tcp=roll.tcp["left"].ravel().tolist(),
-            right_tcp=roll.tcp["right"].ravel().tolist(),
-            opening=[] if roll.opening is None else roll.opening.tolist(), end_q=np.asarray(roll.end_q).tolist()))]
+        items: list = [(topics.ROLLOUT_STATE, rollout_state(roll, seeds[0]))]
         for i, k in enumerate(roll.seed_ids):
             items.append((topics.seed_rollout(k), m.SeedRollout(seed=k, setting="measured-catalog",
                                                                 twin_usd=self._twin.usd.get(k, ""))))
@@ -171,3 +191,118 @@ class RolloutService:
     def close(self) -> None:
         self.close_twin()
         shutil.rmtree(self._dir, ignore_errors=True)
+
+
+# -- judging -------------------------------------------------------------------------------------------------
+_CTX_ARRAYS = ("object_xy", "q", "object_start", "object_now", "rot")
+_CURRENT, _I0 = "judge/current", "judge/i0"  # camera frame ids of the two real-domain images
+STILLS = "stills"  # prediction name of the predicted stills in a judge request
+
+
+def _plain(value):
+    """JSON-ready: arrays and tuples as lists, numpy scalars as Python numbers (floats keep every bit)."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _tuples(value):
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
+def judge_context(request) -> str:
+    """The JSON `context` of a JudgeRequest: note, scene context, drawer geometry, matched demo (by index)."""
+    from dataclasses import asdict, fields
+
+    ctx = {f.name: getattr(request.ctx, f.name) for f in fields(request.ctx)}
+    demo = None
+    if request.demo is not None:
+        demos = list(request.note.demos) if request.note is not None else []
+        if request.demo not in demos:
+            raise VPTwinError("judge request: the matched demo is not one of the motion note's demos")
+        demo = demos.index(request.demo)
+    return json.dumps(_plain({"note": None if request.note is None else asdict(request.note), "ctx": ctx,
+                              "drawer": None if request.drawer is None else asdict(request.drawer),
+                              "demo": demo}))
+
+
+def judge_request(trial_id: str, request) -> bytes:
+    """A `planner.backend.JudgeRequest` as a judge-service batch: the head with the JSON context, the current
+    image and I0, the predicted stills, the seed-0 state and the seed-0 clip (what a VLM judge looks at)."""
+    head = m.JudgeRequest(trial_id=trial_id, substage=request.index, round=request.round, task=request.task,
+                          context=judge_context(request))
+    current, i0 = _image(request.image), _image(request.i0)
+    current.frame_id, i0.frame_id = _CURRENT, _I0
+    items: list = [(topics.JUDGE_SERVICE, head), (topics.CAMERA, current), (topics.CAMERA, i0)]
+    items += [(topics.prediction_camera(STILLS), _image(f)) for f in (request.stills or ())]
+    roll = request.rollout
+    items.append((topics.ROLLOUT_STATE, rollout_state(roll, roll.seed_ids[0] if roll.seed_ids else 0)))
+    clips = np.asarray(roll.clips)
+    if clips.ndim == 5 and clips.shape[1]:
+        items += [(topics.seed_camera(roll.seed_ids[0]), _image(f)) for f in clips[0]]
+    return wire.encode(items)
+
+
+def read_judge_request(data: bytes):
+    """The `JudgeRequest` a judge node hands its backend (the rollout holds seed 0 only)."""
+    from vptwin_rt.planner.backend import JudgeRequest
+    from vptwin_rt.planner.notes import note_from_dict
+    from vptwin_rt.planner.skills import SceneContext
+    from vptwin_rt.planner.twin import Rollout
+    from vptwin_rt.world import objects as O
+
+    items = wire.decode_batch(data)
+    head = _head(items, topics.JUDGE_SERVICE)
+    try:
+        doc = json.loads(head.context)
+        note = None if doc["note"] is None else note_from_dict(doc["note"])
+        raw = doc["ctx"]
+        ctx = SceneContext(**{**raw, **{k: None if raw[k] is None else np.asarray(raw[k], float)
+                                        for k in _CTX_ARRAYS},
+                              "tcp": {a: np.asarray(v, float) for a, v in raw["tcp"].items()}})
+        drawer = None if doc["drawer"] is None else O.Drawer(**{k: _tuples(v) for k, v in doc["drawer"].items()})
+        demo = None if doc["demo"] is None else note.demos[int(doc["demo"])]
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError) as exc:
+        raise SchemaError(f"judge request: bad context ({type(exc).__name__}: {exc})") from None
+    images = {msg.frame_id: image_array(msg, t.name) for t, msg in items if t is topics.CAMERA}
+    if set(images) != {_CURRENT, _I0}:
+        raise SchemaError("judge request: expected the current image and I0")
+    stills_topic = topics.prediction_camera(STILLS).name
+    stills = [image_array(msg, t.name) for t, msg in items if t.name == stills_topic]
+    states = [msg for t, msg in items if t is topics.ROLLOUT_STATE]
+    if len(states) != 1:
+        raise SchemaError("judge request: expected one rollout state")
+    seed = states[0].seed
+    clip = [image_array(msg, t.name) for t, msg in items if topics.seed_of(t.name) == seed and t.schema is m.RawImage]
+    rollout = Rollout(clips=np.stack(clip)[None] if clip else np.zeros((0,), np.uint8), seed_ids=[seed],
+                      end_states=[], **state_arrays(states[0]))
+    return JudgeRequest(note, head.substage, images[_CURRENT], images[_I0], rollout, stills or None, ctx, drawer,
+                        head.round, demo, head.task)
+
+
+def serve_judge(backend, data: bytes) -> bytes:
+    """The judge node's answer: the verdict (as the trial log writes it) and the VLM exchanges it took."""
+    from vptwin_rt.planner.backend import verdict_message
+    from vptwin_rt.planner.trial import vlm_records
+
+    trial_id = _head(wire.decode_batch(data), topics.JUDGE_SERVICE).trial_id
+    request = read_judge_request(data)
+    verdict = backend.judge(request)
+    items: list = [(topics.VERDICT, verdict_message(verdict, trial_id, request.index, request.round, 0,
+                                                    backend.backend_id))]
+    return wire.encode(items + vlm_records(backend, trial_id, 0))
+
+
+def read_verdict(data: bytes) -> tuple:
+    """(Verdict, the judge's VLMCall records) of a judge node's reply."""
+    from vptwin_rt.planner.backend import verdict_from_message
+
+    items = wire.decode_batch(data)
+    verdicts = [msg for t, msg in items if t is topics.VERDICT]
+    if len(verdicts) != 1:
+        raise SchemaError("judge reply: expected one verdict")
+    return verdict_from_message(verdicts[0]), [msg for t, msg in items if t is topics.VLM_CALL]

@@ -1,11 +1,12 @@
 """A planning trial through the runtime nodes (`vptwin plan --bus`): the orchestrator.
 
 The same staged planner as `vptwin plan` (propose -> IK -> rollouts -> predict -> judge -> refine), with the
-rollouts computed by the sim pool (`RemoteTwin`), the predictions by the predictor node (`RemotePredictor`)
-and the trajectory executed by the robot node; the judge (the offline backend) runs here. The trial log is
-opened when the trial starts, so a node that dies mid-trial leaves a finished log whose metadata says which
-node died and when (`provenance.stopped`); the planning records and the episode framing also go onto the
-bus, so `vptwin bus record` captures a running trial and `vptwin view --bus` shows it.
+rollouts computed by the sim pool (`RemoteTwin`), the predictions by the predictor node (`RemotePredictor`),
+every verdict by the judge node (`RemoteJudge`) and the trajectory executed by the robot node; PROPOSE and
+REFINE (the planner backend) run here. The trial log is opened when the trial starts, so a node that dies
+mid-trial leaves a finished log whose metadata says which node died and when (`provenance.stopped`); the
+planning records and the episode framing also go onto the bus, so `vptwin bus record` captures a running trial
+and `vptwin view --bus` shows it.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import PlannerBackend
 from vptwin_rt.planner.loop import plan_staged
 from vptwin_rt.planner.trial import NOT_EXECUTED, TrialSummary, planning_records, trial_name, trial_setup, vlm_records
-from vptwin_rt.runtime.client import RemotePredictor, RuntimeClient
+from vptwin_rt.runtime.client import RemoteJudge, RemotePredictor, RuntimeClient
 from vptwin_rt.runtime.remote_twin import RemoteTwin
 
 
@@ -79,6 +80,7 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
             publisher.put(meta_topic.name, meta_topic.schema_name, t0, meta.to_proto(t0).SerializeToString(), "start")
             predictor = RemotePredictor(client, require_family=family if require_core else None) \
                 if planner == "vptwin" else None
+            backend = RemoteJudge(client, backend, trial_id)
             result = plan_staged(backend, predictor, family, variant, i0, q0, trial_id, trial_seed, out / "twins",
                                  planner, critic, seeds, (size, size), kin, twin_factory=partial(RemoteTwin, client),
                                  note=note, strips=strips)
@@ -136,7 +138,7 @@ def run_bus_trials(endpoint: str, bus: str, family: str, trials: int, out: Path,
     from vptwin_rt.bus.session import check_endpoint, open_session
 
     schedule, kin, backend = trial_setup(family, trials, out, seeds, placement, variant, backend)
-    needed = ["robot", "sim"] + (["predictor"] if planner == "vptwin" else [])
+    needed = ["robot", "sim", "judge"] + (["predictor"] if planner == "vptwin" else [])
     with open_session(connect=[check_endpoint(endpoint)], mode="client") as session:
         client = RuntimeClient(session, bus)
         publisher = BusPublisher(session, bus, "planner")

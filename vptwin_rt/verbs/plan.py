@@ -8,7 +8,7 @@ from pathlib import Path
 
 from schemas.records import PLANNING_FAMILIES
 from vptwin_rt.cli import verb
-from vptwin_rt.planner.chat import add_backend_args, config_from_args
+from vptwin_rt.planner.chat import add_backend_args, backend_from_args
 
 
 def _args(p) -> None:
@@ -39,8 +39,8 @@ def _args(p) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace existing trial logs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--bus", metavar="ENDPOINT", nargs="?", const="tcp/127.0.0.1:7447", default=None,
-                   help="run the trials through the runtime nodes of `vptwin up` at ENDPOINT (robot, sim, predictor "
-                        "nodes; --predictor is then the predictor node's)")
+                   help="run the trials through the runtime nodes of `vptwin up` at ENDPOINT (robot, sim, judge and, "
+                        "for vptwin, predictor nodes; the predictor and the judge's backend are then the nodes')")
     p.add_argument("--session", default="default", help="bus session name with --bus")
     p.add_argument("--node-timeout", type=float, default=120.0, help="seconds to wait for the nodes with --bus")
 
@@ -49,11 +49,8 @@ def _args(p) -> None:
       args=_args)
 def plan_cmd(args) -> int:
     from vptwin_rt.errors import VPTwinError
-    from vptwin_rt.planner.backend import OfflineBackend
     from vptwin_rt.planner.trial import critic_from_logs, run_trials
     from vptwin_rt.predictor.interface import load_predictor
-    from vptwin_rt.world import ik as ikm
-    from vptwin_rt.world import rig
 
     if args.planner == "open-loop":
         return _open_loop(args)
@@ -72,14 +69,7 @@ def plan_cmd(args) -> int:
                               f"(vptwin record --family {args.family} --out DIR)")
         note = derive_note(Path(args.demos), args.family)
         strips = load_strips(Path(args.demos), note)
-    chat = config_from_args(args)
-    kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
-    if chat is None:
-        backend = OfflineBackend(kin)
-    else:
-        from vptwin_rt.planner.vlm import OpenAIBackend
-
-        backend = OpenAIBackend(chat, kin)
+    backend = backend_from_args(args)
     if args.bus is not None:
         from recorder.signals import graceful_termination
         from vptwin_rt.runtime.trial import run_bus_trials
