@@ -431,3 +431,31 @@ def test_bench_bad_input_is_one_line_and_exit_1(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
     assert main(["bench", "--out", str(tmp_path / "file")]) == 1
     assert "exists and is not a directory" in capsys.readouterr().err
+
+
+def test_small_scale_plan_and_planning_steps(tmp_path):
+    """What the small scale trains and replays, and the planning steps: a wrong seed rule, a k-ablation on the
+    wrong setting or a planner judging with the success-only model instead of the failure-aware one is caught."""
+    from vptwin_rt.bench.pipeline import Bench
+    from vptwin_rt.bench.plan import get_scale
+
+    scale = get_scale("small", ("grasp_cup", "wipe_table"))
+    bench = Bench(scale, tmp_path / "out", planner_trials=3, echo=lambda line: None)
+    ids = [s.id for s in bench.steps()]
+    trained = {i.removeprefix("train/") for i in ids if i.startswith("train/") and not i.endswith("stage1")}
+    assert trained == {
+        "grasp_cup/measured-catalog/vptwin-s0", "grasp_cup/measured-catalog/vptwin-s1",
+        "grasp_cup/measured-catalog/iws-s0", "grasp_cup/measured-catalog/iws-s1",
+        "grasp_cup/measured-catalog/vptwin3slot-s0",
+        "grasp_cup/vlm-authored/vptwin-s0", "grasp_cup/vlm-authored/iws-s0", "grasp_cup/vlm-authored/failmix-s0",
+        "wipe_table/measured-catalog/vptwin-s0", "wipe_table/measured-catalog/iws-s0",
+        "wipe_table/vlm-authored/vptwin-s0", "wipe_table/vlm-authored/iws-s0"}
+    k_replays = {i for i in ids if "/vptwin-k" in i and i.startswith("replay/")}
+    assert k_replays and all(i.startswith("replay/measured-catalog/grasp_cup/") for i in k_replays)
+    assert "replay/vlm-authored/grasp_cup/vptwin-fail-k1" in ids  # fail-context runs in both settings
+    planning = [s for s in bench.steps() if s.id.startswith(("plan/", "train-policy/"))]
+    assert [s.id for s in planning] == ["plan/grasp_cup/vptwin", "plan/grasp_cup/sim-only", "train-policy/grasp_cup",
+                                        "plan/grasp_cup/open-loop"]
+    vptwin = planning[0].argv(None)
+    assert vptwin[vptwin.index("--predictor") + 1].endswith("models/grasp_cup/vlm-authored/failmix-s0")
+    assert "--critic" in vptwin and "--critic" not in planning[3].argv(None)

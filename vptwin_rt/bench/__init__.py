@@ -30,6 +30,8 @@ def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = 
     scale = get_scale(scale_name, families)
     if threads is not None and threads < 1:
         raise VPTwinError(f"--threads must be at least 1, got {threads}")
+    if planner_trials < 0:
+        raise VPTwinError(f"--planner-trials must be 0 or more, got {planner_trials}")
     bench = Bench(scale, Path(out), planner_trials=planner_trials, recording=recording, echo=echo, threads=threads)
     echo(f"bench scale {scale.name}: families {', '.join(scale.families)}; settings {', '.join(scale.settings)}; "
          f"{scale.size} px, {scale.seeds} rollout seeds, config {scale.config}, "

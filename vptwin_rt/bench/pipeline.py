@@ -279,7 +279,7 @@ class Bench:
                 return self.banks(family, st, "train")
 
             for model, context in (("vptwin", "sim"), ("iws", "none")):
-                for seed in s.train_seeds_of(family):
+                for seed in s.train_seeds_of(family, setting):
                     label = "VPTwin-Core" if context == "sim" else "the action-only baseline (IWS)"
                     steps.append(self._train(
                         f"train/{family}/{setting}/{model}-s{seed}",
@@ -342,7 +342,7 @@ class Bench:
         common = ["--setting", setting, "--split", "test"]
         steps = []
         for model in ("vptwin", "iws"):
-            for seed in s.train_seeds_of(family):
+            for seed in s.train_seeds_of(family, setting):
                 name = model if seed == 0 else f"{model}-s{seed}"
                 ckpt, train = self._model(family, setting, f"{model}-s{seed}")
                 steps.append(self._replay(f"replay/{setting}/{family}/{name}",
@@ -362,7 +362,7 @@ class Bench:
         common = ["--setting", setting, "--split", "test", "--model", "vptwin"]
         ckpt, train = self._model(family, setting, "vptwin-s0")
         steps = []
-        for k in s.context_ks[:-1]:  # the largest k is the main run
+        for k in (s.context_ks[:-1] if setting in s.ablation_settings else ()):  # the largest k: the main run
             for seed in (ABLATION_EVAL_SEEDS if k > 0 else (0,)):
                 name = f"vptwin-k{k}-e{seed}"
                 steps.append(self._replay(f"replay/{setting}/{family}/{name}",
@@ -406,28 +406,58 @@ class Bench:
         return steps
 
     def _planning(self) -> list[Step]:
+        """Critic-mode trials (tab:real_critic) on each planning family of the scale: the staged VPTwin planner
+        judging with the failure-aware model (failmix, where the scale trains one), the SIMPACT-style sim-only
+        planner, and the open-loop policy trained on the family's train split (no decision to judge)."""
         s, L = self.scale, self.layout
         from schemas.records import PLANNING_FAMILIES
 
-        family = next((f for f in s.families if f in PLANNING_FAMILIES), None)
-        if family is None:
-            return []
-        setting = s.settings[0]
-        ckpt, train = self._model(family, setting, "vptwin-s0")
         steps = []
-        for planner in ("vptwin", "sim-only"):
-            # VPTwin derives its motion note from the recorded demos and judges with the trained model;
-            # the SIMPACT-style baseline gets neither
-            learned = ["--demos", _shown(L.real), "--predictor", ckpt] if planner == "vptwin" else []
-            argv = ["plan", "--family", family, "--trials", str(self.planner_trials), "--critic", "--planner",
-                    planner, *learned, "--size", str(s.size), "--seeds", str(s.seeds), "--seed", "0",
-                    "--out", _shown(L.trials / planner), "--overwrite"]
-            out = L.trials / planner
-            steps.append(Step(f"plan/{planner}", f"plan {self.planner_trials} {family} trials with the {planner} "
-                              "planner in critic mode (execute even when rejected)", {"argv": argv},
-                              lambda _, a=argv: a, inputs=lambda t=train: {"model": self.keys[t]},
-                              outputs=lambda o=out: sorted(o.glob("*.mcap")) if o.is_dir() else []))
+        for family in (f for f in s.families if f in PLANNING_FAMILIES):
+            if family in s.failure_families:
+                ckpt, train = self._model(family, s.failmix_setting, "failmix-s0")
+            else:
+                ckpt, train = self._model(family, s.settings[0], "vptwin-s0")
+            common = ["--family", family, "--trials", str(self.planner_trials), "--size", str(s.size), "--seed", "0"]
+            for planner in ("vptwin", "sim-only"):
+                # VPTwin derives its motion note from the recorded demos and judges with the trained model;
+                # the SIMPACT-style baseline gets neither
+                learned = ["--demos", _shown(L.real), "--predictor", ckpt] if planner == "vptwin" else []
+                out = L.trials / family / planner
+                argv = ["plan", *common, "--critic", "--planner", planner, *learned, "--seeds", str(s.seeds),
+                        "--out", _shown(out), "--overwrite"]
+                needs = (lambda t=train, f=family: {"model": self.keys[t], **self.cache.hashes(self.episodes(f))}) \
+                    if planner == "vptwin" else (lambda: {})
+                steps.append(Step(f"plan/{family}/{planner}", f"plan {self.planner_trials} {family} trials with the "
+                                  f"{planner} planner in critic mode (execute even when rejected)", {"argv": argv},
+                                  lambda _, a=argv: a, inputs=needs,
+                                  outputs=lambda o=out: sorted(o.glob("*.mcap")) if o.is_dir() else []))
+            steps += self._policy_steps(family, common)
         return steps
+
+    def _policy_steps(self, family: str, common: list[str]) -> list[Step]:
+        """The open-loop policy baseline (the paper's pi0.5 row): trained on the family's train split, then run
+        without verification."""
+        L = self.layout
+        policy, out = L.root / "policies" / family, L.trials / family / "open-loop"
+
+        def train_logs() -> list[Path]:
+            return [p for p in self.episodes(family) if self.meta(p).split == "train"]
+
+        def train_argv(_) -> list[str]:  # --threads: how it runs, not what it computes (out of the key)
+            return ["train-policy", "--family", family, "--logs", *map(_shown, train_logs()), "--out",
+                    _shown(policy), "--steps", str(self.scale.policy_steps), "--threads", str(self.threads), "--quiet"]
+
+        plan = ["plan", *common, "--planner", "open-loop", "--policy", _shown(policy), "--out", _shown(out),
+                "--overwrite"]
+        return [Step(f"train-policy/{family}", f"train the open-loop policy baseline on {family}'s train split",
+                     {"family": family, "steps": self.scale.policy_steps}, train_argv,
+                     inputs=lambda: self.cache.hashes(train_logs()),
+                     outputs=lambda: sorted(p for p in policy.iterdir() if p.is_file()) if policy.is_dir() else []),
+                Step(f"plan/{family}/open-loop", f"run {self.planner_trials} {family} trials of the open-loop policy "
+                     "(no verification)", {"argv": plan}, lambda _: plan,
+                     inputs=lambda: {"policy": self.keys[f"train-policy/{family}"]},
+                     outputs=lambda: sorted(out.glob("*.mcap")) if out.is_dir() else [])]
 
     def _eval(self) -> Step:
         s, L = self.scale, self.layout
@@ -594,7 +624,7 @@ def check_config(scale: Scale, echo: Callable[[str], None] = print) -> dict:
              "stage2_steps": scale.stage2_steps, "stage1_seconds_per_step": round(t1 - t0, 2),
              "stage2_seconds_per_step": round(t2 - t1, 2), "stage2_loss": result.losses[-1],
              "threads": torch.get_num_threads()}
-    models = sum(2 * len(scale.train_seeds_of(f)) for st in scale.settings for f in scale.families_of(st))
+    models = sum(2 * len(scale.train_seeds_of(f, st)) for st in scale.settings for f in scale.families_of(st))
     facts["stage2_models"] = models
     echo(f"\nconfiguration check ({scale.name}): " + json.dumps(facts))
     return facts

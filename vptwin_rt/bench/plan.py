@@ -44,6 +44,8 @@ class Scale:
     failure_modes: tuple[str, ...]  # `vptwin failures --modes` (empty: every mode of the family)
     eval_size: int  # frames scored at this size (0: native)
     fid_fvd: bool  # pooled FID / FVD (slow on a CPU; skipped without weights in any case)
+    policy_steps: int = 2000  # the open-loop policy baseline's training steps (planning trials only)
+    all_settings_ablations: bool = True  # False: context-count ablation and extra seeds on the first setting only
 
     @property
     def settings(self) -> tuple[str, ...]:
@@ -63,9 +65,16 @@ class Scale:
         """The ablation's k values this bank can show (k <= seeds); the largest is the main run itself."""
         return tuple(k for k in CONTEXT_KS if k <= self.seeds)
 
-    def train_seeds_of(self, family: str) -> tuple[int, ...]:
-        """Every training seed for the ablation families (the seed spread is reported there), seed 0 elsewhere."""
-        return self.train_seeds if family in self.ablation_families else self.train_seeds[:1]
+    def train_seeds_of(self, family: str, setting: str) -> tuple[int, ...]:
+        """Every training seed for the ablation families (the seed spread is reported there) in the ablation
+        settings, seed 0 elsewhere."""
+        return self.train_seeds if family in self.ablation_families and setting in self.ablation_settings \
+            else self.train_seeds[:1]
+
+    @property
+    def ablation_settings(self) -> tuple[str, ...]:
+        """Settings of the context-count ablation and the extra training seeds: every setting, or the first."""
+        return self.settings if self.all_settings_ablations else self.settings[:1]
 
     @property
     def fail_ks(self) -> tuple[int, ...]:
@@ -106,18 +115,20 @@ SCALES: dict[str, Scale] = {
     "micro": Scale(name="micro", families=("open_close_drawer",), vlm_families=VLM_FAMILIES,
                    attempts=(("open_close_drawer", 6),), size=32, seeds=3, config="micro",
                    stage1_steps=4, stage2_steps=4, train_seeds=(0,), ablation_families=("open_close_drawer",),
-                   failure_attempts=2, failure_modes=("never_open",), eval_size=0, fid_fvd=False),
+                   failure_attempts=2, failure_modes=("never_open",), eval_size=0, fid_fvd=False,
+                   policy_steps=20),
     # This 2-core machine: the tiny config at 64 px, where it trains three times as fast as at 128 px (on two
     # threads stage 1 15.8 and stage 2 5.7 steps/s, inference 42 fps: benchmarks/bench_predictor.py --size
     # 64), rollouts take ~4 s per episode and setting. 28 attempts keep ~26 (~19 train / 3-4 val / 3-4 test).
     # One family and setting's main table: stage 1 (~1.6 min, shared by both settings) + two stage-2 models
-    # (~3.5 min) + rollouts (~2 min) + replays: ~8 minutes; grasp_cup and open_close_drawer also train a second
-    # seed, a 3-slot and a failmix model and run the ablations (docs/bench.md).
+    # (~3.5 min by the synthetic benchmark; ~5 min each measured on real banks) + rollouts (~1.5 min) + replays;
+    # grasp_cup and open_close_drawer also train a second seed (measured-catalog), a 3-slot and a failmix model
+    # and run the ablations, the context-count one on measured-catalog only (docs/bench.md).
     "small": Scale(name="small", families=FAMILIES, vlm_families=VLM_FAMILIES,
                    attempts=tuple((f, 28) for f in FAMILIES), size=64, seeds=10, config="tiny",
                    stage1_steps=1500, stage2_steps=600, train_seeds=(0, 1),
                    ablation_families=("grasp_cup", "open_close_drawer"), failure_attempts=12, failure_modes=(),
-                   eval_size=64, fid_fvd=True),
+                   eval_size=64, fid_fvd=True, all_settings_ablations=False),
 }
 
 

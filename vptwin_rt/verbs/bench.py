@@ -18,6 +18,10 @@ def _args(p) -> None:
     p.add_argument("--threads", type=int,
                    help="torch CPU threads of each training step (default: every core; stage 2 runs ~1.7x "
                         "faster on two threads than on one when both cores are free)")
+    p.add_argument("--planner-trials", type=int, default=0, metavar="N",
+                   help="also run N critic-mode planning trials per planner (VPTwin with the failure-aware model, "
+                        "sim-only) and N open-loop policy trials on each planning family of the scale "
+                        "(tab:real_critic; default 0: none)")
     p.add_argument("--dry-run", action="store_true",
                    help="print every step's command, then check the scale's predictor config with one training "
                         "step per stage on synthetic data; records nothing")
@@ -30,4 +34,4 @@ def bench(args) -> int:
 
     families = tuple(f.strip() for f in args.families.split(",") if f.strip()) if args.families else None
     return run_bench(args.scale, args.out, families=families, dry_run=args.dry_run, stream=sys.stdout,
-                     threads=args.threads)
+                     threads=args.threads, planner_trials=args.planner_trials)
