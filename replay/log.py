@@ -56,9 +56,10 @@ def decode(schema_name: str, data: bytes, where: str) -> Message:
 def image_array(msg: m.RawImage, where: str) -> np.ndarray:
     if msg.encoding != "rgb8":
         raise SchemaError(f"{where}: encoding {msg.encoding!r}, expected rgb8")
-    if msg.step != msg.width * 3 or len(msg.data) != msg.height * msg.step:
-        raise SchemaError(f"{where}: {len(msg.data)} bytes do not make a {msg.width}x{msg.height} rgb8 image")
-    return np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, 3)
+    data = msg.data  # each read of a bytes field copies it
+    if msg.step != msg.width * 3 or len(data) != msg.height * msg.step:
+        raise SchemaError(f"{where}: {len(data)} bytes do not make a {msg.width}x{msg.height} rgb8 image")
+    return np.frombuffer(data, np.uint8).reshape(msg.height, msg.width, 3)
 
 
 def joint_vector(msg: m.JointStates, where: str, dtype=np.float32) -> np.ndarray:

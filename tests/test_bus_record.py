@@ -74,12 +74,22 @@ def test_tracker_gap_duplicate_restart():
     assert tr.observe("/b", s(0)) == (None, True)  # topics are tracked independently
 
 
+def test_stamp_round_trips_and_a_foreign_or_cut_attachment_is_refused():
+    stamp = Stamp(-5, 2**40, "robot-1", 1_765_000_000_000_000_000, "end")
+    assert Stamp.from_sample(_sample("/x", b"", stamp)) == stamp
+    assert Stamp.from_sample(_Sample("k", _Bytes(b""), None)) == Stamp(0, -1, "", 0)  # a pre-stamp publisher
+    raw = stamp.to_bytes()
+    for bad in (raw[:20], raw[:28], b"XXXX" + raw[4:]):  # cut in the numbers, before the publisher id, foreign
+        with pytest.raises(ValueError):
+            Stamp.from_sample(_Sample("k", _Bytes(b""), _Bytes(bad)))
+
+
 # -- wire names and existing logs ----------------------------------------------------------------------------
 def test_wire_names_are_checked(tmp_path):
     rec = BusRecorder(SESSION, tmp_path / "out")
     rec.handle(_sample(topics.EPISODE_META.name, _meta("../escape"), Stamp(0, 0, "p", 1, "start")))
     rec.handle(_sample("/prediction/bad name/image", _frame(0), Stamp(0, 0, "p", 1)))
-    rec.handle(_Sample(key_for(SESSION, topics.CAMERA.name), _Bytes(_frame(0)), _Bytes(b"not json")))
+    rec.handle(_Sample(key_for(SESSION, topics.CAMERA.name), _Bytes(_frame(0)), _Bytes(b"not a stamp")))
     rec.close()
     # a prediction topic with a name the registry does not allow is not one of ours: ignored, never a file
     assert rec.result.rejected == 2 and rec.result.ignored == 1 and rec.result.written == []

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import queue
 import re
+import struct
 import threading
 import time
 from collections.abc import Iterator
@@ -106,9 +107,14 @@ def wait_until(predicate, timeout_s: float, what: str) -> None:
         time.sleep(0.002)
 
 
+_STAMP = struct.Struct("<4sqqq")  # magic, t_ns, seq, epoch_ns; then the publisher id, NUL, the phase (UTF-8)
+_STAMP_MAGIC = b"VPS1"
+
+
 @dataclass(frozen=True)
 class Stamp:
-    """What every bus sample carries in its attachment besides the payload."""
+    """What every bus sample carries in its attachment besides the payload (binary: parsing it is a struct
+    unpack, a tenth of what JSON took per sample)."""
 
     t_ns: int  # log time
     seq: int  # per (publisher, topic), from 0 in each incarnation
@@ -117,19 +123,22 @@ class Stamp:
     phase: str = ""
 
     def to_bytes(self) -> bytes:
-        out = {"t": self.t_ns, "seq": self.seq, "pub": self.publisher, "epoch": self.epoch_ns}
-        if self.phase:
-            out["phase"] = self.phase
-        return json.dumps(out, separators=(",", ":")).encode()
+        return (_STAMP.pack(_STAMP_MAGIC, self.t_ns, self.seq, self.epoch_ns) + self.publisher.encode() + b"\0"
+                + self.phase.encode())
 
     @classmethod
     def from_sample(cls, sample: zenoh.Sample) -> Stamp:
         """Raises ValueError on an attachment that is not ours."""
-        raw = json.loads(sample.attachment.to_bytes()) if sample.attachment is not None else {}
-        if not isinstance(raw, dict):
-            raise ValueError("attachment is not a JSON object")
-        return cls(int(raw.get("t", 0)), int(raw.get("seq", -1)), str(raw.get("pub", "")),
-                   int(raw.get("epoch", 0)), str(raw.get("phase", "")))
+        if sample.attachment is None:
+            return cls(0, -1, "", 0)
+        raw = sample.attachment.to_bytes()
+        if len(raw) < _STAMP.size or raw[:4] != _STAMP_MAGIC:
+            raise ValueError("attachment is not a vptwin stamp")
+        _, t_ns, seq, epoch_ns = _STAMP.unpack_from(raw)
+        publisher, sep, phase = raw[_STAMP.size:].partition(b"\0")
+        if not sep:
+            raise ValueError("attachment: stamp without its publisher id")
+        return cls(t_ns, seq, publisher.decode(), epoch_ns, phase.decode())
 
 
 class Inbox:
