@@ -98,11 +98,41 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
             if images:
                 lines += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in images] + [""]
             written += images
+        if models:
+            written.append(write_metric_rows(con, out / METRIC_ROWS))
+            lines += [f"Every episode's scores: [`{METRIC_ROWS}`]({METRIC_ROWS}) (one row per episode, model run, "
+                      "setting, context k, start and horizon).", ""]
     finally:
         con.close()
     report = out / "report.md"
     atomic_write_text(report, "\n".join(lines) + "\n")
     return [report, *written]
+
+
+METRIC_ROWS = "metric_rows.csv"
+# What identifies a row, then its scores: the episode-level table joined with its prediction's provenance.
+ROW_COLUMNS = ("family", "setting", "model", "name", "episode_id", "split", "outcome", "context_k", "context_label",
+               "start_mode", "eval_seed", "horizon", "n_frames", "mse", "psnr", "ssim", "uiqi", "lpips")
+
+
+def write_metric_rows(con, path: Path) -> Path:
+    """The metric rows behind every table, as CSV (written whole or not at all)."""
+    import csv
+    import io
+
+    rows = con.execute(f"""
+        SELECT p.family, p.setting, p.model, p.name, e.episode_id, p.split, p.outcome, p.context_k,
+               p.context_label, p.start_mode, p.eval_seed, e.horizon, e.n_frames, e.mse, e.psnr, e.ssim, e.uiqi,
+               e.lpips
+        FROM episode_metrics e JOIN predictions p USING (pred_path, name)
+        ORDER BY {", ".join(f"{c} NULLS FIRST" for c in ("p.family", "p.setting", "p.model", "p.name",
+                                                         "e.episode_id", "e.horizon"))}""").fetchall()
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(ROW_COLUMNS)
+    writer.writerows(["" if v is None else v for v in row] for row in rows)
+    atomic_write_text(path, text.getvalue())
+    return path
 
 
 def _read_steps(path: Path) -> list[dict]:

@@ -300,6 +300,16 @@ def test_report_tables_laid_out_as_the_paper(tmp_path):
                      goals)
     assert "**no data**" in goals  # the perturbed start was never replayed
     assert "| 1 | record | 12.5 | `vptwin record` |" in text
+    # the metric rows as CSV: every (prediction run, episode, horizon) of the database once, with its provenance
+    import csv
+
+    with open(tmp_path / "report" / "metric_rows.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * 17  # 17 predictions of the hand-made set, full and prefix30 each
+    (g1,) = [r for r in rows if (r["name"], r["episode_id"], r["horizon"]) == ("vptwin", "g1", "full")]
+    assert (g1["family"], g1["setting"], g1["context_k"], g1["start_mode"], float(g1["psnr"])) == \
+        ("grasp_cup", "measured-catalog", "10", "first", 29.0)
+    assert g1["lpips"] == ""  # not computed: empty, not "None"
 
 
 def test_training_seeds_are_averaged_in_the_main_table_and_their_spread_reported(tmp_path):
