@@ -11,7 +11,7 @@ from vptwin_rt.cli import verb
 
 def _args(p) -> None:
     p.add_argument("--scale", default="micro", choices=SCALE_NAMES,
-                   help="micro: CI, one family, minutes; small: a 2-core machine, about 2 hours; paper: the published "
+                   help="micro: CI, one family, minutes; small: a 2-core machine, hours; paper: the published "
                         "sizes, for a GPU (default micro)")
     p.add_argument("--families", help="comma list of task families (default: the scale's)")
     p.add_argument("--out", type=Path, default=Path("bench_out"), help="output folder (default bench_out/)")
