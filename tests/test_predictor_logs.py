@@ -75,6 +75,7 @@ def test_train_both_stages_from_logs_through_the_cli(logs, tmp_path, capsys):
     assert main(["train", "--stage", "2", "--steps", "5", "--failmix", "--resume", *common]) == 0
     assert json.loads(capsys.readouterr().out)["steps"] == 5
     manifest = json.loads((out / "config.json").read_text())
+    assert manifest["config"]["image_size"] == 32  # the logs' frame side: 32 px logs are not resized
     assert set(manifest["stages"]["2"]["data"]) == {str(logs / n) for n in ("ok0.mcap", "ok1.mcap", "fail2.mcap")}
     predictor = load_predictor(str(out))
     ep = synthetic_episode(0, frames=6, size=32, seeds=3)
@@ -96,6 +97,17 @@ def test_cli_user_errors_are_one_line(logs, tmp_path, capsys):
     assert main(["train", "--stage", "1", "--family", "grasp_cup", "--logs", str(bad),
                  "--out", str(tmp_path / "y"), "--quiet"]) == 1
     assert "bad.mcap" in capsys.readouterr().err
+    # the tiny config (128 px by itself) trains at the logs' 32 px unless told; a side that is no multiple of 16
+    # is refused before anything is written
+    assert main(["train", "--stage", "1", "--config", "tiny", "--steps", "1", "--family", "grasp_cup", "--logs",
+                 str(logs), "--out", str(tmp_path / "t32"), "--quiet"]) == 0
+    assert json.loads((tmp_path / "t32" / "config.json").read_text())["config"]["image_size"] == 32
+    assert main(["train", "--stage", "1", "--config", "tiny", "--image-size", "40", "--family", "grasp_cup",
+                 "--logs", str(logs), "--out", str(tmp_path / "t40"), "--quiet"]) == 1
+    assert "--image-size must be a multiple of 16" in capsys.readouterr().err and not (tmp_path / "t40").exists()
+    assert main(["train", "--stage", "2", "--image-size", "32", "--family", "grasp_cup", "--logs", str(logs),
+                 "--out", str(tmp_path / "t32"), "--quiet"]) == 1
+    assert "--image-size is for stage 1" in capsys.readouterr().err
 
 
 def test_only_the_train_split_and_each_episode_once(tmp_path):

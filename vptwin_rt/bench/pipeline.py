@@ -270,7 +270,8 @@ class Bench:
         core = L.model(family, None, "core")
         steps = [self._train(f"train/{family}/stage1", f"train stage 1 of {family} (encoder + consistency decoder)",
                              family, core, lambda: [p for p in self.episodes(family) if self.meta(p).split == "train"],
-                             ["--stage", "1", "--steps", str(s.stage1_steps), "--seed", "0"], [])]
+                             ["--stage", "1", "--steps", str(s.stage1_steps), "--image-size", str(s.size),
+                              "--seed", "0"], [])]
         stage1 = steps[0].id
         for setting in s.settings:
             if family not in s.families_of(setting):

@@ -20,6 +20,9 @@ def _args(p: argparse.ArgumentParser) -> None:
                    help="stage 2: sim = VPTwin-Core (rollout clips on channels); none = action-only IWS baseline")
     p.add_argument("--config", choices=tuple(CONFIGS), default="tiny", help="model size (stage 1; default tiny)")
     p.add_argument("--steps", type=int, help="total steps of this stage (default: the config's)")
+    p.add_argument("--image-size", type=int, default=None,
+                   help="stage 1: the model's frame side in px, a multiple of 16 (default: the logs' frame side, "
+                        "so 64 px logs are not upsampled; stage 2 keeps stage 1's)")
     p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     p.add_argument("--resume", action="store_true", help="continue this stage from its last checkpoint")
     p.add_argument("--failmix", action="store_true",
@@ -39,6 +42,17 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
+def _frame_side(episodes) -> int:
+    """The logs' square frame side; logs of mixed or non-square sizes need an explicit --image-size."""
+    from vptwin_rt.errors import VPTwinError
+
+    shapes = {tuple(ep.observation.shape[1:3]) for ep in episodes}
+    if len(shapes) != 1 or len({*next(iter(shapes))}) != 1:
+        raise VPTwinError(f"the logs' frames are {', '.join(f'{w}x{h}' for h, w in sorted(shapes))}: pass "
+                          "--image-size for the model's frame side")
+    return shapes.pop()[0]
+
+
 @verb("train", help="Train the video predictor (stage 1 or 2) for one task family from logs", args=_args)
 def train(args: argparse.Namespace) -> int:
     from vptwin_rt.errors import VPTwinError
@@ -48,6 +62,8 @@ def train(args: argparse.Namespace) -> int:
 
     if args.steps is not None and args.steps < 1:
         raise VPTwinError(f"--steps must be at least 1, got {args.steps}")
+    if args.stage == 2 and args.image_size is not None:
+        raise VPTwinError("--image-size is for stage 1 (stage 2 uses the size its stage 1 was trained at)")
     if args.stage == 1 and args.latent_cache:
         raise VPTwinError("--latent-cache is for stage 2 (stage 1 trains the encoder it would key on)")
     if args.threads < 1:
@@ -60,8 +76,12 @@ def train(args: argparse.Namespace) -> int:
                                           None if args.split == "any" else args.split)
     progress = not args.quiet
     if args.stage == 1:
-        result = train_stage1(episodes, args.out, make_config(args.config), args.family, args.steps, args.seed,
-                              args.resume, hashes, progress)
+        size = args.image_size if args.image_size is not None else _frame_side(episodes)
+        if not 16 <= size <= 1024 or size % 16:
+            raise VPTwinError(f"--image-size must be a multiple of 16 in 16..1024, got {size}"
+                              + ("" if args.image_size is not None else " (the logs' frame side; pass --image-size)"))
+        result = train_stage1(episodes, args.out, make_config(args.config, image_size=size), args.family, args.steps,
+                              args.seed, args.resume, hashes, progress)
     else:
         result = train_stage2(episodes, args.out, args.steps, args.seed, args.resume, args.context,
                               args.context_slots, args.anchor, args.stage1, hashes, progress, args.latent_cache)
