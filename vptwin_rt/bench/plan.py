@@ -117,11 +117,10 @@ SCALES: dict[str, Scale] = {
                    stage1_steps=4, stage2_steps=4, train_seeds=(0,), ablation_families=("open_close_drawer",),
                    failure_attempts=2, failure_modes=("never_open",), eval_size=0, fid_fvd=False,
                    policy_steps=20),
-    # This 2-core machine: the tiny config at 64 px, where it trains three times as fast as at 128 px (on two
-    # threads stage 1 15.8 and stage 2 5.7 steps/s, inference 42 fps: benchmarks/bench_predictor.py --size
-    # 64), rollouts take ~4 s per episode and setting. 28 attempts keep ~26 (~19 train / 3-4 val / 3-4 test).
-    # One family and setting's main table: stage 1 (~1.6 min, shared by both settings) + two stage-2 models
-    # (~3.5 min by the synthetic benchmark; ~5 min each measured on real banks) + rollouts (~1.5 min) + replays;
+    # This 2-core machine: the tiny config at 64 px (stage 2 on real banks 4.3 steps/s on two threads, three
+    # times 128 px; rollouts ~3.5 s per episode and setting for the rigid families). 28 attempts keep ~26
+    # (~19 train / 3-4 val / 3-4 test). One family and setting's main table: stage 1 (shared by both
+    # settings) + two stage-2 models of 600 steps (~2.5 min each) + rollouts + replays, about 10 minutes;
     # grasp_cup and open_close_drawer also train a second seed (measured-catalog), a 3-slot and a failmix model
     # and run the ablations, the context-count one on measured-catalog only (docs/bench.md).
     "small": Scale(name="small", families=FAMILIES, vlm_families=VLM_FAMILIES,
