@@ -58,7 +58,8 @@ def _same(a, b) -> bool:
 def test_a_judge_request_survives_the_wire(captured):
     drawer = O.Drawer(pos=(0.0123456789, -0.2), lid_well=0.0031)  # a drawer scene's geometry, every field back
     for request in [*captured, replace(captured[0], drawer=drawer)]:
-        back = services.read_judge_request(services.judge_request("trial-1", request))
+        trial_id, back = services.read_judge_request(services.judge_request("trial-1", request))
+        assert trial_id == "trial-1"
         for f in ("note", "index", "round", "task", "demo", "drawer"):
             assert getattr(back, f) == getattr(request, f), f
         assert all(_same(getattr(back.ctx, f.name), getattr(request.ctx, f.name)) for f in fields(request.ctx))

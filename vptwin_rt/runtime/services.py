@@ -248,7 +248,7 @@ def judge_request(trial_id: str, request) -> bytes:
 
 
 def read_judge_request(data: bytes):
-    """The `JudgeRequest` a judge node hands its backend (the rollout holds seed 0 only)."""
+    """(trial id, the `JudgeRequest` a judge node hands its backend; its rollout holds seed 0 only)."""
     from vptwin_rt.planner.backend import JudgeRequest
     from vptwin_rt.planner.notes import note_from_dict
     from vptwin_rt.planner.skills import SceneContext
@@ -280,8 +280,8 @@ def read_judge_request(data: bytes):
     clip = [image_array(msg, t.name) for t, msg in items if topics.seed_of(t.name) == seed and t.schema is m.RawImage]
     rollout = Rollout(clips=np.stack(clip)[None] if clip else np.zeros((0,), np.uint8), seed_ids=[seed],
                       end_states=[], **state_arrays(states[0]))
-    return JudgeRequest(note, head.substage, images[_CURRENT], images[_I0], rollout, stills or None, ctx, drawer,
-                        head.round, demo, head.task)
+    return head.trial_id, JudgeRequest(note, head.substage, images[_CURRENT], images[_I0], rollout, stills or None,
+                                       ctx, drawer, head.round, demo, head.task)
 
 
 def serve_judge(backend, data: bytes) -> bytes:
@@ -289,8 +289,7 @@ def serve_judge(backend, data: bytes) -> bytes:
     from vptwin_rt.planner.backend import verdict_message
     from vptwin_rt.planner.trial import vlm_records
 
-    trial_id = _head(wire.decode_batch(data), topics.JUDGE_SERVICE).trial_id
-    request = read_judge_request(data)
+    trial_id, request = read_judge_request(data)
     verdict = backend.judge(request)
     items: list = [(topics.VERDICT, verdict_message(verdict, trial_id, request.index, request.round, 0,
                                                     backend.backend_id))]
