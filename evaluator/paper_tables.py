@@ -34,6 +34,7 @@ SUCCESS = "coalesce(p.outcome, '') <> 'failure'"
 SUCCESS_Q = SUCCESS.replace("p.", "q.")
 MAIN = f"p.context_label = '' AND p.start_mode = 'first' AND {SUCCESS}"  # the main tables' predictions
 PSNR_GOAL_DB = 3.0  # VPTwin-Core >= action-only + 3.0 dB (the paper: +2.99 / +3.32 dB family-averaged)
+REFERENCES = ("copy-last", "sim-seed0")  # the trivial references both learned models must beat (model ids)
 SMALL_N = 2  # fail-context cases with n <= 2 are marked (tab:fail_k_548)
 
 
@@ -395,15 +396,46 @@ def goal_lines(con, main: ScoreSet, order: list[str]) -> list[str]:
         detail = "" if ok is None else f": {o:.2f} vs {b:.2f} dB ({o - b:+.2f})"
         lines.append(f"- VPTwin-Core >= action-only + {PSNR_GOAL_DB:.1f} dB, {setting_title(setting)}, "
                      f"family-averaged PSNR{detail} — **{verdict(ok)}**")
+    references = [m for m in order if ids.get(m) in REFERENCES]
+    for setting in sorted(main.scores):
+        for model in [m for m in (base, ours) if m]:
+            parts, oks = [], []
+            for metric in ("psnr", "ssim"):
+                v = _family_mean(main, setting, model, metric).mean
+                refs = [(r, _family_mean(main, setting, r, metric).mean) for r in references]
+                refs = [(r, x) for r, x in refs if x is not None]
+                if v is None or len(refs) < len(REFERENCES):
+                    oks.append(None)
+                    continue
+                oks.append(all(v > x for _, x in refs))
+                digits = DIGITS[metric]
+                parts.append(f"{LABELS[metric]} {v:.{digits}f} vs " + ", ".join(f"{r} {x:.{digits}f}" for r, x in refs))
+            ok = None if None in oks else all(oks)
+            detail = "" if ok is None else ": " + "; ".join(parts)
+            lines.append(f"- {model} above {' and '.join(REFERENCES)} in PSNR and SSIM, {setting_title(setting)}, "
+                         f"family-averaged{detail} — **{verdict(ok)}**")
     if ours:
         k0 = family_scores(con, f"p.model = ? AND p.context_k = 0 AND {MAIN}", [ours], main=False)
         k1 = family_scores(con, f"p.model = ? AND p.context_k = 1 AND {MAIN}", [ours], main=False)
+        # k = 10 from the training seed(s) the k < 10 runs used, so the gain is not a seed-to-seed difference
+        k10 = family_scores(con, f"p.model = ? AND p.context_k = 10 AND {MAIN} AND p.model_id IN (SELECT DISTINCT "
+                                 f"q.model_id FROM predictions q WHERE q.model = ? AND q.context_k = 1)",
+                            [ours, ours], main=False)
         for setting in sorted(set(k0.scores) | set(k1.scores)) or ["—"]:
             a = _family_mean(k0, setting, ours, "psnr").mean
             c = _family_mean(k1, setting, ours, "psnr").mean
             ok = None if a is None or c is None else a < c
             detail = "" if ok is None else f": {a:.2f} vs {c:.2f} dB"
             lines.append(f"- k=0 below k=1 ({ours}), {setting_title(setting)}, PSNR{detail} — **{verdict(ok)}**")
+            families = set(k1.scores.get(setting, {}).get(ours, {}))  # k = 10 on the families the k = 1 runs cover
+            z = _mean_std([k10.scores.get(setting, {}).get(ours, {}).get(f, {}).get("psnr", Cell(None)).mean
+                           for f in sorted(families)]).mean
+            ok = None if a is None or c is None or z is None else (c - a) > 0.5 * (z - a)
+            detail = "" if ok is None else f": k=0 {a:.2f}, k=1 {c:.2f}, k=10 {z:.2f} dB"
+            if ok is not None and z > a:
+                detail += f" ({(c - a) / (z - a):.0%} of the gain)"
+            lines.append(f"- k=1 recovers most (> 50 %) of the k=10 gain ({ours}), {setting_title(setting)}, "
+                         f"PSNR{detail} — **{verdict(ok)}**")
     rows = con.execute("""
         SELECT p.start_mode, p.model, avg(e.psnr) FROM episode_metrics e JOIN predictions p USING (pred_path, name)
         WHERE p.outcome = 'failure' AND p.family = 'open_close_drawer' AND e.horizon = 'full' GROUP BY ALL
@@ -462,6 +494,13 @@ def critic_table(con) -> list[str]:
                     text = f"**{text}**"
                 row.append(text)
         lines.append("| " + " | ".join(row) + " |")
+    # the confusion counts behind each ratio (tab:real_critic gives them in the text)
+    counts = con.execute("SELECT planner, family, n_trials, n_decided, tp, fp, tn, fn FROM critic_scores "
+                         "ORDER BY family, planner").fetchall()
+    lines += ["", *_header(["Method", "Task family", "Trials", "Decided", "TP", "FP", "TN", "FN"])]
+    for planner, family, *numbers in counts:
+        lines.append(f"| {planner} | {family_title(family)} | " + " | ".join(
+            "—" if v is None else str(v) for v in numbers) + " |")
     return lines
 
 

@@ -84,7 +84,8 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
         critic = T.critic_table(con)
         if critic:
             lines += ["## Planner critic agreement", "", "Success = accepted plans that succeeded / trials; "
-                      "precision, recall, F1 as Appendix \"Critic agreement\" (na: undefined).", ""]
+                      "precision, recall, F1 as Appendix \"Critic agreement\" (na: undefined); the second table "
+                      "holds the counts behind them (— where no plan was judged).", ""]
             lines += critic + [""]
         if step_rows is not None:
             lines += ["## Bench steps", "", "Wall time of each step's last run (a cached step keeps the time it "

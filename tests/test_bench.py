@@ -223,9 +223,14 @@ def _metric_db(tmp_path: Path, second_seed: bool = False) -> Path:
         for episode, value in zip(episodes[family], values):
             add(_pred_row(D, model, model, ids[model], family, episode, uses_seeds=model == "vptwin",
                           k=10 if model == "vptwin" else 0), value)
+    # the trivial references: copy-last family PSNR 26 / 24 (-> 25.00), SSIM 0.75; sim-seed0 20 / 21, SSIM 0.7
+    for model, k, values, ssim in (("copy-last", 0, (26.0, 24.0), 0.75), ("sim-seed0", 10, (20.0, 21.0), 0.7)):
+        for family, value in zip(episodes, values):
+            for episode in episodes[family]:
+                add(_pred_row(D, model, model, model, family, episode, k=k, uses_seeds=k > 0), value, ssim=ssim)
     if second_seed:  # training seed 1 of VPTwin-Core on grasp: 26 and 28 (family 27), SSIM 0.7
         for episode, value in zip(episodes["grasp_cup"], (26.0, 28.0)):
-            add(_pred_row(D, "vptwin-s1", "vptwin", ids["vptwin"], "grasp_cup", episode), value, ssim=0.7)
+            add(_pred_row(D, "vptwin-s1", "vptwin", ids["vptwin"] + "-s1", "grasp_cup", episode), value, ssim=0.7)
     add(_pred_row(D, "k0", "vptwin", ids["vptwin"], "grasp_cup", "g1", k=0), 20.0)
     for seed, value in enumerate((27.0, 28.0, 29.0)):
         add(_pred_row(D, f"k1-e{seed}", "vptwin", ids["vptwin"], "grasp_cup", "g1", k=1, seed=seed), value)
@@ -299,13 +304,20 @@ def test_report_tables_laid_out_as_the_paper(tmp_path):
     assert re.search(r"failmix >= success-only on drawer failures, first frame.*21\.00 vs 20\.00 dB — \*\*met\*\*",
                      goals)
     assert "**no data**" in goals  # the perturbed start was never replayed
+    # both learned models against copy-last (25.00 / 0.750) and sim-seed0 (20.50 / 0.700): iws misses on PSNR
+    assert re.search(r"- vptwin above copy-last and sim-seed0 .*PSNR 28\.00 vs copy-last 25\.00, sim-seed0 20\.50; "
+                     r"SSIM 0\.800 vs copy-last 0\.750, sim-seed0 0\.700 — \*\*met\*\*", goals)
+    assert re.search(r"- iws above copy-last and sim-seed0 .*PSNR 24\.00 vs copy-last 25\.00.* — \*\*MISSED\*\*", goals)
+    # k=1 (28) over k=0 (20) against k=10 on the family the k runs cover (grasp, 30): 80 % of the gain
+    assert re.search(r"k=1 recovers most .*k=0 20\.00, k=1 28\.00, k=10 30\.00 dB \(80% of the gain\) — \*\*met\*\*",
+                     goals)
     assert "| 1 | record | 12.5 | `vptwin record` |" in text
     # the metric rows as CSV: every (prediction run, episode, horizon) of the database once, with its provenance
     import csv
 
     with open(tmp_path / "report" / "metric_rows.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 2 * 17  # 17 predictions of the hand-made set, full and prefix30 each
+    assert len(rows) == 2 * 27  # 27 predictions of the hand-made set, full and prefix30 each
     (g1,) = [r for r in rows if (r["name"], r["episode_id"], r["horizon"]) == ("vptwin", "g1", "full")]
     assert (g1["family"], g1["setting"], g1["context_k"], g1["start_mode"], float(g1["psnr"])) == \
         ("grasp_cup", "measured-catalog", "10", "first", 29.0)
@@ -325,6 +337,8 @@ def test_training_seeds_are_averaged_in_the_main_table_and_their_spread_reported
     assert _row(seeds, "Measured-catalog")[1:] == ["Grasp Cup", "vptwin", "2", "30.00 / 27.00", "3.00",
                                                    "0.800 / 0.700", "0.100"]
     assert "Open and Close Drawer" not in seeds  # one training seed there: no spread to report
+    # the k=10 of the k=1 gain is the training seed the k runs used (seed 0: 30), not both seeds' 28.5
+    assert re.search(r"k=1 recovers most .*k=10 30\.00 dB", text.split("## Goals")[1].split("##")[0])
     one_seed = tmp_path / "one-seed"
     one_seed.mkdir()
     write_report(_metric_db(one_seed), one_seed / "report", plots=False)

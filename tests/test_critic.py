@@ -129,6 +129,9 @@ def test_no_decision_trials_from_logs_to_the_critic_table(tmp_path: Path, monkey
     assert rows["ours"][:3] == (4, 3, 1) and rows["ours"][7] == pytest.approx(1 / 4)
     assert "| pi05 | **2/4** | na | na | na |" in table  # the better success rate is bold
     assert "| ours | 1/4 | 0.50 | 1.00 | 0.67 |" in table
+    counts = {line.split(" | ")[0]: line for line in table if line.endswith(" |") and line.count(" | ") == 7}
+    assert counts["| ours"].split(" | ")[2:] == ["4", "3", "1", "1", "1", "0 |"]  # trials, decided, TP FP TN FN
+    assert counts["| pi05"].split(" | ")[2:] == ["4", "0", "—", "—", "—", "— |"]  # no decision: no counts
 
 
 def test_logs_written_before_no_decision_read_as_decided(tmp_path: Path):
