@@ -218,7 +218,7 @@ class OfflineBackend:
         vp = None
         if request.stills is not None:
             vp = J.vp_check(family, stage.test.kind, request.stills, request.ctx.object_xy, expect["goal"][:2],
-                            request.drawer, contact=request.index == 1)
+                            request.drawer, contact=request.index == 1, i0=request.i0)
         code = sim.code or (vp.code if vp is not None else "")
         feedback = sim.text + ("" if vp is None else "; " + vp.text)
         score = sim.score + (0.0 if vp is None else vp.score)

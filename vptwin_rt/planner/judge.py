@@ -30,6 +30,7 @@ DISTURB_MAX = 0.01
 VACATED_MIN = 0.6  # the cup has left its spot: this much of its I0 base region shows bare table
 VACATED_MAX_PLACED = 0.45
 DARK_NEAR_MIN = 12  # dark (gripper) pixels on or next to the cup's image region
+DARK_V = 50  # HSV value below which a pixel is dark (the black gripper; the table is ~155)
 KNOB_VISIBLE_MIN = 2
 CUP_RADIUS = 0.03
 TRAY_COVER_OPEN = 0.85  # fraction of the strip in front of the cabinet the extended tray covers
@@ -141,7 +142,7 @@ def object_mask(rgb: np.ndarray) -> np.ndarray:
 def dark_mask(rgb: np.ndarray) -> np.ndarray:
     """Dark, unsaturated pixels: the black gripper (the backdrop is excluded by the callers' regions)."""
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
-    return (hsv[..., 2] < 50) & (hsv[..., 1] < 90)
+    return (hsv[..., 2] < DARK_V) & (hsv[..., 1] < 90)
 
 
 def projected(cam: Camera, points: np.ndarray) -> np.ndarray:
@@ -178,13 +179,23 @@ def vacated(rgb: np.ndarray, slot_xy: np.ndarray) -> float:
     return float(table_like(rgb, cup_region(cam, slot_xy, 0.0, 0.12, 0.05))[base].mean())
 
 
-def gripper_near(rgb: np.ndarray, region: np.ndarray, grow: int = 2) -> int:
-    """Dark pixels on or next to `region`, below the horizon (the backdrop is dark too)."""
+def gripper_near(rgb: np.ndarray, region: np.ndarray, grow: int = 2, before: np.ndarray | None = None) -> int:
+    """Dark pixels on or next to `region`, below the horizon (the backdrop is dark too). With `before` (a frame
+    of the same view without the hand there), the pixels that turned dark since: a predicted gripper is as dark
+    as the real one but carries a colour cast (median V 25-45 at saturation 100-160 on the bench's 64 px
+    predictions, where the real gripper is unsaturated), so the unsaturated test of `dark_mask` misses it;
+    darkening against `before` needs no colour, and the cup's own dark shading is in both frames."""
     cam = Camera(rgb.shape[1], rgb.shape[0])
     near = cv2.dilate(region.astype(np.uint8), np.ones((2 * grow + 1, 2 * grow + 1), np.uint8)).astype(bool)
     rows = np.flatnonzero(table_region(cam).any(axis=1))
     near[: rows.min()] = False
-    return int((dark_mask(rgb) & near).sum())
+    if before is None:
+        return int((dark_mask(rgb) & near).sum())
+    return int((_very_dark(rgb) & ~_very_dark(before) & near).sum())
+
+
+def _very_dark(rgb: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)[..., 2] < DARK_V
 
 
 def upright(rgb: np.ndarray, slot_xy: np.ndarray) -> bool:
@@ -214,10 +225,12 @@ def tray_cover(rgb: np.ndarray, drawer: O.Drawer) -> float:
 
 
 def vp_check(family: str, test_kind: str, stills: list[np.ndarray], slot_xy: np.ndarray, goal_xy: np.ndarray,
-             drawer: O.Drawer | None, contact: bool = False) -> Check:
+             drawer: O.Drawer | None, contact: bool = False, i0: np.ndarray | None = None) -> Check:
     """A substage's test on the predicted stills at 0, 20, ..., 100 % (pixels only: the slot from RECONSTRUCT,
     the place the note sets the object down, `goal_xy`, and the catalog drawer of the reconstructed scene).
-    `contact`: this hand_at substage ends with the fingers at the object (the approach, not the standoff)."""
+    `contact`: this hand_at substage ends with the fingers at the object (the approach, not the standoff);
+    `i0`: the trial's first image (no hand near the object), against which the approach's gripper is seen
+    (without it: the first still)."""
     end = stills[-1]
     cam = Camera(end.shape[1], end.shape[0])
     if family == "grasp_cup":
@@ -226,7 +239,8 @@ def vp_check(family: str, test_kind: str, stills: list[np.ndarray], slot_xy: np.
             if max(gone) > VACATED_MIN:
                 return _fail("object_disturbed", f"video: the cup left its spot ({max(gone):.2f} of its base is "
                              "table in some still)", 0.3)
-            dark = gripper_near(end, cup_region(cam, slot_xy, 0.0, 0.10))
+            before = stills[0] if i0 is None else i0
+            dark = gripper_near(end, cup_region(cam, slot_xy, 0.0, 0.10), before=before)
             if contact and dark < DARK_NEAR_MIN:
                 return _fail("missed_object", f"video: no gripper at the cup ({dark} px)", 0.5)
             return _pass(f"video: the cup stands, gripper {dark} px at it")
