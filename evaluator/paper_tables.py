@@ -417,24 +417,27 @@ def goal_lines(con, main: ScoreSet, order: list[str]) -> list[str]:
     if ours:
         k0 = family_scores(con, f"p.model = ? AND p.context_k = 0 AND {MAIN}", [ours], main=False)
         k1 = family_scores(con, f"p.model = ? AND p.context_k = 1 AND {MAIN}", [ours], main=False)
-        # k = 10 from the training seed(s) the k < 10 runs used, so the gain is not a seed-to-seed difference
-        k10 = family_scores(con, f"p.model = ? AND p.context_k = 10 AND {MAIN} AND p.model_id IN (SELECT DISTINCT "
-                                 f"q.model_id FROM predictions q WHERE q.model = ? AND q.context_k = 1)",
-                            [ours, ours], main=False)
+        # the full k (10, or the bank's seed count) from the training seed(s) the k = 1 runs used, so the gain is
+        # not a seed-to-seed difference
+        full_k = con.execute(f"SELECT max(p.context_k) FROM predictions p WHERE p.model = ? AND {MAIN}",
+                             [ours]).fetchone()[0]
+        kf = family_scores(con, f"p.model = ? AND p.context_k = ? AND {MAIN} AND p.model_id IN (SELECT DISTINCT "
+                                f"q.model_id FROM predictions q WHERE q.model = ? AND q.context_k = 1)",
+                           [ours, full_k, ours], main=False)
         for setting in sorted(set(k0.scores) | set(k1.scores)) or ["—"]:
             a = _family_mean(k0, setting, ours, "psnr").mean
             c = _family_mean(k1, setting, ours, "psnr").mean
             ok = None if a is None or c is None else a < c
             detail = "" if ok is None else f": {a:.2f} vs {c:.2f} dB"
             lines.append(f"- k=0 below k=1 ({ours}), {setting_title(setting)}, PSNR{detail} — **{verdict(ok)}**")
-            families = set(k1.scores.get(setting, {}).get(ours, {}))  # k = 10 on the families the k = 1 runs cover
-            z = _mean_std([k10.scores.get(setting, {}).get(ours, {}).get(f, {}).get("psnr", Cell(None)).mean
+            families = set(k1.scores.get(setting, {}).get(ours, {}))  # the full k on the families k = 1 covers
+            z = _mean_std([kf.scores.get(setting, {}).get(ours, {}).get(f, {}).get("psnr", Cell(None)).mean
                            for f in sorted(families)]).mean
             ok = None if a is None or c is None or z is None else (c - a) > 0.5 * (z - a)
-            detail = "" if ok is None else f": k=0 {a:.2f}, k=1 {c:.2f}, k=10 {z:.2f} dB"
+            detail = "" if ok is None else f": k=0 {a:.2f}, k=1 {c:.2f}, k={full_k} {z:.2f} dB"
             if ok is not None and z > a:
                 detail += f" ({(c - a) / (z - a):.0%} of the gain)"
-            lines.append(f"- k=1 recovers most (> 50 %) of the k=10 gain ({ours}), {setting_title(setting)}, "
+            lines.append(f"- k=1 recovers most (> 50 %) of the k={full_k} gain ({ours}), {setting_title(setting)}, "
                          f"PSNR{detail} — **{verdict(ok)}**")
     rows = con.execute("""
         SELECT p.start_mode, p.model, avg(e.psnr) FROM episode_metrics e JOIN predictions p USING (pred_path, name)

@@ -375,6 +375,9 @@ def test_bench_micro_end_to_end_then_cached_then_one_changed_episode(tmp_path):
         assert part in report, part
     for model in ("vptwin", "iws", "copy-last", "sim-seed0"):
         assert f"| {model} |" in report, model
+    # the micro banks hold 3 seeds: the k=1 gain is measured against that full k, not a k=10 it never ran
+    gain = next(line for line in report.splitlines() if line.startswith("- k=1 recovers most"))
+    assert "k=3 gain" in gain and "no data" not in gain, gain
     # Stage 2 and the checkpoint replays share the family's encoded clips (one entry per clip, not per model).
     assert "--latent-cache latents" in first.stdout and any((out / "latents").rglob("*.safetensors"))
 
