@@ -182,9 +182,10 @@ def vacated(rgb: np.ndarray, slot_xy: np.ndarray) -> float:
 def gripper_near(rgb: np.ndarray, region: np.ndarray, grow: int = 2, before: np.ndarray | None = None) -> int:
     """Dark pixels on or next to `region`, below the horizon (the backdrop is dark too). With `before` (a frame
     of the same view without the hand there), the pixels that turned dark since: a predicted gripper is as dark
-    as the real one but carries a colour cast (median V 25-45 at saturation 100-160 on the bench's 64 px
-    predictions, where the real gripper is unsaturated), so the unsaturated test of `dark_mask` misses it;
-    darkening against `before` needs no colour, and the cup's own dark shading is in both frames."""
+    as the real one but carries a colour cast (median V 24-29 at saturation 133-143 on the small bench's val
+    predictions, `benchmarks/bvp_gripper_pixels.py`; the real gripper is unsaturated), so the unsaturated test
+    of `dark_mask` misses it; darkening against `before` needs no colour, and the cup's own dark shading is in
+    both frames."""
     cam = Camera(rgb.shape[1], rgb.shape[0])
     near = cv2.dilate(region.astype(np.uint8), np.ones((2 * grow + 1, 2 * grow + 1), np.uint8)).astype(bool)
     rows = np.flatnonzero(table_region(cam).any(axis=1))
