@@ -256,9 +256,11 @@ def training_seed_table(con, order: list[str]) -> list[str]:
     return lines
 
 
-def _family_mean(scores: ScoreSet, setting: str, model: str, metric: str) -> Cell:
+def _family_mean(scores: ScoreSet, setting: str, model: str, metric: str, families=None) -> Cell:
+    """Mean +- std across the model's families (or the given ones) of its family scores."""
     fams = scores.scores.get(setting, {}).get(model, {})
-    return _mean_std([fams[f].get(metric, Cell(None)).mean for f in fams])
+    return _mean_std([fams[f].get(metric, Cell(None)).mean for f in (fams if families is None else families)
+                      if f in fams])
 
 
 def context_k_table(con, order: list[str], skipped: frozenset[str] = frozenset()) -> list[str]:
@@ -430,9 +432,8 @@ def goal_lines(con, main: ScoreSet, order: list[str]) -> list[str]:
             ok = None if a is None or c is None else a < c
             detail = "" if ok is None else f": {a:.2f} vs {c:.2f} dB"
             lines.append(f"- k=0 below k=1 ({ours}), {setting_title(setting)}, PSNR{detail} — **{verdict(ok)}**")
-            families = set(k1.scores.get(setting, {}).get(ours, {}))  # the full k on the families k = 1 covers
-            z = _mean_std([kf.scores.get(setting, {}).get(ours, {}).get(f, {}).get("psnr", Cell(None)).mean
-                           for f in sorted(families)]).mean
+            families = sorted(k1.scores.get(setting, {}).get(ours, {}))  # the full k on the families k = 1 covers
+            z = _family_mean(kf, setting, ours, "psnr", families).mean
             ok = None if a is None or c is None or z is None else (c - a) > 0.5 * (z - a)
             detail = "" if ok is None else f": k=0 {a:.2f}, k=1 {c:.2f}, k={full_k} {z:.2f} dB"
             if ok is not None and z > a:
