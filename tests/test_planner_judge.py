@@ -31,31 +31,56 @@ def test_vp_sees_the_cup_lifted_only_while_it_is_up(grasp):
     assert end.ok, end.text  # the demo set the cup back down upright and went home
 
 
-def test_vp_sees_the_gripper_at_the_cup_by_what_darkened_since_i0(grasp):
-    """The approach's b_vp: the gripper at the cup is the pixels near it that turned dark since I0. The cup's own
-    dark shading is no gripper (the plain dark-pixel count finds 12+ of them at I0 on this layout), and a
-    gripper with the colour cast a predictor gives it (dark but saturated) is still one."""
+@pytest.fixture(scope="module")
+def grasp_far():
+    return run_demo("grasp_cup", "far", seed=4, size=64)
+
+
+def _approach(i0, end, xy):
+    return J.vp_check("grasp_cup", "hand_at", [i0, end], xy, xy, None, contact=True, i0=i0)
+
+
+@pytest.mark.parametrize("slot", ["right", "far"])
+def test_vp_sees_the_hand_at_the_cup_by_what_changed_since_i0(grasp, grasp_far, slot):
+    """The approach's b_vp: the hand at the cup is a share of the cup's surroundings changed since I0. It passes
+    with the jaw closing at the cup, fails with the hand at home, and still passes on the gripper as the small
+    bench's predictions render it: colour-cast (dark but saturated) at the right slot, dark grey (V ~56, above
+    the dark threshold) at the far slot, where the old count of pixels turned dark below the horizon read 1-8."""
     import cv2
 
-    xy = np.asarray(rig.MARKERS["right"])
-    i0 = grasp.frames[0]
-    closing = int(np.flatnonzero(np.diff(grasp.actions[:, 13]) < -1e-6)[0])  # the jaw starts to close at the cup
-    at_cup = grasp.frames[closing]
-    region = J.cup_region(J.Camera(64, 64), xy, 0.0, 0.10)
-    assert J.gripper_near(i0, region) >= J.DARK_NEAR_MIN  # shading the plain count takes for a gripper
+    demo = grasp if slot == "right" else grasp_far
+    xy = np.asarray(rig.MARKERS[slot])
+    i0 = demo.frames[0]
+    closing = int(np.flatnonzero(np.diff(demo.actions[:, 13]) < -1e-6)[0])  # the right jaw starts to close
+    at_cup = demo.frames[closing]
+    assert not _approach(i0, i0, xy).ok and _approach(i0, i0, xy).code == "missed_object"
+    assert not any(_approach(i0, demo.frames[i], xy).ok for i in range(8))  # the hand still at home
+    assert _approach(i0, at_cup, xy).ok, _approach(i0, at_cup, xy).text
+    value = cv2.cvtColor(at_cup, cv2.COLOR_RGB2HSV)[..., 2]
+    gripper = (value < J.DARK_V) & (cv2.cvtColor(i0, cv2.COLOR_RGB2HSV)[..., 2] >= J.DARK_V)
+    rendered = at_cup.copy()
+    if slot == "right":  # every dark pixel's two lower channels at 40 % of its value: V kept, saturation ~150
+        top = rendered.max(axis=-1, keepdims=True)
+        rendered[gripper] = np.where(rendered == top, rendered, (0.4 * top).astype(np.uint8))[gripper]
+    else:
+        rendered[gripper] = 56
+    assert _approach(i0, rendered, xy).ok, _approach(i0, rendered, xy).text
 
-    def approach(end):
-        return J.vp_check("grasp_cup", "hand_at", [i0, end], xy, xy, None, contact=True, i0=i0)
 
-    assert not approach(i0).ok and approach(i0).code == "missed_object"
-    assert approach(at_cup).ok, approach(at_cup).text
-    cast = at_cup.copy()  # every dark pixel's two lower channels at 40 % of its value: V kept, saturation ~150
-    dark = cv2.cvtColor(cast, cv2.COLOR_RGB2HSV)[..., 2] < J.DARK_V
-    top = cast.max(axis=-1, keepdims=True)
-    cast[dark] = np.where(cast == top, cast, (0.4 * top).astype(np.uint8))[dark]
-    assert (cv2.cvtColor(cast, cv2.COLOR_RGB2HSV)[..., 1][dark] >= 90).mean() > 0.9
-    assert J.gripper_near(cast, region) < J.DARK_NEAR_MIN  # the unsaturated test loses it ...
-    assert approach(cast).ok, approach(cast).text  # ... the darkening does not
+@pytest.mark.parametrize("slot", ["right", "far"])
+def test_vp_sees_the_cup_up_in_every_frame_it_is_lifted(grasp, grasp_far, slot):
+    """b_vp's lift test, lowered to what predicted lifts show (judge.LIFTED_MIN), still rejects every real frame
+    before the jaw closes (the far slot's base reads up to 0.21 bare table there, the hand beside the cup) and
+    passes every frame with the cup 5 cm up."""
+    demo = grasp if slot == "right" else grasp_far
+    xy = np.asarray(rig.MARKERS[slot])
+    rise = demo.poses.p("cup")[:, 2] - demo.poses.p("cup")[0, 2]
+    closing = int(np.flatnonzero(np.diff(demo.actions[:, 13]) < -1e-6)[0])
+    for i in np.flatnonzero(rise > 0.05):
+        check = J.vp_check("grasp_cup", "object_moved", [demo.frames[i]], xy, xy, None)
+        assert check.ok, (i, check.text)
+    assert not any(J.vp_check("grasp_cup", "object_moved", [demo.frames[i]], xy, xy, None).ok
+                   for i in range(closing))
 
 
 def test_vp_drawer_open_and_closed():

@@ -5,8 +5,9 @@ ours, its state is what the paper's Isaac window shows). b_vp sees only pixels â
 predicted stills at 0, 20, ..., 100 % â€” and measures them with the scene parser's camera model (the slot from
 RECONSTRUCT) and OpenCV cues, each against the frame's own table colour so a prediction in another colour domain
 is judged fairly: bare table where the cup stood (lifted / moved; a gripper occluding the base is dark, not
-table), an upright cup silhouette, dark gripper pixels at the cup, the yellow knob hidden by the hand, and the
-tray covering the table in front of the cabinet.
+table), an upright cup silhouette, the hand at the cup (what changed around it since I0), dark gripper pixels
+left there after the withdrawal, the yellow knob hidden by the hand, and the tray covering the table in front of
+the cabinet.
 Each check returns a `Check`: pass / fail, a failure code the refiner understands, a sentence, and a closeness
 score (1 = comfortably passing) used to rank candidates in critic mode.
 """
@@ -27,10 +28,19 @@ STILLS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)  # predicted stills shown to JUDGE (both
 SIM_WINDOW = (0.0, 0.5, 1.0)  # the seed-0 simulation window shown to JUDGE
 BASELINE_STILLS = STILLS  # the baseline's seed-0 stills
 DISTURB_MAX = 0.01
-VACATED_MIN = 0.6  # the cup has left its spot: this much of its I0 base region shows bare table
+VACATED_MIN = 0.6  # the cup was knocked off its spot: this much of its I0 base region shows bare table
+# The cup is up: this much of its base region shows table. On predicted frames (the small bench's failmix model,
+# 12 fresh episodes at three slots, `benchmarks/bvp_cues.py`) the base reads <= 0.08 bare before the lift and a
+# median 0.27-1.00 while the cup is 4 cm up, where the real frames read >= 0.28: 0.6 rejected lifts the video shows.
+LIFTED_MIN = 0.35
 VACATED_MAX_PLACED = 0.45
 DARK_NEAR_MIN = 12  # dark (gripper) pixels on or next to the cup's image region
 DARK_V = 50  # HSV value below which a pixel is dark (the black gripper; the table is ~155)
+# The hand is at the cup: this share of the cup's surroundings changed colour since I0 (by CHANGED_MIN in some
+# channel). Predicted frames with the hand at the cup read >= 0.28 at the centre, far and left slots but one
+# episode (0.08), <= 0.14 with the hand away (`benchmarks/bvp_cues.py`).
+REACHED_MIN = 0.2
+CHANGED_MIN = 50
 KNOB_VISIBLE_MIN = 2
 CUP_RADIUS = 0.03
 TRAY_COVER_OPEN = 0.85  # fraction of the strip in front of the cabinet the extended tray covers
@@ -179,24 +189,27 @@ def vacated(rgb: np.ndarray, slot_xy: np.ndarray) -> float:
     return float(table_like(rgb, cup_region(cam, slot_xy, 0.0, 0.12, 0.05))[base].mean())
 
 
-def gripper_near(rgb: np.ndarray, region: np.ndarray, grow: int = 2, before: np.ndarray | None = None) -> int:
-    """Dark pixels on or next to `region`, below the horizon (the backdrop is dark too). With `before` (a frame
-    of the same view without the hand there), the pixels that turned dark since: a predicted gripper is as dark
-    as the real one but carries a colour cast (median V 24-29 at saturation 133-143 on the small bench's val
-    predictions, `benchmarks/bvp_gripper_pixels.py`; the real gripper is unsaturated), so the unsaturated test
-    of `dark_mask` misses it; darkening against `before` needs no colour, and the cup's own dark shading is in
-    both frames."""
+def _near(region: np.ndarray, grow: int) -> np.ndarray:
+    return cv2.dilate(region.astype(np.uint8), np.ones((2 * grow + 1, 2 * grow + 1), np.uint8)).astype(bool)
+
+
+def gripper_near(rgb: np.ndarray, region: np.ndarray, grow: int = 2) -> int:
+    """Dark (unsaturated) pixels on or next to `region`, below the horizon (the backdrop is dark too)."""
     cam = Camera(rgb.shape[1], rgb.shape[0])
-    near = cv2.dilate(region.astype(np.uint8), np.ones((2 * grow + 1, 2 * grow + 1), np.uint8)).astype(bool)
+    near = _near(region, grow)
     rows = np.flatnonzero(table_region(cam).any(axis=1))
     near[: rows.min()] = False
-    if before is None:
-        return int((dark_mask(rgb) & near).sum())
-    return int((_very_dark(rgb) & ~_very_dark(before) & near).sum())
+    return int((dark_mask(rgb) & near).sum())
 
 
-def _very_dark(rgb: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)[..., 2] < DARK_V
+def hand_near(rgb: np.ndarray, region: np.ndarray, before: np.ndarray, grow: int = 3) -> float:
+    """Share of `region`'s surroundings whose colour changed by CHANGED_MIN or more since `before` (the same
+    view without the hand there). No colour and no horizon: a predicted gripper is dark but colour-cast, and at
+    the far slot the hand meets the cup against the dark backdrop, where only the light forearm stands out;
+    counting dark pixels below the horizon saw 1-8 of them there on predictions with the hand at the cup."""
+    near = _near(region, grow)
+    changed = np.abs(rgb.astype(np.int16) - before.astype(np.int16)).max(axis=-1) >= CHANGED_MIN
+    return float(changed[near].mean())
 
 
 def upright(rgb: np.ndarray, slot_xy: np.ndarray) -> bool:
@@ -241,12 +254,13 @@ def vp_check(family: str, test_kind: str, stills: list[np.ndarray], slot_xy: np.
                 return _fail("object_disturbed", f"video: the cup left its spot ({max(gone):.2f} of its base is "
                              "table in some still)", 0.3)
             before = stills[0] if i0 is None else i0
-            dark = gripper_near(end, cup_region(cam, slot_xy, 0.0, 0.10), before=before)
-            if contact and dark < DARK_NEAR_MIN:
-                return _fail("missed_object", f"video: no gripper at the cup ({dark} px)", 0.5)
-            return _pass(f"video: the cup stands, gripper {dark} px at it")
+            reached = hand_near(end, cup_region(cam, slot_xy, 0.0, 0.10), before)
+            if contact and reached < REACHED_MIN:
+                return _fail("missed_object", f"video: no hand at the cup ({reached:.2f} of its surroundings "
+                             "changed)", 0.5)
+            return _pass(f"video: the cup stands, the hand at it ({reached:.2f} of its surroundings changed)")
         if test_kind == "object_moved":
-            if gone[-1] < VACATED_MIN:
+            if gone[-1] < LIFTED_MIN:
                 return _fail("not_moved", f"video: the cup still stands on its spot ({gone[-1]:.2f} vacated)",
                              gone[-1])
             return _pass(f"video: the cup is up, its spot is bare ({gone[-1]:.2f})")
