@@ -412,7 +412,11 @@ def script_remove_cloth(layout: Layout, poses, comp: PlanCompiler, op: Operator)
     # centred on the cup): on 5 cm elements, where the finger lands relative to the vertices decides the grip.
     start_off = 0.14 + op.jitter(0.003)
     drag = cloth.size[0] / 2 + 0.13 + op.jitter(0.01)
-    press = np.array([c[0] + side * start_off, c[1] + op.jitter(0.003), 0.0])
+    # The right arm presses 2 cm nearer the camera: the sheet's triangulation is not mirror-symmetric, so its
+    # mirrored stroke met the elements elsewhere and slipped (left placement 1/4 succeeded; with this 10/10 over
+    # seeds 0-7, 100, 101; the same shift for the left arm lost 2 of 6 at the right placement).
+    press_y = c[1] + (-0.02 if arm == "right" else 0.0) + op.jitter(0.003)
+    press = np.array([c[0] + side * start_off, press_y, 0.0])
     heading = _heading(arm, press)
     end = press + [side * drag, -0.03 + op.jitter(0.01), 0.0]
     # the pitch must also reach the raised waypoints (above the press spot, over the drag's end): near vertical
