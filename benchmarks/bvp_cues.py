@@ -31,10 +31,7 @@ def darkened_below_horizon(rgb: np.ndarray, region: np.ndarray, before: np.ndarr
     def dark(x):
         return cv2.cvtColor(x, cv2.COLOR_RGB2HSV)[..., 2] < J.DARK_V
 
-    near = cv2.dilate(region.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    rows = np.flatnonzero(J.table_region(J.Camera(rgb.shape[1], rgb.shape[0])).any(axis=1))
-    near[: rows.min()] = False
-    return int((dark(rgb) & ~dark(before) & near).sum())
+    return int((dark(rgb) & ~dark(before) & J.near_below_horizon(region)).sum())
 
 
 def main() -> None:

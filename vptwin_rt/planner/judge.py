@@ -193,13 +193,17 @@ def _near(region: np.ndarray, grow: int) -> np.ndarray:
     return cv2.dilate(region.astype(np.uint8), np.ones((2 * grow + 1, 2 * grow + 1), np.uint8)).astype(bool)
 
 
-def gripper_near(rgb: np.ndarray, region: np.ndarray, grow: int = 2) -> int:
-    """Dark (unsaturated) pixels on or next to `region`, below the horizon (the backdrop is dark too)."""
-    cam = Camera(rgb.shape[1], rgb.shape[0])
+def near_below_horizon(region: np.ndarray, grow: int = 2) -> np.ndarray:
+    """`region` grown by `grow` pixels, cut at the horizon (above it the backdrop is dark too)."""
     near = _near(region, grow)
-    rows = np.flatnonzero(table_region(cam).any(axis=1))
+    rows = np.flatnonzero(table_region(Camera(region.shape[1], region.shape[0])).any(axis=1))
     near[: rows.min()] = False
-    return int((dark_mask(rgb) & near).sum())
+    return near
+
+
+def gripper_near(rgb: np.ndarray, region: np.ndarray, grow: int = 2) -> int:
+    """Dark (unsaturated) pixels on or next to `region`, below the horizon."""
+    return int((dark_mask(rgb) & near_below_horizon(region, grow)).sum())
 
 
 def hand_near(rgb: np.ndarray, region: np.ndarray, before: np.ndarray, grow: int = 3) -> float:
