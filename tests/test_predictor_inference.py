@@ -192,3 +192,33 @@ def test_predictor_feeds_k_cycled_seed_clips_and_zeros_for_k0(monkeypatch):
     with pytest.raises(VPTwinError, match="seed_frames"):
         LearnedPredictor(model, "m", "h").predict(PredictionRequest(request.context_frames, request.actions,
                                                                     None, None, 15.0))
+
+
+def test_pixel_residual_shows_what_the_model_keeps_still_exactly_as_last_observed(monkeypatch):
+    """A model that predicts "nothing moves" (every future latent = the last observed one) must give back the
+    last observed frame itself with pixel_residual, not the decoder's redrawing of it. Fails if the reference
+    is the wrong frame (the first of two observed), if D(z) and D(reference) start from different noise, or if
+    the composition is skipped."""
+    model = VPTwinCore(micro_config(horizon=4, context_slots=0)).eval()
+
+    def redraw(z, generator=None, steps=None, noise=None):  # a decoder whose error depends on its noise start
+        start = torch.randn((len(z), 3, 32, 32), generator=generator) if noise is None else noise.expand(
+            len(z), -1, -1, -1)
+        return (torch.nn.functional.interpolate(z[:, :3], size=32) + 0.3 * start).clamp(-1, 1)
+
+    model.decode = redraw
+    observed = np.stack([np.full((32, 32, 3), 30, np.uint8), np.full((32, 32, 3), 220, np.uint8)])
+    observed[1, 8:24, 8:24] = (200, 20, 20)
+
+    def still(model, observed_latents, actions, context, n_future, generator, history_level=None):
+        return observed_latents[:, -1:].expand(1, n_future, *observed_latents.shape[2:])
+
+    monkeypatch.setattr("vptwin_rt.predictor.predictors.rollout_latents", still)
+    request = PredictionRequest(observed, np.zeros((6, 14), np.float32), None, None, 15.0)
+    frames = LearnedPredictor(model, "m", "h").predict(request)
+    assert frames.shape == (4, 32, 32, 3)
+    assert np.abs(frames.astype(int) - observed[-1]).max() <= 1  # rounding of a ~1e-7 change at most
+    decoded = LearnedPredictor(model, "m", "h", pixel_residual=False).predict(request)
+    assert np.abs(decoded.astype(int) - observed[-1]).mean() > 10  # the decoder's redrawing
+    with pytest.raises(VPTwinError, match="pixel_residual"):
+        LearnedPredictor(model, "m", "h", pixel_residual="no")

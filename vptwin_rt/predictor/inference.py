@@ -57,6 +57,19 @@ def rollout_latents(model: VPTwinCore, observed: torch.Tensor, actions: torch.Te
 
 @torch.no_grad()
 def decode_latents(model: VPTwinCore, latents: torch.Tensor, generator: torch.Generator | None = None,
-                   batch: int = 16, steps: int | None = None) -> torch.Tensor:
-    """(N, C, h, w) -> (N, 3, S, S) images in [-1, 1], `steps` decoder jumps each (default: the config's)."""
-    return torch.cat([model.decode(chunk, generator, steps) for chunk in latents.split(batch)], dim=0)
+                   batch: int = 16, steps: int | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+    """(N, C, h, w) -> (N, 3, S, S) images in [-1, 1], `steps` decoder jumps each (default: the config's);
+    `noise` (1, 3, S, S): every latent decoded from that one start instead of fresh noise each."""
+    return torch.cat([model.decode(chunk, generator, steps, noise) for chunk in latents.split(batch)], dim=0)
+
+
+@torch.no_grad()
+def decode_change(model: VPTwinCore, latents: torch.Tensor, reference: torch.Tensor, generator: torch.Generator,
+                  steps: int | None = None) -> torch.Tensor:
+    """The decoded change of every latent (N, C, h, w) since `reference` (C, h, w), in image units
+    (N, 3, S, S): D(z) - D(reference), both decoded from one shared noise start, so whatever the decoder gets
+    wrong about the scene itself (its reconstruction error) is the same in both terms and cancels."""
+    size = model.config.image_size
+    noise = model.schedule.noise((1, 3, size, size), generator)
+    base = model.decode(reference[None], steps=steps, noise=noise)
+    return decode_latents(model, latents, steps=steps, noise=noise) - base

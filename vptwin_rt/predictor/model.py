@@ -32,11 +32,15 @@ class VPTwinCore(nn.Module):
         return self.encoder(images)
 
     def decode(self, z: torch.Tensor, generator: torch.Generator | None = None,
-               steps: int | None = None) -> torch.Tensor:
+               steps: int | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """Latents (B, C, h, w) -> images in [-1, 1]: `steps` (default: the config's dec_infer_steps)
-        deterministic consistency jumps from clipped noise."""
+        deterministic consistency jumps from clipped noise (drawn from `generator`, or `noise` (1, 3, S, S)
+        given: the same start for every latent)."""
         size = self.config.image_size
-        x = self.schedule.noise((z.shape[0], 3, size, size), generator).to(z.device)
+        if noise is None:
+            x = self.schedule.noise((z.shape[0], 3, size, size), generator).to(z.device)
+        else:
+            x = noise.to(z.device).expand(z.shape[0], -1, -1, -1)
         for t_idx, s_idx in self.schedule.inference_schedule(steps or self.config.dec_infer_steps):
             t = torch.full((z.shape[0],), t_idx, dtype=torch.long, device=z.device)
             s = torch.full_like(t, s_idx)

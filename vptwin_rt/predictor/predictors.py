@@ -7,12 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.predictor import checkpoint as ckpt
 from vptwin_rt.predictor.context import choose_context, cycle_slots
 from vptwin_rt.predictor.encoder import to_uint8_frames
-from vptwin_rt.predictor.inference import decode_latents, rollout_latents
+from vptwin_rt.predictor.inference import decode_change, decode_latents, rollout_latents
 from vptwin_rt.predictor.interface import ACTION_ONLY, VPTWIN_CORE, PredictionRequest
 from vptwin_rt.predictor.latents import LatentCache, encode_video, encoder_for
 from vptwin_rt.predictor.model import VPTwinCore
@@ -52,13 +53,16 @@ class LearnedPredictor:
     latents, so the same request always gives the same frames; decoder_steps overrides the number of
     consistency-decoder jumps of the checkpoint's config (3 = the paper's 999 -> 666 -> 333 -> 0, the default);
     stabilization_level overrides the noise index history slots are tagged with (the config's by default);
-    latent_cache is a folder where encoded seed clips are kept (`latents.LatentCache`; it changes no frame).
+    latent_cache is a folder where encoded seed clips are kept (`latents.LatentCache`; it changes no frame);
+    pixel_residual (default on) composes each predicted frame as the last observed frame plus the decoded
+    change since it (`inference.decode_change`), so what the model keeps still is shown as observed rather
+    than as the decoder redraws it (off: the decoded frames themselves, as the paper; docs/predictor.md).
     """
 
     def __init__(self, model: VPTwinCore, model_id: str, checkpoint_hash: str, context_k: int | None = None,
                  context_seed: int = 0, context_ids: list[int] | None = None, noise_seed: int = 0,
                  decoder_steps: int | None = None, stabilization_level: int | None = None,
-                 latent_cache: str | Path | None = None):
+                 latent_cache: str | Path | None = None, pixel_residual: bool = True):
         if decoder_steps is not None and not 1 <= int(decoder_steps) <= model.config.timesteps - 1:
             raise VPTwinError(f"decoder_steps must be between 1 and {model.config.timesteps - 1}, got {decoder_steps}")
         top = model.config.history_noise_max  # history tags outside what Stage 2 trained on mean nothing to F
@@ -73,6 +77,9 @@ class LearnedPredictor:
         self.noise_seed = noise_seed
         self.decoder_steps = None if decoder_steps is None else int(decoder_steps)
         self.stabilization_level = None if stabilization_level is None else int(stabilization_level)
+        if not isinstance(pixel_residual, bool):
+            raise VPTwinError(f"pixel_residual must be true or false, got {pixel_residual!r}")
+        self.pixel_residual = pixel_residual
         self.encode_clip = encoder_for(model, None if latent_cache is None else LatentCache(latent_cache, model))
 
     @classmethod
@@ -103,6 +110,12 @@ class LearnedPredictor:
             context = torch.stack([encoded[k] if k is not None else zeros for k in slots])[None]
         latents = rollout_latents(model, observed, actions, context, request.n_frames - request.n_context, generator,
                                   history_level=self.stabilization_level)
-        images = decode_latents(model, latents[0], generator, steps=self.decoder_steps)
-        return to_uint8_frames(images, height, width).numpy()
+        if not self.pixel_residual:
+            images = decode_latents(model, latents[0], generator, steps=self.decoder_steps)
+            return to_uint8_frames(images, height, width).numpy()
+        change = decode_change(model, latents[0], observed[0, -1], generator, steps=self.decoder_steps)
+        if change.shape[-2:] != (height, width):
+            change = F.interpolate(change, size=(height, width), mode="bilinear", antialias=True, align_corners=False)
+        last = torch.from_numpy(request.context_frames[-1]).permute(2, 0, 1).float() / 127.5 - 1
+        return to_uint8_frames(last[None] + change, height, width).numpy()
 
