@@ -227,7 +227,16 @@ def script_grasp_cup(layout: Layout, poses: dict[str, np.ndarray], comp: PlanCom
     phases += [
         Phase(op.t(0.9), **{arm: Target(CLOSED, place, rot)}, name="place"),
         Phase(op.t(0.45), **{arm: Target(OPEN, place, rot)}, name="release"),
-        Phase(op.t(0.5), **{arm: Target(OPEN, place + [0, 0, 0.06], rot)}, name="rise"),
+    ]
+    if layout.variant.endswith("relocate"):
+        # Straight back along the heading, just off the table, before going up: rising straight from the
+        # set-down spot caught the rim and tipped the cup at the centre and right slots (3 of 28 attempts of
+        # the small bench), backing out along the tilted approach axis at the left slot.
+        phases.append(Phase(op.t(0.6), **{arm: Target(OPEN, place - np.r_[heading, 0] * 0.08 + [0, 0, 0.005], rot)},
+                            name="withdraw"))
+    else:
+        phases.append(Phase(op.t(0.5), **{arm: Target(OPEN, place + [0, 0, 0.06], rot)}, name="rise"))
+    phases += [
         Phase(op.t(0.6), **{arm: Target(OPEN, place - approach * 0.10 + [0, 0, 0.08], rot)}, name="retreat"),
         Phase(op.t(1.0), **{arm: _home()}, name="home"),
         Phase(0.7, name="settle"),
