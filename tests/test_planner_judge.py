@@ -101,3 +101,21 @@ def test_stills_are_taken_at_the_paper_fractions():
     frames = np.arange(11)[:, None, None, None] * np.ones((1, 2, 2, 3), np.uint8)
     stills = J.stills_of(frames[0], frames[1:])
     assert [int(s[0, 0, 0]) for s in stills] == [0, 2, 4, 6, 8, 10]
+
+
+def test_the_judge_predictor_decodes_a_checkpoint_unless_told_otherwise(tmp_path):
+    """b_vp's cues were set on decoded predictions: a checkpoint loaded for the judge must decode (pixel residual
+    off) while a replay's default composes; the user's option wins; built-ins take no predictor options."""
+    from vptwin_rt.predictor import checkpoint as ckpt
+    from vptwin_rt.predictor.interface import load_predictor
+    from vptwin_rt.predictor.model import VPTwinCore
+    from vptwin_rt.predictor.synthetic import micro_config
+
+    model = VPTwinCore(micro_config(horizon=4, context_slots=2))
+    ckpt.write_manifest(tmp_path, ckpt.new_manifest(model.config, "grasp_cup"))
+    ckpt.save_weights(tmp_path, model, 1)
+    ckpt.save_weights(tmp_path, model, 2)
+    assert load_predictor(str(tmp_path)).pixel_residual is True
+    assert J.load_judge_predictor(str(tmp_path)).pixel_residual is False
+    assert J.load_judge_predictor(str(tmp_path), {"pixel_residual": True}).pixel_residual is True
+    assert J.load_judge_predictor("copy-last").model_id == "copy-last"

@@ -15,6 +15,7 @@ score (1 = comfortably passing) used to rank candidates in critic mode.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -42,6 +43,11 @@ DARK_V = 50  # HSV value below which a pixel is dark (the black gripper; the tab
 REACHED_MIN = 0.2
 CHANGED_MIN = 50
 KNOB_VISIBLE_MIN = 2
+# The thresholds above were set on decoded predictions. With the pixel residual (docs/predictor.md) a predicted
+# hand is a fainter change against the camera's own I0 and b_vp missed it: the demo's 4 critic trials, all
+# executed successes, were 0/4 accepted with it and 4/4 decoded. Until the cues are set again on residual
+# frames, the planner's predictor decodes (`load_judge_predictor`; the user's --predictor-option wins).
+JUDGE_PREDICTOR_OPTIONS: dict = {"pixel_residual": False}
 CUP_RADIUS = 0.03
 TRAY_COVER_OPEN = 0.85  # fraction of the strip in front of the cabinet the extended tray covers
 TRAY_COVER_CLOSED = 0.25
@@ -312,3 +318,12 @@ def stills_of(current: np.ndarray, predicted: np.ndarray) -> list[np.ndarray]:
     """The JUDGE stills at 0..100 %: the current image then the predicted frames."""
     frames = [current, *predicted]
     return [frames[int(round(f * (len(frames) - 1)))] for f in STILLS]
+
+
+def load_judge_predictor(spec: str, options: dict | None = None):
+    """The predictor whose stills b_vp judges: a checkpoint gets JUDGE_PREDICTOR_OPTIONS under `options`;
+    built-ins and plugins get `options` only."""
+    from vptwin_rt.predictor.interface import load_predictor
+
+    base = JUDGE_PREDICTOR_OPTIONS if Path(spec).is_dir() else {}
+    return load_predictor(spec, **{**base, **(options or {})})

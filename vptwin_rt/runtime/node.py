@@ -71,10 +71,10 @@ def _answer(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
 
 
 def run_predictor(node: Node, args) -> None:
-    from vptwin_rt.predictor.interface import load_predictor
+    from vptwin_rt.planner.judge import load_judge_predictor
     from vptwin_rt.runtime.services import serve_predict
 
-    predictor = load_predictor(args.predictor)
+    predictor = load_judge_predictor(args.predictor)  # the node serves the planner's judge
     node.serve(topics.PREDICT_SERVICE, lambda data: serve_predict(predictor, data, args.predictor))
 
 

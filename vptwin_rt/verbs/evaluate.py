@@ -25,7 +25,8 @@ def _seed_list(text: str | None) -> list[int] | str | None:
                           ) from None
 
 
-def _options(pairs: list[str]) -> dict:
+def predictor_options(pairs: list[str]) -> dict:
+    """`--predictor-option KEY=VALUE` pairs as keywords (a JSON value where it parses, else the string)."""
     options = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
@@ -75,7 +76,7 @@ def replay(args) -> int:
         start=args.start, rollouts_dir=Path(args.rollouts) if args.rollouts else None, setting=args.setting,
         seed=args.seed, overwrite=args.overwrite, split=args.split, context_frames=args.context_frames,
         context_seeds=_seed_list(args.context_seeds), context_label=args.context_label, model_group=args.model,
-        predictor_options=_options(args.predictor_option),
+        predictor_options=predictor_options(args.predictor_option),
         latent_cache=Path(args.latent_cache) if args.latent_cache else None,
     )
     results = replay_logs(args.logs, config, progress=not args.json, ray=args.ray)

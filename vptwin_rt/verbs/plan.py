@@ -17,6 +17,8 @@ def _args(p) -> None:
     p.add_argument("--out", required=True, help="output directory for the trial logs")
     p.add_argument("--predictor", default=None,
                    help="vptwin: a stage-2 `vptwin train` checkpoint dir trained for the family (required)")
+    p.add_argument("--predictor-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="keyword for the checkpoint predictor (e.g. pixel_residual=false; JSON value), repeatable")
     p.add_argument("--reference-predictor", action="store_true",
                    help="debugging: let --predictor (or, with --bus, the predictor node) be copy-last, sim-seed0 or "
                         "module:factory (b_vp then does not judge a learned real-domain prediction)")
@@ -49,8 +51,9 @@ def _args(p) -> None:
       args=_args)
 def plan_cmd(args) -> int:
     from vptwin_rt.errors import VPTwinError
+    from vptwin_rt.planner.judge import load_judge_predictor
     from vptwin_rt.planner.trial import critic_from_logs, run_trials
-    from vptwin_rt.predictor.interface import load_predictor
+    from vptwin_rt.verbs.evaluate import predictor_options
 
     if args.planner == "open-loop":
         return _open_loop(args)
@@ -82,7 +85,8 @@ def plan_cmd(args) -> int:
                                     note=note, strips=strips,
                                     require_core=args.planner == "vptwin" and not args.reference_predictor)
     else:
-        predictor = load_predictor(args.predictor) if args.planner == "vptwin" else None
+        predictor = load_judge_predictor(args.predictor, predictor_options(args.predictor_option)) \
+            if args.planner == "vptwin" else None
         trials = run_trials(args.family, args.trials, Path(args.out), predictor, args.planner, args.critic,
                             args.seed, args.placement, seeds=args.seeds, size=args.size, backend=backend,
                             overwrite=args.overwrite, note=note, strips=strips)
