@@ -7,14 +7,16 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import TextIO
 
 
 def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = None, dry_run: bool = False,
               planner_trials: int = 0, recording: bool = False, stream: TextIO | None = None,
-              threads: int | None = None) -> int:
-    """Run (or with `dry_run` print and check) the bench of `scale_name` into `out`; returns 0."""
+              threads: int | None = None, train_seeds: tuple[int, ...] | None = None) -> int:
+    """Run (or with `dry_run` print and check) the bench of `scale_name` into `out`; returns 0.
+    `train_seeds` replaces the scale's training seeds (the demo trains one)."""
     from vptwin_rt.bench.pipeline import Bench, check_config
     from vptwin_rt.bench.plan import get_scale
 
@@ -28,6 +30,8 @@ def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = 
     if Path(out).exists() and not Path(out).is_dir():
         raise VPTwinError(f"--out {out}: exists and is not a directory")
     scale = get_scale(scale_name, families)
+    if train_seeds is not None:
+        scale = replace(scale, train_seeds=tuple(train_seeds))
     if threads is not None and threads < 1:
         raise VPTwinError(f"--threads must be at least 1, got {threads}")
     if planner_trials < 0:

@@ -117,15 +117,16 @@ SCALES: dict[str, Scale] = {
                    stage1_steps=4, stage2_steps=4, train_seeds=(0,), ablation_families=("open_close_drawer",),
                    failure_attempts=2, failure_modes=("never_open",), eval_size=0, fid_fvd=False,
                    policy_steps=20),
-    # This 2-core machine: the tiny config at 64 px (stage 2 on real banks 4.3 steps/s on two threads, three
-    # times 128 px; rollouts ~3.5 s per episode and setting for the rigid families). 28 attempts keep ~26
-    # (~19 train / 3-4 val / 3-4 test). One family and setting's main table: stage 1 (shared by both
-    # settings) + two stage-2 models of 600 steps (~2.5 min each) + rollouts + replays, about 10 minutes;
+    # This 2-core machine: the tiny config at 64 px (rollouts ~2.5 s per episode and setting for the rigid
+    # families). 28 attempts keep ~26 (~19 train / 3-4 val / 3-4 test). 1800 stage-2 steps (~4.5 min per
+    # model on two threads): at 600 and 1200 the action-only model stayed at or below copy-last on
+    # grasp_cup's val split, at 1800 it passed it (docs/bench.md). One family and setting's main table:
+    # stage 1 (shared by both settings) + two stage-2 models + rollouts + replays, about 12 minutes;
     # grasp_cup and open_close_drawer also train a second seed (measured-catalog), a 3-slot and a failmix model
     # and run the ablations, the context-count one on measured-catalog only (docs/bench.md).
     "small": Scale(name="small", families=FAMILIES, vlm_families=VLM_FAMILIES,
                    attempts=tuple((f, 28) for f in FAMILIES), size=64, seeds=10, config="tiny",
-                   stage1_steps=1500, stage2_steps=600, train_seeds=(0, 1),
+                   stage1_steps=1500, stage2_steps=1800, train_seeds=(0, 1),
                    ablation_families=("grasp_cup", "open_close_drawer"), failure_attempts=12, failure_modes=(),
                    eval_size=64, fid_fvd=True, all_settings_ablations=False),
 }
