@@ -159,3 +159,26 @@ def test_vptwin_mode_refuses_without_a_trained_checkpoint(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert rc == 1 and len(err.splitlines()) == 1 and "vptwin train" in err, err
     assert not out.exists() or not list(out.glob("*.mcap"))
+
+
+def test_a_relocate_demo_from_another_slot_sets_the_cup_down_at_this_slots_relocation_spot(tmp_path, kin):
+    # catches: replaying a relocate demo's carry in the heading frame alone: a left-slot demo (cup moved toward
+    # the centre, +x) replayed at the right slot carried the cup further right, away from its relocation spot,
+    # and b_sim / b_vp, judging against the same transferred goal, accepted it (the critic's false acceptances)
+    from vptwin_rt.planner.backend import expectation
+    from vptwin_rt.world.families import RELOCATION_DISTANCE, relocation_target
+
+    record_demo(tmp_path / "grasp_cup-left-relocate-3.mcap", "grasp_cup", "left", "green-relocate", seed=3, size=32)
+    note = D.derive_note(tmp_path, "grasp_cup", use_cache=False)
+    demo = note.demos[0]
+    assert demo.placement == "left" and demo.variant == "green-relocate"
+    start = np.r_[rig.MARKERS["right"], demo.object_start[2]]
+    ctx = _context(demo, start, rig.home_q14(), kin)
+    ctx.extras["goal_xy"] = relocation_target(start[:2])
+    ctx.tcp[ctx.arm] = start.copy()  # holding the cup at its base: the set-down waypoint is the cup's spot
+    plan = OfflineBackend(kin).propose(ProposeRequest(note, 3, ctx, np.zeros((8, 8, 3), np.uint8), 5, demo))
+    set_down = next(w.pos for w in reversed(plan.waypoints) if w.primitive == "MOVE")
+    assert set_down[0] < start[0] - RELOCATION_DISTANCE / 2  # toward the centre, not away from it
+    assert np.linalg.norm(set_down[:2] - ctx.extras["goal_xy"]) < 0.02  # the demo's slip and the sampled spread
+    goal = expectation(note, 3, demo, ctx)["goal"]
+    assert np.allclose(goal[:2], ctx.extras["goal_xy"], atol=1e-9)  # the judges check the task's spot

@@ -26,7 +26,7 @@ import numpy as np
 from schemas import messages as m
 from vptwin_rt.planner import judge as J
 from vptwin_rt.planner.notes import DemoTrace, MotionNote, Substage, heading_frame
-from vptwin_rt.planner.skills import SceneContext, SymbolicPlan, Waypoint, demo_waypoints
+from vptwin_rt.planner.skills import SceneContext, SymbolicPlan, Waypoint, demo_waypoints, held_frame, set_down_disp
 from vptwin_rt.twin import success as twin_success
 from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import objects as O
@@ -153,8 +153,7 @@ def expectation(note: MotionNote, index: int, demo: DemoTrace, ctx: SceneContext
     wps = demo.waypoints[index]
     rel = np.asarray(wps[-1].rel, float) if wps else np.zeros(3)
     spread = np.asarray(note.substages[index].test.params.get("spread_m", [0, 0, 0]), float)
-    held = [w for s in demo.waypoints[2:4] for w in s]
-    goal = np.asarray(ctx.object_start) + head @ np.asarray(held[-1].object_disp if held else (0, 0, 0), float)
+    goal = np.asarray(ctx.object_start) + held_frame(demo, ctx) @ set_down_disp(demo)
     return {"hand": head @ rel, "tol": max(J.HAND_TOL, 3 * float(np.linalg.norm(spread))), "head": head,
             "goal": goal, "place_tol": max(OC_NEAR, 3 * float(np.linalg.norm(spread[:2]))),
             "open_jaw": demo.open_jaw}

@@ -43,7 +43,7 @@ from vptwin_rt.twin.perception import OfflineSceneParser, SceneParser
 from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import outcomes as OC
 from vptwin_rt.world import rig
-from vptwin_rt.world.families import relocation_target
+from vptwin_rt.world.families import RELOCATION_DISTANCE, relocation_target
 
 MAX_REFINE = 3
 PLANNERS = ("vptwin", "sim-only")
@@ -87,7 +87,8 @@ def reconstruct_slot(family: str, i0: np.ndarray, parser: SceneParser | None = N
 def whole_skill_success(family: str, variant: str) -> str:
     """The whole-skill success text both planners receive (from the world's outcome thresholds)."""
     if family == "grasp_cup":
-        where = "at the relocation spot" if variant.endswith("relocate") else "near its start"
+        where = (f"at the relocation spot, {RELOCATION_DISTANCE * 100:.0f} cm from its start toward the table "
+                 "centre" if variant.endswith("relocate") else "near its start")
         return (f"the cup is lifted at least {OC.LIFT_MIN * 100:.0f} cm, then stands upright on the table {where} "
                 "after the gripper releases and withdraws")
     return (f"the drawer opens at least {OC.DRAWER_OPEN_MIN * 100:.0f} cm and then closes to within "
@@ -118,8 +119,8 @@ def initial_context(family: str, variant: str, slot: str, q0: np.ndarray, twin: 
     start = pos[names.index(kind)].copy()
     arm = demo.arm if demo is not None else arm_for(family, xy)
     ctx = SceneContext(family, variant, slot, xy, np.asarray(q0, float).copy(), tcp, start, start.copy(), arm=arm)
-    # the baseline's scene numbers: the contact point and size of the reconstructed object, the travel and
-    # direction its success text asks for, the jaw's full opening
+    # the scene's numbers: the contact point and size of the reconstructed object, the travel and direction
+    # the success text asks for (and a relocate task's spot, which both planners are told), the jaw's opening
     obj = next(o for o in twin.objects if o.name == kind)
     if family == "grasp_cup":
         ctx.extras = {"contact": start + np.r_[0.0, 0.0, obj.height / 2], "size": obj.height,

@@ -69,7 +69,9 @@ class SceneContext:
     drawer_opening: float = 0.0
     rot: np.ndarray | None = None  # wrist rotation fixed by the first substage
     arm: str = "right"
-    extras: dict = field(default_factory=dict)  # the baseline's scene numbers (contact point, size, travel)
+    # numbers from the scene and the task text: the contact point, size and travel the baseline plans with, and
+    # for a relocate task the relocation spot both planners are told (`goal_xy`)
+    extras: dict = field(default_factory=dict)
 
 
 def arm_for(family: str, xy: np.ndarray) -> str:
@@ -78,15 +80,39 @@ def arm_for(family: str, xy: np.ndarray) -> str:
     return min(d, key=d.get)
 
 
+def held_frame(demo: DemoTrace, ctx: SceneContext) -> np.ndarray:
+    """The frame the demo's held-object motion is replayed in: the heading frame, and for a relocate task that
+    frame turned and stretched in the table plane so the demo's set-down lands on the task's relocation spot.
+    The demo shows how to carry; the task says where to. Without this, a demo recorded at another slot carried
+    the cup its own way (a right-slot trial replaying a left-slot relocate moved it away from the centre)."""
+    head = heading_frame(ctx.arm, ctx.object_start)
+    goal = ctx.extras.get("goal_xy")
+    have = (head @ set_down_disp(demo))[:2]
+    if goal is None or np.linalg.norm(have) < 0.01:
+        return head
+    want = np.asarray(goal, float)[:2] - np.asarray(ctx.object_start, float)[:2]
+    z = complex(*want) / complex(*have)  # the plane's rotation and scale taking `have` onto `want`
+    turn = np.array([[z.real, -z.imag, 0.0], [z.imag, z.real, 0.0], [0.0, 0.0, 1.0]])
+    return turn @ head
+
+
+def set_down_disp(demo: DemoTrace) -> np.ndarray:
+    """The demo's object displacement (heading frame) where it set the object down: the end of the held moves."""
+    held = [w for s in demo.waypoints[2:4] for w in s]
+    return np.asarray(held[-1].object_disp if held else (0.0, 0.0, 0.0), float)
+
+
 def demo_waypoints(demo: DemoTrace, index: int, ctx: SceneContext,
                    noise: list[np.ndarray] | None = None) -> list[Waypoint]:
     """Substage `index` of the matched demonstration, re-anchored on the scene (module doc of planner.derive):
     "object" waypoints relative to the object (its position in `ctx.object_now`, from perception or the seed-0
     state), "held" waypoints as the demo's object motion from the object's start plus the current grip offset,
     "fingertip" waypoints relative to the fingertip at the substage's start. `noise[i]` (heading frame, metres)
-    is added to waypoint i. The wrist takes the demo's contact rotation in this scene's heading frame."""
+    is added to waypoint i. The wrist takes the demo's contact rotation in this scene's heading frame; held moves
+    follow `held_frame`."""
     arm = ctx.arm
     head = heading_frame(arm, ctx.object_start)
+    carry = held_frame(demo, ctx)
     rot = ctx.rot if ctx.rot is not None else head @ np.asarray(demo.wrist_rel, float)
     tcp0 = ctx.tcp[arm].copy()
     grip = tcp0 - ctx.object_now
@@ -105,7 +131,7 @@ def demo_waypoints(demo: DemoTrace, index: int, ctx: SceneContext,
             if w.frame == "object":
                 cur = ctx.object_now + head @ rel
             elif w.frame == "held":
-                cur = ctx.object_start + head @ rel + grip
+                cur = ctx.object_start + carry @ rel + grip
             else:
                 cur = tcp0 + head @ rel
         out.append(Waypoint(f"{w.kind.lower()}_{i + 1}", w.kind, arm, w.jaw, w.duration_s, cur.copy(), rot))
