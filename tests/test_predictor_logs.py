@@ -12,6 +12,7 @@ import torch
 from recorder import EpisodeWriter
 from schemas.records import EpisodeMeta, SeedParams
 from vptwin_rt.cli import main
+from vptwin_rt.errors import VPTwinError
 from vptwin_rt.predictor import PredictionRequest, load_predictor
 from vptwin_rt.predictor.data import episodes_from_logs
 from vptwin_rt.predictor.synthetic import synthetic_episode
@@ -78,6 +79,9 @@ def test_train_both_stages_from_logs_through_the_cli(logs, tmp_path, capsys):
     assert manifest["config"]["image_size"] == 32  # the logs' frame side: 32 px logs are not resized
     assert set(manifest["stages"]["2"]["data"]) == {str(logs / n) for n in ("ok0.mcap", "ok1.mcap", "fail2.mcap")}
     predictor = load_predictor(str(out))
+    for spec in (str(out), "copy-last"):  # catches: a TypeError traceback from the constructor on a typo
+        with pytest.raises(VPTwinError, match="no option pixel_residul"):
+            load_predictor(spec, pixel_residul=False)
     ep = synthetic_episode(0, frames=6, size=32, seeds=3)
     seeds = np.stack([ep.conditioning[k] for k in ep.conditioning_order])
     frames = predictor.predict(PredictionRequest(ep.observation[:2], ep.actions, seeds, [0, 1, 2], 15.0))

@@ -7,6 +7,7 @@ or `package.module:factory` (a callable taking the options as keywords and retur
 from __future__ import annotations
 
 import importlib
+import inspect
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -74,21 +75,36 @@ def load_predictor(spec: str, **options) -> Predictor:
     from vptwin_rt.predictor.predictors import CopyLastPredictor, LearnedPredictor, SimSeed0Predictor
 
     if spec == "copy-last":
-        return CopyLastPredictor(**options)
+        return CopyLastPredictor(**_checked(spec, CopyLastPredictor, options))
     if spec == "sim-seed0":
-        return SimSeed0Predictor(**options)
-    if Path(spec).is_dir():
-        return LearnedPredictor.from_checkpoint(Path(spec), **options)
+        return SimSeed0Predictor(**_checked(spec, SimSeed0Predictor, options))
+    if Path(spec).is_dir():  # options go to __init__ after what the checkpoint fixes
+        fixed = ("model", "model_id", "checkpoint_hash")
+        return LearnedPredictor.from_checkpoint(Path(spec), **_checked(spec, LearnedPredictor, options, fixed))
     if ":" in spec and not Path(spec).exists():
         module_name, _, factory_name = spec.partition(":")
         try:
             factory = getattr(importlib.import_module(module_name), factory_name)
         except (ImportError, AttributeError) as exc:
             raise VPTwinError(f"predictor {spec!r}: cannot import {factory_name} from {module_name} ({exc})") from None
-        predictor = factory(**options)
+        predictor = factory(**_checked(spec, factory, options))
         if not isinstance(predictor, Predictor):
             raise VPTwinError(f"predictor {spec!r}: the factory returned {type(predictor).__name__}, which lacks "
                               "model_id / checkpoint_hash / uses_seeds / predict")
         return predictor
     raise VPTwinError(f"unknown predictor {spec!r}: expected {' or '.join(BUILTIN)}, a checkpoint directory "
                       "written by `vptwin train`, or package.module:factory")
+
+
+def _checked(spec: str, target, options: dict, fixed: tuple[str, ...] = ()) -> dict:
+    """`options`, once every name is one `target` takes by keyword (a VPTwinError naming the others, not a
+    TypeError from deep inside the constructor); a target taking **kwargs checks its own."""
+    params = inspect.signature(target).parameters
+    if any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        return options
+    takes = [n for n, p in params.items() if n not in fixed and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    unknown = sorted(set(options) - set(takes))
+    if unknown:
+        raise VPTwinError(f"predictor {spec!r}: no option {', '.join(unknown)} (it takes "
+                          f"{', '.join(takes) or 'no options'})")
+    return options
