@@ -159,6 +159,11 @@ def test_vptwin_mode_refuses_without_a_trained_checkpoint(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert rc == 1 and len(err.splitlines()) == 1 and "vptwin train" in err, err
     assert not out.exists() or not list(out.glob("*.mcap"))
+    # catches: a --predictor-option silently ignored when the predictor node (--bus) serves the judge
+    rc = main(["plan", "--family", "grasp_cup", "--trials", "1", "--out", str(out), "--bus", "tcp/127.0.0.1:7999",
+               "--predictor-option", "pixel_residual=true"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and len(err.splitlines()) == 1 and "--predictor-option" in err, err
 
 
 def test_a_relocate_demo_from_another_slot_sets_the_cup_down_at_this_slots_relocation_spot(tmp_path, kin):

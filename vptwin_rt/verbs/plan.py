@@ -59,6 +59,9 @@ def plan_cmd(args) -> int:
         return _open_loop(args)
     if args.policy is not None:
         raise VPTwinError("--policy is only for --planner open-loop")
+    if args.bus is not None and args.predictor_option:
+        raise VPTwinError("--predictor-option is for the in-process predictor; with --bus the predictor node "
+                          "(`vptwin up`) loads its own")
     note = strips = None
     if args.planner == "vptwin":
         from vptwin_rt.planner.derive import check_checkpoint, derive_note, load_strips
