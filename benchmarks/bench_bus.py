@@ -3,8 +3,8 @@
 Latency: one 128x128 rgb8 frame at a time between two sessions over a loopback endpoint, the next sent only
 once the last arrived (so nothing queues). "raw": `session.put` of the frame bytes, a callback subscriber
 copying them out. "bus": what the runtime does: a `BusPublisher` (RawImage protobuf, stamped attachment) to an
-`Inbox` (bounded queue) with the stamp parsed, the payload decoded and turned into an array. A third path, raw
-puts into an `Inbox`, isolates the cost of handing a sample from Zenoh's thread to the receiving one. Rounds
+`Inbox` (Zenoh's own FIFO channel, received in the caller's thread) with the stamp parsed, the payload decoded
+and turned into an array. A third path, raw puts into an `Inbox`, shows what the Inbox alone costs. Rounds
 alternate, so the machine's load hits all paths alike. The goal is a bus/raw p50 ratio <= 1.2.
 
 Loss: 11 image streams (the real camera and ten seeds) at 15 Hz each for --duration seconds, published with
@@ -72,7 +72,7 @@ def raw_round(a: zenoh.Session, b: zenoh.Session, payloads: list[bytes]) -> list
 
 
 def inbox_round(a: zenoh.Session, b: zenoh.Session, payloads: list[bytes]) -> list[float]:
-    """Raw puts received through an `Inbox`: the thread hand-off alone, without stamps or decoding."""
+    """Raw puts received through an `Inbox`: its channel alone, without stamps or decoding."""
     arrived: list[float] = []
     key = f"{KEY_ROOT}/{SESSION}/inbox"
     with Inbox(b, key) as inbox:
@@ -127,7 +127,7 @@ def latency(endpoint: str, frames: int, rounds: int = 4) -> None:
             bus += bus_round(a, b, sequence)
     print(f"latency, {SIZE}x{SIZE} rgb8 frame ({len(payloads[0])} B), {endpoint}, {len(raw)} + {len(bus)} samples:")
     print(f"  raw zenoh  p50 {pct(raw, 50):8.1f} us   p99 {pct(raw, 99):8.1f} us")
-    print(f"  raw + inbox p50 {pct(inbox, 50):7.1f} us   p99 {pct(inbox, 99):8.1f} us   (the queue hand-off alone)")
+    print(f"  raw + inbox p50 {pct(inbox, 50):7.1f} us   p99 {pct(inbox, 99):8.1f} us   (the Inbox alone)")
     print(f"  vptwin bus p50 {pct(bus, 50):8.1f} us   p99 {pct(bus, 99):8.1f} us")
     print(f"  ratio bus/raw: p50 {pct(bus, 50) / pct(raw, 50):.2f}x  p99 {pct(bus, 99) / pct(raw, 99):.2f}x"
           f"  (goal <= 1.2x; mean {statistics.mean(bus) / statistics.mean(raw):.2f}x)")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import queue
 import re
 import struct
 import threading
@@ -107,6 +106,21 @@ def wait_until(predicate, timeout_s: float, what: str) -> None:
         time.sleep(0.002)
 
 
+def _covered_key(key_expr: str) -> str:
+    """A concrete key that `key_expr` covers (where an Inbox sends itself a wake sample)."""
+    import zenoh
+
+    chunks = [("wake" if "*" in c else c) for c in key_expr.split("/") if c != "**"] or ["wake"]
+    key = "/".join(chunks)
+    if not zenoh.KeyExpr(key_expr).includes(zenoh.KeyExpr(key)):
+        raise ValueError(f"no wake key found under {key_expr}")
+    return key
+
+
+def _is_wake(item) -> bool:
+    return item.attachment is not None and item.attachment.to_bytes() == _WAKE
+
+
 _STAMP = struct.Struct("<4sqqq")  # magic, t_ns, seq, epoch_ns; then the publisher id, NUL, the phase (UTF-8)
 _STAMP_MAGIC = b"VPS1"
 
@@ -141,45 +155,95 @@ class Stamp:
         return cls(t_ns, seq, publisher.decode(), epoch_ns, phase.decode())
 
 
-class Inbox:
-    """A subscriber whose samples wait in a bounded queue: `get(timeout)` blocks on it (no sleep-polling).
+_WAKE = b"VPTWAKE"  # the attachment of a wake sample: every Inbox discards it
 
-    `drop_oldest=False` (recording) applies backpressure when full, like Zenoh's FifoChannel: the Zenoh thread
+
+class Inbox:
+    """A subscriber (or queryable) whose samples wait in Zenoh's own bounded channel; `get(timeout)` blocks in
+    Zenoh's `recv` with the GIL released (no sleep-polling).
+
+    Nothing of ours runs on Zenoh's thread, so a sample reaches the receiving thread without a Python hand-off:
+    a callback feeding a queue.Queue cost 40-60 us a frame, most of the bus's latency over raw Zenoh
+    (benchmarks/bench_bus.py). `drop_oldest=False` (recording): a FifoChannel; when it is full Zenoh's thread
     waits, so a reliable publisher with CongestionControl.BLOCK slows down instead of losing samples.
-    `drop_oldest=True` (live view) keeps the newest samples, like RingChannel.
+    `drop_oldest=True` (live view): a RingChannel, the newest samples kept.
+
+    Zenoh's `recv` has no timeout (it does let a signal through), so a waker thread ends a wait that has run
+    out by sending a session-local wake sample (a query, for a queryable) on a key the inbox covers. One thread
+    receives from an inbox, and closes it.
     """
 
     def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, *,
                  drop_oldest: bool = False, kind: str = "subscriber") -> None:
-        self._queue: queue.Queue = queue.Queue(maxsize=capacity)
-        self._closed = threading.Event()
-        self._drop_oldest = drop_oldest
-        declare = {"subscriber": session.declare_subscriber, "queryable": session.declare_queryable,
-                   "liveliness": lambda key, cb: session.liveliness().declare_subscriber(key, cb, history=True)}
-        self._subscriber = declare[kind](key_expr, self._on_sample)  # queries, liveliness changes work alike
+        import zenoh
 
-    def _on_sample(self, sample) -> None:
-        while not self._closed.is_set():
-            try:
-                self._queue.put(sample, timeout=0.1)  # bounded wait so close() can never deadlock on a full queue
-                return
-            except queue.Full:
-                if self._drop_oldest:
-                    try:
-                        self._queue.get_nowait()
-                    except queue.Empty:
-                        pass
+        self._session = session
+        self._kind = kind
+        self._wake_key = _covered_key(key_expr)
+        handler = zenoh.handlers.RingChannel(capacity) if drop_oldest else zenoh.handlers.FifoChannel(capacity)
+        declare = {"subscriber": session.declare_subscriber, "queryable": session.declare_queryable}
+        self._channel = declare[kind](key_expr, handler)
+        self._cond = threading.Condition()
+        self._wake_at: float | None = None  # when the blocked get() wants waking (monotonic), None: none blocked
+        self._waker_until = float("inf")  # when the waker next looks at _wake_at by itself
+        self._closed = False
+        threading.Thread(target=self._wake_loop, name=f"inbox-waker {key_expr}", daemon=True).start()
 
-    def get(self, timeout: float | None) -> zenoh.Sample | None:
-        """The next sample, or None after `timeout` seconds without one."""
+    def get(self, timeout: float | None) -> zenoh.Sample | zenoh.Query | None:
+        """The next sample (or query), or None after `timeout` seconds without one (None: wait for ever)."""
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            item = self._channel.try_recv()
+            if item is None:
+                if end is not None:
+                    if time.monotonic() >= end:
+                        return None
+                    self._arm(end)
+                item = self._channel.recv()
+                self._wake_at = None  # whatever woke us, the waker need not (it notices lazily)
+            if not _is_wake(item):
+                return item
+            if self._kind == "queryable":
+                item.drop()
+
+    def _arm(self, at: float) -> None:
+        with self._cond:
+            self._wake_at = at
+            if self._wake_at < self._waker_until:  # waking the waker costs a GIL hand-off: only when it sleeps
+                self._cond.notify()                  # past the new deadline (repeated waits move it later)
+
+    def _wake_loop(self) -> None:
+        while True:
+            with self._cond:
+                while not self._closed:
+                    now = time.monotonic()
+                    if self._wake_at is not None and self._wake_at <= now:
+                        self._wake_at = None
+                        break
+                    self._waker_until = self._wake_at if self._wake_at is not None else float("inf")
+                    self._cond.wait(None if self._wake_at is None else self._wake_at - now)
+                else:
+                    return
+            self._send_wake()  # outside the lock: a full FIFO blocks this put until the receiver drains it
+
+    def _send_wake(self) -> None:
+        import zenoh
+
         try:
-            return self._queue.get(timeout=timeout)
-        except queue.Empty:
-            return None
+            if self._kind == "queryable":
+                self._session.get(self._wake_key, lambda _reply: None, attachment=_WAKE,
+                                  allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            else:
+                self._session.put(self._wake_key, b"", attachment=_WAKE,
+                                  allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        except zenoh.ZError:
+            pass  # the session is closing: nobody is left to wake
 
     def close(self) -> None:
-        self._closed.set()
-        self._subscriber.undeclare()
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        self._channel.undeclare()
 
     def __enter__(self) -> Inbox:
         return self

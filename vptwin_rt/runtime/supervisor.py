@@ -22,7 +22,7 @@ import zenoh
 
 from recorder.signals import critical
 from schemas import topics
-from vptwin_rt.bus.session import Inbox, check_wire_name, key_for, open_session, topic_of
+from vptwin_rt.bus.session import check_wire_name, key_for, open_session, topic_of
 from vptwin_rt.errors import NodeDied, VPTwinError
 from vptwin_rt.runtime.node import KINDS
 
@@ -79,16 +79,26 @@ class Runtime:
     def wait_ready(self, names: list[str], timeout_s: float) -> None:
         """Until every node's token is up; a node that exits first is reported by name."""
         waiting = set(names)
-        with Inbox(self.hub, key_for(self.bus, topics.node_tokens()), kind="liveliness") as tokens:
+        # a handful of token changes: a callback into a queue gives get(timeout) (an Inbox's waker cannot send
+        # a liveliness change to itself)
+        tokens: queue.Queue = queue.Queue()
+        sub = self.hub.liveliness().declare_subscriber(key_for(self.bus, topics.node_tokens()), tokens.put,
+                                                       history=True)
+        try:
             deadline = time.monotonic() + timeout_s
             while waiting:
                 self._raise_if_died()
                 left = deadline - time.monotonic()
-                sample = tokens.get(timeout=max(0.0, min(0.5, left)))  # short: also notices an exit
+                try:
+                    sample = tokens.get(timeout=max(0.0, min(0.5, left)))  # short: also notices an exit
+                except queue.Empty:
+                    sample = None
                 if sample is not None and sample.kind == zenoh.SampleKind.PUT:
                     waiting.discard(topics.node_of_token(topic_of(self.bus, str(sample.key_expr))))
                 if left <= 0 and waiting:
                     raise VPTwinError(f"runtime node(s) {', '.join(sorted(waiting))} not ready after {timeout_s:g} s")
+        finally:
+            sub.undeclare()
 
     def _raise_if_died(self) -> None:
         try:
