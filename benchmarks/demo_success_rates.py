@@ -1,9 +1,11 @@
 """Measured success rate of the scripted demonstrations on the proxy-real world, per family and placement.
 
-Each (family, placement) runs seeds 0..N-1 (variant cycling with the seed, as tests/test_world_demos.py does);
-the outcome is the family's check in vptwin_rt/world/outcomes.py. Printed, never asserted.
+Each (family, placement) runs seeds F..F+N-1 (--first-seed F, default 0; variant cycling with the seed, as
+tests/test_world_demos.py does); the outcome is the family's check in vptwin_rt/world/outcomes.py. Printed,
+never asserted.
 
-Run: .venv/bin/python benchmarks/demo_success_rates.py [--seeds 4] [--families all] [--size 32] [--jobs 1]
+Run: .venv/bin/python benchmarks/demo_success_rates.py [--seeds 4] [--first-seed 0] [--families all] [--size 32]
+     [--jobs 1]
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ def one_trial(job: tuple[str, str, int, int]) -> tuple[str, str, int, bool, str,
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=4, help="seeded trials per placement")
+    p.add_argument("--first-seed", type=int, default=0, help="the first seed (a held-out range after a fix)")
     p.add_argument("--families", default="all", help="'all' or a comma list")
     p.add_argument("--size", type=int, default=32, help="frame width = height (small frames save render time)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes")
@@ -40,7 +43,7 @@ def main() -> int:
         (f, pl, s, args.size)
         for f in parse_families(args.families)
         for pl in FAMILIES[f].placements
-        for s in range(args.seeds)
+        for s in range(args.first_seed, args.first_seed + args.seeds)
     ]
     t0 = time.perf_counter()
     if args.jobs > 1:
@@ -58,8 +61,9 @@ def main() -> int:
             ok = [r[3] for r in rows]
             by_family.setdefault(family, []).extend(ok)
             modes = Counter(r[4] for r in rows if not r[3])
+            seeds = {m: [r[2] for r in rows if not r[3] and r[4] == m] for m in modes}  # to replay a failure
             secs = sum(r[5] for r in rows) / len(rows)
-            fails = ", ".join(f"{m} x{n}" for m, n in modes.items()) or "-"
+            fails = ", ".join(f"{m} x{n} (seeds {','.join(map(str, seeds[m]))})" for m, n in modes.items()) or "-"
             rate = sum(ok) / len(ok)
             print(f"{family:20s} {placement:10s} {sum(ok):4d}/{len(ok):<4d} {rate:6.0%}  {secs:9.1f}  {fails}")
     print()

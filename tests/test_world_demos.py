@@ -26,6 +26,14 @@ def test_rigid_and_towel_demos_succeed(family):
     assert rate >= 0.7, failures
 
 
+def test_wipe_strokes_no_longer_fold_the_pack_onto_the_fingers():
+    # with +-1.5 cm press spots, 4-5.6 cm strokes and up to 11 mm deep presses these three left-slot seeds
+    # folded the pack's edge up onto the fingers and carried it 4-9 cm off the table
+    for seed in (2, 8, 10):
+        ep = run_demo("wipe_table", "left", seed=seed, size=32)
+        assert ep.outcome.success, f"seed {seed}: {ep.outcome.reason}"
+
+
 @pytest.mark.slow
 def test_pickup_cup_cloth_demo_succeeds():
     rate, failures = _rate("pickup_cup_cloth", range(1))

@@ -330,9 +330,13 @@ def script_wipe_table(layout: Layout, poses, comp: PlanCompiler, op: Operator) -
     heading = _heading(arm, c)
     lateral = np.array([-heading[1], heading[0], 0.0])
     top = c[2] + towel.size[2] / 2
-    # press ~1 cm into the pack: shallower contacts (top - 8 mm + 2 mm) could slip over it and slide it < 1 cm
-    press = np.array([c[0] + op.jitter(0.015), c[1] + op.jitter(0.015), top - 0.010 + op.jitter(0.0015)])
-    stroke = 0.048 + op.jitter(0.008)  # the pack follows about half the stroke: >= 4 cm slides it >= 1 cm
+    # press 8-10 mm into the pack (6 mm contacts could slip over it and slide it < 1 cm). The spot varies along
+    # the heading more than across it and the strokes are 3.8-4.6 cm: a stroke ending > ~5.5 cm off the pack's
+    # centre, or a press 11 mm deep, folded the pack's edge up onto the fingers on soft draws (wipe_table left
+    # 9/12, near 11/12 over seeds 0-11 with +-1.5 cm spots and 4-5.6 cm strokes)
+    along = np.r_[heading, 0.0] * op.jitter(0.015)
+    press = np.r_[c[:2], top - 0.009 + op.jitter(0.001)] + along + lateral * op.jitter(0.005)
+    stroke = 0.042 + op.jitter(0.004)  # the pack follows about half the stroke, sliding 2-5 cm
     pitches = (65, 55, 75, 45, 85, 35)
     # at the far marker the whole stroke may be out of reach at every pitch: come in lower over the pack, then
     # press up to 3 cm nearer the arm's base (still >= 4 cm inside the 15 cm pack)
