@@ -106,6 +106,9 @@ def wait_until(predicate, timeout_s: float, what: str) -> None:
         time.sleep(0.002)
 
 
+_WAKE = b"VPTWAKE"  # the attachment of a wake sample: every Inbox discards it
+
+
 def _covered_key(key_expr: str) -> str:
     """A concrete key that `key_expr` covers (where an Inbox sends itself a wake sample)."""
     import zenoh
@@ -153,9 +156,6 @@ class Stamp:
         if not sep:
             raise ValueError("attachment: stamp without its publisher id")
         return cls(t_ns, seq, publisher.decode(), epoch_ns, phase.decode())
-
-
-_WAKE = b"VPTWAKE"  # the attachment of a wake sample: every Inbox discards it
 
 
 class Inbox:
