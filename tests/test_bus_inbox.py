@@ -65,8 +65,9 @@ def test_the_live_view_ring_keeps_the_newest_samples(pair):
     a, b = pair
     with Inbox(b, "t/ring", capacity=4, drop_oldest=True) as inbox:
         pub = _publisher(a, "t/ring")
-        for i in range(40):
-            pub.put(str(i).encode())
+        sender = threading.Thread(target=lambda: [pub.put(str(i).encode()) for i in range(40)], daemon=True)
+        sender.start()
+        sender.join(5)  # a channel that held the publisher back (a FIFO) would not let it finish
         time.sleep(0.5)
         got = []
         while (sample := inbox.get(timeout=0.3)) is not None:
