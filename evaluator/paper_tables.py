@@ -455,13 +455,19 @@ def goal_lines(con, main: ScoreSet, order: list[str]) -> list[str]:
 
 
 def steps_table(steps: list[dict]) -> list[str]:
-    """The bench's steps: number, title, the command, and the wall time of its last run."""
-    lines = _header(["#", "Step", "Wall time (s)", "Command"])
-    for s in steps:
+    """The bench's steps: number, title, the command, and the wall time of its last run. Where steps ran beside
+    each other (`vptwin bench --jobs`), a second column gives each one's share of the run's wall time (every
+    interval split equally among the steps running in it), so that column adds up to the time the run took."""
+    shares = [s.get("share", s["seconds"]) for s in steps]
+    concurrent = any(abs(share - s["seconds"]) >= 0.05 for share, s in zip(shares, steps, strict=True))
+    lines = _header(["#", "Step", "Wall time (s)", *(["Share of the run (s)"] if concurrent else []), "Command"])
+    for s, share in zip(steps, shares, strict=True):
         command = s["command"] if len(s["command"]) <= 160 else s["command"][:157] + "..."
-        lines.append(f"| {s['number']} | {s['title']} | {s['seconds']:.1f} | `{command}` |")
-    total = sum(s["seconds"] for s in steps)
-    return lines + [f"| | total | {total:.1f} | |"]
+        extra = [f"{share:.1f}"] if concurrent else []
+        lines.append("| " + " | ".join([str(s["number"]), s["title"], f"{s['seconds']:.1f}", *extra,
+                                         f"`{command}`"]) + " |")
+    total = [f"{sum(s['seconds'] for s in steps):.1f}", *([f"{sum(shares):.1f}"] if concurrent else [])]
+    return lines + ["| | total | " + " | ".join(total) + " | |"]
 
 
 def critic_table(con) -> list[str]:

@@ -89,7 +89,8 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
             lines += critic + [""]
         if step_rows is not None:
             lines += ["## Bench steps", "", "Wall time of each step's last run (a cached step keeps the time it "
-                      "took when it ran).", ""] + T.steps_table(step_rows) + [""]
+                      "took when it ran); with a share column, steps ran beside each other (`--jobs`) and the "
+                      "shares add up to the run's wall time.", ""] + T.steps_table(step_rows) + [""]
         if plots and models:
             from evaluator import plots as P
 
@@ -142,7 +143,7 @@ def _read_steps(path: Path) -> list[dict]:
     try:
         rows = json.loads(Path(path).read_text())
         return [{"number": int(r["number"]), "title": str(r["title"]), "command": str(r["command"]),
-                 "seconds": float(r["seconds"])} for r in rows]
+                 "seconds": float(r["seconds"]), "share": float(r.get("share", r["seconds"]))} for r in rows]
     except FileNotFoundError:
         raise VPTwinError(f"{path}: no such file (--steps)") from None
     except (ValueError, TypeError, KeyError) as exc:

@@ -83,6 +83,89 @@ def test_cache_second_run_does_nothing_and_a_changed_input_redoes_only_its_item(
     assert (tmp_path / "out" / "ep2.half").read_bytes() == bytes(range(2, 42))[::2]
 
 
+# A child of the --jobs toy bench: `a` and `b` each wait for the other to have started (so run one after the
+# other, both time out), `c` needs `a`'s output; FAIL names a step that prints a one-line error and exits 2.
+_JOB = """
+import os, sys, time, pathlib
+me = sys.argv[1]
+pathlib.Path(me + ".started").touch()
+partner = {"a": "b", "b": "a"}.get(me)
+deadline = time.monotonic() + 30
+while partner and not pathlib.Path(partner + ".started").exists():
+    if time.monotonic() > deadline:
+        sys.exit(f"{me}: {partner} never started beside me")
+    time.sleep(0.05)
+if me == "c" and not pathlib.Path("a.out").exists():
+    sys.exit("c: started before a finished")
+if os.environ.get("FAIL") == me:
+    print(f"vptwin train: {me}: a one-line error", flush=True)
+    sys.exit(2)
+time.sleep(0.5)
+pathlib.Path(me + ".out").write_text(me)
+"""
+
+
+def _jobs_bench(out: Path, jobs: int, spawned: list[str]):
+    import subprocess
+    import sys
+
+    from vptwin_rt.bench.pipeline import Bench, Step
+    from vptwin_rt.bench.plan import get_scale
+
+    def spawn(argv: list[str], log: Path):
+        spawned.append(argv[0])
+        with open(log, "wb") as f:
+            return subprocess.Popen([sys.executable, "-c", _JOB, *argv], stdout=f, stderr=subprocess.STDOUT)
+
+    class Toy(Bench):
+        def steps(self):
+            def step(name, needs=()):
+                return Step(name, f"step {name}", {"v": 1}, lambda _: [name],
+                            inputs=lambda: {n: self.keys[n] for n in needs},
+                            outputs=lambda: [q for q in [out / f"{name}.out"] if q.is_file()], needs=needs,
+                            concurrent=True)
+            # c comes before b but needs a: the scheduler starts a and b, then c once a is done
+            return [step("a"), step("c", ("a",)), step("b")]
+
+    out.mkdir(exist_ok=True)
+    return Toy(get_scale("micro"), out, jobs=jobs, spawn=spawn, echo=lambda line: None,
+               call=lambda argv: pytest.fail(f"ran {argv} in process"))
+
+
+def test_jobs_run_steps_side_by_side_after_what_they_need_and_stamp_them_as_a_plain_run(tmp_path):
+    out, spawned = tmp_path / "out", []
+    started = __import__("time").monotonic()
+    result = _jobs_bench(out, 2, spawned).run()
+    wall = __import__("time").monotonic() - started
+    assert [r.status for r in result.steps] == ["ran", "ran", "ran"]  # reported in the steps' order
+    assert spawned == ["a", "b", "c"]
+    assert all((out / f"{n}.out").is_file() for n in "abc")
+    shares = {r.id: r.share for r in result.steps}
+    seconds = {r.id: r.seconds for r in result.steps}
+    assert shares["a"] < seconds["a"] and shares["b"] < seconds["b"]  # they overlapped
+    assert sum(shares.values()) <= wall + 0.5  # the shares add up to (at most) the time the block took
+    # The stamps are the plain pipeline's: a run without --jobs finds every step done and runs nothing.
+    again = _jobs_bench(out, 1, spawned).run()
+    assert [r.status for r in again.steps] == ["cached"] * 3 and len(spawned) == 3
+
+
+def test_a_failing_job_lets_the_running_one_finish_then_fails_with_its_error_line(tmp_path, monkeypatch):
+    from vptwin_rt.errors import VPTwinError
+
+    monkeypatch.setenv("FAIL", "b")
+    out, spawned = tmp_path / "out", []
+    with pytest.raises(VPTwinError) as failed:
+        _jobs_bench(out, 2, spawned).run()
+    message = str(failed.value)
+    assert "(`vptwin b`) failed with exit code 2: vptwin train: b: a one-line error" in message
+    assert "(its output: .bench/logs/b.log)" in message
+    assert (out / "a.out").is_file() and (out / ".bench" / "a.json").is_file()  # a's work is kept and stamped
+    assert "c" not in spawned and not (out / ".bench" / "b.json").exists()
+    monkeypatch.delenv("FAIL")
+    rerun = _jobs_bench(out, 2, spawned).run()
+    assert {r.id: r.status for r in rerun.steps} == {"a": "cached", "c": "ran", "b": "ran"}
+
+
 def test_a_stamp_is_written_atomically_and_a_damaged_one_means_not_done(tmp_path):
     from vptwin_rt.bench.cache import Cache, Stamp
 
@@ -324,6 +407,20 @@ def test_report_tables_laid_out_as_the_paper(tmp_path):
     assert g1["lpips"] == ""  # not computed: empty, not "None"
 
 
+def test_steps_table_adds_a_share_column_only_when_steps_ran_side_by_side():
+    from evaluator.paper_tables import steps_table
+
+    alone = [{"number": 1, "title": "record", "command": "vptwin record", "seconds": 3.0}]  # an older step list
+    assert steps_table(alone)[0] == "| # | Step | Wall time (s) | Command |"
+    assert steps_table(alone)[-1] == "| | total | 3.0 | |"
+    side_by_side = alone + [{"number": n, "title": f"train {n}", "command": "vptwin train", "seconds": 10.0,
+                             "share": 5.0} for n in (2, 3)]
+    lines = steps_table(side_by_side)
+    assert lines[0] == "| # | Step | Wall time (s) | Share of the run (s) | Command |"
+    assert lines[2] == "| 1 | record | 3.0 | 3.0 | `vptwin record` |"
+    assert lines[-1] == "| | total | 23.0 | 13.0 | |"
+
+
 def test_training_seeds_are_averaged_in_the_main_table_and_their_spread_reported(tmp_path):
     from evaluator.report import write_report
 
@@ -363,8 +460,11 @@ def _statuses(stdout: str) -> dict[str, str]:
 @pytest.mark.slow
 def test_bench_micro_end_to_end_then_cached_then_one_changed_episode(tmp_path):
     out = tmp_path / "bench"
-    first = run_cli("bench", "--scale", "micro", "--out", out, timeout=1800)
+    # --jobs 2: the training steps run as child processes, two at a time; the second run, without it, must find
+    # them done (how a step runs is not part of its key)
+    first = run_cli("bench", "--scale", "micro", "--out", out, "--jobs", "2", timeout=1800)
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
+    assert "started beside 1 other step(s)" in first.stdout and any((out / ".bench" / "logs").glob("train__*.log"))
     for command in ("$ vptwin record", "$ vptwin rollouts", "$ vptwin failures", "$ vptwin train --family",
                     "--context none", "--context sim", "$ vptwin replay", "--context-seeds failed",
                     "--context-slots 3", "--failmix", "--start perturbed", "$ vptwin eval", "$ vptwin report"):
@@ -458,6 +558,8 @@ def test_bench_bad_input_is_one_line_and_exit_1(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
     assert main(["bench", "--out", str(tmp_path / "file")]) == 1
     assert "exists and is not a directory" in capsys.readouterr().err
+    assert main(["bench", "--jobs", "0", "--out", str(tmp_path / "o"), "--dry-run"]) == 1
+    assert capsys.readouterr().err.strip() == "vptwin bench: --jobs must be at least 1, got 0"
 
 
 def test_small_scale_plan_and_planning_steps(tmp_path):

@@ -14,7 +14,7 @@ from typing import TextIO
 
 def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = None, dry_run: bool = False,
               planner_trials: int = 0, recording: bool = False, stream: TextIO | None = None,
-              threads: int | None = None, train_seeds: tuple[int, ...] | None = None) -> int:
+              threads: int | None = None, train_seeds: tuple[int, ...] | None = None, jobs: int = 1) -> int:
     """Run (or with `dry_run` print and check) the bench of `scale_name` into `out`; returns 0.
     `train_seeds` replaces the scale's training seeds (the demo trains one)."""
     from vptwin_rt.bench.pipeline import Bench, check_config
@@ -34,13 +34,17 @@ def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = 
         scale = replace(scale, train_seeds=tuple(train_seeds))
     if threads is not None and threads < 1:
         raise VPTwinError(f"--threads must be at least 1, got {threads}")
+    if jobs < 1:
+        raise VPTwinError(f"--jobs must be at least 1, got {jobs}")
     if planner_trials < 0:
         raise VPTwinError(f"--planner-trials must be 0 or more, got {planner_trials}")
-    bench = Bench(scale, Path(out), planner_trials=planner_trials, recording=recording, echo=echo, threads=threads)
+    bench = Bench(scale, Path(out), planner_trials=planner_trials, recording=recording, echo=echo, threads=threads,
+                  jobs=jobs)
     echo(f"bench scale {scale.name}: families {', '.join(scale.families)}; settings {', '.join(scale.settings)}; "
          f"{scale.size} px, {scale.seeds} rollout seeds, config {scale.config}, "
          f"{scale.stage1_steps} + {scale.stage2_steps} steps, training seeds {list(scale.train_seeds)} "
-         f"({', '.join(scale.ablation_families)}; seed 0 elsewhere)")
+         f"({', '.join(scale.ablation_families)}; seed 0 elsewhere)"
+         + (f"; training steps {jobs} at a time" if jobs > 1 else ""))
     result = bench.run(dry_run=dry_run)
     if dry_run:
         check_config(scale, echo)

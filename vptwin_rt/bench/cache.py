@@ -41,6 +41,9 @@ class Stamp:
     items: dict[str, Item] = field(default_factory=dict)  # item id -> Item (per-episode steps)
     seconds: float = 0.0
     command: str = ""
+    # With --jobs: the step's share of the run's wall time (each interval split equally among the steps that
+    # ran in it), so a report can add up the time the run took; None when it ran alone (share = seconds).
+    share: float | None = None
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1, sort_keys=True)

@@ -15,6 +15,8 @@ from __future__ import annotations
 import json
 import os
 import shlex
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -92,6 +94,8 @@ class Step:
     items: Callable[[], dict[str, tuple[dict[str, str], Callable[[], list[Path]]]]] | None = None
     source: bool = False  # outputs are the bench's data (recorded logs): a changed one feeds later steps
     model_step: str | None = None  # per-episode replays: the training step whose key enters every item's key
+    needs: tuple[str, ...] = ()  # the steps whose keys `inputs` reads (with --jobs: it starts after them)
+    concurrent: bool = False  # may run in a subprocess beside its neighbours (`--jobs`; training steps)
 
 
 @dataclass
@@ -104,10 +108,12 @@ class StepReport:
     seconds: float  # wall time of the step's last real run (from its stamp when cached)
     redone: int | None = None  # per-episode steps: items run this time
     items: int | None = None
+    share: float | None = None  # its share of the run's wall time when it ran beside others (see Stamp.share)
 
     def to_json(self) -> dict:
         return {"number": self.number, "id": self.id, "title": self.title, "command": self.command,
-                "seconds": round(self.seconds, 1), "items": self.items}
+                "seconds": round(self.seconds, 1), "share": round(self.seconds if self.share is None else
+                                                                  self.share, 1), "items": self.items}
 
 
 @dataclass
@@ -127,11 +133,16 @@ class Bench:
 
     def __init__(self, scale: Scale, out: Path, *, planner_trials: int = 0, recording: bool = False,
                  echo: Callable[[str], None] = print, call: Callable[[list[str]], int] | None = None,
-                 threads: int | None = None) -> None:
+                 threads: int | None = None, jobs: int = 1,
+                 spawn: Callable[[list[str], Path], subprocess.Popen] | None = None) -> None:
         out = Path(out).absolute()  # the steps run with this as the working directory (see run)
         self.scale, self.layout, self.echo = scale, Layout(out), echo
-        self.threads = threads or os.cpu_count() or 1  # torch threads of the training steps (`train --threads`)
+        self.jobs = jobs  # training steps run this many at a time, each in its own process
+        # torch threads (`train --threads`) of a step that runs alone, and of one of `jobs` concurrent ones
+        self.threads = threads or os.cpu_count() or 1
+        self.job_threads = threads or max(1, (os.cpu_count() or 1) // jobs)
         self.call = call  # runs one `vptwin` argv and returns its exit code (default: the CLI, in process)
+        self.spawn = spawn or _spawn  # starts one `vptwin` argv as a process writing to a log (--jobs)
         self.planner_trials, self.recording = planner_trials, recording
         self.cache = Cache(Path(out))
         self.keys: dict[str, str] = {}  # step id -> key, as the steps are reached
@@ -252,7 +263,7 @@ class Bench:
         s = self.scale
 
         # How it runs, not what it computes: the latent cache and the thread count stay out of the step's key.
-        how = ["--threads", str(self.threads)]
+        how = ["--threads", str(self.job_threads)]
         how += ["--latent-cache", _shown(self.layout.latents)] if "--stage1" in extra else []
 
         def argv(_):
@@ -263,7 +274,8 @@ class Bench:
             return {**self.cache.hashes(logs()), **{n: self.keys[n] for n in needs}}
 
         return Step(step_id, title, {"family": family, "config": s.config, "extra": extra}, argv, inputs=inputs,
-                    outputs=lambda: sorted(p for p in out.iterdir() if p.is_file()) if out.is_dir() else [])
+                    outputs=lambda: sorted(p for p in out.iterdir() if p.is_file()) if out.is_dir() else [],
+                    needs=tuple(needs), concurrent=True)
 
     def _training(self, family: str) -> list[Step]:
         s, L = self.scale, self.layout
@@ -503,10 +515,20 @@ class Bench:
         try:
             self.echo(f"(commands run in {self.layout.root})")
             steps = self.steps()
-            for number, step in enumerate(steps, start=1):
+            number = 0
+            while number < len(steps):
+                step = steps[number]
+                if step.concurrent and self.jobs > 1 and not dry_run:
+                    block = number
+                    while block < len(steps) and steps[block].concurrent:
+                        block += 1
+                    result.steps += self._run_concurrent(number + 1, len(steps), steps[number:block])
+                    number = block
+                    continue
                 if step.id == "report" and not dry_run:
                     self._write_steps(result.steps)
-                result.steps.append(self._run_step(number, len(steps), step, main, dry_run))
+                result.steps.append(self._run_step(number + 1, len(steps), step, main, dry_run))
+                number += 1
         finally:
             os.chdir(here)
         result.seconds = time.monotonic() - started
@@ -536,6 +558,15 @@ class Bench:
             return [step.id, "<after the steps before it>"]
 
     def _run_plain(self, number: int, head: str, step: Step, main) -> StepReport:
+        key, argv, cached = self._plain_start(number, head, step)
+        if cached is not None:
+            return cached
+        seconds = self._call(main, argv, number)
+        self.echo(f"   ({seconds:.1f} s)")
+        return self._plain_finish(number, step, key, argv, seconds)
+
+    def _plain_start(self, number: int, head: str, step: Step) -> tuple[str, list[str], StepReport | None]:
+        """Print the step's command; (key, argv, its report when it is already done)."""
         key = step_key(step.params, step.inputs())
         argv = step.argv(None)
         command = "vptwin " + shlex.join(argv)
@@ -546,13 +577,79 @@ class Bench:
             self.keys[step.id] = key if not step.source else content_key(
                 {"key": key, "outputs": self.cache.hashes(step.outputs())})
             self.echo("   cached")
-            return StepReport(number, step.id, step.title, command, "cached", stamp.seconds)
-        seconds = self._call(main, argv, number)
+            # the command that ran, beside its wall time (it may differ in how: --threads)
+            return key, argv, StepReport(number, step.id, step.title, stamp.command or command, "cached",
+                                         stamp.seconds, share=stamp.share)
+        return key, argv, None
+
+    def _plain_finish(self, number: int, step: Step, key: str, argv: list[str], seconds: float,
+                      share: float | None = None) -> StepReport:
+        command = "vptwin " + shlex.join(argv)
         outputs = self.cache.hashes(step.outputs())
-        self.cache.write(Stamp(step.id, key, outputs, {}, seconds, command))
+        self.cache.write(Stamp(step.id, key, outputs, {}, seconds, command, share))
         self.keys[step.id] = content_key({"key": key, "outputs": outputs}) if step.source else key
-        self.echo(f"   ({seconds:.1f} s)")
-        return StepReport(number, step.id, step.title, command, "ran", seconds)
+        return StepReport(number, step.id, step.title, command, "ran", seconds, share=share)
+
+    def _run_concurrent(self, first: int, total: int, block: list[Step]) -> list[StepReport]:
+        """Run a block of concurrent steps up to `jobs` at a time, each in its own process whose output goes to
+        `.bench/logs/<step>.log`; a step starts once the steps it needs are done, in the block's order. Each
+        step's `share` of the wall time splits every interval equally among the steps running in it, so the
+        shares of a block add up to the time it took. When a step fails no new one starts; the running ones
+        finish (their work is kept), then the failure is raised."""
+        reports: dict[int, StepReport] = {}
+        failure: str | None = None
+        pending = list(enumerate(block, start=first))
+        running: dict[int, tuple[Step, str, list[str], subprocess.Popen, float, Path]] = {}
+        shares: dict[int, float] = {}
+        last = time.monotonic()
+        try:
+            while (pending and failure is None) or running:
+                for number, step in list(pending if failure is None else []):
+                    if len(running) >= self.jobs:
+                        break
+                    if any(n not in self.keys for n in step.needs):
+                        continue
+                    pending.remove((number, step))
+                    key, argv, cached = self._plain_start(number, f"\n== [{number}/{total}] {step.title}", step)
+                    if cached is not None:
+                        reports[number] = cached
+                        continue
+                    log = self.cache.dir / "logs" / f"{step.id.replace('/', '__')}.log"
+                    log.parent.mkdir(parents=True, exist_ok=True)
+                    running[number] = (step, key, argv, self.spawn(argv, log), time.monotonic(), log)
+                    shares[number] = 0.0
+                    self.echo(f"   started beside {len(running) - 1} other step(s); output: {_shown(log)}")
+                if not running:
+                    if pending:  # cannot happen with needs inside the block or before it; a bug if it does
+                        raise VPTwinError(f"bench step {pending[0][1].id}: waits for a step that never ran")
+                    break
+                time.sleep(0.2)
+                now = time.monotonic()
+                for number in running:
+                    shares[number] += (now - last) / len(running)
+                last = now
+                for number, (step, key, argv, proc, began, log) in list(running.items()):
+                    code = proc.poll()
+                    if code is None:
+                        continue
+                    del running[number]
+                    if code != 0:
+                        tail = _last_line(log)
+                        failure = failure or (f"step {number} (`vptwin {argv[0]}`) failed with exit code {code}"
+                                              f"{': ' + tail if tail else ''} (its output: {_shown(log)})")
+                        if running:
+                            self.echo(f"\n{failure}; waiting for the {len(running)} running step(s) to finish")
+                        continue
+                    seconds = now - began
+                    reports[number] = self._plain_finish(number, step, key, argv, seconds, shares[number])
+                    self.echo(f"\n== [{number}/{total}] {step.title}: done ({seconds:.1f} s)")
+        finally:  # an interrupt (or a bug) stops the children too
+            for _step, _key, _argv, proc, _began, _log in running.values():
+                proc.terminate()
+                proc.wait()
+        if failure is not None:
+            raise VPTwinError(failure)
+        return [reports[n] for n in sorted(reports)]
 
     def _run_items(self, number: int, head: str, step: Step, main) -> StepReport:
         items = step.items()
@@ -593,6 +690,22 @@ class Bench:
         if code != 0:
             raise VPTwinError(f"step {number} (`vptwin {argv[0]}`) failed with exit code {code}")
         return time.monotonic() - started
+
+
+def _spawn(argv: list[str], log: Path) -> subprocess.Popen:
+    """`vptwin <argv>` as a child process of this Python, in the working directory, writing to `log`."""
+    with open(log, "wb") as out:
+        return subprocess.Popen([sys.executable, "-m", "vptwin_rt.cli", *argv], stdout=out,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+
+def _last_line(log: Path) -> str:
+    """The last non-empty line of a step's log (the CLI's one-line error, when it failed cleanly)."""
+    try:
+        lines = [line.strip() for line in log.read_text(errors="replace").splitlines() if line.strip()]
+    except OSError:
+        return ""
+    return lines[-1][:300] if lines else ""
 
 
 def check_config(scale: Scale, echo: Callable[[str], None] = print) -> dict:

@@ -9,15 +9,22 @@ from vptwin_rt.bench.plan import SCALE_NAMES
 from vptwin_rt.cli import verb
 
 
+def add_jobs_args(p) -> None:
+    """--jobs and --threads, shared with `vptwin demo`."""
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="run the training steps N at a time, each in its own process (its output in "
+                        "OUT/.bench/logs/), with the cores shared among them (default 1)")
+    p.add_argument("--threads", type=int,
+                   help="torch CPU threads of each training step (default: the cores divided by --jobs)")
+
+
 def _args(p) -> None:
     p.add_argument("--scale", default="micro", choices=SCALE_NAMES,
                    help="micro: CI, one family, minutes; small: a 2-core machine, hours; paper: the published "
                         "sizes, for a GPU (default micro)")
     p.add_argument("--families", help="comma list of task families (default: the scale's)")
     p.add_argument("--out", type=Path, default=Path("bench_out"), help="output folder (default bench_out/)")
-    p.add_argument("--threads", type=int,
-                   help="torch CPU threads of each training step (default: every core; stage 2 runs ~1.7x "
-                        "faster on two threads than on one when both cores are free)")
+    add_jobs_args(p)
     p.add_argument("--planner-trials", type=int, default=0, metavar="N",
                    help="also run N critic-mode planning trials per planner (VPTwin with the failure-aware model, "
                         "sim-only) and N open-loop policy trials on each planning family of the scale "
@@ -34,4 +41,4 @@ def bench(args) -> int:
 
     families = tuple(f.strip() for f in args.families.split(",") if f.strip()) if args.families else None
     return run_bench(args.scale, args.out, families=families, dry_run=args.dry_run, stream=sys.stdout,
-                     threads=args.threads, planner_trials=args.planner_trials)
+                     threads=args.threads, jobs=args.jobs, planner_trials=args.planner_trials)

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 from vptwin_rt.cli import verb
+from vptwin_rt.verbs.bench import add_jobs_args
 
 DEMO_FAMILY = "grasp_cup"  # the full demo's family (the quick one keeps the micro scale's)
 DEMO_TRIALS = {"small": 4, "micro": 1}  # planning trials per planner
@@ -27,6 +28,7 @@ def _args(p) -> None:
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="directory for every demo output")
     p.add_argument("--quick", action="store_true",
                    help="the bench's micro scale (one family, 32 px, a few training steps) to see every step work")
+    add_jobs_args(p)
 
 
 @verb("demo", help="Run the end-to-end demo on the embedded defaults: record, twin rollouts, train, replay, "
@@ -37,4 +39,4 @@ def demo(args) -> int:
     scale = "micro" if args.quick else "small"
     return run_bench(scale, args.out, families=None if args.quick else (DEMO_FAMILY,),
                      planner_trials=DEMO_TRIALS[scale], recording=True, stream=sys.stdout,
-                     train_seeds=DEMO_TRAIN_SEEDS)
+                     train_seeds=DEMO_TRAIN_SEEDS, jobs=args.jobs, threads=args.threads)
