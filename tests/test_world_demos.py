@@ -54,6 +54,39 @@ def test_remove_cloth_without_the_drag_is_rejected():
     assert ep.outcome.failure_mode == "still_covered"
 
 
+@pytest.mark.slow
+def test_cloth_drag_now_holds_the_seeds_where_the_finger_slid_over_the_sheet():
+    # commanded 3 mm over the table, the pressing corner sat on it (the servos droop 5-7 mm there) with the cloth
+    # pushed out from under it; on these seeds neither stroke took the sheet off the cup (still_covered)
+    for placement, seed in (("center", 5), ("right", 7), ("right", 9)):
+        ep = run_demo("remove_cloth", placement, seed=seed, size=32)
+        assert ep.outcome.success, f"{placement} seed {seed}: {ep.outcome.reason}"
+
+
+def test_servo_droop_predicts_where_a_held_arm_settles():
+    from vptwin_rt.world import ik as ikm
+    from vptwin_rt.world import rig
+    from vptwin_rt.world.sim import Simulator
+
+    sim = Simulator.from_objects([], size=(16, 16))
+    kin = ikm.ArmKinematics("left")
+    target = np.array([-0.35, 0.0, rig.TABLE_TOP_Z + 0.10])  # beside the left slot, as remove_cloth reaches
+    heading = target[:2] - np.asarray(rig.ARM_BASES["left"][:2])
+    res = ikm.solve(kin, ikm.pitched_rotation(heading, 80), target, rig.HOME_Q)
+    assert res.ok
+    q = res.q
+    q14 = rig.home_q14()
+    q14[:6] = q
+    sim.reset(q14)
+    for _ in range(45):  # 3 s holding q
+        sim.step(q14)
+    settled = sim.tcp_pose("left")[0]
+    droop = kin.servo_droop(q)
+    assert droop[2] < -0.003  # millimetres, not negligible
+    np.testing.assert_allclose(settled, kin.fk(q)[0] + droop, atol=0.001)
+    sim.close()
+
+
 def test_same_seed_same_episode():
     a = run_demo("grasp_cup", "near", "blue", seed=7, size=32)
     b = run_demo("grasp_cup", "near", "blue", seed=7, size=32)

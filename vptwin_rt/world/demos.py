@@ -441,17 +441,30 @@ def script_remove_cloth(layout: Layout, poses, comp: PlanCompiler, op: Operator)
                                 [heading, heading, end_heading, end_heading])
     # fingertip corner 3 mm over the table: into the 6 mm cloth, so the contact grips without piercing it
     press[2] = _pressing_tcp_height(pitch, 0.003 + op.jitter(0.0005))
-    end[2] = press[2]
+    # and rising to 5.5 mm (just into its top) at the drag's end: the grip that takes up the drape's slack would,
+    # kept to the end, drag the cup along or tip it once the trailing edge wraps its back and comes over the rim;
+    # there the finger slips instead (a second stroke finishes)
+    end[2] = press[2] + 0.0025
     rot = ikm.pitched_rotation(heading, pitch)
     rot_end = ikm.pitched_rotation(_heading(arm, end), pitch)
+    # Command the press and the drag's end above their spots by the servos' gravity droop (5-7 mm here): without
+    # it the corner sat on the table, not 3 mm over it, with the cloth pushed out from under it (finger-cloth
+    # normal force 0.01-0.14 N), and the sheet moved only where the stroke happened to catch a vertex. The raised
+    # waypoints stay where the pitch was checked to reach.
+    kin = comp.kin[arm]
+    press_cmd = press - kin.servo_droop(ikm.solve(kin, rot, press, comp.state[arm].q).q)
+    end_cmd = end - kin.servo_droop(ikm.solve(kin, rot_end, end, comp.state[arm].q).q)
     phases = [Phase(op.t(1.3), **{arm: _joint_approach(comp, arm, press + [0, 0, 0.08], rot, CLOSED)},
                     name="above_cloth")]
     # two strokes from the same spot: when the finger slips off partway (the grip on the coarse sheet is
-    # marginal) the second stroke finishes the job; after a clean first stroke it just moves the sheet further
+    # marginal) the second stroke finishes the job; after a clean first stroke it just moves the sheet further.
+    # The second presses 1.5 mm less deep: the first leaves the sheet bunched there (two or more layers), and the
+    # full-depth press gripped them so hard that the trailing part tipped the cup (right placement, seed 1)
     for k in range(2):
+        shallower = np.array([0, 0, 0.0015 * k])
         phases += [
-            Phase(op.t(0.8), **{arm: Target(CLOSED, press, rot)}, name=f"press{k}"),
-            Phase(op.t(2.2), **{arm: Target(CLOSED, end, rot_end)}, name=f"drag{k}"),
+            Phase(op.t(0.8), **{arm: Target(CLOSED, press_cmd + shallower, rot)}, name=f"press{k}"),
+            Phase(op.t(2.2), **{arm: Target(CLOSED, end_cmd + shallower, rot_end)}, name=f"drag{k}"),
             Phase(op.t(0.6), **{arm: Target(CLOSED, end + [0, 0, 0.10], rot_end)}, name=f"lift{k}"),
         ]
         if k == 0:

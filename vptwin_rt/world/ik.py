@@ -72,6 +72,15 @@ class ArmKinematics:
     def _q_full(self, q6: np.ndarray) -> np.ndarray:
         return np.r_[np.asarray(q6, float), np.zeros(self.model.nq - 6)]
 
+    def servo_droop(self, q6: np.ndarray) -> np.ndarray:
+        """World TCP offset (3,) at which the rig's position servos hold still when commanded to q6: they have no
+        gravity compensation, so each joint settles g(q) / rig.ARM_SERVO_KP short of its target (5-7 mm down at
+        the cloth scripts' reach)."""
+        q = self._q_full(q6)
+        dq = -pin.computeGeneralizedGravity(self.model, self.data, q)[:6] / rig.ARM_SERVO_KP
+        jac = pin.computeFrameJacobian(self.model, self.data, q, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED)[:3, :6]
+        return self.base_rot @ (jac @ dq)
+
     def fk(self, q6: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World TCP position (3,) and rotation (3, 3) at joint angles q6."""
         pin.framesForwardKinematics(self.model, self.data, self._q_full(q6))

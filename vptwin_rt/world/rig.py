@@ -90,6 +90,7 @@ PIPER_INERTIA = {  # pos, quat, mass, diaginertia
         (0.000154294, 0.000125965, 6.43536e-05),
     ),
 }
+ARM_SERVO_KP = 300.0  # joint position servos (N m / rad); no gravity compensation, so a held arm droops
 TCP_OFFSET = 0.145  # TCP on link6 +z (approach axis); fingers close along link6 +-y
 FINGER_TRAVEL = 0.04  # per finger: the gripper opens 0..80 mm
 GRIPPER_MAX_OPENING = 2 * FINGER_TRAVEL
@@ -182,7 +183,7 @@ def arm_body_xml(prefix: str = "", pos=(0, 0, 0), quat=(1, 0, 0, 0)) -> str:
 def arm_defaults_xml(look: Look) -> str:
     return f"""<default>
   <default class="arm"><joint damping="2" armature="0.05" frictionloss="0.1"/>
-    <position kp="300" kv="20" forcerange="-60 60"/></default>
+    <position kp="{ARM_SERVO_KP:g}" kv="20" forcerange="-60 60"/></default>
   <default class="finger"><joint type="slide" damping="5" armature="0.01"/>
     <geom condim="4" friction="1.5 0.02 0.001" solref="0.005 1" solimp="0.95 0.99 0.001"
           rgba="{_fmt(look.gripper_rgba)}" priority="1" contype="2" conaffinity="1" density="0"/></default>
