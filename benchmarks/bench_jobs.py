@@ -19,14 +19,13 @@ import time
 from pathlib import Path
 
 
-def _train(stage1_dir: str, out: str, steps: int, threads: int, seed: int) -> float:
+def _train(stage1_dir: str, size: int, out: str, steps: int, threads: int, seed: int) -> float:
     import torch
 
     from vptwin_rt.predictor.synthetic import synthetic_episodes
     from vptwin_rt.predictor.training import train_stage2
 
     torch.set_num_threads(threads)
-    size = int(Path(stage1_dir, "size").read_text())
     episodes = synthetic_episodes(4, frames=30, size=size, seeds=10)
     result = train_stage2(episodes, out, steps=steps, seed=seed, stage1_from=stage1_dir, progress=False)
     return result.seconds
@@ -49,7 +48,6 @@ def main() -> None:
         config = make_config("tiny", image_size=args.size, checkpoint_every=10**9)
         train_stage1(synthetic_episodes(2, frames=12, size=args.size, seeds=10), stage1, config, "grasp_cup",
                      steps=1, progress=False)
-        Path(stage1, "size").write_text(str(args.size))
         n = args.cores
 
         def out(tag: str, i: int) -> str:
@@ -58,15 +56,15 @@ def main() -> None:
             return str(path)
 
         with ctx.Pool(1) as pool:  # warm-up: imports and first-step allocations out of the timings
-            pool.apply(_train, (str(stage1), out("warm", 0), 3, n, 0))
+            pool.apply(_train, (str(stage1), args.size, out("warm", 0), 3, n, 0))
         started = time.perf_counter()
         with ctx.Pool(1) as pool:
             for i in range(n):
-                pool.apply(_train, (str(stage1), out("seq", i), args.steps, n, i))
+                pool.apply(_train, (str(stage1), args.size, out("seq", i), args.steps, n, i))
         sequential = time.perf_counter() - started
         started = time.perf_counter()
         with ctx.Pool(n) as pool:
-            pool.starmap(_train, [(str(stage1), out("par", i), args.steps, 1, i) for i in range(n)])
+            pool.starmap(_train, [(str(stage1), args.size, out("par", i), args.steps, 1, i) for i in range(n)])
         concurrent = time.perf_counter() - started
 
     print(f"{n} stage-2 models x {args.steps} steps, tiny config at {args.size} px, synthetic episodes")
