@@ -5,8 +5,10 @@ the cup (the 8 before the cup starts to rise) and away (the first 8), and the fr
 or more) and still down (the 10 before the rise), from the recorded cup pose. Per episode: the approach cue
 `judge.hand_near` (share of the cup's surroundings changed since I0) at / away, the dark-pixel count b_vp used
 before (pixels below the horizon that turned dark since I0) at the cup, and the lift cue `judge.vacated`
-(share of the cup's base showing table) up / down. A cue that separates the two on predictions passes plans
-whose prediction shows the step; its threshold sits between them.
+(share of the cup's base showing table) up / down, and the set-down cue (`judge.vacated` at the cup's final
+resting spot) over the last 10 frames, the cup set down and the hand gone, against the frames it is up. A cue
+that separates the two on predictions passes plans whose prediction shows the step; its threshold sits between
+them.
 
     .venv/bin/vptwin record --family grasp_cup --episodes 4 --placement far --seed 7 --out CAL   # and other slots
     .venv/bin/vptwin rollouts CAL --setting vlm-authored
@@ -41,7 +43,7 @@ def main() -> None:
     parser.add_argument("--name", default="vptwin")
     args = parser.parse_args()
     print(f"{'episode':40s} | hand_near at: min / median, away: max | old dark count at: median | "
-          "vacated up: min / median, down: max")
+          "vacated up: min / median, down: max | at the final spot, set down: max / median, up: min")
     for pred in sorted(args.predictions.glob(f"grasp_cup-*.pred-{args.name}.mcap")):
         episode = pred.name.split(".pred-")[0]
         with open_log(args.logs / f"{episode}.mcap") as log:
@@ -65,10 +67,15 @@ def main() -> None:
         old = [darkened_below_horizon(predicted[i], region, frames[0]) for i in at]
         vac_up = [J.vacated(predicted[i], slot) for i in up]
         vac_down = [J.vacated(predicted[i], slot) for i in down]
+        final = cup[n - 1, :2]
+        back = [J.vacated(predicted[i], final) for i in range(n - 10, n)]
+        away_up = [J.vacated(predicted[i], final) for i in up]
         print(f"{episode:40s} | {min(near_at):.2f} / {np.median(near_at):.2f}, {max(near_away):.2f} | "
-              f"{np.median(old):5.1f} | {min(vac_up):.2f} / {np.median(vac_up):.2f}, {max(vac_down):.2f}")
+              f"{np.median(old):5.1f} | {min(vac_up):.2f} / {np.median(vac_up):.2f}, {max(vac_down):.2f} | "
+              f"{max(back):.2f} / {np.median(back):.2f}, {min(away_up):.2f}")
     print(f"b_vp: the hand at the cup at hand_near >= {J.REACHED_MIN}, the cup up at vacated >= {J.LIFTED_MIN} "
-          f"(knocked off its spot at > {J.VACATED_MIN}); before: {J.DARK_NEAR_MIN}+ darkened pixels, vacated >= 0.6")
+          f"(knocked off its spot at > {J.VACATED_MIN}), set down at vacated <= {J.VACATED_MAX_PLACED}; before: "
+          f"{J.DARK_NEAR_MIN}+ darkened pixels, vacated >= 0.6")
 
 
 if __name__ == "__main__":

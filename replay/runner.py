@@ -251,7 +251,8 @@ class Replayer:
         from vptwin_rt.predictor.interface import PredictionRequest
 
         request = PredictionRequest(context_frames=frames[start:start + n_context], actions=actions[start:],
-                                    seed_frames=seed_frames, seed_ids=seed_ids, fps=source.meta.fps)
+                                    seed_frames=seed_frames, seed_ids=seed_ids, fps=source.meta.fps,
+                                    anchor_frame=frames[0])
         predicted = np.asarray(self.predictor.predict(request))
         expected = (len(t_ns) - start - n_context, *frames.shape[1:])
         if predicted.shape != expected or predicted.dtype != np.uint8:

@@ -218,11 +218,13 @@ _V1_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("time_ns", "int64", False),  # the robot's simulated clock after the command
     ],
     # Followed in its batch by the context frames (camera topic), the actions (one ActionChunk) and the seed
-    # clips (seed image topics); answered by the frames and info of prediction stream `name`.
+    # clips (seed image topics); answered by the frames and info of prediction stream `name`. With
+    # anchor_frame, the first camera frame of the batch is the episode's first frame (the request's anchor).
     "PredictRequest": [
         ("timestamp", "timestamp", False),
         ("name", "string", False),
         ("fps", "double", False),
+        ("anchor_frame", "bool", False),
     ],
 }
 

@@ -460,8 +460,8 @@ def _statuses(stdout: str) -> dict[str, str]:
 @pytest.mark.slow
 def test_bench_micro_end_to_end_then_cached_then_one_changed_episode(tmp_path):
     out = tmp_path / "bench"
-    # --jobs 2: the training steps run as child processes, two at a time; the second run, without it, must find
-    # them done (how a step runs is not part of its key)
+    # --jobs 2: the training steps run as child processes, two at a time; the second run, --jobs 1 (one at a time,
+    # in process), must find them done (how a step runs is not part of its key)
     first = run_cli("bench", "--scale", "micro", "--out", out, "--jobs", "2", timeout=1800)
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
     assert "started beside 1 other step(s)" in first.stdout and any((out / ".bench" / "logs").glob("train__*.log"))
@@ -483,7 +483,7 @@ def test_bench_micro_end_to_end_then_cached_then_one_changed_episode(tmp_path):
 
     files = [p for p in out.rglob("*") if p.is_file() and ".bench" not in p.parts]
     mtimes = {p: p.stat().st_mtime_ns for p in files}
-    second = run_cli("bench", "--scale", "micro", "--out", out, timeout=900)
+    second = run_cli("bench", "--scale", "micro", "--out", out, "--jobs", "1", timeout=900)
     assert second.returncode == 0, second.stderr[-3000:]
     statuses = _statuses(second.stdout)
     assert statuses and all(s.startswith(("cached", "no episodes")) for s in statuses.values()), statuses

@@ -187,3 +187,20 @@ def test_a_relocate_demo_from_another_slot_sets_the_cup_down_at_this_slots_reloc
     assert np.linalg.norm(set_down[:2] - ctx.extras["goal_xy"]) < 0.02  # the demo's slip and the sampled spread
     goal = expectation(note, 3, demo, ctx)["goal"]
     assert np.allclose(goal[:2], ctx.extras["goal_xy"], atol=1e-9)  # the judges check the task's spot
+
+
+def test_the_demos_cover_each_arm_and_task_and_a_slot_gets_its_own_arms_demo(tmp_path):
+    # catches: choosing demos by distinct (slot, task) alone, which here keeps the left arm's relocate as the only
+    # one, and matching by slot distance alone: the far slot (the right arm's) then replayed the left arm's
+    # offsets and the approach ended 60 cm short of the cup
+    from vptwin_rt.planner.loop import match_demo
+
+    for slot, variant in (("center", "green"), ("far", "green"), ("left", "green-relocate"),
+                          ("near", "green-relocate")):
+        record_demo(tmp_path / f"grasp_cup-{slot}-{variant}-5.mcap", "grasp_cup", slot, variant, seed=5, size=32)
+    note = D.derive_note(tmp_path, "grasp_cup", count=3, use_cache=False)
+    covered = {(d.arm, D.is_relocate(d.variant)) for d in note.demos}
+    assert covered == {("right", False), ("left", True), ("right", True)}, [d.episode for d in note.demos]
+    far_relocate = match_demo(note, "far", "green-relocate")
+    assert far_relocate.arm == "right" and far_relocate.placement == "near"
+    assert match_demo(note, "left", "blue-relocate").placement == "left"  # the slot's own demo first

@@ -83,8 +83,13 @@ def test_vp_sees_the_cup_up_in_every_frame_it_is_lifted(grasp, grasp_far, slot):
                    for i in range(closing))
 
 
-def test_vp_drawer_open_and_closed():
-    demo = run_demo("open_close_drawer", "center", seed=4, size=64)
+@pytest.fixture(scope="module")
+def drawer_demo():
+    return run_demo("open_close_drawer", "center", seed=4, size=64)
+
+
+def test_vp_drawer_open_and_closed(drawer_demo):
+    demo = drawer_demo
     drawer = make_layout("open_close_drawer", "center").objects[0]
     opening = drawer_openings(demo.poses)
     widest = int(np.argmax(opening))
@@ -96,6 +101,30 @@ def test_vp_drawer_open_and_closed():
     # at the approach's end the knob in plain view means no hand at it
     assert not J.vp_check("open_close_drawer", "hand_at", [demo.frames[0]], z, z, drawer, contact=True).ok
 
+
+
+def test_vp_passes_every_substage_of_a_real_drawer_demonstration(drawer_demo):
+    """b_vp must pass what the camera shows of a successful demonstration, substage by substage as the planner
+    cuts it: a cue that rejects the real frames rejects every faithful prediction. The push ends with the forearm
+    over the strip in front (the old push and release cues, which read the end as "tray still out", rejected
+    19 and 20 of 22 recorded train demos); a push whose tray stays out must still fail."""
+    from vptwin_rt.planner.derive import TEST_KINDS, acting_arm, cut_substages, phases
+    from vptwin_rt.world.ik import ArmKinematics
+
+    demo, z = drawer_demo, np.zeros(2)
+    drawer = make_layout("open_close_drawer", "center").objects[0]
+    arm = acting_arm(demo.actions)
+    ph = phases(demo.actions.astype(float), arm, ArmKinematics(arm))
+    for index, (kind, group) in enumerate(zip(TEST_KINDS, cut_substages(ph), strict=True)):
+        a, b = ph[group[0]]["start"], ph[group[-1]]["end"]
+        stills = [demo.frames[int(round(a + f * (b - a)))] for f in J.STILLS]
+        check = J.vp_check("open_close_drawer", kind, stills, z, z, drawer, contact=index == 1, i0=demo.frames[0])
+        assert check.ok, (index, kind, check.text)
+        if kind == "object_at":
+            assert J.tray_cover(stills[-1], drawer) > J.TRAY_COVER_OPEN  # the hand over the strip at the end
+            pulled_out = stills[0]
+    stuck = J.vp_check("open_close_drawer", "object_at", [pulled_out] * 6, z, z, drawer)
+    assert not stuck.ok and stuck.code == "misplaced"
 
 def test_stills_are_taken_at_the_paper_fractions():
     frames = np.arange(11)[:, None, None, None] * np.ones((1, 2, 2, 3), np.uint8)

@@ -124,7 +124,7 @@ def test_the_stabilization_level_option_tags_every_history_slot(monkeypatch):
         assert call["s"].tolist() == [[60] * (length - 1) + [0]]
     seen = []
     monkeypatch.setattr("vptwin_rt.predictor.predictors.rollout_latents",
-                        lambda *args, history_level=None: seen.append(history_level) or _unit(
+                        lambda *args, anchor=None, history_level=None: seen.append(history_level) or _unit(
                             torch.randn(1, args[4], 4, 8, 8)))
     request = PredictionRequest(np.zeros((1, 32, 32, 3), np.uint8), np.zeros((3, 14), np.float32), None, None, 15.0)
     LearnedPredictor(model, "m", "h", stabilization_level=60).predict(request)
@@ -133,6 +133,31 @@ def test_the_stabilization_level_option_tags_every_history_slot(monkeypatch):
     for bad in (0, model.config.history_noise_max + 1):
         with pytest.raises(VPTwinError, match="stabilization_level"):
             LearnedPredictor(model, "m", "h", stabilization_level=bad)
+
+
+def test_the_requests_anchor_frame_is_the_anchor_the_model_sees(monkeypatch):
+    """A planner's later substage starts from a frame with the arm in it; the anchor must be the episode's first
+    frame it passes (the model was trained with that one), encoded, not the context's first frame. Fails if the
+    predictor ignores `anchor_frame` or encodes the wrong frame; a mis-shaped anchor is refused by name."""
+    model = VPTwinCore(micro_config(horizon=4, context_slots=0)).eval()
+    seen = []
+
+    def fake(model, observed, actions, context, n_future, generator, anchor=None, history_level=None):
+        seen.append(anchor)
+        return _unit(torch.randn(1, n_future, 4, 8, 8))
+
+    monkeypatch.setattr("vptwin_rt.predictor.predictors.rollout_latents", fake)
+    rng = np.random.default_rng(0)
+    context, first = (rng.integers(0, 256, shape, dtype=np.uint8) for shape in ((1, 32, 32, 3), (32, 32, 3)))
+    predictor = LearnedPredictor(model, "m", "h")
+    predictor.predict(PredictionRequest(context, np.zeros((3, 14), np.float32), None, None, 15.0, anchor_frame=first))
+    predictor.predict(PredictionRequest(context, np.zeros((3, 14), np.float32), None, None, 15.0))
+    expected = model.encode(torch.from_numpy(first[None]).permute(0, 3, 1, 2).float() / 127.5 - 1)
+    torch.testing.assert_close(seen[0], expected)
+    assert seen[1] is None  # rollout_latents then anchors on the first context frame
+    with pytest.raises(VPTwinError, match="anchor_frame"):
+        predictor.predict(PredictionRequest(context, np.zeros((3, 14), np.float32), None, None, 15.0,
+                                            anchor_frame=first[:16]))
 
 
 def test_cycle_slots_and_context_choice():
@@ -166,7 +191,7 @@ def test_predictor_feeds_k_cycled_seed_clips_and_zeros_for_k0(monkeypatch):
     model = VPTwinCore(config).eval()
     seen = {}
 
-    def fake_rollout(model, observed, actions, context, n_future, generator, history_level=None):
+    def fake_rollout(model, observed, actions, context, n_future, generator, anchor=None, history_level=None):
         seen["context"] = context
         return _unit(torch.randn(1, n_future, 4, 8, 8))
 
@@ -210,7 +235,7 @@ def test_pixel_residual_shows_what_the_model_keeps_still_exactly_as_last_observe
     observed = np.stack([np.full((32, 32, 3), 30, np.uint8), np.full((32, 32, 3), 220, np.uint8)])
     observed[1, 8:24, 8:24] = (200, 20, 20)
 
-    def still(model, observed_latents, actions, context, n_future, generator, history_level=None):
+    def still(model, observed_latents, actions, context, n_future, generator, anchor=None, history_level=None):
         return observed_latents[:, -1:].expand(1, n_future, *observed_latents.shape[2:])
 
     monkeypatch.setattr("vptwin_rt.predictor.predictors.rollout_latents", still)

@@ -39,6 +39,27 @@ def test_batches_round_trip_and_reject_foreign_items():
         wire.decode_batch(services.predict_request("p", request)[:-5])
 
 
+class _ShowsAnchor:
+    """Answers every frame with the anchor it was given (or the first context frame)."""
+
+    model_id, checkpoint_hash, uses_seeds = "shows-anchor", "", False
+
+    def predict(self, request: PredictionRequest) -> np.ndarray:
+        first = request.context_frames[0] if request.anchor_frame is None else request.anchor_frame
+        return np.repeat(first[None], request.n_frames - request.n_context, axis=0)
+
+
+def test_the_anchor_frame_crosses_the_wire_apart_from_the_context():
+    """Fails if the anchor is dropped or arrives as an extra context frame."""
+    request = PredictionRequest(np.stack([synthetic_frame(0, SIZE)]), np.zeros((4, 14), np.float32), None, None, 15.0)
+    for anchor in (None, synthetic_frame(9, SIZE, seed=5)):
+        request.anchor_frame = anchor
+        _, frames = services.read_prediction(services.serve_predict(_ShowsAnchor(), services.predict_request(
+            "p", request)), "p")
+        assert frames.shape == (3, SIZE, SIZE, 3)
+        assert np.array_equal(frames[0], request.context_frames[0] if anchor is None else anchor)
+
+
 @pytest.fixture
 def hub(tmp_path):
     specs = parse_nodes("predictor,sim", predictor="copy-last", workers=1)

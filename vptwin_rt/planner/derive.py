@@ -56,6 +56,8 @@ MOVED_M = 6e-3  # a phase whose fingertip travels less than this (a few millimet
 MIN_WINDOW = 6  # frames either side a speed minimum is compared with
 DEEP_MIN = 0.25  # a minimum this far under both neighbouring peaks separates two moves
 SUBSTAGE_COUNT = 6
+# The success test of each substage: reach and approach, the held move, set down / push back, release, withdraw.
+TEST_KINDS = ("hand_at", "hand_at", "object_moved", "object_at", "released", "withdrawn")
 
 
 # ---- phases from one episode ------------------------------------------------------------------------------------
@@ -217,26 +219,26 @@ def build_note(family: str, traces: list[DemoTrace], names: list[str], hashes: l
         ends = [np.asarray(t.waypoints[j][-1].rel if t.waypoints[j] else (0, 0, 0)) for t in traces]
         moved = [np.asarray(t.waypoints[j][-1].object_disp if t.waypoints[j] else (0, 0, 0)) for t in traces]
         if j < 2:
-            test = SuccessTest("hand_at", "the open fingers are at the demonstrated offset from the object, which "
+            test = SuccessTest(TEST_KINDS[j], "the open fingers are at the demonstrated offset from the object, which "
                                "has not moved", {"spread_m": list(_spread(ends))})
         elif j == 2:
             before = [np.asarray(t.waypoints[1][-1].object_disp) for t in traces]
             disp = [m - b for m, b in zip(moved, before)]
             mags = [float(np.linalg.norm(d)) for d in disp]
             direction = np.mean([d / max(m, 1e-9) for d, m in zip(disp, mags)], axis=0)
-            test = SuccessTest("object_moved", f"the held object has moved ({names[j]}) at least as far as the "
+            test = SuccessTest(TEST_KINDS[j], f"the held object has moved ({names[j]}) at least as far as the "
                                "shortest demonstration, less a quarter",
                                {"direction": (direction / np.linalg.norm(direction)).tolist(),
                                 "min_m": min(mags)})
         elif j == 3:
-            test = SuccessTest("object_at", "the object rests, upright, where the demonstration left it",
+            test = SuccessTest(TEST_KINDS[j], "the object rests, upright, where the demonstration left it",
                                {"spread_m": list(_spread(moved))})
         elif j == 4:
-            test = SuccessTest("released", "the jaw is open and the object stays where it was set", {})
+            test = SuccessTest(TEST_KINDS[j], "the jaw is open and the object stays where it was set", {})
         else:
             far = [float(np.linalg.norm(np.asarray(t.waypoints[5][-1].rel) + np.asarray(t.grip_offset)))
                    for t in traces if t.waypoints[5]]
-            test = SuccessTest("withdrawn", "the hand has left the object, which stays where it was set",
+            test = SuccessTest(TEST_KINDS[j], "the hand has left the object, which stays where it was set",
                                {"min_m": min(far) if far else 0.0})
         dur = float(np.mean([sum(w.duration_s for w in t.waypoints[j]) for t in traces]))
         prims = tuple(dict.fromkeys(kinds))
@@ -263,7 +265,10 @@ def _sha(path: Path) -> str:
 
 
 def select_demos(demo_dir: Path, family: str, count: int | None = None) -> list[Path]:
-    """The family's recorded training successes, covering distinct (task, slot) pairs first, in name order."""
+    """The family's recorded training successes, in name order: first one of each (acting arm, task) pair, then
+    distinct (slot, task) pairs, then the rest. A demonstration only transfers to slots its arm serves (its
+    offsets are in that arm's heading frame): with (slot, task) coverage alone the five grasp demos held one
+    relocate, from the left arm, and the right arm's far-slot relocate replaying it ended 60 cm short."""
     from replay import open_log
     from schemas.artifacts import classify_path
 
@@ -276,16 +281,19 @@ def select_demos(demo_dir: Path, family: str, count: int | None = None) -> list[
             continue
         with open_log(path) as log:
             meta = log.meta
-        if meta.family == family and meta.split == "train" and meta.outcome == "success":
-            found.append((path, meta.placement, is_relocate(meta.variant)))
+            if meta.family == family and meta.split == "train" and meta.outcome == "success":
+                arm = acting_arm(log.actions()[1])
+                found.append((path, (arm, is_relocate(meta.variant)), (meta.placement, is_relocate(meta.variant))))
     if not found:
         raise VPTwinError(f"--demos {demo_dir}: no recorded training success of {family} (record some with "
                           f"`vptwin record --family {family} --out {demo_dir}`)")
-    chosen, seen = [], set()
-    for path, slot, reloc in found:  # distinct task variant kinds and slots first
-        if (slot, reloc) not in seen and len(chosen) < count:
-            chosen.append(path)
-            seen.add((slot, reloc))
+    chosen: list[Path] = []
+    for cover in (1, 2):  # (arm, task) pairs, then (slot, task) pairs
+        seen = {entry[cover] for entry in found if entry[0] in chosen}
+        for entry in found:
+            if entry[0] not in chosen and entry[cover] not in seen and len(chosen) < count:
+                chosen.append(entry[0])
+                seen.add(entry[cover])
     chosen += [p for p, _, _ in found if p not in chosen][: count - len(chosen)]
     return sorted(chosen)
 

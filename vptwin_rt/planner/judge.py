@@ -51,7 +51,11 @@ JUDGE_PREDICTOR_OPTIONS: dict = {"pixel_residual": False}
 CUP_RADIUS = 0.03
 TRAY_COVER_OPEN = 0.85  # fraction of the strip in front of the cabinet the extended tray covers
 TRAY_COVER_CLOSED = 0.25
-PUSH_UNCOVER = 0.2  # while the hand still hides part of the strip, the push must uncover at least this share
+# The push ends with the forearm over the strip (0.71-0.99 covered on the real frames of 21 of the 22 recorded
+# train demonstrations, `benchmarks/bvp_real.py`), so its end cannot show the tray back. What shows it: the
+# tray slides back before the hand follows, and some still of the push has the strip mostly bare (at most 0.41
+# covered on those demos; a tray that stays out keeps it covered all through).
+TRAY_COVER_PUSHED = 0.6
 
 
 @dataclass(frozen=True)
@@ -298,12 +302,12 @@ def vp_check(family: str, test_kind: str, stills: list[np.ndarray], slot_xy: np.
         return _pass(f"video: strip in front covered ({cover[-1]:.2f}), knob left its rest")
     if test_kind == "withdrawn" and cover[-1] > TRAY_COVER_CLOSED:
         return _fail("misplaced", f"video: tray still covers {cover[-1]:.2f} of the strip", 1 - cover[-1])
-    if test_kind == "object_at" and cover[-1] > TRAY_COVER_CLOSED and cover[-1] > cover[0] - PUSH_UNCOVER:
-        return _fail("misplaced", f"video: the tray did not go back ({cover[0]:.2f} -> {cover[-1]:.2f} covered)",
-                     1 - cover[-1])
-    if test_kind == "released" and cover[-1] >= TRAY_COVER_OPEN:  # the hand still hides the strip: only "not open"
-        return _fail("misplaced", f"video: the tray is still out ({cover[-1]:.2f} covered)", 0.4)
-    return _pass(f"video: drawer front back ({cover[-1]:.2f} of the strip covered; the hand may hide the rest)")
+    if test_kind == "object_at" and cover[-1] > TRAY_COVER_CLOSED and min(cover[1:]) > TRAY_COVER_PUSHED:
+        return _fail("misplaced", f"video: the tray did not go back (the strip in front stayed at least "
+                     f"{min(cover[1:]):.2f} covered)", 1 - min(cover[1:]))
+    if test_kind == "released":  # the hand over the strip hides the tray (real frames read 0.2-1.0): b_sim's jaw
+        return _pass(f"video: the hand hides the strip ({cover[-1]:.2f} covered); the withdrawal shows the tray")
+    return _pass(f"video: drawer front back ({cover[-1]:.2f} of the strip covered)")
 
 
 def knob_pixels(rgb: np.ndarray, uv: np.ndarray, radius: int = 2) -> int:

@@ -96,8 +96,9 @@ def whole_skill_success(family: str, variant: str) -> str:
 
 
 def match_demo(note: MotionNote, slot: str, variant: str) -> DemoTrace:
-    """MatchDemo: the cached demonstration of the same task (relocate or not) at the same slot, else the nearest
-    slot's; VPTwinError when the cache holds no demonstration of the task."""
+    """MatchDemo: the cached demonstration of the same task (relocate or not) at the same slot, else one by the
+    arm that serves this slot at the nearest slot, else the nearest slot's; VPTwinError when the cache holds no
+    demonstration of the task."""
     from vptwin_rt.planner.derive import is_relocate
 
     same = [d for d in note.demos if is_relocate(d.variant) == is_relocate(variant)]
@@ -106,8 +107,9 @@ def match_demo(note: MotionNote, slot: str, variant: str) -> DemoTrace:
         raise VPTwinError(f"{note.family}: the cached motion note has no demonstration of the {task} task "
                           f"(variant {variant!r}); record one into --demos")
     xy = np.asarray(rig.MARKERS[slot])
-    return min(same, key=lambda d: (d.placement != slot, float(np.linalg.norm(np.asarray(rig.MARKERS[d.placement])
-                                                                              - xy))))
+    arm = arm_for(note.family, xy)
+    return min(same, key=lambda d: (d.placement != slot, d.arm != arm,
+                                    float(np.linalg.norm(np.asarray(rig.MARKERS[d.placement]) - xy))))
 
 
 def initial_context(family: str, variant: str, slot: str, q0: np.ndarray, twin: TwinRollouts,
@@ -146,10 +148,11 @@ def _advance(ctx: SceneContext, attempt: Attempt, roll, twin: TwinRollouts) -> S
     return nxt
 
 
-def predict(predictor: Predictor, image: np.ndarray, chunk: Chunk, roll) -> np.ndarray:
-    """PREDICT: the real-domain future of the candidate from the current image, its chunk and the clips."""
+def predict(predictor: Predictor, image: np.ndarray, chunk: Chunk, roll, i0: np.ndarray) -> np.ndarray:
+    """PREDICT: the real-domain future of the candidate from the current image, its chunk and the clips; `i0`,
+    the trial's first image, is the anchor (after the first substage the current image has the arm in it)."""
     actions = np.vstack([chunk.actions, chunk.actions[-1:]]).astype(np.float32)  # T = N + 1 frames
-    request = PredictionRequest(image[None], actions, roll.clips, list(roll.seed_ids), 15.0)
+    request = PredictionRequest(image[None], actions, roll.clips, list(roll.seed_ids), 15.0, anchor_frame=i0)
     return predictor.predict(request)
 
 
@@ -205,7 +208,7 @@ def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: st
             for round_ in range(MAX_REFINE + 1):
                 chunk = action_ik(plan.waypoints, ctx.q, kin)
                 roll = twin.rollout(chunk.actions, render=True)
-                predicted = predict(predictor, image, chunk, roll)
+                predicted = predict(predictor, image, chunk, roll, i0)
                 stills = J.stills_of(image, predicted)
                 judged = JudgeRequest(note, index, image, i0, roll, stills, ctx, twin.drawer, round_, demo, task)
                 verdict = backend.judge(judged)

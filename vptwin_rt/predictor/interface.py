@@ -24,6 +24,10 @@ class PredictionRequest:
     seed_frames: np.ndarray | None  # (K, T, H, W, 3) uint8 rollout clips at the same T timestamps, or None
     seed_ids: list[int] | None  # which rollout seed each of the K clips is
     fps: float
+    # (H, W, 3) uint8: the episode's first frame, the scene before anything moved. A model anchored on the first
+    # frame (anchor_first_frame) was trained with it; None: context_frames[0], right only when the context starts
+    # the episode (a planner's later substage or a perturbed start does not).
+    anchor_frame: np.ndarray | None = None
 
     @property
     def n_context(self) -> int:
@@ -40,6 +44,10 @@ class PredictionRequest:
             raise VPTwinError(f"context_frames must be (n>=1, H, W, 3) uint8, got {frames.shape} {frames.dtype}")
         if self.actions.ndim != 2 or not np.isfinite(self.actions).all():
             raise VPTwinError(f"actions must be a finite (T, 14) array, got shape {self.actions.shape}")
+        anchor = self.anchor_frame
+        if anchor is not None and (anchor.shape != frames.shape[1:] or anchor.dtype != np.uint8):
+            raise VPTwinError(f"anchor_frame must be {frames.shape[1:]} uint8 like the context frames, got "
+                              f"{anchor.shape} {anchor.dtype}")
         if self.n_frames <= self.n_context:
             raise VPTwinError(f"{self.n_frames} actions leave nothing to predict after {self.n_context} "
                               "context frame(s)")

@@ -108,8 +108,11 @@ class LearnedPredictor:
                        for k in dict.fromkeys(s for s in slots if s is not None)}
             zeros = torch.zeros_like(observed[0, :1]).expand(request.n_frames, *observed.shape[2:])
             context = torch.stack([encoded[k] if k is not None else zeros for k in slots])[None]
+        anchor = None
+        if request.anchor_frame is not None and model.config.anchor_first_frame:
+            anchor = encode_video(model, request.anchor_frame[None])
         latents = rollout_latents(model, observed, actions, context, request.n_frames - request.n_context, generator,
-                                  history_level=self.stabilization_level)
+                                  anchor=anchor, history_level=self.stabilization_level)
         if not self.pixel_residual:
             images = decode_latents(model, latents[0], generator, steps=self.decoder_steps)
             return to_uint8_frames(images, height, width).numpy()

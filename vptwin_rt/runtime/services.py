@@ -41,7 +41,10 @@ def _head(items, topic: topics.Topic):
 # -- prediction ----------------------------------------------------------------------------------------------
 def predict_request(name: str, request: PredictionRequest) -> bytes:
     topics.check_name(name)
-    items: list = [(topics.PREDICT_SERVICE, m.PredictRequest(name=name, fps=request.fps))]
+    anchor = request.anchor_frame
+    items: list = [(topics.PREDICT_SERVICE, m.PredictRequest(name=name, fps=request.fps,
+                                                             anchor_frame=anchor is not None))]
+    items += [(topics.CAMERA, _image(f)) for f in ([anchor] if anchor is not None else [])]
     items += [(topics.CAMERA, _image(f)) for f in request.context_frames]
     items.append((topics.ACTION_CHUNK, m.ActionChunk(joint_names=list(topics.JOINT_NAMES),
                                                      values=np.asarray(request.actions, np.float32).ravel().tolist(),
@@ -57,6 +60,7 @@ def serve_predict(predictor: Predictor, data: bytes, spec: str = "") -> bytes:
     head = _head(items, topics.PREDICT_SERVICE)
     name = topics.check_name(head.name)
     context = [image_array(msg, t.name) for t, msg in items if t is topics.CAMERA]
+    anchor = context.pop(0) if head.anchor_frame and context else None
     chunks = [msg for t, msg in items if t is topics.ACTION_CHUNK]
     if not context or len(chunks) != 1:
         raise SchemaError("predict request: expected context frames and one action chunk")
@@ -66,7 +70,8 @@ def serve_predict(predictor: Predictor, data: bytes, spec: str = "") -> bytes:
             seeds.setdefault(k, []).append(image_array(msg, t.name))
     ids = sorted(seeds)
     request = PredictionRequest(np.stack(context), _rows(chunks[0].values, "predict request"),
-                                np.stack([np.stack(seeds[k]) for k in ids]) if ids else None, ids or None, head.fps)
+                                np.stack([np.stack(seeds[k]) for k in ids]) if ids else None, ids or None, head.fps,
+                                anchor)
     request.validate(predictor.uses_seeds)
     frames = predictor.predict(request)
     info = m.PredictionInfo(name=name, model_id=predictor.model_id, checkpoint_hash=predictor.checkpoint_hash,

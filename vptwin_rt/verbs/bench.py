@@ -2,18 +2,24 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
 from vptwin_rt.bench.plan import SCALE_NAMES
 from vptwin_rt.cli import verb
 
+# Two single-thread models at a time train 1.5-1.8x the stage-2 steps per second of one on two threads here, and
+# the demo took 32.0 instead of 41.3 minutes (docs/bench.md).
+DEFAULT_JOBS = min(2, os.cpu_count() or 1)
+
 
 def add_jobs_args(p) -> None:
     """--jobs and --threads, shared with `vptwin demo`."""
-    p.add_argument("--jobs", type=int, default=1, metavar="N",
+    p.add_argument("--jobs", type=int, default=DEFAULT_JOBS, metavar="N",
                    help="run the training steps N at a time, each in its own process (its output in "
-                        "OUT/.bench/logs/), with the cores shared among them (default 1)")
+                        f"OUT/.bench/logs/), with the cores shared among them (default {DEFAULT_JOBS}: two, or "
+                        "one on a one-core machine)")
     p.add_argument("--threads", type=int,
                    help="torch CPU threads of each training step (default: the cores divided by --jobs)")
 
