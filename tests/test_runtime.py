@@ -46,11 +46,12 @@ class _ShowsAnchor:
 
     def predict(self, request: PredictionRequest) -> np.ndarray:
         first = request.context_frames[0] if request.anchor_frame is None else request.anchor_frame
+        assert first.flags.writeable  # torch warns on every read-only frame it is handed
         return np.repeat(first[None], request.n_frames - request.n_context, axis=0)
 
 
 def test_the_anchor_frame_crosses_the_wire_apart_from_the_context():
-    """Fails if the anchor is dropped or arrives as an extra context frame."""
+    """Fails if the anchor is dropped, arrives as an extra context frame, or arrives read-only."""
     request = PredictionRequest(np.stack([synthetic_frame(0, SIZE)]), np.zeros((4, 14), np.float32), None, None, 15.0)
     for anchor in (None, synthetic_frame(9, SIZE, seed=5)):
         request.anchor_frame = anchor

@@ -60,7 +60,7 @@ def serve_predict(predictor: Predictor, data: bytes, spec: str = "") -> bytes:
     head = _head(items, topics.PREDICT_SERVICE)
     name = topics.check_name(head.name)
     context = [image_array(msg, t.name) for t, msg in items if t is topics.CAMERA]
-    anchor = context.pop(0) if head.anchor_frame and context else None
+    anchor = np.array(context.pop(0)) if head.anchor_frame and context else None  # a writable copy, as np.stack's
     chunks = [msg for t, msg in items if t is topics.ACTION_CHUNK]
     if not context or len(chunks) != 1:
         raise SchemaError("predict request: expected context frames and one action chunk")
