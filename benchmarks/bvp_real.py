@@ -42,7 +42,7 @@ def judge_episode(path: Path) -> list[tuple[str, J.Check, list[float]]]:
     goal_xy = obj[trace.substage_frames[3][1], :2]
     out = []
     for index, (test, (a, b)) in enumerate(zip(TEST_KINDS, trace.substage_frames, strict=True)):
-        stills = [frames[int(round(a + f * (b - a)))] for f in J.STILLS]
+        stills = J.stills_of(frames[a], frames[a + 1:b + 1])  # as the planner takes a prediction's
         check = J.vp_check(meta.family, test, stills, slot_xy, goal_xy, drawer, contact=index == 1, i0=frames[0])
         cue = ([J.tray_cover(s, drawer) for s in stills] if drawer is not None
                else [J.vacated(s, goal_xy) for s in stills])

@@ -108,16 +108,16 @@ def test_vp_passes_every_substage_of_a_real_drawer_demonstration(drawer_demo):
     cuts it: a cue that rejects the real frames rejects every faithful prediction. The push ends with the forearm
     over the strip in front (the old push and release cues, which read the end as "tray still out", rejected
     19 and 20 of 22 recorded train demos); a push whose tray stays out must still fail."""
-    from vptwin_rt.planner.derive import TEST_KINDS, acting_arm, cut_substages, phases
+    from vptwin_rt.planner.derive import TEST_KINDS, acting_arm, cut_substages, phases, substage_frames
     from vptwin_rt.world.ik import ArmKinematics
 
     demo, z = drawer_demo, np.zeros(2)
     drawer = make_layout("open_close_drawer", "center").objects[0]
     arm = acting_arm(demo.actions)
     ph = phases(demo.actions.astype(float), arm, ArmKinematics(arm))
-    for index, (kind, group) in enumerate(zip(TEST_KINDS, cut_substages(ph), strict=True)):
-        a, b = ph[group[0]]["start"], ph[group[-1]]["end"]
-        stills = [demo.frames[int(round(a + f * (b - a)))] for f in J.STILLS]
+    bounds = substage_frames(ph, cut_substages(ph))
+    for index, (kind, (a, b)) in enumerate(zip(TEST_KINDS, bounds, strict=True)):
+        stills = J.stills_of(demo.frames[a], demo.frames[a + 1:b + 1])
         check = J.vp_check("open_close_drawer", kind, stills, z, z, drawer, contact=index == 1, i0=demo.frames[0])
         assert check.ok, (index, kind, check.text)
         if kind == "object_at":

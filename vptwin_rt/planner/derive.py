@@ -130,6 +130,11 @@ def cut_substages(ph: list[dict]) -> list[list[int]]:
             [o], list(range(o + 1, len(ph)))]
 
 
+def substage_frames(ph: list[dict], groups: list[list[int]]) -> list[tuple[int, int]]:
+    """The [first, last] frame of each substage (`cut_substages`'s phase groups; (0, 0) for an empty one)."""
+    return [(ph[g[0]]["start"], ph[g[-1]]["end"]) if g else (0, 0) for g in groups]
+
+
 def _verb(d: np.ndarray, head: np.ndarray) -> str:
     """The dominant direction of an object displacement (world), in words."""
     if abs(d[2]) >= np.linalg.norm(d[:2]):
@@ -190,7 +195,7 @@ def trace_episode(path: Path, kin: dict[str, ikm.ArmKinematics] | None = None) -
                           "release", "withdraw"][j])
     n = len(actions)
     strip = [int(round(f * (n - 1))) for f in STRIP]
-    bounds = [(ph[g[0]]["start"], ph[g[-1]]["end"]) if g else (0, 0) for g in groups]
+    bounds = substage_frames(ph, groups)
     tilt = float(np.degrees(2 * np.arccos(np.clip(np.abs(quat[-1, names.index(kind), 0]), 0, 1))))
     trace = DemoTrace(
         episode=str(Path(path).name), placement=meta.placement, variant=meta.variant, arm=arm, fps=float(meta.fps),
