@@ -149,6 +149,38 @@ def test_jobs_run_steps_side_by_side_after_what_they_need_and_stamp_them_as_a_pl
     assert [r.status for r in again.steps] == ["cached"] * 3 and len(spawned) == 3
 
 
+def test_a_job_with_nothing_beside_it_gets_every_core_and_side_by_side_jobs_share_them(tmp_path, monkeypatch):
+    """Stage 1 runs alone (every stage 2 needs it): with --jobs 2 it took one thread of two before."""
+    import subprocess
+    import sys
+
+    from vptwin_rt.bench.pipeline import Bench, Step
+    from vptwin_rt.bench.plan import get_scale
+
+    monkeypatch.setattr("os.cpu_count", lambda: 4)
+    out, spawned = tmp_path / "out", {}
+    out.mkdir()
+
+    def spawn(argv: list[str], log: Path):
+        spawned[argv[0]] = argv[argv.index("--threads") + 1]
+        with open(log, "wb") as f:
+            return subprocess.Popen([sys.executable, "-c", _JOB, *argv], stdout=f, stderr=subprocess.STDOUT)
+
+    class Toy(Bench):
+        def steps(self):
+            def step(name, needs=()):
+                return Step(name, f"step {name}", {"v": 1}, lambda _: [name, "--threads", "9"],
+                            inputs=lambda: {n: self.keys[n] for n in needs},
+                            outputs=lambda: [q for q in [out / f"{name}.out"] if q.is_file()], needs=needs,
+                            concurrent=True)
+            return [step("s"), step("t", ("s",)), step("u", ("s",))]
+
+    result = Toy(get_scale("micro"), out, jobs=2, spawn=spawn, echo=lambda line: None,
+                 call=lambda argv: pytest.fail(f"ran {argv} in process")).run()
+    assert spawned == {"s": "4", "t": "2", "u": "2"}
+    assert [r.command for r in result.steps] == [f"vptwin {n} --threads {k}" for n, k in spawned.items()]
+
+
 def test_a_failing_job_lets_the_running_one_finish_then_fails_with_its_error_line(tmp_path, monkeypatch):
     from vptwin_rt.errors import VPTwinError
 

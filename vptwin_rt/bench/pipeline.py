@@ -565,10 +565,12 @@ class Bench:
         self.echo(f"   ({seconds:.1f} s)")
         return self._plain_finish(number, step, key, argv, seconds)
 
-    def _plain_start(self, number: int, head: str, step: Step) -> tuple[str, list[str], StepReport | None]:
-        """Print the step's command; (key, argv, its report when it is already done)."""
+    def _plain_start(self, number: int, head: str, step: Step,
+                     threads: int | None = None) -> tuple[str, list[str], StepReport | None]:
+        """Print the step's command (run with `threads` torch threads when given); (key, argv, its report when
+        it is already done)."""
         key = step_key(step.params, step.inputs())
-        argv = step.argv(None)
+        argv = step.argv(None) if threads is None else _with_threads(step.argv(None), threads)
         command = "vptwin " + shlex.join(argv)
         self.echo(f"{head}\n$ {command}")
         stamp = self.cache.read(step.id) if step.source else self.cache.done(step.id, key)
@@ -610,7 +612,10 @@ class Bench:
                     if any(n not in self.keys for n in step.needs):
                         continue
                     pending.remove((number, step))
-                    key, argv, cached = self._plain_start(number, f"\n== [{number}/{total}] {step.title}", step)
+                    # a step nothing else can run beside (stage 1, which every stage 2 needs) takes every core
+                    alone = not running and not any(all(n in self.keys for n in o.needs) for _, o in pending)
+                    key, argv, cached = self._plain_start(number, f"\n== [{number}/{total}] {step.title}", step,
+                                                          self.threads if alone else self.job_threads)
                     if cached is not None:
                         reports[number] = cached
                         continue
@@ -697,6 +702,14 @@ def _spawn(argv: list[str], log: Path) -> subprocess.Popen:
     with open(log, "wb") as out:
         return subprocess.Popen([sys.executable, "-m", "vptwin_rt.cli", *argv], stdout=out,
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+
+def _with_threads(argv: list[str], threads: int) -> list[str]:
+    """`argv` with its `--threads` value set to `threads` (unchanged when it has none)."""
+    if "--threads" not in argv:
+        return argv
+    at = argv.index("--threads") + 1
+    return [*argv[:at], str(threads), *argv[at + 1:]]
 
 
 def _last_line(log: Path) -> str:
