@@ -22,6 +22,9 @@ def test_quick_demo_end_to_end(tmp_path):
     assert "Precision" in report  # the critic table from the planning trials
     assert "## Bench steps" in report and "## Goals" in report
     assert (out / "bench.rrd").stat().st_size > 0
+    # the training steps ran side by side (--jobs 2 by default), each logging its progress bar
+    logs = {p.name: p.read_text() for p in (out / ".bench" / "logs").glob("train__*.log")}
+    assert logs and all("stage " in text and "100%" in text for text in logs.values()), logs
     assert run_cli("log", "validate", out / "real").returncode == 0
     again = run_cli("demo", "--quick", "--out", out, timeout=900)
     assert again.returncode == 0 and "(0 of" not in again.stdout

@@ -268,7 +268,7 @@ class Bench:
 
         def argv(_):
             return ["train", "--family", family, "--logs", *map(_shown, logs()), "--out", _shown(out),
-                    "--config", s.config, *extra, *how, "--quiet"]
+                    "--config", s.config, *extra, *how]
 
         def inputs():
             return {**self.cache.hashes(logs()), **{n: self.keys[n] for n in needs}}
@@ -459,7 +459,7 @@ class Bench:
 
         def train_argv(_) -> list[str]:  # --threads: how it runs, not what it computes (out of the key)
             return ["train-policy", "--family", family, "--logs", *map(_shown, train_logs()), "--out",
-                    _shown(policy), "--steps", str(self.scale.policy_steps), "--threads", str(self.threads), "--quiet"]
+                    _shown(policy), "--steps", str(self.scale.policy_steps), "--threads", str(self.threads)]
 
         plan = ["plan", *common, "--planner", "open-loop", "--policy", _shown(policy), "--out", _shown(out),
                 "--overwrite"]

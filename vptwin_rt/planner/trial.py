@@ -9,7 +9,6 @@ one TrialOutcome.
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -191,12 +190,12 @@ def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None,
                seeds: int = 10, size: int = 64, backend: PlannerBackend | None = None, overwrite: bool = False,
                progress: bool = True, note=None, strips=None) -> list[TrialSummary]:
     """`note` / `strips`: the family's cached motion note and teleop strips (`planner.derive`), for vptwin."""
-    from tqdm import tqdm
+    from vptwin_rt.progress import progress_bar
 
     schedule, kin, backend = trial_setup(family, trials, out, seeds, placement, variant, backend)
     summaries = []
-    for i, (pl, var) in enumerate(tqdm(schedule, desc=f"plan {family} ({planner})", unit="trial",
-                                       file=sys.stderr, disable=not progress)):
+    for i, (pl, var) in enumerate(progress_bar(schedule, desc=f"plan {family} ({planner})", unit="trial",
+                                               disable=not progress)):
         summaries.append(run_trial(i, family, pl, var, out, backend, predictor, planner, critic, seed, seeds, size,
                                    kin, overwrite, note, strips))
     return summaries

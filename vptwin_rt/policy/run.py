@@ -8,7 +8,6 @@ object poses, the outcome from `world.outcomes.check_outcome`, and one TrialOutc
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -107,9 +106,8 @@ def run_policy_trials(policy_dir: str | Path, family: str, trials: int, out: Pat
                       placement: str | None = None, variant: str | None = None, size: int = 64,
                       execution: str = "ensemble", overwrite: bool = False, progress: bool = True) -> list:
     """Open-loop trials of the policy in `policy_dir` on the family's layouts (placements cycle unless given)."""
-    from tqdm import tqdm
-
     from vptwin_rt.policy import checkpoint
+    from vptwin_rt.progress import progress_bar
     from vptwin_rt.world.families import episode_schedule
 
     if trials < 1:
@@ -123,7 +121,7 @@ def run_policy_trials(policy_dir: str | Path, family: str, trials: int, out: Pat
     policy = checkpoint.policy_id(policy_dir)
     out.mkdir(parents=True, exist_ok=True)
     summaries = []
-    for i, (pl, var) in enumerate(tqdm(schedule, desc=f"plan {family} ({PLANNER})", unit="trial",
-                                       file=sys.stderr, disable=not progress)):
+    for i, (pl, var) in enumerate(progress_bar(schedule, desc=f"plan {family} ({PLANNER})", unit="trial",
+                                               disable=not progress)):
         summaries.append(run_policy_trial(i, family, pl, var, out, model, policy, execution, seed, size, overwrite))
     return summaries

@@ -8,7 +8,6 @@ those steps instead, repeating the hold teaches the policy to stay there).
 from __future__ import annotations
 
 import os
-import sys
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -82,10 +81,10 @@ def train_policy(demos: list[Demo], out_dir: str | Path, family: str, config=Non
     import dataclasses
 
     import torch
-    from tqdm import tqdm
 
     from vptwin_rt.policy import checkpoint
     from vptwin_rt.policy.model import ChunkPolicy, PolicyConfig
+    from vptwin_rt.progress import progress_bar
 
     if steps < 1:
         raise VPTwinError(f"--steps must be at least 1, got {steps}")
@@ -114,7 +113,7 @@ def train_policy(demos: list[Demo], out_dir: str | Path, family: str, config=Non
     losses: list[float] = []
     start = time.perf_counter()
     model.train()
-    bar = tqdm(range(steps), desc="train-policy", unit="step", file=sys.stderr, disable=not progress)
+    bar = progress_bar(range(steps), desc="train-policy", unit="step", disable=not progress)
     for _ in bar:
         pick = torch.randint(len(images), (min(batch, len(images)),), generator=generator)
         pred = model(images[pick], states[pick], phases[pick])

@@ -12,14 +12,12 @@ from __future__ import annotations
 
 import hashlib
 import os
-import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
@@ -28,6 +26,7 @@ from vptwin_rt.predictor.context import conditioning_seeds, cycle_slots
 from vptwin_rt.predictor.encoder import to_model_images
 from vptwin_rt.predictor.latents import LatentCache, encoder_for
 from vptwin_rt.predictor.model import VPTwinCore
+from vptwin_rt.progress import progress_bar
 
 
 @dataclass
@@ -178,8 +177,8 @@ class Stage2Data:
         self.config = config
         self.sampler = EpisodeSampler(episodes, config.horizon)
         self.latents, self.actions, self.context = [], [], []
-        for ep in tqdm(self.sampler.episodes, desc="encoding latents", unit="episode", file=sys.stderr,
-                       disable=not progress):
+        for ep in progress_bar(self.sampler.episodes, desc="encoding latents", unit="episode",
+                               disable=not progress):
             self.latents.append(encode(ep.observation))
             self.actions.append(torch.from_numpy(np.asarray(ep.actions, np.float32)))
             if config.context_slots:

@@ -8,13 +8,11 @@ from __future__ import annotations
 
 import math
 import shutil
-import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
-from tqdm import tqdm
 
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
@@ -24,6 +22,7 @@ from vptwin_rt.predictor.data import Episode, Stage1Data, Stage2Data
 from vptwin_rt.predictor.inference import rollout_latents
 from vptwin_rt.predictor.latents import LatentCache
 from vptwin_rt.predictor.model import VPTwinCore
+from vptwin_rt.progress import progress_bar
 
 
 @dataclass
@@ -92,7 +91,7 @@ def _loop(stage: int, model: VPTwinCore, params: list[torch.nn.Parameter], loss_
     model.train()
     losses: list[float] = []
     start = time.perf_counter()
-    bar = tqdm(range(done, total_steps), desc=f"stage {stage}", file=sys.stderr, disable=not progress,
+    bar = progress_bar(range(done, total_steps), desc=f"stage {stage}", disable=not progress,
                initial=done, total=total_steps)
     for step in bar:
         for group in optimizer.param_groups:

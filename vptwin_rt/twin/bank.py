@@ -207,7 +207,7 @@ def build_banks(logs: list[Path], setting: str, seeds: int = 10, workers: int = 
                 ray: str | None = None) -> list[BankResult]:
     """Bank every episode of `logs`; seed jobs of all episodes share a spawn pool of `workers` processes, or
     run as Ray tasks (`ray`: an address or `scaleout.LOCAL_RAY`) with the same bytes."""
-    from tqdm import tqdm
+    from vptwin_rt.progress import progress_bar
 
     if setting not in SETTINGS:
         raise VPTwinError(f"unknown setting {setting!r}; expected one of {', '.join(SETTINGS)}")
@@ -235,7 +235,7 @@ def build_banks(logs: list[Path], setting: str, seeds: int = 10, workers: int = 
     jobs = [(str(samples[k][1]), k, ep.actions, ep.q0, ep.frames.shape[1:3], n)
             for n, (ep, _, samples, _, _) in enumerate(todo) for k in sorted(samples)]
     done: dict[int, dict[int, SeedRollout]] = {n: {} for n in range(len(todo))}
-    bar = tqdm(total=len(jobs), desc=f"rollouts ({setting})", unit="seed", file=sys.stderr, disable=not progress)
+    bar = progress_bar(total=len(jobs), desc=f"rollouts ({setting})", unit="seed", disable=not progress)
 
     def finish(n: int, roll: SeedRollout) -> None:
         done[n][roll.seed] = roll

@@ -72,13 +72,13 @@ class _Kinematics:
 def synthesize(logs: list[Path], out_dir: Path, setting: str = "vlm-authored", modes: tuple[str, ...] | None = None,
                attempts: int = 12, workers: int = 2, overwrite: bool = False,
                parser: perception.SceneParser | None = None, progress: bool = True) -> list[FailureResult]:
-    from tqdm import tqdm
+    from vptwin_rt.progress import progress_bar
 
     results = []
     out_dir.mkdir(parents=True, exist_ok=True)
     twin_dir = out_dir / "twins"
     twin_dir.mkdir(exist_ok=True)
-    for path in tqdm(logs, desc="failures", unit="episode", file=sys.stderr, disable=not progress):
+    for path in progress_bar(logs, desc="failures", unit="episode", disable=not progress):
         ep = B.read_episode(path)
         family = ep.meta.family
         wanted = [m for m in (modes or FAMILY_MODES.get(family, ())) if m in FAMILY_MODES.get(family, ())]

@@ -8,7 +8,6 @@ bytes.
 
 from __future__ import annotations
 
-import sys
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -87,9 +86,9 @@ def record(families: list[str], episodes: int, out_dir: str | Path, placement: s
     summary = RecordSummary()
     bar = None
     if progress:
-        from tqdm import tqdm
+        from vptwin_rt.progress import progress_bar
 
-        bar = tqdm(total=len(plans), desc="record", unit="ep", file=sys.stderr)
+        bar = progress_bar(total=len(plans), desc="record", unit="ep")
     try:
         for family, i, pl, var, split in plans:
             ep_seed = episode_seed(seed, family, i)
