@@ -96,7 +96,7 @@ def _scored(to_score: list[S.Stream], lpips: LpipsScorer | None, lpips_skip: str
 
 def evaluate(paths: Iterable[str | os.PathLike], config: EvalConfig) -> EvalReport:
     """Score every prediction stream and trial log among `paths` into `config.db` (see module doc)."""
-    from tqdm import tqdm
+    from vptwin_rt.progress import progress_bar
 
     paths = list(paths)
     started = dt.datetime.now(dt.UTC).replace(tzinfo=None)
@@ -131,9 +131,9 @@ def evaluate(paths: Iterable[str | os.PathLike], config: EvalConfig) -> EvalRepo
             else:
                 to_score.append(stream)
         frame_rows, episode_rows = [], []
-        for stream, f_rows, e_rows in tqdm(_scored(to_score, lpips, skipped.get("lpips", ""), config),
-                                           total=len(to_score), desc="eval pixel metrics", unit="stream",
-                                           disable=not config.progress):
+        for stream, f_rows, e_rows in progress_bar(_scored(to_score, lpips, skipped.get("lpips", ""), config),
+                                                   total=len(to_score), desc="eval pixel metrics", unit="stream",
+                                                   disable=not config.progress):
             frame_rows += f_rows
             episode_rows += e_rows
             report.scored.append(f"{stream.row['pred_path']}#{stream.name}")

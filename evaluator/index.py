@@ -18,7 +18,6 @@ import io
 import json
 import os
 import struct
-import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +27,6 @@ import duckdb
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
-from tqdm import tqdm
 
 from evaluator.sql import connect
 from replay.log import EpisodeLog, expand_logs, open_log
@@ -36,6 +34,7 @@ from replay.mcapio import READ_ERRORS, describe
 from schemas import topics
 from schemas.records import EpisodeMeta
 from vptwin_rt.errors import LogFormatError, VPTwinError
+from vptwin_rt.progress import progress_bar
 
 FINGERPRINT_SPAN = 64 * 1024  # bytes hashed at each end of a file (the tail holds the MCAP summary)
 
@@ -312,7 +311,7 @@ def index_logs(inputs: Iterable[str | os.PathLike], db: str | os.PathLike, *, pr
         indexed_at = dt.datetime.now(dt.UTC).replace(tzinfo=None)
         fresh: list[FileRows] = []
         stale: list[str] = []  # paths whose rows go (changed, bad, or gone)
-        for path in tqdm(candidates, desc="index", unit="file", file=sys.stderr, disable=not progress, leave=False):
+        for path in progress_bar(candidates, desc="index", unit="file", disable=not progress, leave=False):
             key = str(path)
             try:
                 if not path.is_file():

@@ -13,3 +13,15 @@ def test_a_bar_into_a_file_writes_its_first_and_last_line_only_within_the_interv
     written = capsys.readouterr().err
     assert written.count("steps:") <= 3, written  # the start, the end and at most one more
     assert "40/40" in written
+
+
+def test_a_postfix_set_on_every_step_does_not_write_a_line_each(capsys):
+    # record and training set a postfix per episode / every ten steps: tqdm's default redraws each time
+    bar = progress_bar(total=40, desc="record")
+    for i in range(40):
+        bar.update(1)
+        bar.set_postfix(kept=i + 1)
+    bar.close()
+    written = capsys.readouterr().err
+    assert written.count("record:") <= 3, written
+    assert "kept=40" in written  # the last postfix still reaches the closing line

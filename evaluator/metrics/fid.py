@@ -20,7 +20,6 @@ from functools import cached_property
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from evaluator.metrics import weights
 from evaluator.metrics.cache import FeatureCache
@@ -28,6 +27,7 @@ from evaluator.metrics.frames import check_frames, to_uint8
 from evaluator.metrics.frechet import PooledScore, pooled_frechet
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
+from vptwin_rt.progress import progress_bar
 from vptwin_rt.weights_io import LOAD_ERRORS, load_error_line
 
 FEATURE_DIM = 2048
@@ -84,7 +84,8 @@ class InceptionFeatures:
         parts = []
         starts = range(0, len(frames), self.batch_size)
         with torch.inference_mode():
-            for start in tqdm(starts, desc="FID features", unit="batch", disable=not self.progress, leave=False):
+            for start in progress_bar(starts, desc="FID features", unit="batch",
+                                      disable=not self.progress, leave=False):
                 batch = torch.from_numpy(np.ascontiguousarray(frames[start : start + self.batch_size]))
                 parts.append(self._net(batch.permute(0, 3, 1, 2).contiguous()).to(torch.float32).numpy())
         return np.concatenate(parts)

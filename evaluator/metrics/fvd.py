@@ -26,7 +26,6 @@ from functools import cached_property
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from evaluator.metrics import weights
 from evaluator.metrics.cache import FeatureCache
@@ -34,6 +33,7 @@ from evaluator.metrics.frames import check_frames, to_uint8
 from evaluator.metrics.frechet import PooledScore, pooled_frechet
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
+from vptwin_rt.progress import progress_bar
 from vptwin_rt.weights_io import LOAD_ERRORS, load_error_line
 
 CLIP_LENGTH = 16
@@ -100,7 +100,8 @@ class I3DFeatures:
         parts = [np.zeros((0, FEATURE_DIM), dtype=np.float32)]
         batches = range(0, len(starts), self.batch_size)
         with torch.inference_mode():
-            for first in tqdm(batches, desc="FVD features", unit="batch", disable=not self.progress, leave=False):
+            for first in progress_bar(batches, desc="FVD features", unit="batch",
+                                      disable=not self.progress, leave=False):
                 clip_batch = np.stack([frames[s : s + CLIP_LENGTH] for s in starts[first : first + self.batch_size]])
                 parts.append(self._detect(clip_batch))
         return np.concatenate(parts)

@@ -16,13 +16,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from recorder import lerobot_format as fmt
 from recorder.writer import EpisodeWriter, partial_path
 from schemas import topics
 from schemas.records import EpisodeMeta
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.progress import progress_bar
 
 _HUB_ID = re.compile(r"^[A-Za-z0-9][\w.\-]*/[\w.\-]+$")
 
@@ -258,8 +258,8 @@ def import_lerobot(
         raise VPTwinError(f"{existing[0]}: already exists (pass --overwrite to replace it)")
     results: list[LeRobotImport] = []
     try:
-        for episode, out in zip(tqdm(dataset.episodes, desc=dataset.root.name, unit="episode",
-                                     disable=not progress), outs):
+        for episode, out in zip(progress_bar(dataset.episodes, desc=dataset.root.name, unit="episode",
+                                             disable=not progress), outs):
             results.append(_import_episode(dataset, episode, out, family, split, overwrite))
     except BaseException:
         for done in results:

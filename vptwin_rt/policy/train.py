@@ -124,7 +124,7 @@ def train_policy(demos: list[Demo], out_dir: str | Path, family: str, config=Non
         optimizer.step()
         schedule.step()
         losses.append(loss.item())
-        bar.set_postfix(l1=f"{losses[-1]:.4f}", refresh=False)
+        bar.set_postfix(l1=f"{losses[-1]:.4f}")
     seconds = time.perf_counter() - start
     model.eval()
     manifest = {"format": checkpoint.FORMAT, "family": family, "config": config.to_dict(),
