@@ -594,6 +594,32 @@ def test_bench_bad_input_is_one_line_and_exit_1(tmp_path, capsys):
     assert capsys.readouterr().err.strip() == "vptwin bench: --jobs must be at least 1, got 0"
 
 
+def test_a_changed_default_of_the_model_size_changes_every_training_steps_key(tmp_path, monkeypatch):
+    """Upgrading to a size whose defaults changed (here the residual base) must retrain in an old bench
+    folder: a key over the size's name alone would call the old models done."""
+    from dataclasses import dataclass
+
+    from vptwin_rt.bench.cache import step_key
+    from vptwin_rt.bench.pipeline import Bench
+    from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.predictor import config as predictor_config
+
+    def train_keys():
+        bench = Bench(get_scale("micro"), tmp_path / "out", echo=lambda line: None)
+        return {s.id: step_key(s.params, {}) for s in bench.steps() if s.id.startswith("train/")}
+
+    before = train_keys()
+
+    @dataclass(frozen=True)
+    class ChangedMicro(predictor_config.MicroConfig):
+        dyn_residual_base: str = "previous"
+
+    monkeypatch.setitem(predictor_config.CONFIGS, "micro", ChangedMicro)
+    after = train_keys()
+    assert before and before.keys() == after.keys()
+    assert all(before[i] != after[i] for i in before)
+
+
 def test_small_scale_plan_and_planning_steps(tmp_path):
     """What the small scale trains and replays, and the planning steps: a wrong seed rule, a k-ablation on the
     wrong setting or a planner judging with the success-only model instead of the failure-aware one is caught."""

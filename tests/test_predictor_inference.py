@@ -78,13 +78,28 @@ def test_window_mechanics_prefix_growth_noise_indices_rewriting_alignment():
 def test_residual_dynamics_with_a_zero_step_predicts_the_last_observed_latent():
     """dyn_residual: F gives the step from the previous slot; a net whose step is zero must roll out copy-last
     (from the observed latent, not from the fresh noise in the terminal slot)."""
-    config = micro_config(horizon=4, context_slots=0, dyn_residual=True, anchor_first_frame=False)
+    config = micro_config(horizon=4, context_slots=0, dyn_residual=True, dyn_residual_base="previous",
+                          anchor_first_frame=False)
     model = VPTwinCore(config).eval()
     torch.nn.init.zeros_(model.dynamics.out[-1].conv.weight)
     torch.nn.init.zeros_(model.dynamics.out[-1].conv.bias)
     observed = _unit(torch.randn(1, 2, 4, 8, 8))
     out = rollout_latents(model, observed, torch.zeros(1, 7, 14), None, 5, torch.Generator().manual_seed(1))
     torch.testing.assert_close(out, observed[:, -1:].expand_as(out), atol=1e-5, rtol=1e-5)
+
+
+def test_anchor_residual_dynamics_with_a_zero_step_predict_the_first_latent_whatever_the_history():
+    """dyn_residual_base "anchor" (the tiny default): the step is taken from the episode's first latent, so a
+    net whose step is zero rolls out copy-first — not the last observed slot, where the arm may stand."""
+    config = micro_config(horizon=4, context_slots=0, dyn_residual=True, dyn_residual_base="anchor",
+                          anchor_first_frame=True)
+    model = VPTwinCore(config).eval()
+    torch.nn.init.zeros_(model.dynamics.out[-1].conv.weight)
+    torch.nn.init.zeros_(model.dynamics.out[-1].conv.bias)
+    observed, anchor = _unit(torch.randn(1, 2, 4, 8, 8)), _unit(torch.randn(1, 1, 4, 8, 8))[:, 0]
+    out = rollout_latents(model, observed, torch.zeros(1, 7, 14), None, 5, torch.Generator().manual_seed(1),
+                          anchor=anchor)
+    torch.testing.assert_close(out, anchor[:, None].expand_as(out), atol=1e-5, rtol=1e-5)
 
 
 def test_an_explicit_anchor_replaces_the_first_observed_latent():
@@ -99,7 +114,8 @@ def test_an_explicit_anchor_replaces_the_first_observed_latent():
     observed, anchor = _unit(torch.randn(1, 2, 4, 8, 8)), _unit(torch.randn(1, 4, 8, 8))
     for flag, expected in ((True, anchor), (False, None)):
         seen.clear()
-        model = VPTwinCore(micro_config(horizon=4, context_slots=0, anchor_first_frame=flag))
+        model = VPTwinCore(micro_config(horizon=4, context_slots=0, anchor_first_frame=flag,
+                                             dyn_residual_base="anchor" if flag else "previous"))
         rollout_latents(model, observed, torch.zeros(1, 4, 14), None, 2, torch.Generator().manual_seed(0), step,
                         anchor=anchor)
         assert len(seen) == 2

@@ -7,7 +7,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from vptwin_rt.predictor.config import PaperConfig, TinyConfig
+from vptwin_rt.errors import VPTwinError
+from vptwin_rt.predictor.config import PaperConfig, TinyConfig, config_from_dict
 from vptwin_rt.predictor.data import Stage1Data, Stage2Data
 from vptwin_rt.predictor.model import VPTwinCore
 from vptwin_rt.predictor.schedule import NoiseSchedule
@@ -23,6 +24,36 @@ def test_tiny_latent_is_4x32x32():
     model = VPTwinCore(TinyConfig(), with_dynamics=False)
     z = model.encode(torch.rand(2, 3, 128, 128) * 2 - 1)
     assert z.shape == (2, 4, 32, 32) and z.dtype == torch.float32
+
+
+def test_a_checkpoint_written_before_the_residual_base_existed_keeps_stepping_from_the_previous_slot():
+    """Old checkpoints' config.json has no dyn_residual_base; reading one with the tiny default ("anchor") would
+    roll its dynamics out from the wrong base without a word."""
+    written = TinyConfig().to_dict()
+    assert written.pop("dyn_residual_base") == "anchor"
+    assert config_from_dict(written).dyn_residual_base == "previous"
+    assert config_from_dict(TinyConfig().to_dict()).dyn_residual_base == "anchor"
+
+
+def test_a_residual_from_the_anchor_without_an_anchor_is_refused():
+    with pytest.raises(VPTwinError, match="needs anchor_first_frame"):
+        TinyConfig(anchor_first_frame=False)
+    with pytest.raises(VPTwinError, match="dyn_residual_base must be one of"):
+        TinyConfig(dyn_residual_base="first")
+
+
+def test_no_anchor_training_steps_from_the_previous_slot(tmp_path):
+    from vptwin_rt.predictor.checkpoint import manifest_config, read_manifest
+    from vptwin_rt.predictor.training import train_stage1, train_stage2
+
+    config = micro_config(stage2_batch=1)
+    episodes = synthetic_episodes(1, frames=config.horizon + 1, size=32, seeds=3)
+    train_stage1(episodes, tmp_path / "s1", config, "grasp_cup", steps=1, progress=False)
+    for anchor, base in ((None, "anchor"), (False, "previous")):
+        train_stage2(episodes, tmp_path / str(anchor), steps=1, stage1_from=tmp_path / "s1", anchor=anchor,
+                     progress=False)
+        trained = manifest_config(read_manifest(tmp_path / str(anchor)))
+        assert (trained.anchor_first_frame, trained.dyn_residual_base) == (anchor is None, base)
 
 
 def test_paper_encoder_is_the_iws_size():

@@ -161,7 +161,8 @@ def test_own_history_replaces_only_the_slots_before_the_terminal_with_the_models
     """Scheduled sampling: with a residual net whose step is zero, F's own rollout is copy-last, so the `own`
     slots before the terminal one must all equal the last true slot they were rolled out from; the true
     slots before them and the terminal target slot stay as they were."""
-    config = micro_config(horizon=6, context_slots=0, dyn_residual=True, anchor_first_frame=True)
+    config = micro_config(horizon=6, context_slots=0, dyn_residual=True, dyn_residual_base="previous",
+                          anchor_first_frame=True)
     model = VPTwinCore(config).eval()
     torch.nn.init.zeros_(model.dynamics.out[-1].conv.weight)
     torch.nn.init.zeros_(model.dynamics.out[-1].conv.bias)

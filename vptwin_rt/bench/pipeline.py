@@ -27,6 +27,7 @@ from vptwin_rt.bench.cache import Cache, Item, Stamp, step_key
 from vptwin_rt.bench.plan import ABLATION_EVAL_SEEDS, CONTROL_SEEDS, Scale
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text, content_key
+from vptwin_rt.predictor.config import make_config
 
 FAILED_POOL = "failed"  # `vptwin replay --context-seeds failed`: each bank's failed rollouts
 
@@ -273,7 +274,9 @@ class Bench:
         def inputs():
             return {**self.cache.hashes(logs()), **{n: self.keys[n] for n in needs}}
 
-        return Step(step_id, title, {"family": family, "config": s.config, "extra": extra}, argv, inputs=inputs,
+        # The config's fields, not just its name: a changed default of the size retrains what it shaped
+        config = make_config(s.config).to_dict()
+        return Step(step_id, title, {"family": family, "config": config, "extra": extra}, argv, inputs=inputs,
                     outputs=lambda: sorted(p for p in out.iterdir() if p.is_file()) if out.is_dir() else [],
                     needs=tuple(needs), concurrent=True)
 
@@ -728,7 +731,6 @@ def check_config(scale: Scale, echo: Callable[[str], None] = print) -> dict:
 
     import torch
 
-    from vptwin_rt.predictor.config import make_config
     from vptwin_rt.predictor.model import VPTwinCore
     from vptwin_rt.predictor.synthetic import synthetic_episodes
     from vptwin_rt.predictor.training import train_stage1, train_stage2

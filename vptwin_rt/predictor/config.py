@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 from vptwin_rt.errors import VPTwinError
 
+RESIDUAL_BASES = ("previous", "anchor")
+
 
 @dataclass(frozen=True)
 class PredictorConfig:
@@ -53,7 +55,9 @@ class PredictorConfig:
     dyn_init_kernel: int = 5
     dyn_emb: int = 512  # noise-level and action embedding width (action MLP 14 -> 64 -> 128 -> 128 -> 512)
     dyn_infer_steps: int = 1  # 999 -> 0
-    dyn_residual: bool = False  # F predicts the terminal latent as a step from the previous slot's (not in paper)
+    dyn_residual: bool = False  # F predicts the terminal latent as a step from a base latent (not in paper) ...
+    dyn_residual_base: str = "previous"  # ... the previous slot's or the first frame's ("anchor"; needs
+    # anchor_first_frame)
     dyn_action_map: bool = False  # the action also enters as a learned per-pixel map at the bottleneck (not in
     # paper; on in tiny, see docs/predictor.md)
     # --- noise schedule (sigmoid betas, v-prediction, CTM-style (t, s) jumps) ---------------------------
@@ -77,6 +81,14 @@ class PredictorConfig:
     own_history_prob: float = 0.0  # share of Stage-2 batches whose last history slots F predicted itself ...
     own_history_steps: int = 3  # ... this many, rolled out from the true slots before them (not in paper)
     checkpoint_every: int = 10_000
+
+    def __post_init__(self) -> None:
+        if self.dyn_residual_base not in RESIDUAL_BASES:
+            raise VPTwinError(f"dyn_residual_base must be one of {', '.join(RESIDUAL_BASES)}, "
+                              f"not {self.dyn_residual_base!r}")
+        if self.dyn_residual and self.dyn_residual_base == "anchor" and not self.anchor_first_frame:
+            raise VPTwinError("dyn_residual_base 'anchor' steps from the first frame's latent: it needs "
+                              "anchor_first_frame")
 
     @property
     def latent_size(self) -> int:
@@ -114,7 +126,9 @@ class TinyConfig(PredictorConfig):
     dyn_heads: int = 2
     dyn_init_kernel: int = 3
     dyn_emb: int = 64
-    dyn_residual: bool = True  # the scene barely moves between frames: start every step from copy-last
+    dyn_residual: bool = True  # the scene barely moves: every step starts from a latent already observed ...
+    dyn_residual_base: str = "anchor"  # ... the first frame's, so what is not moving stays as the camera saw it
+    # instead of carrying each step's small error on (a step from the previous slot drifted: docs/predictor.md)
     anchor_first_frame: bool = True  # the first frame's latent keeps the background from drifting
     lr: float = 1e-3  # short runs: the paper's 8e-5 with a 1e4-step warm-up would never leave warm-up
     warmup_steps: int = 100
@@ -168,4 +182,6 @@ def make_config(name: str, **overrides) -> PredictorConfig:
 def config_from_dict(data: dict) -> PredictorConfig:
     """Inverse of `to_dict` (JSON turns tuples into lists)."""
     fields = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    # Checkpoints written before the field existed stepped from the previous slot, whatever the size's default
+    fields.setdefault("dyn_residual_base", "previous")
     return make_config(fields.pop("name", "paper"), **fields)

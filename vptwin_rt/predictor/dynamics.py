@@ -204,7 +204,7 @@ class DynamicsNet(nn.Module):
                 context: torch.Tensor | None = None, anchor: torch.Tensor | None = None) -> torch.Tensor:
         """x_t (B, L, C, h, w) mixed-noise window; t, s (B, L); actions (B, L, 14) raw;
         context (B, slots, L, C, h, w); anchor (B, C, h, w). Returns the terminal slot's output (B, C, h, w):
-        v, or with dyn_residual the step x0_hat - (previous slot). The up half runs on that slot only."""
+        v, or with dyn_residual the step x0_hat - base. The up half runs on that slot only."""
         return self._run(x_t, t, s, actions, context, anchor, terminal_only=True)[:, 0]
 
     def all_slots(self, x_t: torch.Tensor, t: torch.Tensor, s: torch.Tensor, actions: torch.Tensor,

@@ -77,13 +77,14 @@ class VPTwinCore(nn.Module):
         """The consistency jump of every slot of a window: G(x, t, s) slot by slot (B, L, C, h, w).
 
         F's output is defined for the terminal slot; history slots have t = s, where G is the identity. With
-        dyn_residual, F predicts the step from the previous slot's latent and `landing_v` turns
-        x0_hat = previous + step into the v of the terminal jump.
+        dyn_residual, F predicts the step from a base latent (the previous slot's, or with dyn_residual_base
+        "anchor" the episode's first) and `landing_v` turns x0_hat = base + step into the v of the terminal jump.
         """
         out = self.dynamics(x, t, s, actions, context, anchor)
         v = torch.zeros_like(x)
         if self.config.dyn_residual:
-            v[:, -1] = self.schedule.landing_v(x[:, -1], x[:, -2] + out, t[:, -1], s[:, -1])
+            base = anchor if self.config.dyn_residual_base == "anchor" else x[:, -2]
+            v[:, -1] = self.schedule.landing_v(x[:, -1], base + out, t[:, -1], s[:, -1])
         else:
             v[:, -1] = out
         return self.schedule.jump(x, v, t, s)

@@ -192,8 +192,9 @@ def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None
         slots = 0 if context == "none" else (config.context_slots if context_slots is None else context_slots)
         if context == "sim" and slots == 0:
             raise VPTwinError("--context sim needs at least one conditioning slot")
-        config = replace(config, context_slots=slots,
-                         anchor_first_frame=config.anchor_first_frame if anchor is None else anchor)
+        anchor = config.anchor_first_frame if anchor is None else anchor
+        base = config.dyn_residual_base if anchor else "previous"  # without the anchor, step from the last slot
+        config = replace(config, context_slots=slots, anchor_first_frame=anchor, dyn_residual_base=base)
         manifest["config"] = config.to_dict()
         manifest["stages"].pop("2", None)
     manifest["context"] = "sim" if config.context_slots else "none"

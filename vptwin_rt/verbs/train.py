@@ -31,7 +31,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--context-slots", type=int, help="stage 2: conditioning slots (default 10; 3 for '3 -> 3')")
     p.add_argument("--anchor", action=argparse.BooleanOptionalAction, default=None,
                    help="stage 2: feed the first observed latent on every slot (not in the paper; default: the "
-                        "config's, on in tiny)")
+                        "config's, on in tiny); --no-anchor also makes each step start from the previous slot")
     p.add_argument("--split", default="train",
                    help="train on episodes of this split only (default train; 'any' for every split)")
     add_latent_cache_arg(p)
