@@ -18,4 +18,6 @@ def progress_bar(iterable=None, **kwargs):
             super().set_postfix(ordered_dict, refresh, **fields)
 
     interval = 0.1 if sys.stderr.isatty() else FILE_INTERVAL_S
-    return Bar(iterable, file=sys.stderr, mininterval=interval, **kwargs)
+    # maxinterval too: tqdm's monitor thread redraws a bar that has not drawn for maxinterval (10 s by default),
+    # which put a second line into a file some 20 s after each one
+    return Bar(iterable, file=sys.stderr, mininterval=interval, maxinterval=max(interval, 10.0), **kwargs)
