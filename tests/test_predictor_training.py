@@ -155,6 +155,15 @@ def test_references_and_bad_specs(tmp_path, episodes):
     Path(tmp_path / "only1" / "stage1.safetensors").write_bytes(b"not weights")
     with pytest.raises(VPTwinError, match="unreadable weights"):
         train_stage2(episodes, tmp_path / "only1", steps=1, progress=False)
+    # a bad or missing model config in config.json: one error naming that file, not a TypeError from the model
+    manifest_path = tmp_path / "only1" / "config.json"
+    manifest = json.loads(manifest_path.read_text())
+    for bad, message in ((dict(manifest["config"], dyn_residual_base="first"), "dyn_residual_base must be"),
+                         (dict(manifest["config"], horizon_frames=4), "unknown predictor config field"),
+                         (None, "no usable model config")):
+        manifest_path.write_text(json.dumps({**manifest, "config": bad}))
+        with pytest.raises(VPTwinError, match=f"only1/config.json: .*{message}"):
+            load_predictor(str(tmp_path / "only1"))
 
 
 def test_own_history_replaces_only_the_slots_before_the_terminal_with_the_models_rollout():

@@ -48,8 +48,15 @@ def read_manifest(directory: Path) -> dict:
         manifest = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise VPTwinError(f"{path}: unreadable checkpoint config ({exc})") from None
-    if manifest.get("format") != FORMAT:
-        raise VPTwinError(f"{path}: format {manifest.get('format')!r} is not {FORMAT!r}")
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        found = manifest.get("format") if isinstance(manifest, dict) else None
+        raise VPTwinError(f"{path}: format {found!r} is not {FORMAT!r}")
+    try:  # a bad field is reported here, with the file it is in
+        manifest_config(manifest)
+    except VPTwinError as exc:
+        raise VPTwinError(f"{path}: {exc}") from None
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise VPTwinError(f"{path}: no usable model config ({exc!r})") from None
     return manifest
 
 
