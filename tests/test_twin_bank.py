@@ -84,6 +84,11 @@ def test_synthesized_failures_fail_by_outcome(tmp_path, grasp_log):
             assert log.seed_ids() == list(range(1, 11))  # seeds 1..10 condition; seed 0 is the camera channel
             _, names, pos, quat = log.object_poses()
             family = meta.family
+            frames = log.frames()[1]
+        # the camera shows the failure: a frame after the recorded onset differs visibly from the onset frame
+        onset = int(meta.provenance["failure.onset"])
+        after = ((frames[onset + 1 :].astype(float) - frames[onset]) ** 2).mean(axis=(1, 2, 3))
+        assert after.max() >= 20, (mode, after.max())
         # independent re-check from the logged seed-0 trajectory (the writer's label is not trusted)
         outcome = check_outcome(family, meta.variant, PoseTrajectory(names, pos, quat))
         assert not outcome.success

@@ -76,16 +76,56 @@ def test_onset_rules():
     assert F.onset_frame("fail_close", a, "right") == 60 + 5  # five frames after the release following the close
     left = demo_actions(arm="left")
     assert F.active_arm(left) == "left" and F.onset_frame("fail_close", left, "left") == 65
-    # Starting open: no opening precedes the first close, the approach begins with the arm's first motion.
-    opened = demo_actions(start_open=True)
-    opened[:12, 7:13] = opened[0, 7:13]  # the arm rests until frame 12
-    assert F.first_motion(opened[:, 7:13]) == 12
-    assert F.onset_frame("grasp", opened, "right") == 12 - 5
     with pytest.raises(VPTwinError, match="mode"):
         F.onset_frame("juggle", a, "right")
     still = np.zeros((50, 14))
     with pytest.raises(VPTwinError, match="never closes"):
         F.onset_frame("fail_close", still, "right")
+
+
+def approach_to_hover(n: int = 90) -> np.ndarray:
+    """A demonstration that starts open (closes at 40) whose fingertip, read as the first three joints of the
+    right arm, starts 5 cm from the grasp point, swings out (beyond 12 cm from frame 5), reaches a hover 10 cm
+    above it at frame 25, descends from frame 30 and is at the grasp point from 38 on."""
+    a = demo_actions(n, start_open=True)
+    grasp = np.array([0.0, 0.3, 0.0])
+    tip = np.tile(grasp, (n, 1))
+    tip[:5, 0] += np.linspace(0.05, 0.10, 5)
+    tip[5:25, 0] += 0.13 + 0.3 * np.sin(np.linspace(0, np.pi, 20))
+    tip[25:30, 2] += 0.10
+    tip[30:38, 2] += np.linspace(0.10, 0.0, 8)
+    a[:, 7:10] = tip
+    return a
+
+
+def test_an_open_start_perturbs_from_the_pregrasp_arrival_not_the_first_motion():
+    a = approach_to_hover()
+    fk = lambda arm, q: q[:3]  # noqa: E731
+    opens, closes = F.crossings(a[:, F.GRIPPER_INDEX["right"]])
+    assert closes[0] == 40 and not [t for t in opens if t < 40]  # open from the start
+    # Within 12 cm to stay from frame 25 (the start, 5 cm away, does not count: the arm leaves again).
+    assert F.onset_frame("grasp", a, "right", fk) == 25 - 5
+    assert F.onset_frame("never_open", a, "right", fk) == 20
+    assert F.sample_plan("grasp", a, np.random.default_rng(0), fk).onset == 20
+    with pytest.raises(VPTwinError, match="needs kinematics"):
+        F.onset_frame("grasp", a, "right")
+    never = a.copy()
+    never[:, F.GRIPPER_INDEX["right"]] = 0.07
+    with pytest.raises(VPTwinError, match="neither opens nor closes"):
+        F.onset_frame("grasp", never, "right", fk)
+
+
+def test_a_failure_counts_as_shown_only_when_a_frame_after_the_onset_changes():
+    still = np.full((30, 16, 16, 3), 90, dtype=np.uint8)
+    assert not F.shows_motion(still, 5)
+    moved = still.copy()
+    moved[20:, 4:12, 4:12] = 200  # an arm-sized patch (a quarter of the frame) enters at frame 20
+    assert F.shows_motion(moved, 5)
+    assert not F.shows_motion(moved, 25)  # it entered before the onset and then stood still
+    faint = still.copy()
+    faint[20:] += 3  # render noise of a few levels everywhere is not motion (MSE 9)
+    assert not F.shows_motion(faint, 5)
+    assert not F.shows_motion(moved, 29)  # nothing after the last frame
 
 
 def test_fingertip_perturbation_and_box():

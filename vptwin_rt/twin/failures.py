@@ -4,7 +4,10 @@ This module is pure math over arrays. Kinematics come in as callables (`fk(arm, 
 `ik(arm, xyz, q_init) -> q6`) so the rules are testable without a simulator; `synth.py` wires them to the rig.
 
 * Onset: grasp and never-open keep the demonstration until five frames before the first gripper-open event;
-  fail-close keeps the pull-and-release and starts five frames after the release.
+  fail-close keeps the pull-and-release and starts five frames after the release. Demonstrations whose gripper
+  is already open when the arm sets off (every scripted one) have no such event: the arrival at the pre-grasp
+  pose (the fingertip within PREGRASP_RADIUS_M of where it closes, to stay) takes its place (docs/twin.md).
+* A plan is kept only if its outcome fails the way the mode says and the camera shows it (`shows_motion`).
 * Cartesian displacements of the active arm's fingertip after onset get axis signs with Pr(s_x=-1)=Pr(s_z=-1)=0.7,
   Pr(s_y=+1)=0.7 (s_x=s_z=+1 is turned into s_x=-1), a scale U(0.75,1.25), plus a wandering term of amplitude
   U(2,6) cm and period U(12,28) frames.
@@ -27,6 +30,13 @@ from vptwin_rt.errors import VPTwinError
 MODES = ("grasp", "never_open", "fail_close")
 MODE_FAMILIES = {"grasp": "grasp_cup", "never_open": "open_close_drawer", "fail_close": "open_close_drawer"}
 ONSET_LEAD_FRAMES = 5
+# The scripted approach pauses ~11 cm from the grasp point before its final descent: inside this radius the arm
+# is at its pre-grasp pose, where a teleoperator opens the gripper (the paper's onset event).
+PREGRASP_RADIUS_M = 0.12
+# A failure the camera does not show can neither teach nor test a video model: a plan whose seed-0 video never
+# changes after the onset by this mean squared difference (8-bit levels) is drawn again. An arm in view moves a
+# 64 px frame by 150-5000, a twin render with the arm out of view by 0-5.
+VISIBLE_MSE = 20.0
 PR_SX_NEG = 0.7
 PR_SY_POS = 0.7
 PR_SZ_NEG = 0.7
@@ -41,6 +51,8 @@ FINGERTIP_X_M = (-0.22, 0.22)
 FINGERTIP_Z_FLOOR_M = (0.78, 1.28)
 FINGERTIP_Y_MARGIN_M = 0.08
 
+Kinematics = Callable[[str, np.ndarray], np.ndarray]  # (arm, q6) -> fingertip xyz
+InverseKinematics = Callable[[str, int, np.ndarray, np.ndarray], np.ndarray]  # (arm, frame, xyz, q_init) -> q6
 ARM_SLICES = {"left": slice(0, 6), "right": slice(7, 13)}
 GRIPPER_INDEX = {"left": 6, "right": 13}
 
@@ -78,10 +90,11 @@ def crossings(gripper: np.ndarray) -> tuple[list[int], list[int]]:
     return opens, closes
 
 
-def first_motion(q: np.ndarray, tol: float = 1e-3) -> int:
-    """First frame where the arm's joints leave their initial configuration."""
-    moved = np.flatnonzero(np.abs(q - q[0]).max(axis=1) > tol)
-    return int(moved[0]) if moved.size else 0
+def pregrasp_frame(tip: np.ndarray, close: int) -> int:
+    """First frame from which the fingertip stays within PREGRASP_RADIUS_M of its position at `close`."""
+    distance = np.linalg.norm(tip[: close + 1] - tip[close], axis=1)
+    outside = np.flatnonzero(distance > PREGRASP_RADIUS_M)
+    return int(outside[-1]) + 1 if outside.size else 0
 
 
 def active_arm(actions: np.ndarray) -> str:
@@ -90,8 +103,9 @@ def active_arm(actions: np.ndarray) -> str:
     return max(length, key=length.get)
 
 
-def onset_frame(mode: str, actions: np.ndarray, arm: str) -> int:
-    """The first perturbed frame of `mode` (Appendix rules). Raises VPTwinError when the episode lacks the event."""
+def onset_frame(mode: str, actions: np.ndarray, arm: str, fk: Kinematics | None = None) -> int:
+    """The first perturbed frame of `mode` (Appendix rules). `fk` (arm, q6) -> fingertip xyz is needed only for a
+    demonstration that starts with an open gripper. Raises VPTwinError when the episode lacks the event."""
     if mode not in MODES:
         raise VPTwinError(f"unknown failure mode {mode!r}; expected one of {', '.join(MODES)}")
     g = actions[:, GRIPPER_INDEX[arm]]
@@ -106,13 +120,30 @@ def onset_frame(mode: str, actions: np.ndarray, arm: str) -> int:
         onset = releases[0] + ONSET_LEAD_FRAMES
     else:
         before_close = [t for t in opens if not closes or t < closes[0]]
-        # Demonstrations that start with an open gripper have no opening before the grasp: the approach then starts
-        # with the arm's first motion, which plays the same role.
-        event = before_close[0] if before_close else first_motion(actions[:, ARM_SLICES[arm]])
+        if before_close:
+            event = before_close[0]
+        else:
+            # Open from the start: perturbing from the first motion sent the whole approach astray, often above
+            # or beside the camera's view, so that half the grasp failures never showed the arm.
+            if not closes:
+                raise VPTwinError(f"{mode}: the active gripper neither opens nor closes in this episode")
+            if fk is None:
+                raise VPTwinError(f"{mode}: the gripper is open from the start; the pre-grasp onset needs kinematics")
+            tip = np.stack([fk(arm, q) for q in actions[:, ARM_SLICES[arm]]])
+            event = pregrasp_frame(tip, closes[0])
         onset = max(0, event - ONSET_LEAD_FRAMES)
     if not 0 <= onset < len(actions) - 1:
         raise VPTwinError(f"{mode}: onset frame {onset} is outside the episode (0..{len(actions) - 1})")
     return onset
+
+
+def shows_motion(frames: np.ndarray, onset: int) -> bool:
+    """Whether some frame after `onset` differs from the onset frame by VISIBLE_MSE (frames: N x H x W x 3)."""
+    after = np.asarray(frames[onset + 1 :], dtype=np.float32)
+    if not len(after):
+        return False
+    reference = np.asarray(frames[onset], dtype=np.float32)
+    return bool(((after - reference) ** 2).mean(axis=(1, 2, 3)).max() >= VISIBLE_MSE)
 
 
 def sample_signs(rng: np.random.Generator) -> tuple[int, int, int]:
@@ -133,9 +164,10 @@ def sample_toggle_intervals(n_frames: int, rng: np.random.Generator) -> tuple[in
     return tuple(out)
 
 
-def sample_plan(mode: str, actions: np.ndarray, rng: np.random.Generator) -> FailurePlan:
+def sample_plan(mode: str, actions: np.ndarray, rng: np.random.Generator,
+                fk: Kinematics | None = None) -> FailurePlan:
     arm = active_arm(actions)
-    onset = onset_frame(mode, actions, arm)
+    onset = onset_frame(mode, actions, arm, fk)
     direction = rng.normal(size=3)
     direction /= np.linalg.norm(direction)
     gripper_mode = GRIPPER_MODES[int(rng.choice(len(GRIPPER_MODES), p=GRIPPER_MODE_PROBS))]
@@ -192,8 +224,6 @@ def perturb_gripper(g: np.ndarray, plan: FailurePlan, open_value: float, closed_
     return out
 
 
-Kinematics = Callable[[str, np.ndarray], np.ndarray]
-InverseKinematics = Callable[[str, int, np.ndarray, np.ndarray], np.ndarray]  # (arm, frame, xyz, q_init) -> q6
 
 
 def apply_plan(

@@ -2,9 +2,10 @@
 
 For a successful source episode: sample a perturbation plan (`failures.sample_plan`), rewrite the active arm's
 actions through the rig's IK (fingertip box and joint limits), execute them in the nominal twin (seed 0) and keep
-the plan only if the object trajectory fails the way the mode says — labels come from `world.outcomes`, never
-from the perturbation's size. Seed 0 becomes the log's camera / joints / poses (observation and target); seeds
-1..10 replay the same perturbed actions in randomized twins as the conditioning rollouts.
+the plan only if the object trajectory fails the way the mode says (labels come from `world.outcomes`, never
+from the perturbation's size) and the camera shows something move after the onset (`failures.shows_motion`).
+Seed 0 becomes the log's camera / joints / poses (observation and target); seeds 1..10 replay the same perturbed
+actions in randomized twins as the conditioning rollouts.
 """
 
 from __future__ import annotations
@@ -108,7 +109,7 @@ def _one(ep: B.Episode, plan: A.TwinPlan, mode: str, stage0: Path, sha0: str, ki
     for attempt in range(attempts):
         rng = seed_rng(ep.meta.episode_id, f"failure-{mode}", 0, salt=attempt)
         try:
-            fplan = Fm.sample_plan(mode, ep.actions, rng)
+            fplan = Fm.sample_plan(mode, ep.actions, rng, kin.fk)
         except VPTwinError as exc:
             return FailureResult(ep.path, mode, None, attempt, str(exc))
         actions, _ = Fm.apply_plan(ep.actions, fplan, kin.fk, kin.ik, kin.limits, (0.0, rig.GRIPPER_MAX_OPENING))
@@ -117,6 +118,9 @@ def _one(ep: B.Episode, plan: A.TwinPlan, mode: str, stage0: Path, sha0: str, ki
         label = label_of(ep.meta.family, outcome.success, outcome.failure_mode)
         last_reason = outcome.reason
         if label != mode:
+            continue
+        if not Fm.shows_motion(seed0.frames, fplan.onset):
+            last_reason = "the perturbed arm stays out of the camera's view"
             continue
         samples = {k: A.author_seed(plan, k, twin_dir) for k in CONDITIONING_SEEDS}
         jobs = [(str(samples[k][1]), k, actions, ep.q0, size) for k in CONDITIONING_SEEDS]
