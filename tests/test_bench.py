@@ -83,6 +83,54 @@ def test_cache_second_run_does_nothing_and_a_changed_input_redoes_only_its_item(
     assert (tmp_path / "out" / "ep2.half").read_bytes() == bytes(range(2, 42))[::2]
 
 
+def test_an_interrupted_per_episode_step_keeps_the_episodes_it_finished(tmp_path):
+    from vptwin_rt.errors import VPTwinError
+
+    src, out = tmp_path / "src", tmp_path / "out"
+    src.mkdir()
+    for i in range(4):
+        (src / f"ep{i}").write_bytes(bytes(range(i, i + 40)))
+    calls: list[list[str]] = []
+    _toy_bench(tmp_path, calls).run()
+    (src / "ep0").write_bytes(b"new content 0")  # ep0 and ep3 change; ep0's old half stays on disk
+    (src / "ep3").write_bytes(b"new content 3")
+    (src / "ep4").write_bytes(b"a new episode")
+    bench = _toy_bench(tmp_path, calls)
+    original = bench.call
+
+    def cut_short(argv):  # makes the halves of its first two episodes, then the run dies
+        calls.append(argv)
+        if argv[0] == "split":
+            for name in argv[1:3]:
+                (out / f"{name}.half").write_bytes((src / name).read_bytes()[::2])
+            return 1
+        return original(argv)
+
+    bench.call = cut_short
+    calls.clear()
+    with pytest.raises(VPTwinError):
+        bench.run()
+    assert calls == [["split", "ep0", "ep3", "ep4"]]
+    calls.clear()
+    again = _toy_bench(tmp_path, calls).run()
+    assert calls == [["split", "ep4"], ["merge"]]  # ep0 and ep3 were finished by the run that died
+    assert again.steps[0].redone == 1
+    assert (out / "merged").read_bytes() == b"".join(
+        (src / f"ep{i}").read_bytes()[::2] for i in range(5))
+    calls.clear()
+    assert [r.status for r in _toy_bench(tmp_path, calls).run().steps] == ["cached", "cached"] and calls == []
+
+    # A half left from before the interrupted run, whose episode changed since, is not taken as made by it.
+    (src / "ep1").write_bytes(b"changed after its half was made")
+    bench = _toy_bench(tmp_path, calls)
+    bench.call = lambda argv: 1  # dies before making anything
+    with pytest.raises(VPTwinError):
+        bench.run()
+    calls.clear()
+    _toy_bench(tmp_path, calls).run()
+    assert calls == [["split", "ep1"], ["merge"]]
+
+
 # A child of the --jobs toy bench: `a` and `b` each wait for the other to have started (so run one after the
 # other, both time out), `c` needs `a`'s output; FAIL names a step that prints a one-line error and exits 2.
 _JOB = """

@@ -5,7 +5,11 @@ step's parameters and the content hashes of its inputs (files' sha256, or the ke
 on). A finished step writes a stamp, `<out>/.bench/<step id>.json`, atomically: its key, its outputs with
 their sha256, its wall seconds and the command that ran. A step is done when its stamp's key equals the key
 computed now and every output still hashes as recorded. Steps that work per episode keep one key and one
-set of outputs per item in the stamp, so a changed episode redoes only its own item.
+set of outputs per item in the stamp, so a changed episode redoes only its own item. Before such a step runs
+its command it writes `<step id>.pending.json` (the items it is about to make, with their keys, and the
+time): when the run is cut short, the next one takes every item whose outputs were all written after that
+time under the same key as done, instead of making the whole step again (the writers are atomic: a file
+under its final name is complete).
 
 Hashing every log on every run would cost minutes at the larger scales, so sha256s are remembered per file
 by (size, mtime, inode) in `<out>/.bench/hashes.json`; a file whose stat changed is hashed again (touching a
@@ -16,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -143,6 +148,39 @@ class Cache:
         old = stamp.items if stamp is not None else {}
         return [i for i, key in keys.items()
                 if i not in old or old[i].key != key or not self.still_there(old[i].outputs)]
+
+
+    # -- an interrupted per-episode step -------------------------------------------------------------------
+    def pending_path(self, step_id: str) -> Path:
+        return self.dir / f"{step_id.replace('/', '__')}.pending.json"
+
+    def write_pending(self, step_id: str, keys: dict[str, str]) -> None:
+        """Record that the items `keys` (item id -> key) are being made from now on."""
+        self.dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.pending_path(step_id), json.dumps({"started_ns": time.time_ns(), "items": keys}))
+
+    def clear_pending(self, step_id: str) -> None:
+        self.pending_path(step_id).unlink(missing_ok=True)
+
+    def recover_pending(self, step_id: str, keys: dict[str, str], outputs: dict[str, list[Path]]) -> dict[str, Item]:
+        """The items of `keys` that an interrupted run finished: pending under the same key, with every one of
+        their `outputs` written after that run started."""
+        try:
+            pending = json.loads(self.pending_path(step_id).read_text())
+            started, pending_keys = int(pending["started_ns"]), dict(pending["items"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return {}  # no record (or a damaged one): nothing to take over
+        done = {}
+        for item, key in keys.items():
+            paths = outputs.get(item) or []
+            if pending_keys.get(item) != key or not paths:
+                continue
+            try:
+                if all(os.stat(p).st_mtime_ns >= started for p in paths):
+                    done[item] = Item(key, self.hashes(paths))
+            except FileNotFoundError:
+                continue
+        return done
 
 
 def step_key(params: dict, inputs: dict[str, str]) -> str:

@@ -240,13 +240,18 @@ class Bench:
                     {"setting": setting, "seeds": s.seeds}, argv, items=items)
 
     def _failures(self) -> Step:
-        from vptwin_rt.twin.failures import MODES
+        from vptwin_rt.twin.failures import MODE_FAMILIES, MODES
 
         s, L = self.scale, self.layout
 
+        def modes_of(family: str) -> list[str]:
+            return [m for m in (s.failure_modes or MODES) if MODE_FAMILIES[m] == family]
+
         def items():
+            # every file the episode's modes can make (stamps hash the ones that exist; an interrupted run's
+            # episode counts as made only when all of them are there)
             return {p.name: ({"log": self.cache.sha256(p)},
-                             lambda p=p: [q for m in MODES if (q := failure_path(L.failures, p, m)).is_file()])
+                             lambda p=p, f=f: [failure_path(L.failures, p, m) for m in modes_of(f)])
                     for f in s.failure_families if f in s.families for p in self.episodes(f)}
 
         def argv(ids):
@@ -332,8 +337,7 @@ class Bench:
             for p in sources():
                 episode = self.meta(p).source_episode if self.meta(p).outcome != "failure" else ""
                 episode = episode or self.meta(p).episode_id
-                result[p.name] = ({"source": self.cache.sha256(p)},
-                                  lambda e=episode: [q for q in [prediction_path(out, e, name)] if q.is_file()])
+                result[p.name] = ({"source": self.cache.sha256(p)}, lambda e=episode: [prediction_path(out, e, name)])
             return result
 
         def argv(ids):
@@ -667,12 +671,20 @@ class Bench:
         full = "vptwin " + shlex.join(step.argv(list(items)))
         old = self.cache.read(step.id)
         stale = self.cache.stale_items(step.id, keys)
+        recovered = self.cache.recover_pending(step.id, {i: keys[i] for i in stale},
+                                               {i: items[i][1]() for i in stale})
+        if recovered:  # finished by a run that was cut short: stamp them now, make only the rest
+            made = {**(old.items if old is not None else {}), **recovered}
+            old = Stamp(step.id, "", {}, made, old.seconds if old is not None else 0.0, full)
+            self.cache.write(old)
+            stale = [i for i in stale if i not in recovered]
         if not items:
             self.echo(f"{head}\n$ {full}\n   no episodes for this step")
             self.cache.write(Stamp(step.id, key, {}, {}, 0.0, full))
             self.keys[step.id] = key
             return StepReport(number, step.id, step.title, full, "empty", 0.0, 0, 0)
         if not stale and old is not None:
+            self.cache.clear_pending(step.id)
             self.echo(f"{head}\n$ {full}\n   cached ({len(items)} episodes)")
             if old.key != key:  # items removed (an episode no longer exists): record the new set
                 old = Stamp(step.id, key, {}, {i: old.items[i] for i in keys}, old.seconds, full)
@@ -682,11 +694,15 @@ class Bench:
         argv = step.argv(stale)
         command = "vptwin " + shlex.join(argv)
         self.echo(f"{head}\n$ {command}")
+        if recovered:
+            self.echo(f"   {len(recovered)} episodes finished by an interrupted run are kept")
+        self.cache.write_pending(step.id, {i: keys[i] for i in stale})
         seconds = self._call(main, argv, number)
         kept = {i: old.items[i] for i in keys if old is not None and i in old.items and i not in stale}
         for i in stale:
             kept[i] = Item(keys[i], self.cache.hashes(items[i][1]()))
         self.cache.write(Stamp(step.id, key, {}, {i: kept[i] for i in keys}, seconds, full))
+        self.cache.clear_pending(step.id)
         self.keys[step.id] = key
         self.echo(f"   ({seconds:.1f} s; {len(stale)} of {len(items)} episodes)")
         return StepReport(number, step.id, step.title, full, "ran", seconds, len(stale), len(items))
