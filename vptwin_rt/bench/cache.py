@@ -149,7 +149,6 @@ class Cache:
         return [i for i, key in keys.items()
                 if i not in old or old[i].key != key or not self.still_there(old[i].outputs)]
 
-
     # -- an interrupted per-episode step -------------------------------------------------------------------
     def pending_path(self, step_id: str) -> Path:
         return self.dir / f"{step_id.replace('/', '__')}.pending.json"
