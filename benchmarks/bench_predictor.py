@@ -3,6 +3,9 @@
 Tiny config at 128 x 128 (or `--size`): autoregressive inference frames/s through `Predictor.predict` (encode,
 one dynamics jump per frame, three decoder jumps per frame), against the copy-last reference measured in the
 same run, and training steps/s of both stages. Untrained weights: speed does not depend on training.
+Stage 2 is timed twice, alternately: with the own-history rollouts as training runs them (only the new slots
+through F, against the cached history: `dynamics.SlotCache`) and with the whole window run every step, as
+before that cache (the ratio of the two is what the cache saves; both compute the same frames).
 
     .venv/bin/python benchmarks/bench_predictor.py [--threads 2] [--frames 40] [--size 128]
 """
@@ -12,17 +15,19 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from unittest import mock
 
 import numpy as np
 import torch
 
+from vptwin_rt.predictor import training
 from vptwin_rt.predictor.config import TinyConfig
 from vptwin_rt.predictor.data import Stage1Data, Stage2Data
+from vptwin_rt.predictor.inference import rollout_latents
 from vptwin_rt.predictor.interface import PredictionRequest, load_predictor
 from vptwin_rt.predictor.model import VPTwinCore
 from vptwin_rt.predictor.predictors import LearnedPredictor
 from vptwin_rt.predictor.synthetic import synthetic_episodes
-from vptwin_rt.predictor.training import stage2_batch_loss
 
 STAGE2_STEPS = 40
 
@@ -79,16 +84,27 @@ def main() -> None:
         s1 = best_of(lambda: step(lambda: model.stage1_loss(stage1.batch(config.stage1_batch, generator),
                                                             generator)), args.repeats + 2)
         # Stage-2 steps differ (short prefixes, own-history rollouts in half of them): the mean of many, not
-        # the best of a few.
-        started = time.perf_counter()
-        for _ in range(STAGE2_STEPS):
-            step(lambda: stage2_batch_loss(model, stage2, generator))
-        s2 = (time.perf_counter() - started) / STAGE2_STEPS
+        # the best of a few, over two alternating rounds of each rollout.
+        def whole_window(model_, *args, **kwargs):
+            return rollout_latents(model_, *args[:4], generator=args[4], step=model_.dynamics_window, **kwargs)
+
+        spent = {"cached": 0.0, "whole": 0.0}
+        for _ in range(2):
+            for name in spent:
+                with mock.patch.object(training, "rollout_latents",
+                                       rollout_latents if name == "cached" else whole_window):
+                    started = time.perf_counter()
+                    for _ in range(STAGE2_STEPS // 2):
+                        step(lambda: training.stage2_batch_loss(model, stage2, generator))
+                    spent[name] += time.perf_counter() - started
+        s2, s2_whole = spent["cached"] / STAGE2_STEPS, spent["whole"] / STAGE2_STEPS
     print(f"  training stage 1 (batch {config.stage1_batch}): {1 / s1:5.2f} steps/s -> "
           f"{config.stage1_steps} steps in {config.stage1_steps * s1 / 60:5.1f} min")
     print(f"  training stage 2 (batch {config.stage2_batch}, 10 slots, own history {config.own_history_steps}, "
           f"mean of {STAGE2_STEPS} steps): {1 / s2:5.2f} steps/s -> "
           f"{config.stage2_steps} steps in {config.stage2_steps * s2 / 60:5.1f} min")
+    print(f"  the same with the whole window run every rollout step: {1 / s2_whole:5.2f} steps/s "
+          f"(the cached rollout takes {s2 / s2_whole:.2f}x its time per step)")
 
 
 if __name__ == "__main__":

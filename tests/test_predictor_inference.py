@@ -263,3 +263,33 @@ def test_pixel_residual_shows_what_the_model_keeps_still_exactly_as_last_observe
     assert np.abs(decoded.astype(int) - observed[-1]).mean() > 10  # the decoder's redrawing
     with pytest.raises(VPTwinError, match="pixel_residual"):
         LearnedPredictor(model, "m", "h", pixel_residual="no")
+
+
+@pytest.mark.parametrize("overrides", [
+    dict(context_slots=2, anchor_first_frame=True, dyn_residual_base="anchor", dyn_stem_temporal_attn=True),
+    dict(context_slots=0, anchor_first_frame=False, dyn_residual_base="previous", dyn_infer_steps=2,
+         dyn_temporal_attn_levels=(0, 1, 2)),
+])
+def test_the_cached_rollout_equals_running_the_whole_window_every_step(overrides):
+    """While the window grows, rollout_latents runs only the new slots through F against the cached keys and
+    values of the history (DynamicsNet.extend). Every weight is drawn at random (the zero-initialised output
+    projections would hide the attention), so a wrong rotary offset, mask or commit of the cached path changes
+    the frames; the rollout runs past the horizon, where the window slides and every slot is recomputed."""
+    config = micro_config(horizon=5, image_size=32, dyn_mults=(1, 2, 2), dyn_downsample=True,
+                          dyn_spatial_attn_levels=(2,), **overrides)
+    torch.manual_seed(0)
+    model = VPTwinCore(config).eval()
+    with torch.no_grad():
+        for p in model.dynamics.parameters():
+            p.normal_(0.0, 0.2)
+    b, n, total = 2, 3, 9
+    observed = _unit(torch.randn(b, n, 4, 8, 8))
+    actions = torch.randn(b, total, 14)
+    context = torch.randn(b, 2, total, 4, 8, 8) if config.context_slots else None
+    anchor = _unit(torch.randn(b, 4, 8, 8))
+    cached = rollout_latents(model, observed, actions, context, total - n, torch.Generator().manual_seed(3),
+                             anchor=anchor)
+    whole = rollout_latents(model, observed, actions, context, total - n, torch.Generator().manual_seed(3),
+                            model.dynamics_window, anchor=anchor)
+    assert whole[:, 0].std() > 0.1 and (whole[:, 1:] - whole[:, :-1]).abs().max() > 0.1  # frames that differ
+    torch.testing.assert_close(cached, whole, atol=2e-5, rtol=1e-4)

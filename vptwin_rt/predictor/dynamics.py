@@ -12,6 +12,9 @@ whatever the net outputs). Every normalisation is per frame (`FrameGroupNorm`), 
 on other slots only through the causal temporal attention: a history slot's features do not change with the
 window's length, and the up half, which has no temporal mixing, runs on the terminal slot alone with exactly
 the output it would give running on every slot (`terminal_only=False` runs it on all; a test compares them).
+The same property lets a rollout whose window only grows run each new slot through F once: `SlotCache` keeps
+the keys and values every temporal attention layer computed for the history slots, and `extend` runs the new
+slots alone against them (`inference.rollout_latents`; a test compares it with the whole window).
 """
 
 from __future__ import annotations
@@ -79,12 +82,12 @@ def _per_frame(film: torch.Tensor) -> torch.Tensor:
     return film.permute(0, 2, 1)[..., None, None]
 
 
-def _rotary(x: torch.Tensor) -> torch.Tensor:
-    """Rotary position embedding along the sequence dim of (N, heads, L, d)."""
+def _rotary(x: torch.Tensor, offset: int = 0) -> torch.Tensor:
+    """Rotary position embedding along the sequence dim of (N, heads, L, d), positions offset .. offset+L-1."""
     length, dim = x.shape[-2], x.shape[-1]
     half = dim // 2
     freqs = 1.0 / (10_000 ** (torch.arange(half, dtype=torch.float32, device=x.device) / half))
-    angles = torch.arange(length, dtype=torch.float32, device=x.device)[:, None] * freqs
+    angles = torch.arange(offset, offset + length, dtype=torch.float32, device=x.device)[:, None] * freqs
     cos, sin = angles.cos(), angles.sin()
     x1, x2 = x[..., :half], x[..., half : 2 * half]
     rotated = torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
@@ -102,14 +105,39 @@ class _SelfAttention(nn.Module):
         self.proj = zero_module(nn.Linear(channels, channels))
 
 
-class TemporalAttention(_SelfAttention):
-    """Causal self-attention across the L frames at every pixel, rotary positions, residual."""
+class SlotCache:
+    """The rotated keys and values of the history slots, per temporal attention layer, for `DynamicsNet.extend`.
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    `length` slots are cached; the slots an `extend` call runs sit at positions length, length + 1, ...
+    """
+
+    def __init__(self) -> None:
+        self.length = 0
+        self.kv: dict[nn.Module, tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+class TemporalAttention(_SelfAttention):
+    """Causal self-attention across the L frames at every pixel, rotary positions, residual. With a cache, x
+    holds the slots after the cached ones, which attend to those too; the first `commit` of them join it."""
+
+    def forward(self, x: torch.Tensor, cache: SlotCache | None = None, commit: int = 0) -> torch.Tensor:
         b, c, length, h, w = x.shape
         seq = self.norm(x).permute(0, 3, 4, 2, 1).reshape(b * h * w, length, c)
         q, k, v = self.qkv(seq).reshape(b * h * w, length, 3, self.heads, c // self.heads).permute(2, 0, 3, 1, 4)
-        out = F.scaled_dot_product_attention(_rotary(q), _rotary(k), v, is_causal=True)
+        offset = cache.length if cache is not None else 0
+        q, k = _rotary(q, offset), _rotary(k, offset)
+        if cache is None or not offset:
+            out = F.scaled_dot_product_attention(q, k, v, is_causal=True)
+        else:
+            past_k, past_v = cache.kv[self]
+            k_all, v_all = torch.cat([past_k, k], dim=2), torch.cat([past_v, v], dim=2)
+            visible = torch.ones(length, offset + length, dtype=torch.bool, device=x.device).tril(offset)
+            out = F.scaled_dot_product_attention(q, k_all, v_all, attn_mask=visible)
+        if cache is not None and commit:
+            old = cache.kv.get(self)
+            new_k, new_v = k[:, :, :commit], v[:, :, :commit]
+            cache.kv[self] = (new_k, new_v) if old is None else (torch.cat([old[0], new_k], 2),
+                                                                 torch.cat([old[1], new_v], 2))
         out = self.proj(out.transpose(1, 2).reshape(b * h * w, length, c))
         return x + out.reshape(b, h, w, length, c).permute(0, 4, 3, 1, 2)
 
@@ -135,13 +163,13 @@ class Level(nn.Module):
         self.spatial = SpatialAttention(c_out, heads) if spatial else None
         self.temporal = TemporalAttention(c_out, heads) if temporal else None
 
-    def forward(self, x, noise_emb, action_emb):
+    def forward(self, x, noise_emb, action_emb, cache: SlotCache | None = None, commit: int = 0):
         for block in self.blocks:
             x = block(x, noise_emb, action_emb)
         if self.spatial is not None:
             x = self.spatial(x)
         if self.temporal is not None:
-            x = self.temporal(x)
+            x = self.temporal(x, cache, commit)
         return x
 
 
@@ -161,7 +189,7 @@ class DynamicsNet(nn.Module):
         self.register_buffer("action_low", torch.full((config.action_dim,), -1.0))
         self.register_buffer("action_high", torch.full((config.action_dim,), 1.0))
         self.stem = FrameConv(self.in_channels, widths[0], k)
-        self.stem_temporal = TemporalAttention(widths[0], heads) if config.dyn_stem_temporal_attn else nn.Identity()
+        self.stem_temporal = TemporalAttention(widths[0], heads) if config.dyn_stem_temporal_attn else None
         self.down = nn.ModuleList()
         self.downsample = nn.ModuleList()
         c_prev = widths[0]
@@ -213,7 +241,17 @@ class DynamicsNet(nn.Module):
         `forward` must equal on the terminal slot."""
         return self._run(x_t, t, s, actions, context, anchor, terminal_only=False)
 
-    def _run(self, x_t, t, s, actions, context, anchor, terminal_only: bool) -> torch.Tensor:
+    def extend(self, x_t: torch.Tensor, t: torch.Tensor, s: torch.Tensor, actions: torch.Tensor,
+               context: torch.Tensor | None, anchor: torch.Tensor | None, cache: SlotCache,
+               commit: int) -> torch.Tensor:
+        """`forward` on the window of the cached slots followed by these (inputs as `forward`'s, for the new
+        slots only): the last new slot's output. The first `commit` new slots join the cache."""
+        out = self._run(x_t, t, s, actions, context, anchor, terminal_only=True, cache=cache, commit=commit)[:, 0]
+        cache.length += commit
+        return out
+
+    def _run(self, x_t, t, s, actions, context, anchor, terminal_only: bool, cache: SlotCache | None = None,
+             commit: int = 0) -> torch.Tensor:
         b, length = x_t.shape[:2]
         parts = [x_t]
         if self.config.context_slots:
@@ -226,16 +264,18 @@ class DynamicsNet(nn.Module):
         action_emb = self.action_mlp(self.normalize_actions(actions))
 
         keep = slice(-1, None) if terminal_only else slice(None)
-        h = self.stem_temporal(self.stem(volume))
+        h = self.stem(volume)
+        if self.stem_temporal is not None:
+            h = self.stem_temporal(h, cache, commit)
         skips = []
         for level, block in enumerate(self.down):
-            h = block(h, noise_emb, action_emb)
+            h = block(h, noise_emb, action_emb, cache, commit)
             skips.append(h[:, :, keep])
             if level < len(self.downsample):
                 h = self.downsample[level](h)
         if self.config.dyn_action_map:
             h = h + self.action_map(action_emb).reshape(b, length, *self.action_map_shape).transpose(1, 2)
-        h = self.mid(h, noise_emb, action_emb)[:, :, keep]
+        h = self.mid(h, noise_emb, action_emb, cache, commit)[:, :, keep]
         noise_last, action_last = noise_emb[:, keep], action_emb[:, keep]
         for i, block in enumerate(self.up):
             h = block(torch.cat([h, skips[-1 - i]], dim=1), noise_last, action_last)

@@ -12,7 +12,7 @@ from torch import nn
 
 from vptwin_rt.predictor.config import PredictorConfig
 from vptwin_rt.predictor.decoder import make_decoder
-from vptwin_rt.predictor.dynamics import DynamicsNet
+from vptwin_rt.predictor.dynamics import DynamicsNet, SlotCache
 from vptwin_rt.predictor.encoder import Encoder, normalize_latent
 from vptwin_rt.predictor.schedule import NoiseSchedule
 
@@ -82,12 +82,26 @@ class VPTwinCore(nn.Module):
         """
         out = self.dynamics(x, t, s, actions, context, anchor)
         v = torch.zeros_like(x)
-        if self.config.dyn_residual:
-            base = anchor if self.config.dyn_residual_base == "anchor" else x[:, -2]
-            v[:, -1] = self.schedule.landing_v(x[:, -1], base + out, t[:, -1], s[:, -1])
-        else:
-            v[:, -1] = out
+        v[:, -1] = self._terminal_v(out, x[:, -1], x[:, -2], anchor, t[:, -1], s[:, -1])
         return self.schedule.jump(x, v, t, s)
+
+    def extend_window(self, new: torch.Tensor, t: torch.Tensor, s: torch.Tensor, actions: torch.Tensor,
+                      context: torch.Tensor | None, anchor: torch.Tensor | None, cache: SlotCache,
+                      before_last: torch.Tensor) -> torch.Tensor:
+        """`dynamics_window`'s terminal slot (B, C, h, w) for the window of the `cache`d slots followed by `new`
+        (B, k, C, h, w; t, s, actions and context for these k slots only); `before_last` is the slot before the
+        terminal one. The k - 1 history slots of `new` join the cache."""
+        out = self.dynamics.extend(new, t, s, actions, context, anchor, cache, commit=new.shape[1] - 1)
+        x, t, s = new[:, -1], t[:, -1], s[:, -1]
+        return self.schedule.jump(x, self._terminal_v(out, x, before_last, anchor, t, s), t, s)
+
+    def _terminal_v(self, out, x, before, anchor, t, s) -> torch.Tensor:
+        """The terminal slot's v from F's output: with dyn_residual, the v that lands on base + out (the base the
+        slot before it, `before`, or the anchor)."""
+        if not self.config.dyn_residual:
+            return out
+        base = anchor if self.config.dyn_residual_base == "anchor" else before
+        return self.schedule.landing_v(x, base + out, t, s)
 
     def stage2_loss(self, latents: torch.Tensor, actions: torch.Tensor, context: torch.Tensor | None,
                     anchor: torch.Tensor | None, generator: torch.Generator) -> torch.Tensor:
