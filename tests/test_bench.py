@@ -131,6 +131,52 @@ def test_an_interrupted_per_episode_step_keeps_the_episodes_it_finished(tmp_path
     assert calls == [["split", "ep1"], ["merge"]]
 
 
+def test_an_interrupted_training_step_resumes_from_its_checkpoint_under_the_same_key_only(tmp_path):
+    """A training step cut short (a kill, a failed command) is run again with --resume when its key is the one
+    it was cut short under and its output folder holds a checkpoint to go on from; under a changed key, or
+    with nothing to go on from, it starts afresh; a finished step leaves no pending record."""
+    from vptwin_rt.bench.pipeline import Bench, Step
+    from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.errors import VPTwinError
+
+    out, calls = tmp_path / "out", []
+    out.mkdir()
+    left = {"steps": 0}  # what the step's checkpoint folder holds to go on from
+
+    def toy(version: int, call):
+        class Toy(Bench):
+            def steps(self):
+                return [Step("train/x", "train x", {"v": version}, lambda _: ["train", "x"],
+                             outputs=lambda: [out / "x.weights"], resumable=lambda: left["steps"])]
+        return Toy(get_scale("micro"), out, call=call, echo=lambda line: None)
+
+    def dies(argv):
+        calls.append(argv)
+        left["steps"] = 500  # it wrote a checkpoint before it died
+        return 1
+
+    def finishes(argv):
+        calls.append(argv)
+        (out / "x.weights").write_bytes(b"w")
+        return 0
+
+    with pytest.raises(VPTwinError):
+        toy(1, dies).run()
+    with pytest.raises(VPTwinError):
+        toy(1, dies).run()
+    toy(1, finishes).run()
+    assert calls == [["train", "x"], ["train", "x", "--resume"], ["train", "x", "--resume"]]
+    assert not list((out / ".bench").glob("*.pending.json"))
+    calls.clear()
+    assert [r.status for r in toy(1, finishes).run().steps] == ["cached"] and calls == []
+
+    with pytest.raises(VPTwinError):
+        toy(2, dies).run()  # a new key: afresh, even though a checkpoint is there
+    left["steps"] = 0  # ... and nothing to go on from: afresh too
+    toy(2, finishes).run()
+    assert calls == [["train", "x"], ["train", "x"]]
+
+
 # A child of the --jobs toy bench: `a` and `b` each wait for the other to have started (so run one after the
 # other, both time out), `c` needs `a`'s output; FAIL names a step that prints a one-line error and exits 2.
 _JOB = """
@@ -694,3 +740,31 @@ def test_small_scale_plan_and_planning_steps(tmp_path):
     vptwin = planning[0].argv(None)
     assert vptwin[vptwin.index("--predictor") + 1].endswith("models/grasp_cup/vlm-authored/failmix-s0")
     assert "--critic" in vptwin and "--critic" not in planning[3].argv(None)
+
+
+def test_a_training_steps_checkpoint_to_resume_from_is_read_from_its_own_folder(tmp_path):
+    """The small scale's training steps find an interrupted run's checkpoint in their own output folder (its
+    step count toward the scale's steps), and a stage-2 step only on the stage 1 it started from."""
+    from vptwin_rt.bench.pipeline import Bench
+    from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.predictor import checkpoint as ckpt
+    from vptwin_rt.predictor.config import make_config
+
+    scale = get_scale("small", ("grasp_cup",))
+    out = tmp_path / "out"
+    steps = {s.id: s for s in Bench(scale, out, echo=lambda line: None).steps() if s.resumable is not None}
+    assert all(step.resumable() == 0 for step in steps.values())  # nothing there yet
+    stage1, model = out / "models/grasp_cup/core", out / "models/grasp_cup/measured-catalog/iws-s1"
+    for folder, stage, done, total in ((stage1, 1, 1500, 1500), (model, 2, 500, scale.stage2_steps)):
+        folder.mkdir(parents=True)
+        manifest = ckpt.new_manifest(make_config(scale.config), "grasp_cup")
+        manifest["stages"] = {str(stage): {"steps": done, "total_steps": total, "seed": 1}}
+        ckpt.write_manifest(folder, manifest)
+        (folder / ckpt.state_file(stage)).write_bytes(b"state")
+    (stage1 / ckpt.weights_file(1)).write_bytes(b"stage 1")
+    (model / ckpt.weights_file(1)).write_bytes(b"stage 1")
+    assert steps["train/grasp_cup/stage1"].resumable() == 0  # finished
+    assert steps["train/grasp_cup/measured-catalog/iws-s1"].resumable() == 500
+    assert steps["train/grasp_cup/measured-catalog/iws-s0"].resumable() == 0
+    (stage1 / ckpt.weights_file(1)).write_bytes(b"another stage 1")
+    assert steps["train/grasp_cup/measured-catalog/iws-s1"].resumable() == 0

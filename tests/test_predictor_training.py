@@ -183,3 +183,33 @@ def test_own_history_replaces_only_the_slots_before_the_terminal_with_the_models
     torch.testing.assert_close(out[:, :2], latents[:, :2])
     torch.testing.assert_close(out[:, 2:5], latents[:, 1:2].expand(2, 3, 4, 8, 8), atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(out[:, 5], latents[:, 5])
+
+
+def test_an_interrupted_run_leaves_its_last_checkpoint_to_resume_from(tmp_path, episodes, monkeypatch):
+    """What `vptwin bench` reads to go on with a training step cut short (`checkpoint.resumable_steps`): the
+    steps of the last checkpoint when the run stopped before its total, none once it finished or toward another
+    total; resuming from there gives the weights of a run in one go."""
+    from vptwin_rt.predictor.checkpoint import resumable_steps
+
+    config = micro_config(checkpoint_every=2)
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    train_stage1(episodes, whole, config, "grasp_cup", steps=6, seed=3, progress=False)
+    assert resumable_steps(whole, 1, 6) == 0  # finished
+    real_loss, calls = VPTwinCore.stage1_loss, []
+
+    def dies_at_the_fourth_step(self, *args):
+        calls.append(1)
+        if len(calls) == 4:
+            raise KeyboardInterrupt
+        return real_loss(self, *args)
+
+    monkeypatch.setattr(VPTwinCore, "stage1_loss", dies_at_the_fourth_step)
+    with pytest.raises(KeyboardInterrupt):
+        train_stage1(episodes, cut, config, "grasp_cup", steps=6, seed=3, progress=False)
+    monkeypatch.setattr(VPTwinCore, "stage1_loss", real_loss)
+    assert resumable_steps(cut, 1, 6) == 2  # the checkpoint after step 2; step 4's was never written
+    assert resumable_steps(cut, 1, 8) == 0 and resumable_steps(cut, 2, 6) == 0
+    assert resumable_steps(tmp_path / "nothing", 1, 6) == 0
+    train_stage1(episodes, cut, config, "grasp_cup", steps=6, seed=3, resume=True, progress=False)
+    assert (cut / "stage1.safetensors").read_bytes() == (whole / "stage1.safetensors").read_bytes()
+    assert resumable_steps(cut, 1, 6) == 0

@@ -9,7 +9,8 @@ set of outputs per item in the stamp, so a changed episode redoes only its own i
 its command it writes `<step id>.pending.json` (the items it is about to make, with their keys, and the
 time): when the run is cut short, the next one takes every item whose outputs were all written after that
 time under the same key as done, instead of making the whole step again (the writers are atomic: a file
-under its final name is complete).
+under its final name is complete). A training step writes the same record (its one item: the step's key), so
+that a run cut short goes on from its last checkpoint when the next run has the same key.
 
 Hashing every log on every run would cost minutes at the larger scales, so sha256s are remembered per file
 by (size, mtime, inode) in `<out>/.bench/hashes.json`; a file whose stat changed is hashed again (touching a
@@ -157,6 +158,13 @@ class Cache:
         """Record that the items `keys` (item id -> key) are being made from now on."""
         self.dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.pending_path(step_id), json.dumps({"started_ns": time.time_ns(), "items": keys}))
+
+    def pending_items(self, step_id: str) -> dict[str, str]:
+        """The items (id -> key) the step's pending record says were being made ({} without one)."""
+        try:
+            return dict(json.loads(self.pending_path(step_id).read_text())["items"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return {}
 
     def clear_pending(self, step_id: str) -> None:
         self.pending_path(step_id).unlink(missing_ok=True)

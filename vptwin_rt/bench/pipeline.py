@@ -27,6 +27,7 @@ from vptwin_rt.bench.cache import Cache, Item, Stamp, step_key
 from vptwin_rt.bench.plan import ABLATION_EVAL_SEEDS, CONTROL_SEEDS, Scale
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text, content_key
+from vptwin_rt.predictor import checkpoint as ckpt
 from vptwin_rt.predictor.config import make_config
 
 FAILED_POOL = "failed"  # `vptwin replay --context-seeds failed`: each bank's failed rollouts
@@ -97,6 +98,8 @@ class Step:
     model_step: str | None = None  # per-episode replays: the training step whose key enters every item's key
     needs: tuple[str, ...] = ()  # the steps whose keys `inputs` reads (with --jobs: it starts after them)
     concurrent: bool = False  # may run in a subprocess beside its neighbours (`--jobs`; training steps)
+    # Training: the steps an interrupted run of it left to go on from (`--resume`; 0: start afresh)
+    resumable: Callable[[], int] | None = None
 
 
 @dataclass
@@ -279,11 +282,20 @@ class Bench:
         def inputs():
             return {**self.cache.hashes(logs()), **{n: self.keys[n] for n in needs}}
 
+        def resumable() -> int:
+            stage, steps = int(extra[extra.index("--stage") + 1]), int(extra[extra.index("--steps") + 1])
+            if stage == 2:  # on the stage 1 it started from (train refuses to resume on another)
+                source, here = (Path(extra[extra.index("--stage1") + 1]) / ckpt.weights_file(1),
+                                out / ckpt.weights_file(1))
+                if not here.is_file() or self.cache.sha256(source) != self.cache.sha256(here):
+                    return 0
+            return ckpt.resumable_steps(out, stage, steps)
+
         # The config's fields, not just its name: a changed default of the size retrains what it shaped
         config = make_config(s.config).to_dict()
         return Step(step_id, title, {"family": family, "config": config, "extra": extra}, argv, inputs=inputs,
                     outputs=lambda: sorted(p for p in out.iterdir() if p.is_file()) if out.is_dir() else [],
-                    needs=tuple(needs), concurrent=True)
+                    needs=tuple(needs), concurrent=True, resumable=resumable)
 
     def _training(self, family: str) -> list[Step]:
         s, L = self.scale, self.layout
@@ -589,6 +601,14 @@ class Bench:
             # the command that ran, beside its wall time (it may differ in how: --threads)
             return key, argv, StepReport(number, step.id, step.title, stamp.command or command, "cached",
                                          stamp.seconds, share=stamp.share)
+        if step.resumable is not None:
+            # A run of this step under this key was cut short: go on from its last checkpoint (training resumes
+            # to the same weights as a run in one go), instead of training from the start again.
+            done = self.cache.pending_items(step.id).get("step") == key and step.resumable()
+            if done:
+                argv = [*argv, "--resume"]
+                self.echo(f"   an interrupted run of this step left {done} steps: resuming from them")
+            self.cache.write_pending(step.id, {"step": key})
         return key, argv, None
 
     def _plain_finish(self, number: int, step: Step, key: str, argv: list[str], seconds: float,
@@ -596,6 +616,7 @@ class Bench:
         command = "vptwin " + shlex.join(argv)
         outputs = self.cache.hashes(step.outputs())
         self.cache.write(Stamp(step.id, key, outputs, {}, seconds, command, share))
+        self.cache.clear_pending(step.id)
         self.keys[step.id] = content_key({"key": key, "outputs": outputs}) if step.source else key
         return StepReport(number, step.id, step.title, command, "ran", seconds, share=share)
 

@@ -114,6 +114,20 @@ def load_state(directory: Path, stage: int) -> dict:
         raise VPTwinError(f"{path}: unreadable training state ({load_error_line(exc)})") from exc
 
 
+def resumable_steps(directory: Path, stage: int, total_steps: int) -> int:
+    """The steps an interrupted `vptwin train` of `stage` toward `total_steps` left in `directory`, to go on
+    from with --resume (0: none: no checkpoint, a finished one, or one toward another step count)."""
+    try:
+        record = read_manifest(directory)["stages"].get(str(stage)) or {}
+    except VPTwinError:
+        return 0
+    done = record.get("steps")
+    if (record.get("total_steps") != total_steps or not isinstance(done, int) or not 0 < done < total_steps
+            or not (Path(directory) / state_file(stage)).is_file()):
+        return 0
+    return done
+
+
 def checkpoint_hash(directory: Path) -> str:
     """sha256 over the weights files (stage 1 then stage 2): identifies the exact predictor."""
     digest = hashlib.sha256()
