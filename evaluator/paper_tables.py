@@ -457,17 +457,28 @@ def goal_lines(con, main: ScoreSet, order: list[str]) -> list[str]:
 def steps_table(steps: list[dict]) -> list[str]:
     """The bench's steps: number, title, the command, and the wall time of its last run. Where steps ran beside
     each other (`vptwin bench --jobs`), a second column gives each one's share of the run's wall time (every
-    interval split equally among the steps running in it), so that column adds up to the time the run took."""
+    interval split equally among the steps running in it), so that column adds up to the time the run took.
+    Where the steps' outputs came from more than one code version, a column names each step's; otherwise a line
+    after the table names the one."""
     shares = [s.get("share", s["seconds"]) for s in steps]
     concurrent = any(abs(share - s["seconds"]) >= 0.05 for share, s in zip(shares, steps, strict=True))
-    lines = _header(["#", "Step", "Wall time (s)", *(["Share of the run (s)"] if concurrent else []), "Command"])
-    for s, share in zip(steps, shares, strict=True):
+    codes = [s.get("code") or "unrecorded" for s in steps]
+    mixed = len(set(codes)) > 1
+    lines = _header(["#", "Step", "Wall time (s)", *(["Share of the run (s)"] if concurrent else []),
+                     *(["Code"] if mixed else []), "Command"])
+    for s, share, code in zip(steps, shares, codes, strict=True):
         command = s["command"] if len(s["command"]) <= 160 else s["command"][:157] + "..."
         extra = [f"{share:.1f}"] if concurrent else []
         lines.append("| " + " | ".join([str(s["number"]), s["title"], f"{s['seconds']:.1f}", *extra,
-                                         f"`{command}`"]) + " |")
-    total = [f"{sum(s['seconds'] for s in steps):.1f}", *([f"{sum(shares):.1f}"] if concurrent else [])]
-    return lines + ["| | total | " + " | ".join(total) + " | |"]
+                                         *([code] if mixed else []), f"`{command}`"]) + " |")
+    total = [f"{sum(s['seconds'] for s in steps):.1f}", *([f"{sum(shares):.1f}"] if concurrent else []),
+             *([""] if mixed else [])]
+    lines.append("| | total | " + " | ".join(total) + " | |")
+    if mixed:
+        versions = sorted(set(codes))
+        return lines + ["", f"The steps' outputs come from {len(versions)} code versions: {', '.join(versions)} "
+                            "(a step's key covers its parameters and inputs, not the code that ran it)."]
+    return lines + ["", f"Every step's outputs come from code {codes[0]}."] if steps else lines
 
 
 def critic_table(con) -> list[str]:

@@ -533,18 +533,21 @@ def test_report_tables_laid_out_as_the_paper(tmp_path):
     assert g1["lpips"] == ""  # not computed: empty, not "None"
 
 
-def test_steps_table_adds_a_share_column_only_when_steps_ran_side_by_side():
+def test_steps_table_adds_share_and_code_columns_only_when_steps_ran_side_by_side_or_on_other_code():
     from evaluator.paper_tables import steps_table
 
     alone = [{"number": 1, "title": "record", "command": "vptwin record", "seconds": 3.0}]  # an older step list
     assert steps_table(alone)[0] == "| # | Step | Wall time (s) | Command |"
-    assert steps_table(alone)[-1] == "| | total | 3.0 | |"
+    assert steps_table(alone)[-3] == "| | total | 3.0 | |"
+    assert steps_table(alone)[-1] == "Every step's outputs come from code unrecorded."
     side_by_side = alone + [{"number": n, "title": f"train {n}", "command": "vptwin train", "seconds": 10.0,
-                             "share": 5.0} for n in (2, 3)]
+                             "share": 5.0, "code": "0.1.0+gabc1234"} for n in (2, 3)]
     lines = steps_table(side_by_side)
-    assert lines[0] == "| # | Step | Wall time (s) | Share of the run (s) | Command |"
-    assert lines[2] == "| 1 | record | 3.0 | 3.0 | `vptwin record` |"
-    assert lines[-1] == "| | total | 23.0 | 13.0 | |"
+    assert lines[0] == "| # | Step | Wall time (s) | Share of the run (s) | Code | Command |"
+    assert lines[2] == "| 1 | record | 3.0 | 3.0 | unrecorded | `vptwin record` |"
+    assert lines[3] == "| 2 | train 2 | 10.0 | 5.0 | 0.1.0+gabc1234 | `vptwin train` |"
+    assert lines[-3] == "| | total | 23.0 | 13.0 |  | |"
+    assert lines[-1].startswith("The steps' outputs come from 2 code versions: 0.1.0+gabc1234, unrecorded")
 
 
 def test_training_seeds_are_averaged_in_the_main_table_and_their_spread_reported(tmp_path):
@@ -768,3 +771,25 @@ def test_a_training_steps_checkpoint_to_resume_from_is_read_from_its_own_folder(
     assert steps["train/grasp_cup/measured-catalog/iws-s0"].resumable() == 0
     (stage1 / ckpt.weights_file(1)).write_bytes(b"another stage 1")
     assert steps["train/grasp_cup/measured-catalog/iws-s1"].resumable() == 0
+
+
+def test_stamps_name_the_code_that_made_their_outputs_and_a_partly_redone_step_both(tmp_path):
+    """A step's key does not cover the code, so its stamp records the version: a per-episode step that redid
+    one episode under new code and kept the others lists both versions."""
+    from vptwin_rt.bench.cache import Cache
+    from vptwin_rt.provenance import code_version
+
+    src, out = tmp_path / "src", tmp_path / "out"
+    src.mkdir()
+    for i in range(2):
+        (src / f"ep{i}").write_bytes(bytes(range(i, i + 40)))
+    calls: list[list[str]] = []
+    steps = _toy_bench(tmp_path, calls).run().steps
+    assert [r.code for r in steps] == [code_version()] * 2
+    cache = Cache(out)
+    stamp = cache.read("split")
+    stamp.code = "0.0.9+gold0000"  # as an older version of the toolkit left it
+    cache.write(stamp)
+    assert _toy_bench(tmp_path, calls).run().steps[0].code == "0.0.9+gold0000"  # cached: the old version
+    (src / "ep1").write_bytes(b"changed")
+    assert _toy_bench(tmp_path, calls).run().steps[0].code == ", ".join(sorted([code_version(), "0.0.9+gold0000"]))

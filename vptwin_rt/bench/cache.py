@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from vptwin_rt.files import atomic_write_text, content_key, file_sha256
+from vptwin_rt.provenance import code_version
 
 STAMP_DIR = ".bench"  # under the bench's --out
 HASH_FILE = "hashes.json"
@@ -50,6 +51,9 @@ class Stamp:
     # With --jobs: the step's share of the run's wall time (each interval split equally among the steps that
     # ran in it), so a report can add up the time the run took; None when it ran alone (share = seconds).
     share: float | None = None
+    # The code that made the outputs (`provenance.code_version`; a per-episode step whose episodes came from
+    # several runs lists each version, comma-separated); "" in stamps from before it was recorded.
+    code: str = ""
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1, sort_keys=True)
@@ -157,7 +161,8 @@ class Cache:
     def write_pending(self, step_id: str, keys: dict[str, str]) -> None:
         """Record that the items `keys` (item id -> key) are being made from now on."""
         self.dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(self.pending_path(step_id), json.dumps({"started_ns": time.time_ns(), "items": keys}))
+        atomic_write_text(self.pending_path(step_id), json.dumps({"started_ns": time.time_ns(), "items": keys,
+                                                                 "code": code_version()}))
 
     def pending_items(self, step_id: str) -> dict[str, str]:
         """The items (id -> key) the step's pending record says were being made ({} without one)."""
@@ -165,6 +170,13 @@ class Cache:
             return dict(json.loads(self.pending_path(step_id).read_text())["items"])
         except (OSError, ValueError, KeyError, TypeError):
             return {}
+
+    def pending_code(self, step_id: str) -> str:
+        """The code version of the run the pending record is from ("" when unknown)."""
+        try:
+            return str(json.loads(self.pending_path(step_id).read_text()).get("code", ""))
+        except (OSError, ValueError, AttributeError):
+            return ""
 
     def clear_pending(self, step_id: str) -> None:
         self.pending_path(step_id).unlink(missing_ok=True)

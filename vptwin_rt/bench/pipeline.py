@@ -29,6 +29,7 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text, content_key
 from vptwin_rt.predictor import checkpoint as ckpt
 from vptwin_rt.predictor.config import make_config
+from vptwin_rt.provenance import code_version
 
 FAILED_POOL = "failed"  # `vptwin replay --context-seeds failed`: each bank's failed rollouts
 
@@ -113,11 +114,13 @@ class StepReport:
     redone: int | None = None  # per-episode steps: items run this time
     items: int | None = None
     share: float | None = None  # its share of the run's wall time when it ran beside others (see Stamp.share)
+    code: str = ""  # the code version that made its outputs (Stamp.code)
 
     def to_json(self) -> dict:
         return {"number": self.number, "id": self.id, "title": self.title, "command": self.command,
                 "seconds": round(self.seconds, 1), "share": round(self.seconds if self.share is None else
-                                                                  self.share, 1), "items": self.items}
+                                                                  self.share, 1), "items": self.items,
+                "code": self.code}
 
 
 @dataclass
@@ -600,7 +603,7 @@ class Bench:
             self.echo("   cached")
             # the command that ran, beside its wall time (it may differ in how: --threads)
             return key, argv, StepReport(number, step.id, step.title, stamp.command or command, "cached",
-                                         stamp.seconds, share=stamp.share)
+                                         stamp.seconds, share=stamp.share, code=stamp.code)
         if step.resumable is not None:
             # A run of this step under this key was cut short: go on from its last checkpoint (training resumes
             # to the same weights as a run in one go), instead of training from the start again.
@@ -615,10 +618,10 @@ class Bench:
                       share: float | None = None) -> StepReport:
         command = "vptwin " + shlex.join(argv)
         outputs = self.cache.hashes(step.outputs())
-        self.cache.write(Stamp(step.id, key, outputs, {}, seconds, command, share))
+        self.cache.write(Stamp(step.id, key, outputs, {}, seconds, command, share, code_version()))
         self.cache.clear_pending(step.id)
         self.keys[step.id] = content_key({"key": key, "outputs": outputs}) if step.source else key
-        return StepReport(number, step.id, step.title, command, "ran", seconds, share=share)
+        return StepReport(number, step.id, step.title, command, "ran", seconds, share=share, code=code_version())
 
     def _run_concurrent(self, first: int, total: int, block: list[Step]) -> list[StepReport]:
         """Run a block of concurrent steps up to `jobs` at a time, each in its own process whose output goes to
@@ -696,22 +699,24 @@ class Bench:
                                                {i: items[i][1]() for i in stale})
         if recovered:  # finished by a run that was cut short: stamp them now, make only the rest
             made = {**(old.items if old is not None else {}), **recovered}
-            old = Stamp(step.id, "", {}, made, old.seconds if old is not None else 0.0, full)
+            old = Stamp(step.id, "", {}, made, old.seconds if old is not None else 0.0, full,
+                        code=_versions(old.code if old is not None and old.items else None,
+                                       self.cache.pending_code(step.id) or "unrecorded"))
             self.cache.write(old)
             stale = [i for i in stale if i not in recovered]
         if not items:
             self.echo(f"{head}\n$ {full}\n   no episodes for this step")
-            self.cache.write(Stamp(step.id, key, {}, {}, 0.0, full))
+            self.cache.write(Stamp(step.id, key, {}, {}, 0.0, full, code=code_version()))
             self.keys[step.id] = key
             return StepReport(number, step.id, step.title, full, "empty", 0.0, 0, 0)
         if not stale and old is not None:
             self.cache.clear_pending(step.id)
             self.echo(f"{head}\n$ {full}\n   cached ({len(items)} episodes)")
             if old.key != key:  # items removed (an episode no longer exists): record the new set
-                old = Stamp(step.id, key, {}, {i: old.items[i] for i in keys}, old.seconds, full)
+                old = Stamp(step.id, key, {}, {i: old.items[i] for i in keys}, old.seconds, full, code=old.code)
                 self.cache.write(old)
             self.keys[step.id] = key
-            return StepReport(number, step.id, step.title, full, "cached", old.seconds, 0, len(items))
+            return StepReport(number, step.id, step.title, full, "cached", old.seconds, 0, len(items), code=old.code)
         argv = step.argv(stale)
         command = "vptwin " + shlex.join(argv)
         self.echo(f"{head}\n$ {command}")
@@ -720,13 +725,14 @@ class Bench:
         self.cache.write_pending(step.id, {i: keys[i] for i in stale})
         seconds = self._call(main, argv, number)
         kept = {i: old.items[i] for i in keys if old is not None and i in old.items and i not in stale}
+        code = _versions(old.code if kept else None, code_version())
         for i in stale:
             kept[i] = Item(keys[i], self.cache.hashes(items[i][1]()))
-        self.cache.write(Stamp(step.id, key, {}, {i: kept[i] for i in keys}, seconds, full))
+        self.cache.write(Stamp(step.id, key, {}, {i: kept[i] for i in keys}, seconds, full, code=code))
         self.cache.clear_pending(step.id)
         self.keys[step.id] = key
         self.echo(f"   ({seconds:.1f} s; {len(stale)} of {len(items)} episodes)")
-        return StepReport(number, step.id, step.title, full, "ran", seconds, len(stale), len(items))
+        return StepReport(number, step.id, step.title, full, "ran", seconds, len(stale), len(items), code=code)
 
     @staticmethod
     def _call(main, argv: list[str], number: int) -> float:
@@ -735,6 +741,13 @@ class Bench:
         if code != 0:
             raise VPTwinError(f"step {number} (`vptwin {argv[0]}`) failed with exit code {code}")
         return time.monotonic() - started
+
+
+def _versions(kept: str | None, now: str) -> str:
+    """A per-episode step's code versions: `now`'s, and those of the episodes an earlier run made that it kept
+    (`kept`: their stamp's versions; "" from before versions were recorded; None when it kept none)."""
+    earlier = set() if kept is None else {v.strip() for v in kept.split(",")} if kept else {"unrecorded"}
+    return ", ".join(sorted(earlier | {now}))
 
 
 def _spawn(argv: list[str], log: Path) -> subprocess.Popen:
