@@ -793,3 +793,57 @@ def test_stamps_name_the_code_that_made_their_outputs_and_a_partly_redone_step_b
     assert _toy_bench(tmp_path, calls).run().steps[0].code == "0.0.9+gold0000"  # cached: the old version
     (src / "ep1").write_bytes(b"changed")
     assert _toy_bench(tmp_path, calls).run().steps[0].code == ", ".join(sorted([code_version(), "0.0.9+gold0000"]))
+
+
+_TERM_SCRIPT = """
+import pathlib, subprocess, sys
+from vptwin_rt.bench import pipeline, run_bench
+
+out = pathlib.Path(sys.argv[1])
+def spawn(argv, log):  # a training step that runs until it is stopped
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    (out / "child.pid").write_text(str(child.pid))
+    return child
+def steps(self):
+    return [pipeline.Step("train/x", "train x", {}, lambda _: ["train"], concurrent=True),
+            pipeline.Step("train/y", "train y", {}, lambda _: ["train"], concurrent=True)]
+pipeline._spawn, pipeline.Bench.steps = spawn, steps
+try:
+    run_bench("micro", out, jobs=2)
+except KeyboardInterrupt:
+    sys.exit(130)
+"""
+
+
+def test_sigterm_stops_the_bench_with_the_training_steps_running_beside_it(tmp_path):
+    """A `kill` of a bench once left its training children running as orphans (Python's default SIGTERM does
+    not unwind), writing into folders a resumed run then trained into too."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    out.mkdir()
+    bench = subprocess.Popen([sys.executable, "-c", _TERM_SCRIPT, str(out)], stdout=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not (out / "child.pid").is_file() or not (out / "child.pid").read_text():
+        assert time.monotonic() < deadline and bench.poll() is None, "the step never started"
+        time.sleep(0.1)
+    time.sleep(0.5)  # let the loop reach its wait
+    child = int((out / "child.pid").read_text())
+    bench.send_signal(signal.SIGTERM)
+    assert bench.wait(timeout=30) == 130
+    try:
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            os.kill(child, 0)  # raises once the step is gone
+            if Path(f"/proc/{child}/stat").read_text().split(") ")[1].startswith("Z"):
+                break  # ended, not yet reaped
+            time.sleep(0.1)
+        else:
+            os.kill(child, signal.SIGKILL)
+            pytest.fail("the training step outlived the bench")
+    except (ProcessLookupError, FileNotFoundError):
+        pass

@@ -45,7 +45,12 @@ def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = 
          f"{scale.stage1_steps} + {scale.stage2_steps} steps, training seeds {list(scale.train_seeds)} "
          f"({', '.join(scale.ablation_families)}; seed 0 elsewhere)"
          + (f"; training steps {jobs} at a time" if jobs > 1 else ""))
-    result = bench.run(dry_run=dry_run)
+    from recorder.signals import graceful_termination
+
+    # SIGTERM (a `kill`, a job scheduler, a session's end) unwinds like Ctrl-C, so the training steps running
+    # beside this process are stopped with it instead of going on as orphans that a resumed run would race.
+    with graceful_termination():
+        result = bench.run(dry_run=dry_run)
     if dry_run:
         check_config(scale, echo)
         echo(f"\n{len(result.steps)} steps planned (per-episode steps run on the episodes recorded first)")
