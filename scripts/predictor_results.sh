@@ -1,0 +1,87 @@
+#!/usr/bin/env bash
+# Regenerate the predictor results of results/predictor/README.md: grasp_cup (100 attempts) and
+# open_close_drawer (80) recorded at 128 px, measured-catalog banks of 10 seeds, the tiny config's stage 1
+# (3000 steps) and VPTwin-Core and the action-only baseline (4500 stage-2 steps each, the same seed), replayed
+# with copy-last and sim-seed0 on the val and test splits, scored and tabled.
+#
+#   bash scripts/predictor_results.sh OUT      # about 3-4 hours on a 2-core CPU: the families side by side
+#
+# Re-running after an interruption redoes nothing finished: the recording is published when whole, rollouts and
+# replays skip what they already made, and a training stage cut short goes on from its last checkpoint
+# (every 500 steps) to the weights of a run in one go. Each family's output goes to OUT/<family>.log.
+set -euo pipefail
+OUT=${1:?usage: bash scripts/predictor_results.sh OUT}
+HERE=$(cd "$(dirname "$0")/.." && pwd)
+V="$HERE/.venv/bin/vptwin"
+PY="$HERE/.venv/bin/python"
+export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1
+mkdir -p "$OUT"
+OUT=$(cd "$OUT" && pwd)
+
+# train DIR STAGE STEPS ARGS...: nothing when the stage is finished, --resume when a run was cut short
+train() {
+  local dir=$1 stage=$2 steps=$3 state
+  shift 3
+  state=$("$PY" - "$dir" "$stage" "$steps" <<'EOF'
+import sys
+from pathlib import Path
+from vptwin_rt.errors import VPTwinError
+from vptwin_rt.predictor import checkpoint as ckpt
+folder, stage, steps = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+try:
+    record = ckpt.read_manifest(folder)["stages"].get(str(stage)) or {}
+except VPTwinError:
+    record = {}
+finished = record.get("steps") == steps and (folder / ckpt.weights_file(stage)).is_file()
+print("finished" if finished else "resume" if ckpt.resumable_steps(folder, stage, steps) else "fresh")
+EOF
+)
+  case $state in
+    finished) echo "== $dir: stage $stage finished" ;;
+    resume) "$V" train --stage "$stage" --out "$dir" --steps "$steps" "$@" --resume ;;
+    fresh) "$V" train --stage "$stage" --out "$dir" --steps "$steps" "$@" ;;
+  esac
+}
+
+family() {
+  local F=$1 N=$2 D="$OUT/$1"
+  mkdir -p "$D"
+  if [ ! -d "$D/real" ]; then
+    rm -rf "$D/real.partial"
+    "$V" record --family "$F" --episodes "$N" --size 128 --seed 0 --out "$D/real.partial"
+    mv "$D/real.partial" "$D/real"
+  fi
+  "$V" rollouts "$D/real" --setting measured-catalog --seeds 10 --workers 1
+  train "$D/models/core" 1 3000 --family "$F" --logs "$D/real" --threads 1
+  train "$D/models/vptwin" 2 4500 --family "$F" --logs "$D/real" --context sim --stage1 "$D/models/core" --threads 1
+  train "$D/models/iws" 2 4500 --family "$F" --logs "$D/real" --context none --stage1 "$D/models/core" --threads 1
+  for split in val test; do
+    "$V" replay "$D/real" --predictor "$D/models/vptwin" --name vptwin --out "$D/pred-$split" --split "$split"
+    "$V" replay "$D/real" --predictor "$D/models/iws" --name iws --out "$D/pred-$split" --split "$split"
+    "$V" replay "$D/real" --predictor copy-last --name copy-last --out "$D/pred-$split" --split "$split"
+    "$V" replay "$D/real" --predictor sim-seed0 --name sim-seed0 --out "$D/pred-$split" --split "$split"
+    "$V" eval "$D/pred-$split" --db "$D/metrics.duckdb" --skip-unavailable
+  done
+}
+
+family grasp_cup 100 > "$OUT/grasp_cup.log" 2>&1 &
+grasp=$!
+family open_close_drawer 80 > "$OUT/open_close_drawer.log" 2>&1 &
+drawer=$!
+failed=0
+wait $grasp || { echo "grasp_cup failed: see $OUT/grasp_cup.log" >&2; failed=1; }
+wait $drawer || { echo "open_close_drawer failed: see $OUT/open_close_drawer.log" >&2; failed=1; }
+[ $failed = 0 ] || exit 1
+
+cd "$HERE"
+B="$PY benchmarks/predictor_results.py"
+for F in grasp_cup open_close_drawer; do
+  $B recon --checkpoint "$OUT/$F/models/core" --logs "$OUT/$F/real" --split val,test --csv "$OUT/recon_$F.csv"
+  $B progress --predictions "$OUT/$F/pred-test" --logs "$OUT/$F/real" --split test
+  $B fit --checkpoint "$OUT/$F/models/vptwin" --logs "$OUT/$F/real"
+  $B fit --checkpoint "$OUT/$F/models/iws" --logs "$OUT/$F/real"
+done
+for split in val test; do
+  $B episodes --db "$OUT/grasp_cup/metrics.duckdb" "$OUT/open_close_drawer/metrics.duckdb" --split "$split" \
+    --csv "$OUT/episode_scores_$split.csv"
+done
