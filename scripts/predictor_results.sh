@@ -9,6 +9,7 @@
 # Re-running after an interruption redoes nothing finished: the recording is published when whole, rollouts and
 # replays skip what they already made, and a training stage cut short goes on from its last checkpoint
 # (every 500 steps) to the weights of a run in one go. Each family's output goes to OUT/<family>.log.
+# SMOKE=1 runs the same steps at a toy size (8 attempts, 32 px, 3 seeds, 4 steps per stage) in minutes.
 set -euo pipefail
 OUT=${1:?usage: bash scripts/predictor_results.sh OUT}
 HERE=$(cd "$(dirname "$0")/.." && pwd)
@@ -17,6 +18,11 @@ PY="$HERE/.venv/bin/python"
 export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1
 mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
+if [ "${SMOKE:-0}" = 1 ]; then
+  GRASP=8 DRAWER=8 SIZE=32 SEEDS=3 STEPS1=4 STEPS2=4
+else
+  GRASP=100 DRAWER=80 SIZE=128 SEEDS=10 STEPS1=3000 STEPS2=4500
+fi
 
 # train DIR STAGE STEPS ARGS...: nothing when the stage is finished, --resume when a run was cut short
 train() {
@@ -48,13 +54,13 @@ family() {
   mkdir -p "$D"
   if [ ! -d "$D/real" ]; then
     rm -rf "$D/real.partial"
-    "$V" record --family "$F" --episodes "$N" --size 128 --seed 0 --out "$D/real.partial"
+    "$V" record --family "$F" --episodes "$N" --size "$SIZE" --seed 0 --out "$D/real.partial"
     mv "$D/real.partial" "$D/real"
   fi
-  "$V" rollouts "$D/real" --setting measured-catalog --seeds 10 --workers 1
-  train "$D/models/core" 1 3000 --family "$F" --logs "$D/real" --threads 1
-  train "$D/models/vptwin" 2 4500 --family "$F" --logs "$D/real" --context sim --stage1 "$D/models/core" --threads 1
-  train "$D/models/iws" 2 4500 --family "$F" --logs "$D/real" --context none --stage1 "$D/models/core" --threads 1
+  "$V" rollouts "$D/real" --setting measured-catalog --seeds "$SEEDS" --workers 1
+  train "$D/models/core" 1 "$STEPS1" --family "$F" --logs "$D/real" --threads 1
+  train "$D/models/vptwin" 2 "$STEPS2" --family "$F" --logs "$D/real" --context sim --stage1 "$D/models/core" --threads 1
+  train "$D/models/iws" 2 "$STEPS2" --family "$F" --logs "$D/real" --context none --stage1 "$D/models/core" --threads 1
   for split in val test; do
     "$V" replay "$D/real" --predictor "$D/models/vptwin" --name vptwin --out "$D/pred-$split" --split "$split"
     "$V" replay "$D/real" --predictor "$D/models/iws" --name iws --out "$D/pred-$split" --split "$split"
@@ -64,9 +70,9 @@ family() {
   done
 }
 
-family grasp_cup 100 > "$OUT/grasp_cup.log" 2>&1 &
+family grasp_cup "$GRASP" > "$OUT/grasp_cup.log" 2>&1 &
 grasp=$!
-family open_close_drawer 80 > "$OUT/open_close_drawer.log" 2>&1 &
+family open_close_drawer "$DRAWER" > "$OUT/open_close_drawer.log" 2>&1 &
 drawer=$!
 failed=0
 wait $grasp || { echo "grasp_cup failed: see $OUT/grasp_cup.log" >&2; failed=1; }
