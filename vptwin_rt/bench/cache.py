@@ -164,19 +164,13 @@ class Cache:
         atomic_write_text(self.pending_path(step_id), json.dumps({"started_ns": time.time_ns(), "items": keys,
                                                                  "code": code_version()}))
 
-    def pending_items(self, step_id: str) -> dict[str, str]:
-        """The items (id -> key) the step's pending record says were being made ({} without one)."""
+    def read_pending(self, step_id: str) -> dict:
+        """The step's pending record: started_ns, items (id -> key), code; {} without one (or a damaged one)."""
         try:
-            return dict(json.loads(self.pending_path(step_id).read_text())["items"])
-        except (OSError, ValueError, KeyError, TypeError):
+            record = json.loads(self.pending_path(step_id).read_text())
+            return record if isinstance(record, dict) and isinstance(record.get("items"), dict) else {}
+        except (OSError, ValueError):
             return {}
-
-    def pending_code(self, step_id: str) -> str:
-        """The code version of the run the pending record is from ("" when unknown)."""
-        try:
-            return str(json.loads(self.pending_path(step_id).read_text()).get("code", ""))
-        except (OSError, ValueError, AttributeError):
-            return ""
 
     def clear_pending(self, step_id: str) -> None:
         self.pending_path(step_id).unlink(missing_ok=True)
@@ -184,10 +178,10 @@ class Cache:
     def recover_pending(self, step_id: str, keys: dict[str, str], outputs: dict[str, list[Path]]) -> dict[str, Item]:
         """The items of `keys` that an interrupted run finished: pending under the same key, with every one of
         their `outputs` written after that run started."""
+        pending = self.read_pending(step_id)
         try:
-            pending = json.loads(self.pending_path(step_id).read_text())
-            started, pending_keys = int(pending["started_ns"]), dict(pending["items"])
-        except (OSError, ValueError, KeyError, TypeError):
+            started, pending_keys = int(pending["started_ns"]), pending["items"]
+        except (KeyError, TypeError, ValueError):
             return {}  # no record (or a damaged one): nothing to take over
         done = {}
         for item, key in keys.items():

@@ -607,7 +607,7 @@ class Bench:
         if step.resumable is not None:
             # A run of this step under this key was cut short: go on from its last checkpoint (training resumes
             # to the same weights as a run in one go), instead of training from the start again.
-            done = self.cache.pending_items(step.id).get("step") == key and step.resumable()
+            done = self.cache.read_pending(step.id).get("items", {}).get("step") == key and step.resumable()
             if done:
                 argv = [*argv, "--resume"]
                 self.echo(f"   an interrupted run of this step left {done} steps: resuming from them")
@@ -701,7 +701,7 @@ class Bench:
             made = {**(old.items if old is not None else {}), **recovered}
             old = Stamp(step.id, "", {}, made, old.seconds if old is not None else 0.0, full,
                         code=_versions(old.code if old is not None and old.items else None,
-                                       self.cache.pending_code(step.id) or "unrecorded"))
+                                       self.cache.read_pending(step.id).get("code") or "unrecorded"))
             self.cache.write(old)
             stale = [i for i in stale if i not in recovered]
         if not items:
