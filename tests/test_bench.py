@@ -4,6 +4,7 @@ does nothing and a changed episode that redoes only its own work)."""
 
 from __future__ import annotations
 
+import json
 import random
 import re
 from pathlib import Path
@@ -743,6 +744,15 @@ def test_small_scale_plan_and_planning_steps(tmp_path):
     vptwin = planning[0].argv(None)
     assert vptwin[vptwin.index("--predictor") + 1].endswith("models/grasp_cup/vlm-authored/failmix-s0")
     assert "--critic" in vptwin and "--critic" not in planning[3].argv(None)
+    # the planners run side by side under --jobs, each after what it reads (catches: the open-loop trials
+    # starting before their policy is trained, or VPTwin's before its failure-aware model)
+    assert all(s.concurrent for s in planning)
+    assert planning[0].needs == ("train/grasp_cup/vlm-authored/failmix-s0",) and planning[1].needs == ()
+    assert planning[3].needs == ("train-policy/grasp_cup",)
+    # how many threads a planner runs on is not what it computes (catches: a cached planning step redone
+    # because --jobs changed its thread count)
+    for step in planning:
+        assert "--threads" in step.argv(None) and "--threads" not in json.dumps(step.params)
 
 
 def test_a_training_steps_checkpoint_to_resume_from_is_read_from_its_own_folder(tmp_path):

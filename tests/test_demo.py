@@ -25,6 +25,10 @@ def test_quick_demo_end_to_end(tmp_path):
     # the training steps ran side by side (--jobs 2 by default), each logging its progress bar
     logs = {p.name: p.read_text() for p in (out / ".bench" / "logs").glob("train__*.log")}
     assert logs and all("stage " in text and "100%" in text for text in logs.values()), logs
+    # and so did the planners, each writing its trial summary to its own log
+    plans = {p.name: p.read_text() for p in (out / ".bench" / "logs").glob("plan__*.log")}
+    assert len(plans) == 3 and all(f"{name.removesuffix('.log').split('__')[-1]} on " in text
+                                   for name, text in plans.items()), plans
     assert run_cli("log", "validate", out / "real").returncode == 0
     again = run_cli("demo", "--quick", "--out", out, timeout=900)
     assert again.returncode == 0 and "(0 of" not in again.stdout

@@ -164,6 +164,11 @@ def test_vptwin_mode_refuses_without_a_trained_checkpoint(tmp_path, capsys):
                "--predictor-option", "pixel_residual=true"])
     err = capsys.readouterr().err.strip()
     assert rc == 1 and len(err.splitlines()) == 1 and "--predictor-option" in err, err
+    # catches: --threads 0 reaching torch.set_num_threads (a RuntimeError traceback)
+    rc = main(["plan", "--family", "grasp_cup", "--trials", "1", "--out", str(out), "--planner", "sim-only",
+               "--threads", "0"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and len(err.splitlines()) == 1 and "--threads" in err, err
 
 
 def test_a_relocate_demo_from_another_slot_sets_the_cup_down_at_this_slots_relocation_spot(tmp_path, kin):

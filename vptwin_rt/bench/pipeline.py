@@ -98,7 +98,7 @@ class Step:
     source: bool = False  # outputs are the bench's data (recorded logs): a changed one feeds later steps
     model_step: str | None = None  # per-episode replays: the training step whose key enters every item's key
     needs: tuple[str, ...] = ()  # the steps whose keys `inputs` reads (with --jobs: it starts after them)
-    concurrent: bool = False  # may run in a subprocess beside its neighbours (`--jobs`; training steps)
+    concurrent: bool = False  # may run in a subprocess beside its neighbours (`--jobs`; training, planning)
     # Training: the steps an interrupted run of it left to go on from (`--resume`; 0: start afresh)
     resumable: Callable[[], int] | None = None
 
@@ -461,12 +461,16 @@ class Bench:
                 out = L.trials / family / planner
                 argv = ["plan", *common, "--critic", "--planner", planner, *learned, "--seeds", str(s.seeds),
                         "--out", _shown(out), "--overwrite"]
-                needs = (lambda t=train, f=family: {"model": self.keys[t], **self.cache.hashes(self.episodes(f))}) \
+                threads = ["--threads", str(self.threads)]  # how it runs, not what it computes (out of the key)
+                inputs = (lambda t=train, f=family: {"model": self.keys[t], **self.cache.hashes(self.episodes(f))}) \
                     if planner == "vptwin" else (lambda: {})
+                # a planner keeps about one core busy (the simulation is single-threaded): with --jobs they run
+                # side by side, each on its share of torch threads
                 steps.append(Step(f"plan/{family}/{planner}", f"plan {self.planner_trials} {family} trials with the "
                                   f"{planner} planner in critic mode (execute even when rejected)", {"argv": argv},
-                                  lambda _, a=argv: a, inputs=needs,
-                                  outputs=lambda o=out: sorted(o.glob("*.mcap")) if o.is_dir() else []))
+                                  lambda _, a=argv + threads: a, inputs=inputs,
+                                  outputs=lambda o=out: sorted(o.glob("*.mcap")) if o.is_dir() else [],
+                                  needs=(train,) if planner == "vptwin" else (), concurrent=True))
             steps += self._policy_steps(family, common)
         return steps
 
@@ -485,14 +489,17 @@ class Bench:
 
         plan = ["plan", *common, "--planner", "open-loop", "--policy", _shown(policy), "--out", _shown(out),
                 "--overwrite"]
+        threads = ["--threads", str(self.threads)]  # out of the key, as the planners'
         return [Step(f"train-policy/{family}", f"train the open-loop policy baseline on {family}'s train split",
                      {"family": family, "steps": self.scale.policy_steps}, train_argv,
                      inputs=lambda: self.cache.hashes(train_logs()),
-                     outputs=lambda: sorted(p for p in policy.iterdir() if p.is_file()) if policy.is_dir() else []),
+                     outputs=lambda: sorted(p for p in policy.iterdir() if p.is_file()) if policy.is_dir() else [],
+                     concurrent=True),
                 Step(f"plan/{family}/open-loop", f"run {self.planner_trials} {family} trials of the open-loop policy "
-                     "(no verification)", {"argv": plan}, lambda _: plan,
+                     "(no verification)", {"argv": plan}, lambda _: plan + threads,
                      inputs=lambda: {"policy": self.keys[f"train-policy/{family}"]},
-                     outputs=lambda: sorted(out.glob("*.mcap")) if out.is_dir() else [])]
+                     outputs=lambda: sorted(out.glob("*.mcap")) if out.is_dir() else [],
+                     needs=(f"train-policy/{family}",), concurrent=True)]
 
     def _eval(self) -> Step:
         s, L = self.scale, self.layout

@@ -37,6 +37,8 @@ def _args(p) -> None:
     p.add_argument("--placement", default=None, help="one marker slot; default: cycle over the family's slots")
     p.add_argument("--seeds", type=int, default=10, help="twin rollout seeds per candidate (default 10, as the paper)")
     p.add_argument("--size", type=int, default=64, help="frame and rollout size in pixels (default 64)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads of the predictor (default: torch's, every core; the open-loop policy: 1)")
     add_backend_args(p)
     p.add_argument("--overwrite", action="store_true", help="replace existing trial logs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -55,8 +57,14 @@ def plan_cmd(args) -> int:
     from vptwin_rt.planner.trial import critic_from_logs, run_trials
     from vptwin_rt.verbs.evaluate import predictor_options
 
+    if args.threads is not None and args.threads < 1:
+        raise VPTwinError(f"--threads must be >= 1, got {args.threads}")
     if args.planner == "open-loop":
         return _open_loop(args)
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
     if args.policy is not None:
         raise VPTwinError("--policy is only for --planner open-loop")
     if args.bus is not None and args.predictor_option:
@@ -136,7 +144,7 @@ def _open_loop(args) -> int:
     from vptwin_rt.planner.trial import critic_from_logs
     from vptwin_rt.policy.run import run_policy_trials
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads or 1)
     trials = run_policy_trials(args.policy, args.family, args.trials, Path(args.out), args.seed, args.placement,
                                size=args.size, execution=args.execution, overwrite=args.overwrite)
     scores = critic_from_logs([t.path for t in trials])
