@@ -454,6 +454,7 @@ class Bench:
             else:
                 ckpt, train = self._model(family, s.settings[0], "vptwin-s0")
             common = ["--family", family, "--trials", str(self.planner_trials), "--size", str(s.size), "--seed", "0"]
+            threads = ["--threads", str(self.threads)]  # how it runs, not what it computes (out of the key)
             for planner in ("vptwin", "sim-only"):
                 # VPTwin derives its motion note from the recorded demos and judges with the trained model;
                 # the SIMPACT-style baseline gets neither
@@ -461,7 +462,6 @@ class Bench:
                 out = L.trials / family / planner
                 argv = ["plan", *common, "--critic", "--planner", planner, *learned, "--seeds", str(s.seeds),
                         "--out", _shown(out), "--overwrite"]
-                threads = ["--threads", str(self.threads)]  # how it runs, not what it computes (out of the key)
                 inputs = (lambda t=train, f=family: {"model": self.keys[t], **self.cache.hashes(self.episodes(f))}) \
                     if planner == "vptwin" else (lambda: {})
                 # a planner keeps about one core busy (the simulation is single-threaded): with --jobs they run
@@ -471,10 +471,10 @@ class Bench:
                                   lambda _, a=argv + threads: a, inputs=inputs,
                                   outputs=lambda o=out: sorted(o.glob("*.mcap")) if o.is_dir() else [],
                                   needs=(train,) if planner == "vptwin" else (), concurrent=True))
-            steps += self._policy_steps(family, common)
+            steps += self._policy_steps(family, common, threads)
         return steps
 
-    def _policy_steps(self, family: str, common: list[str]) -> list[Step]:
+    def _policy_steps(self, family: str, common: list[str], threads: list[str]) -> list[Step]:
         """The open-loop policy baseline (the paper's pi0.5 row): trained on the family's train split, then run
         without verification."""
         L = self.layout
@@ -489,7 +489,6 @@ class Bench:
 
         plan = ["plan", *common, "--planner", "open-loop", "--policy", _shown(policy), "--out", _shown(out),
                 "--overwrite"]
-        threads = ["--threads", str(self.threads)]  # out of the key, as the planners'
         return [Step(f"train-policy/{family}", f"train the open-loop policy baseline on {family}'s train split",
                      {"family": family, "steps": self.scale.policy_steps}, train_argv,
                      inputs=lambda: self.cache.hashes(train_logs()),
