@@ -143,7 +143,8 @@ def _read_steps(path: Path) -> list[dict]:
     try:
         rows = json.loads(Path(path).read_text())
         return [{"number": int(r["number"]), "title": str(r["title"]), "command": str(r["command"]),
-                 "seconds": float(r["seconds"]), "share": float(r.get("share", r["seconds"]))} for r in rows]
+                 "seconds": float(r["seconds"]), "share": float(r.get("share", r["seconds"])),
+                 "code": str(r.get("code") or "")} for r in rows]
     except FileNotFoundError:
         raise VPTwinError(f"{path}: no such file (--steps)") from None
     except (ValueError, TypeError, KeyError) as exc:

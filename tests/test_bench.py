@@ -482,7 +482,9 @@ def test_report_tables_laid_out_as_the_paper(tmp_path):
 
     db = _metric_db(tmp_path)
     steps = tmp_path / "steps.json"
-    steps.write_text('[{"number": 1, "title": "record", "command": "vptwin record", "seconds": 12.5}]')
+    steps.write_text('[{"number": 1, "title": "record", "command": "vptwin record", "seconds": 12.5, '
+                     '"code": "0.1.0+gabc1234"}, {"number": 2, "title": "rollouts", "command": "vptwin rollouts", '
+                     '"seconds": 3.0, "code": "0.1.0+gdef5678"}]')
     write_report(db, tmp_path / "report", plots=False, steps=steps)
     text = (tmp_path / "report" / "report.md").read_text()
     main = text.split("## Full-episode video prediction (family-averaged)")[1].split("##")[0]
@@ -521,7 +523,9 @@ def test_report_tables_laid_out_as_the_paper(tmp_path):
     # k=1 (28) over k=0 (20) against k=10 on the family the k runs cover (grasp, 30): 80 % of the gain
     assert re.search(r"k=1 recovers most .*k=0 20\.00, k=1 28\.00, k=10 30\.00 dB \(80% of the gain\) — \*\*met\*\*",
                      goals)
-    assert "| 1 | record | 12.5 | `vptwin record` |" in text
+    # the step file's code versions reach the report (they were once dropped on reading, so it said "unrecorded")
+    assert "The steps' outputs come from 2 code versions: 0.1.0+gabc1234, 0.1.0+gdef5678" in text
+    assert "| 1 | record | 12.5 | 0.1.0+gabc1234 | `vptwin record` |" in text
     # the metric rows as CSV: every (prediction run, episode, horizon) of the database once, with its provenance
     import csv
 
