@@ -475,7 +475,7 @@ def steps_table(steps: list[dict]) -> list[str]:
              *([""] if mixed else [])]
     lines.append("| | total | " + " | ".join(total) + " | |")
     if mixed:
-        versions = sorted(set(codes))
+        versions = sorted({v.strip() for code in codes for v in code.split(",")})  # a per-episode step: "a, b"
         return lines + ["", f"The steps' outputs come from {len(versions)} code versions: {', '.join(versions)} "
                             "(a step's key covers its parameters and inputs, not the code that ran it)."]
     return lines + ["", f"Every step's outputs come from code {codes[0]}."] if steps else lines

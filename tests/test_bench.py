@@ -553,6 +553,11 @@ def test_steps_table_adds_share_and_code_columns_only_when_steps_ran_side_by_sid
     assert lines[3] == "| 2 | train 2 | 10.0 | 5.0 | 0.1.0+gabc1234 | `vptwin train` |"
     assert lines[-3] == "| | total | 23.0 | 13.0 |  | |"
     assert lines[-1].startswith("The steps' outputs come from 2 code versions: 0.1.0+gabc1234, unrecorded")
+    # a per-episode step whose episodes came from two versions names both; each version is listed once
+    mixed = side_by_side + [{"number": 4, "title": "replay", "command": "vptwin replay", "seconds": 1.0,
+                             "code": "0.1.0+gabc1234, 0.1.0+gdef5678"}]
+    assert steps_table(mixed)[-1].startswith("The steps' outputs come from 3 code versions: 0.1.0+gabc1234, "
+                                             "0.1.0+gdef5678, unrecorded (")
 
 
 def test_training_seeds_are_averaged_in_the_main_table_and_their_spread_reported(tmp_path):

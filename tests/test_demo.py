@@ -21,6 +21,8 @@ def test_quick_demo_end_to_end(tmp_path):
         assert f"| {model} |" in report, model
     assert "Precision" in report  # the critic table from the planning trials
     assert "## Bench steps" in report and "## Goals" in report
+    # every step, an empty one included, is stamped with the code that ran it and the report names it
+    assert "unrecorded" not in report.split("## Bench steps")[1]
     assert (out / "bench.rrd").stat().st_size > 0
     # the training steps ran side by side (--jobs 2 by default), each logging its progress bar
     logs = {p.name: p.read_text() for p in (out / ".bench" / "logs").glob("train__*.log")}

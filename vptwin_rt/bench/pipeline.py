@@ -714,7 +714,7 @@ class Bench:
             self.echo(f"{head}\n$ {full}\n   no episodes for this step")
             self.cache.write(Stamp(step.id, key, {}, {}, 0.0, full, code=code_version()))
             self.keys[step.id] = key
-            return StepReport(number, step.id, step.title, full, "empty", 0.0, 0, 0)
+            return StepReport(number, step.id, step.title, full, "empty", 0.0, 0, 0, code=code_version())
         if not stale and old is not None:
             self.cache.clear_pending(step.id)
             self.echo(f"{head}\n$ {full}\n   cached ({len(items)} episodes)")
