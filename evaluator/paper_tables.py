@@ -265,7 +265,8 @@ def _family_mean(scores: ScoreSet, setting: str, model: str, metric: str, famili
 
 def context_k_table(con, order: list[str], skipped: frozenset[str] = frozenset()) -> list[str]:
     """Context-count ablation (fig:dest_ablation a, b; tab:dest_count_avg): family-averaged mean +- std per k,
-    each family's score averaged over the evaluation seeds of that k first; n = test episodes per k."""
+    each family's score averaged over the evaluation seeds of that k first; n = test episodes per k. Per
+    setting, every column averages the same families: those every k with data there covers."""
     rows = con.execute(f"SELECT DISTINCT p.model, p.context_k FROM predictions p WHERE p.uses_seeds AND "
                        f"{MAIN} ORDER BY ALL").fetchall()
     ks_of: dict[str, list[int]] = defaultdict(list)
@@ -283,11 +284,14 @@ def context_k_table(con, order: list[str], skipped: frozenset[str] = frozenset()
         lines += _header(["Metric"] + [f"k={k}" for k in ks])
         settings = sorted({s for sc in per_k.values() for s in sc.scores})
         for setting in settings:
+            # every k on the same families: the main run (the largest k) also covers families no other k ran on
+            present = [set(per_k[k].n.get(setting, {}).get(model, {})) for k in ks]
+            families = sorted(set.intersection(*[f for f in present if f]))
             lines.append(f"| *{setting_title(setting)}* |" + " |" * len(ks))
-            lines.append("| n | " + " | ".join(n_text(per_k[k].n.get(setting, {}).get(model, {})) or "—"
-                                                for k in ks) + " |")
+            lines.append("| n | " + " | ".join(n_text({f: c for f, c in per_k[k].n.get(setting, {}).get(model, {})
+                                                        .items() if f in families}) or "—" for k in ks) + " |")
             for metric in METRICS:
-                cells = [_family_mean(per_k[k], setting, model, metric) for k in ks]
+                cells = [_family_mean(per_k[k], setting, model, metric, families) for k in ks]
                 lines.append(f"| {arrow(metric)} | " + " | ".join(c.text(metric, skipped=skipped) for c in cells)
                              + " |")
         lines.append("")

@@ -75,10 +75,14 @@ def metric_vs_k(con, out: Path, order: list[str], metric: str = "psnr") -> Path 
         WHERE e.horizon = 'full' AND p.uses_seeds AND p.context_label = '' AND p.start_mode = 'first'
           AND coalesce(p.outcome, '') <> 'failure'
         GROUP BY ALL ORDER BY ALL""").fetchall()
-    series: dict = defaultdict(lambda: defaultdict(list))
-    for setting, model, k, _family, value in rows:
-        series[(setting, model)][k].append(value)
-    series = {key: ks for key, ks in series.items() if len(ks) > 1}
+    by_family: dict = defaultdict(lambda: defaultdict(dict))
+    for setting, model, k, family, value in rows:
+        by_family[(setting, model)][k][family] = value
+    series: dict = {}
+    for key, ks in by_family.items():  # every k on the same families, as the table (the main run covers more)
+        common = set.intersection(*(set(fams) for fams in ks.values()))
+        if len(ks) > 1 and common:
+            series[key] = {k: [fams[f] for f in sorted(common)] for k, fams in ks.items()}
     if not series:
         return None
     settings = sorted({s for s, _ in series})

@@ -503,6 +503,8 @@ def test_report_tables_laid_out_as_the_paper(tmp_path):
     # context k: k=1 averages its three evaluation seeds (27, 28, 29 -> 28.00); k=0 is 20
     k_table = text.split("## Context-count ablation")[1].split("##")[0]
     assert _row(k_table, "PSNR ↑")[1:3] == ["20.00 ± 0.00", "28.00 ± 0.00"]
+    # the main run (k=10) on the family the other ks cover: grasp's 30.00, not the grasp + drawer average 28.00
+    assert _row(k_table, "PSNR ↑")[-1] == "30.00 ± 0.00" and _row(k_table, "n")[-1] == "2"
     # fail-context: B is iws on g2 only (25.00), C 27.50, n=1 marked as a small sample
     fail = [r for r in (_cells(line) for line in text.split("## Fail-context ablation")[1].splitlines())
             if r[:2] == ["Grasp Cup (vptwin, Measured-catalog)", "PSNR ↑"]]
@@ -536,6 +538,21 @@ def test_report_tables_laid_out_as_the_paper(tmp_path):
     assert (g1["family"], g1["setting"], g1["context_k"], g1["start_mode"], float(g1["psnr"])) == \
         ("grasp_cup", "measured-catalog", "10", "first", 29.0)
     assert g1["lpips"] == ""  # not computed: empty, not "None"
+
+
+@pytest.mark.filterwarnings("ignore:No artists with labels")  # errorbar is stubbed: nothing to label
+def test_metric_vs_k_plots_every_k_on_the_families_the_ablation_covers(tmp_path, monkeypatch):
+    import duckdb
+    from matplotlib.axes import Axes
+
+    from evaluator.plots import metric_vs_k
+
+    plotted = {}
+    monkeypatch.setattr(Axes, "errorbar", lambda self, ks, means, **kw: plotted.update(zip(ks, means)))
+    con = duckdb.connect(str(_metric_db(tmp_path)), read_only=True)
+    assert metric_vs_k(con, tmp_path, ["iws", "vptwin"]) is not None
+    # k runs on grasp only: k=10 is grasp's 30 (the main run's grasp + drawer mean would be 28)
+    assert plotted[0] == 20.0 and plotted[1] == 28.0 and plotted[10] == 30.0
 
 
 def test_steps_table_adds_share_and_code_columns_only_when_steps_ran_side_by_side_or_on_other_code():
