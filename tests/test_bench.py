@@ -764,6 +764,10 @@ def test_small_scale_plan_and_planning_steps(tmp_path):
     k_replays = {i for i in ids if "/vptwin-k" in i and i.startswith("replay/")}
     assert k_replays and all(i.startswith("replay/measured-catalog/grasp_cup/") for i in k_replays)
     assert "replay/vlm-authored/grasp_cup/vptwin-fail-k1" in ids  # fail-context runs in both settings
+    # and on every family, not only the ablation ones (whose test banks may hold no failed rollout)
+    assert {"replay/measured-catalog/wipe_table/vptwin-fail-k1", "replay/vlm-authored/wipe_table/vptwin-fail-k3"} \
+        <= set(ids)
+    assert not any(i.startswith("replay/measured-catalog/wipe_table/vptwin-k") for i in ids)
     planning = [s for s in bench.steps() if s.id.startswith(("plan/", "train-policy/"))]
     assert [s.id for s in planning] == ["plan/grasp_cup/vptwin", "plan/grasp_cup/sim-only", "train-policy/grasp_cup",
                                         "plan/grasp_cup/open-loop"]

@@ -211,6 +211,7 @@ class Bench:
             for family in s.families_of(setting):
                 if family in s.ablation_families:
                     steps += self._ablation_replays(family, setting)
+                steps += self._fail_context_replays(family, setting)
         if self.planner_trials:
             steps += self._planning()
         steps.append(self._eval())
@@ -389,6 +390,23 @@ class Bench:
                                       test, name, name, None, common))
         return steps
 
+    def _fail_context_replays(self, family: str, setting: str) -> list[Step]:
+        """The fail-context ablation (tab:fail_k_548) on every family, not only the ablation ones: it needs test
+        banks holding failed rollouts, which the ablation families' may not have, and costs only replays."""
+        s = self.scale
+        common = ["--setting", setting, "--split", "test", "--model", "vptwin"]
+        ckpt, train = self._model(family, setting, "vptwin-s0")
+        steps = []
+        for k in s.fail_ks:
+            name = f"vptwin-fail-k{k}"
+            steps.append(self._replay(
+                f"replay/{setting}/{family}/{name}",
+                f"fail-context ablation: {family} ({setting}), the {k} lowest-index failed rollouts", setting,
+                lambda k=k: [b for b in self.banks(family, setting, "test") if len(self.failed_seeds(b)) >= k],
+                name, ckpt, train,
+                [*common, "--context-k", str(k), "--context-seeds", FAILED_POOL, "--context-label", "fail"]))
+        return steps
+
     def _ablation_replays(self, family: str, setting: str) -> list[Step]:
         s = self.scale
         def test():
@@ -404,13 +422,6 @@ class Bench:
                                           f"context-count ablation: {family} ({setting}), k={k}, evaluation seed "
                                           f"{seed}", setting, test, name, ckpt, train,
                                           [*common, "--context-k", str(k), "--seed", str(seed)]))
-        for k in s.fail_ks:
-            name = f"vptwin-fail-k{k}"
-            steps.append(self._replay(
-                f"replay/{setting}/{family}/{name}",
-                f"fail-context ablation: {family} ({setting}), the {k} lowest-index failed rollouts", setting,
-                lambda k=k: [b for b in test() if len(self.failed_seeds(b)) >= k], name, ckpt, train,
-                [*common, "--context-k", str(k), "--context-seeds", FAILED_POOL, "--context-label", "fail"]))
         controls = ",".join(map(str, CONTROL_SEEDS))
         if setting == s.settings[0] and s.seeds >= len(CONTROL_SEEDS):
             steps.append(self._replay(f"replay/{setting}/{family}/vptwin-10to3",
