@@ -298,7 +298,7 @@ def context_k_table(con, order: list[str], skipped: frozenset[str] = frozenset()
     return lines
 
 
-def fail_context_table(con, order: list[str]) -> list[str]:
+def fail_context_table(con, order: list[str], skipped: frozenset[str] = frozenset()) -> list[str]:
     """Fail-context ablation (tab:fail_k_548): per family and k, the baseline on the same episodes (B), the
     model shown only the k lowest-index failed rollouts (C) and C - B; n is each k's episode count, marked *
     when n <= 2."""
@@ -327,8 +327,8 @@ def fail_context_table(con, order: list[str]) -> list[str]:
                         b, c = Cell(b.mean), Cell(c.mean)
                         _mark_best([b, c], metric)
                         delta = "—" if b.mean is None or c.mean is None else f"{c.mean - b.mean:+.{DIGITS[metric]}f}"
-                        row += [f"{n}{'*' if 0 < n <= SMALL_N else ''}", b.text(metric, False), c.text(metric, False),
-                                delta]
+                        row += [f"{n}{'*' if 0 < n <= SMALL_N else ''}", b.text(metric, False, skipped=skipped),
+                                c.text(metric, False, skipped=skipped), delta]
                     lines.append("| " + " | ".join(row) + " |")
     return lines
 

@@ -62,7 +62,7 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
                 lines += ["## Context-count ablation (k distinct rollouts cycled over the slots)", "",
                           "k=0 is zero context; k=1..9 average the evaluation seeds listed; the largest k is the "
                           "main run.", ""] + k_lines
-            fail_lines = T.fail_context_table(con, order)
+            fail_lines = T.fail_context_table(con, order, skipped)
             if fail_lines:
                 lines += ["## Fail-context ablation", "", "On successful test episodes whose bank holds failed "
                           "rollouts. B: baseline on the same episodes; C: the model shown only the k lowest-index "

@@ -509,6 +509,9 @@ def test_report_tables_laid_out_as_the_paper(tmp_path):
     fail = [r for r in (_cells(line) for line in text.split("## Fail-context ablation")[1].splitlines())
             if r[:2] == ["Grasp Cup (vptwin, Measured-catalog)", "PSNR ↑"]]
     assert fail[0][2:6] == ["1*", "25.00", "**27.50**", "+2.50"]
+    lpips = [r for r in (_cells(line) for line in text.split("## Fail-context ablation")[1].splitlines())
+             if r[:2] == ["Grasp Cup (vptwin, Measured-catalog)", "LPIPS ↓"]]
+    assert lpips[0][3:5] == ["skipped", "skipped"]  # a metric without weights reads skipped here too, not "—"
     failure = text.split("## Failure episodes")[1].split("##")[0]
     assert "failmix" in _row(failure, "Start")[3]  # Failmix first, as the paper
     assert _row(failure, "First frame")[:3] == ["First frame", "Open and Close Drawer", "1"]
