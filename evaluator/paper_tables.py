@@ -284,12 +284,12 @@ def context_k_table(con, order: list[str], skipped: frozenset[str] = frozenset()
         lines += _header(["Metric"] + [f"k={k}" for k in ks])
         settings = sorted({s for sc in per_k.values() for s in sc.scores})
         for setting in settings:
+            counts = {k: per_k[k].n.get(setting, {}).get(model, {}) for k in ks}
             # every k on the same families: the main run (the largest k) also covers families no other k ran on
-            present = [set(per_k[k].n.get(setting, {}).get(model, {})) for k in ks]
-            families = sorted(set.intersection(*[f for f in present if f]))
+            families = sorted(set.intersection(*[set(c) for c in counts.values() if c]))
             lines.append(f"| *{setting_title(setting)}* |" + " |" * len(ks))
-            lines.append("| n | " + " | ".join(n_text({f: c for f, c in per_k[k].n.get(setting, {}).get(model, {})
-                                                        .items() if f in families}) or "—" for k in ks) + " |")
+            lines.append("| n | " + " | ".join(n_text({f: counts[k][f] for f in families if f in counts[k]}) or "—"
+                                                for k in ks) + " |")
             for metric in METRICS:
                 cells = [_family_mean(per_k[k], setting, model, metric, families) for k in ks]
                 lines.append(f"| {arrow(metric)} | " + " | ".join(c.text(metric, skipped=skipped) for c in cells)
