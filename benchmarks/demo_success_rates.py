@@ -1,11 +1,11 @@
 """Measured success rate of the scripted demonstrations on the proxy-real world, per family and placement.
 
 Each (family, placement) runs seeds F..F+N-1 (--first-seed F, default 0; variant cycling with the seed, as
-tests/test_world_demos.py does); the outcome is the family's check in vptwin_rt/world/outcomes.py. Printed,
-never asserted.
+tests/test_world_demos.py does); the outcome is the family's check in vptwin_rt/world/outcomes.py, after the
+operator's fixes (demos.CORRECTIONS; "mended": successes that needed one). Printed, never asserted.
 
 Run: .venv/bin/python benchmarks/demo_success_rates.py [--seeds 4] [--first-seed 0] [--families all] [--size 32]
-     [--jobs 1]
+     [--jobs 1] [--placements left,right]
 """
 
 from __future__ import annotations
@@ -23,12 +23,13 @@ from vptwin_rt.world.demos import run_demo  # noqa: E402
 from vptwin_rt.world.families import FAMILIES, parse_families  # noqa: E402
 
 
-def one_trial(job: tuple[str, str, int, int]) -> tuple[str, str, int, bool, str, float]:
+def one_trial(job: tuple[str, str, int, int]) -> tuple[str, str, int, bool, str, float, int]:
     family, placement, seed, size = job
     variant = FAMILIES[family].variants[seed % len(FAMILIES[family].variants)]
     t = time.perf_counter()
     ep = run_demo(family, placement, variant, seed=seed, size=size)
-    return family, placement, seed, ep.outcome.success, ep.outcome.failure_mode, time.perf_counter() - t
+    elapsed = time.perf_counter() - t
+    return family, placement, seed, ep.outcome.success, ep.outcome.failure_mode, elapsed, ep.corrections
 
 
 def main() -> int:
@@ -38,11 +39,20 @@ def main() -> int:
     p.add_argument("--families", default="all", help="'all' or a comma list")
     p.add_argument("--size", type=int, default=32, help="frame width = height (small frames save render time)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes")
+    p.add_argument("--placements", default="", help="a comma list to run only those placements (default: every one)")
     args = p.parse_args()
+    only = set(filter(None, args.placements.split(",")))
+    families = parse_families(args.families)
+    unknown = only - {pl for f in families for pl in FAMILIES[f].placements}
+    if unknown:
+        names = ", ".join(sorted(unknown))
+        print(f"--placements: {names} is not a placement of {', '.join(families)}", file=sys.stderr)
+        return 2
     jobs = [
         (f, pl, s, args.size)
-        for f in parse_families(args.families)
+        for f in families
         for pl in FAMILIES[f].placements
+        if not only or pl in only
         for s in range(args.first_seed, args.first_seed + args.seeds)
     ]
     t0 = time.perf_counter()
@@ -53,11 +63,13 @@ def main() -> int:
         results = [one_trial(j) for j in jobs]
     wall = time.perf_counter() - t0
 
-    print(f"{'family':20s} {'placement':10s} {'success':>9s} {'rate':>6s}  {'s/episode':>9s}  failures")
+    print(f"{'family':20s} {'placement':10s} {'success':>9s} {'rate':>6s}  {'s/episode':>9s}  {'mended':>6s}  failures")
     by_family: dict[str, list[bool]] = {}
     for family in dict.fromkeys(r[0] for r in results):
         for placement in FAMILIES[family].placements:
             rows = [r for r in results if r[0] == family and r[1] == placement]
+            if not rows:
+                continue
             ok = [r[3] for r in rows]
             by_family.setdefault(family, []).extend(ok)
             modes = Counter(r[4] for r in rows if not r[3])
@@ -65,7 +77,9 @@ def main() -> int:
             secs = sum(r[5] for r in rows) / len(rows)
             fails = ", ".join(f"{m} x{n} (seeds {','.join(map(str, seeds[m]))})" for m, n in modes.items()) or "-"
             rate = sum(ok) / len(ok)
-            print(f"{family:20s} {placement:10s} {sum(ok):4d}/{len(ok):<4d} {rate:6.0%}  {secs:9.1f}  {fails}")
+            mended = sum(r[3] and r[6] > 0 for r in rows)  # successes that needed the operator's fix
+            print(f"{family:20s} {placement:10s} {sum(ok):4d}/{len(ok):<4d} {rate:6.0%}  {secs:9.1f}  {mended:6d}  "
+                  f"{fails}")
     print()
     for family, ok in by_family.items():
         print(f"{family:20s} {'all':10s} {sum(ok):4d}/{len(ok):<4d} {sum(ok) / len(ok):6.0%}")

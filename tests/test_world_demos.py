@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
-from vptwin_rt.world.demos import run_demo
-from vptwin_rt.world.families import FAMILIES, assign_splits, episode_schedule
+from vptwin_rt.world.demos import MAX_CORRECTIONS, plan_demo, run_demo
+from vptwin_rt.world.families import FAMILIES, assign_splits, episode_schedule, make_layout
+from vptwin_rt.world.outcomes import PoseTrajectory
+from vptwin_rt.world.proxy_real import ProxyRealWorld
 
 
 def _rate(family: str, seeds: range) -> tuple[float, list[str]]:
@@ -49,9 +51,11 @@ def test_remove_cloth_demo_succeeds():
 @pytest.mark.slow
 def test_remove_cloth_without_the_drag_is_rejected():
     # the same episode with the arms held at their first action: the cloth stays on the cup
+    # (the hook holds the operator's fixes too, so each of them is tried and the episode is still rejected)
     ep = run_demo("remove_cloth", "center", seed=0, size=32, action_hook=lambda a: np.repeat(a[:1], len(a), axis=0))
     assert not ep.outcome.success
     assert ep.outcome.failure_mode == "still_covered"
+    assert ep.corrections == MAX_CORRECTIONS
 
 
 @pytest.mark.slow
@@ -61,6 +65,22 @@ def test_cloth_drag_now_holds_the_seeds_where_the_finger_slid_over_the_sheet():
     for placement, seed in (("center", 5), ("right", 7), ("right", 9)):
         ep = run_demo("remove_cloth", placement, seed=seed, size=32)
         assert ep.outcome.success, f"{placement} seed {seed}: {ep.outcome.reason}"
+
+
+@pytest.mark.slow
+def test_a_sheet_left_on_the_cup_gets_one_more_stroke():
+    # on this seed the finger slipped partway through both strokes (the sheet moved 14 cm): the operator sees
+    # the cup still covered and drags once more, in the same episode, after the unchanged plan
+    ep = run_demo("remove_cloth", "center", seed=301, size=32)
+    assert ep.outcome.success, ep.outcome.reason
+    assert ep.corrections == 1
+    world = ProxyRealWorld(size=(32, 32))
+    layout = make_layout("remove_cloth", "center", ep.variant)
+    obs = world.reset(layout, seed=301)
+    planned, _ = plan_demo(layout, PoseTrajectory.from_samples([obs.object_poses]), obs.joint_state, 301)
+    world.close()
+    assert len(ep.actions) > len(planned) + 60  # about 5 s of stroke at 15 Hz
+    np.testing.assert_array_equal(ep.actions[: len(planned)], planned)
 
 
 def test_servo_droop_predicts_where_a_held_arm_settles():

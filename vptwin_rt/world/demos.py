@@ -421,10 +421,43 @@ def script_remove_cloth(layout: Layout, poses, comp: PlanCompiler, op: Operator)
     else:
         arm, side = ("right", 1.0) if op.rng.uniform() < 0.5 else ("left", -1.0)
     # the trailing edge (half the sheet beyond the cup) must end clear of the cup's 7 cm; the first few cm only
-    # take up the drape's slack. The press spot is held within a few mm of the same place on the sheet (it drapes
-    # centred on the cup): on 5 cm elements, where the finger lands relative to the vertices decides the grip.
+    # take up the drape's slack
+    return _drag_cloth_off(c, arm, side, cloth.size[0] / 2 + 0.13, 2, 0, comp, op)
+
+
+# Shortest and extra drag of a corrective stroke: the sheet's trailing edge is pulled past the cup's 7 cm clear
+# radius (outcomes.CLOTH_CLEAR_RADIUS) by this margin, the finger's slip on the coarse sheet included.
+CORRECTION_DRAG_MIN = 0.10
+CORRECTION_DRAG_MARGIN = 0.12
+
+
+def correct_remove_cloth(layout: Layout, poses, comp: PlanCompiler, op: Operator) -> list[Phase]:
+    """One more stroke when the two left the sheet on the cup, as an operator who looks would add.
+
+    The finger's grip on the 5 cm elements sometimes slips partway through both strokes (the sheet moved
+    14-18 cm on three of the still-covered seeds 300-347), or leaves one sample leaning on the cup. The stroke
+    goes the way the sheet went, from the same spot beside the cup, and only as far as its trailing edge needs.
+    """
+    cloth: ClothSheet = layout.object("cloth")
+    c = poses["cup"]
+    verts = np.array([v for n, v in poses.items() if n.startswith("cloth/v")])
+    side = 1.0 if verts[:, 0].mean() > c[0] else -1.0  # the sheet lies mostly on the side it was dragged to
+    arm = "right" if side > 0 else "left"
+    trailing = float(np.max(-side * (verts[:, 0] - c[0])))  # how far the sheet still reaches back past the cup
+    drag = float(np.clip(trailing + CORRECTION_DRAG_MARGIN, CORRECTION_DRAG_MIN, cloth.size[0] / 2 + 0.13))
+    return _drag_cloth_off(c, arm, side, drag, 1, 2, comp, op)
+
+
+def _drag_cloth_off(c: np.ndarray, arm: str, side: float, drag: float, strokes: int, strokes_before: int,
+                    comp: PlanCompiler, op: Operator) -> list[Phase]:
+    """`strokes` drags of the sheet `drag` metres (jittered) toward `side`, pressed on it 14 cm beside the cup,
+    after `strokes_before` earlier ones.
+
+    The press spot is held within a few mm of the same place on the sheet (it drapes centred on the cup): on
+    5 cm elements, where the finger lands relative to the vertices decides the grip.
+    """
     start_off = 0.14 + op.jitter(0.003)
-    drag = cloth.size[0] / 2 + 0.13 + op.jitter(0.01)
+    drag = drag + op.jitter(0.01)
     # The right arm presses 2 cm nearer the camera: the sheet's triangulation is not mirror-symmetric, so its
     # mirrored stroke met the elements elsewhere and slipped (left placement 1/4 succeeded; with this 10/10 over
     # seeds 0-7, 100, 101; the same shift for the left arm lost 2 of 6 at the right placement).
@@ -458,16 +491,17 @@ def script_remove_cloth(layout: Layout, poses, comp: PlanCompiler, op: Operator)
                     name="above_cloth")]
     # two strokes from the same spot: when the finger slips off partway (the grip on the coarse sheet is
     # marginal) the second stroke finishes the job; after a clean first stroke it just moves the sheet further.
-    # The second presses 1.5 mm less deep: the first leaves the sheet bunched there (two or more layers), and the
-    # full-depth press gripped them so hard that the trailing part tipped the cup (right placement, seed 1)
-    for k in range(2):
-        shallower = np.array([0, 0, 0.0015 * k])
+    # Every stroke after the first presses 1.5 mm less deep: the first leaves the sheet bunched there (two or more
+    # layers), and the full-depth press gripped them so hard that the trailing part tipped the cup (right
+    # placement, seed 1)
+    for k in range(strokes):
+        shallower = np.array([0, 0, 0.0015 if k + strokes_before else 0.0])
         phases += [
             Phase(op.t(0.8), **{arm: Target(CLOSED, press_cmd + shallower, rot)}, name=f"press{k}"),
             Phase(op.t(2.2), **{arm: Target(CLOSED, end_cmd + shallower, rot_end)}, name=f"drag{k}"),
             Phase(op.t(0.6), **{arm: Target(CLOSED, end + [0, 0, 0.10], rot_end)}, name=f"lift{k}"),
         ]
-        if k == 0:
+        if k < strokes - 1:
             phases.append(Phase(op.t(1.2), **{arm: Target(CLOSED, press + [0, 0, 0.10], rot)}, name="back"))
     return phases + [
         Phase(op.t(1.0), **{arm: _home()}, name="home"),
@@ -484,6 +518,11 @@ SCRIPTS = {
     "place_cube_drawer": script_place_cube_drawer,
 }
 
+# What the operator does on seeing a failure it can mend, per family: (the failure modes, the script of the fix).
+# At most MAX_CORRECTIONS fixes follow the planned demonstration; a failure no fix mends is rejected as before.
+CORRECTIONS = {"remove_cloth": ({"still_covered"}, correct_remove_cloth)}
+MAX_CORRECTIONS = 2
+
 
 @dataclass
 class DemoEpisode:
@@ -499,6 +538,7 @@ class DemoEpisode:
     outcome: Outcome
     ik_failures: list[str]
     true_objects: list
+    corrections: int = 0  # the operator's fixes after the planned demonstration (CORRECTIONS)
 
 
 def plan_demo(
@@ -507,10 +547,22 @@ def plan_demo(
     """The scripted operator's action sequence (T, 14) for a layout, given the objects' observed first poses."""
     if layout.family not in SCRIPTS:
         raise NotImplementedError(f"no scripted demonstration for {layout.family}")
-    op = Operator(np.random.default_rng([0xDE30, seed]))
-    poses = {n: initial_poses.pos[0, i] for i, n in enumerate(initial_poses.names)}
+    return _plan(SCRIPTS[layout.family], layout, initial_poses, q14, np.random.default_rng([0xDE30, seed]))
+
+
+def plan_correction(
+    layout: Layout, poses: PoseTrajectory, q14: np.ndarray, seed: int, attempt: int
+) -> tuple[np.ndarray, list[str]]:
+    """The operator's fix (T, 14) for a failure listed in CORRECTIONS, from the objects' poses now."""
+    script = CORRECTIONS[layout.family][1]
+    return _plan(script, layout, poses, q14, np.random.default_rng([0xDE30, seed, 1 + attempt]))
+
+
+def _plan(script, layout: Layout, poses: PoseTrajectory, q14: np.ndarray, rng: np.random.Generator):
+    op = Operator(rng)
+    now = {n: poses.pos[-1, i] for i, n in enumerate(poses.names)}
     comp = PlanCompiler(q14)
-    phases = SCRIPTS[layout.family](layout, poses, comp, op)
+    phases = script(layout, now, comp, op)
     comp = PlanCompiler(q14)  # scripts may have advanced a compiler while planning; compile from the start
     return comp.compile(phases), comp.ik_failures
 
@@ -527,9 +579,10 @@ def run_demo(
 ) -> DemoEpisode:
     """Run one scripted demonstration on the proxy-real world and check its outcome.
 
-    `action_hook(actions) -> actions` may alter the plan (tests use it to execute deliberate failures);
-    `on_step(t_ns, frame, action, joint_state, object_poses)` sees every step as it happens, before the
-    action runs (`vptwin record` streams it to disk).
+    A failure the family's CORRECTIONS mend is followed by the fix, in the same episode, and checked again.
+    `action_hook(actions) -> actions` may alter the plan and every fix (tests use it to execute deliberate
+    failures); `on_step(t_ns, frame, action, joint_state, object_poses)` sees every step as it happens, before
+    the action runs (`vptwin record` streams it to disk).
     """
     fam = get_family(family)
     variant = variant or fam.variants[0]
@@ -539,35 +592,49 @@ def run_demo(
     world = world or ProxyRealWorld(size=size)
     try:
         obs = world.reset(layout, seed=seed)
-        first = PoseTrajectory.from_samples([obs.object_poses])
-        actions, failures = plan_demo(layout, first, obs.joint_state, seed)
-        if action_hook is not None:
-            actions = action_hook(actions)
-        frames, states, times, samples = [], [], [], []
-        for a in actions:
-            frames.append(obs.frame)
-            states.append(obs.joint_state)
-            times.append(obs.time_ns)
-            samples.append(obs.object_poses)
-            if on_step is not None:
-                on_step(obs.time_ns, obs.frame, a, obs.joint_state, obs.object_poses)
-            obs = world.step(a)
-        samples.append(obs.object_poses)  # the state after the last action decides the outcome too
-        poses = PoseTrajectory.from_samples(samples)
+        frames, states, times, samples, all_actions = [], [], [], [], []
+
+        def play(actions: np.ndarray) -> PoseTrajectory:
+            nonlocal obs
+            if action_hook is not None:
+                actions = action_hook(actions)
+            for a in actions:
+                frames.append(obs.frame)
+                states.append(obs.joint_state)
+                times.append(obs.time_ns)
+                samples.append(obs.object_poses)
+                if on_step is not None:
+                    on_step(obs.time_ns, obs.frame, a, obs.joint_state, obs.object_poses)
+                obs = world.step(a)
+            all_actions.extend(actions)
+            # the state after the last action decides the outcome too
+            return PoseTrajectory.from_samples([*samples, obs.object_poses])
+
+        actions, failures = plan_demo(layout, PoseTrajectory.from_samples([obs.object_poses]), obs.joint_state, seed)
+        poses = play(actions)
         outcome = check_outcome(family, variant, poses)
+        mends = CORRECTIONS.get(family, (set(), None))[0]
+        corrections = 0
+        while corrections < MAX_CORRECTIONS and not outcome.success and outcome.failure_mode in mends:
+            actions, more = plan_correction(layout, poses, obs.joint_state, seed, corrections)
+            failures += more
+            poses = play(actions)
+            outcome = check_outcome(family, variant, poses)
+            corrections += 1
         return DemoEpisode(
             family,
             placement,
             variant,
             seed,
             np.stack(frames),
-            np.asarray(actions),
+            np.asarray(all_actions),
             np.stack(states),
             np.asarray(times, np.int64),
             PoseTrajectory(poses.names, poses.pos[:-1], poses.quat[:-1]),
             outcome,
             failures,
             list(world.true_objects),
+            corrections,
         )
     finally:
         if own_world:
