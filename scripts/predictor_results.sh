@@ -4,14 +4,22 @@
 # (3000 steps) and VPTwin-Core and the action-only baseline (4500 stage-2 steps each, the same seed), replayed
 # with copy-last and sim-seed0 on the val and test splits, scored and tabled.
 #
-#   bash scripts/predictor_results.sh OUT      # about 3-4 hours on a 2-core CPU: the families side by side
+#   bash scripts/predictor_results.sh OUT      # about 3.5 hours on a 2-core CPU: the families side by side
+#   bash scripts/predictor_results.sh OUT grasp_cup          # one family on both cores (2-2.5 hours each by
+#   bash scripts/predictor_results.sh OUT open_close_drawer  # bench_predictor.txt's rates), so each fits a
+#                                                            # session; the tables cover the families OUT holds
 #
 # Re-running after an interruption redoes nothing finished: the recording is published when whole, rollouts and
 # replays skip what they already made, and a training stage cut short goes on from its last checkpoint
 # (every 500 steps) to the weights of a run in one go. Each family's output goes to OUT/<family>.log.
 # SMOKE=1 runs the same steps at a toy size (8 attempts, 32 px, 3 seeds, 4 steps per stage) in minutes.
 set -euo pipefail
-OUT=${1:?usage: bash scripts/predictor_results.sh OUT}
+OUT=${1:?usage: bash scripts/predictor_results.sh OUT [grasp_cup|open_close_drawer]}
+ONLY=${2:-}
+case $ONLY in
+  ""|grasp_cup|open_close_drawer) ;;
+  *) echo "predictor_results.sh: unknown family '$ONLY' (grasp_cup or open_close_drawer)" >&2; exit 2 ;;
+esac
 HERE=$(cd "$(dirname "$0")/.." && pwd)
 V="$HERE/.venv/bin/vptwin"
 PY="$HERE/.venv/bin/python"
@@ -23,6 +31,8 @@ if [ "${SMOKE:-0}" = 1 ]; then
 else
   GRASP=100 DRAWER=80 SIZE=128 SEEDS=10 STEPS1=3000 STEPS2=4500
 fi
+# one family alone gets both cores: two torch threads per training run, two rollout workers
+if [ -n "$ONLY" ]; then THREADS=2; else THREADS=1; fi
 
 # train DIR STAGE STEPS ARGS...: nothing when the stage is finished, --resume when a run was cut short
 train() {
@@ -52,15 +62,18 @@ EOF
 family() {
   local F=$1 N=$2 D="$OUT/$1"
   mkdir -p "$D"
+  rm -f "$D/replayed"
   if [ ! -d "$D/real" ]; then
     rm -rf "$D/real.partial"
     "$V" record --family "$F" --episodes "$N" --size "$SIZE" --seed 0 --out "$D/real.partial"
     mv "$D/real.partial" "$D/real"
   fi
-  "$V" rollouts "$D/real" --setting measured-catalog --seeds "$SEEDS" --workers 1
-  train "$D/models/core" 1 "$STEPS1" --family "$F" --logs "$D/real" --threads 1
-  train "$D/models/vptwin" 2 "$STEPS2" --family "$F" --logs "$D/real" --context sim --stage1 "$D/models/core" --threads 1
-  train "$D/models/iws" 2 "$STEPS2" --family "$F" --logs "$D/real" --context none --stage1 "$D/models/core" --threads 1
+  "$V" rollouts "$D/real" --setting measured-catalog --seeds "$SEEDS" --workers "$THREADS"
+  train "$D/models/core" 1 "$STEPS1" --family "$F" --logs "$D/real" --threads "$THREADS"
+  train "$D/models/vptwin" 2 "$STEPS2" --family "$F" --logs "$D/real" --context sim --stage1 "$D/models/core" \
+    --threads "$THREADS"
+  train "$D/models/iws" 2 "$STEPS2" --family "$F" --logs "$D/real" --context none --stage1 "$D/models/core" \
+    --threads "$THREADS"
   for split in val test; do
     "$V" replay "$D/real" --predictor "$D/models/vptwin" --name vptwin --out "$D/pred-$split" --split "$split"
     "$V" replay "$D/real" --predictor "$D/models/iws" --name iws --out "$D/pred-$split" --split "$split"
@@ -68,26 +81,36 @@ family() {
     "$V" replay "$D/real" --predictor sim-seed0 --name sim-seed0 --out "$D/pred-$split" --split "$split"
     "$V" eval "$D/pred-$split" --db "$D/metrics.duckdb" --skip-unavailable
   done
+  touch "$D/replayed"  # every step above finished: the tables may read this family
 }
 
-family grasp_cup "$GRASP" > "$OUT/grasp_cup.log" 2>&1 &
-grasp=$!
-family open_close_drawer "$DRAWER" > "$OUT/open_close_drawer.log" 2>&1 &
-drawer=$!
+declare -A ATTEMPTS=([grasp_cup]=$GRASP [open_close_drawer]=$DRAWER)
+pids=()
+for F in ${ONLY:-grasp_cup open_close_drawer}; do
+  family "$F" "${ATTEMPTS[$F]}" > "$OUT/$F.log" 2>&1 &
+  pids+=("$F:$!")
+done
 failed=0
-wait $grasp || { echo "grasp_cup failed: see $OUT/grasp_cup.log" >&2; failed=1; }
-wait $drawer || { echo "open_close_drawer failed: see $OUT/open_close_drawer.log" >&2; failed=1; }
+for job in "${pids[@]}"; do
+  wait "${job#*:}" || { echo "${job%%:*} failed: see $OUT/${job%%:*}.log" >&2; failed=1; }
+done
 [ $failed = 0 ] || exit 1
 
+# the tables cover every family whose replays are finished in OUT (the other may come from a later run)
+done_families=()
+for F in grasp_cup open_close_drawer; do
+  [ -f "$OUT/$F/replayed" ] && done_families+=("$F")
+done
 cd "$HERE"
 B="$PY benchmarks/predictor_results.py"
-for F in grasp_cup open_close_drawer; do
+for F in "${done_families[@]}"; do
   $B recon --checkpoint "$OUT/$F/models/core" --logs "$OUT/$F/real" --split val,test --csv "$OUT/recon_$F.csv"
   $B progress --predictions "$OUT/$F/pred-test" --logs "$OUT/$F/real" --split test
   $B fit --checkpoint "$OUT/$F/models/vptwin" --logs "$OUT/$F/real"
   $B fit --checkpoint "$OUT/$F/models/iws" --logs "$OUT/$F/real"
 done
+dbs=()
+for F in "${done_families[@]}"; do dbs+=("$OUT/$F/metrics.duckdb"); done
 for split in val test; do
-  $B episodes --db "$OUT/grasp_cup/metrics.duckdb" "$OUT/open_close_drawer/metrics.duckdb" --split "$split" \
-    --csv "$OUT/episode_scores_$split.csv"
+  $B episodes --db "${dbs[@]}" --split "$split" --csv "$OUT/episode_scores_$split.csv"
 done
