@@ -425,8 +425,9 @@ def script_remove_cloth(layout: Layout, poses, comp: PlanCompiler, op: Operator)
     return _drag_cloth_off(c, arm, side, cloth.size[0] / 2 + 0.13, 2, 0, comp, op)
 
 
-# Shortest and extra drag of a corrective stroke: the sheet's trailing edge is pulled past the cup's 7 cm clear
-# radius (outcomes.CLOTH_CLEAR_RADIUS) by this margin, the finger's slip on the coarse sheet included.
+# A corrective stroke drags as far as the sheet still reaches back past the cup's axis plus this margin, so its
+# trailing edge ends outside the 7 cm clear radius (outcomes.CLOTH_CLEAR_RADIUS) though the finger slips some of
+# the way on the coarse sheet; and never less than the minimum.
 CORRECTION_DRAG_MIN = 0.10
 CORRECTION_DRAG_MARGIN = 0.12
 
@@ -489,7 +490,7 @@ def _drag_cloth_off(c: np.ndarray, arm: str, side: float, drag: float, strokes: 
     end_cmd = end - kin.servo_droop(ikm.solve(kin, rot_end, end, comp.state[arm].q).q)
     phases = [Phase(op.t(1.3), **{arm: _joint_approach(comp, arm, press + [0, 0, 0.08], rot, CLOSED)},
                     name="above_cloth")]
-    # two strokes from the same spot: when the finger slips off partway (the grip on the coarse sheet is
+    # strokes from the same spot: when the finger slips off partway (the grip on the coarse sheet is
     # marginal) the second stroke finishes the job; after a clean first stroke it just moves the sheet further.
     # Every stroke after the first presses 1.5 mm less deep: the first leaves the sheet bunched there (two or more
     # layers), and the full-depth press gripped them so hard that the trailing part tipped the cup (right
