@@ -8,6 +8,10 @@
 #   bash scripts/predictor_results.sh OUT grasp_cup          # one family on both cores (2-2.5 hours each by
 #   bash scripts/predictor_results.sh OUT open_close_drawer  # bench_predictor.txt's rates), so each fits a
 #                                                            # session; the tables cover the families OUT holds
+# One family alone trains stage 1 on two torch threads, then its two stage-2 models side by side on one thread
+# each (1.5-1.8x the throughput of one after the other on two: results/predictor/bench_jobs.txt; the thread
+# count moves the weights by < 1e-8: threads_determinism.txt); VPTwin-Core's stage 2 logs to
+# OUT/<family>/models/vptwin.log.
 #
 # Re-running after an interruption redoes nothing finished: the recording is published when whole, rollouts and
 # replays skip what they already made, and a training stage cut short goes on from its last checkpoint
@@ -59,6 +63,11 @@ EOF
   esac
 }
 
+# stage2 FAMILY DIR NAME CONTEXT: one stage-2 model on one thread
+stage2() {
+  train "$2/models/$3" 2 "$STEPS2" --family "$1" --logs "$2/real" --context "$4" --stage1 "$2/models/core" --threads 1
+}
+
 family() {
   local F=$1 N=$2 D="$OUT/$1"
   mkdir -p "$D"
@@ -70,10 +79,15 @@ family() {
   fi
   "$V" rollouts "$D/real" --setting measured-catalog --seeds "$SEEDS" --workers "$THREADS"
   train "$D/models/core" 1 "$STEPS1" --family "$F" --logs "$D/real" --threads "$THREADS"
-  train "$D/models/vptwin" 2 "$STEPS2" --family "$F" --logs "$D/real" --context sim --stage1 "$D/models/core" \
-    --threads "$THREADS"
-  train "$D/models/iws" 2 "$STEPS2" --family "$F" --logs "$D/real" --context none --stage1 "$D/models/core" \
-    --threads "$THREADS"
+  if [ -n "$ONLY" ]; then
+    stage2 "$F" "$D" vptwin sim > "$D/models/vptwin.log" 2>&1 &
+    local vptwin=$!
+    stage2 "$F" "$D" iws none
+    wait $vptwin || { echo "VPTwin-Core stage 2 failed: see $D/models/vptwin.log" >&2; return 1; }
+  else
+    stage2 "$F" "$D" vptwin sim
+    stage2 "$F" "$D" iws none
+  fi
   for split in val test; do
     "$V" replay "$D/real" --predictor "$D/models/vptwin" --name vptwin --out "$D/pred-$split" --split "$split"
     "$V" replay "$D/real" --predictor "$D/models/iws" --name iws --out "$D/pred-$split" --split "$split"
