@@ -81,7 +81,7 @@ def recon_main(args: argparse.Namespace) -> None:
             print(f"{family:18s} {split:5s} {len(frames):4d} frames  {jumps} jump(s): "
                   f"PSNR {psnr:6.2f} dB  SSIM {ssim:.4f}", flush=True)
     if args.csv:
-        write_csv(Path(args.csv), rows, append=True)
+        write_csv(Path(args.csv), rows)
 
 
 @torch.no_grad()
@@ -165,13 +165,12 @@ def progress_main(args: argparse.Namespace) -> None:
         print(f"{name:12s} {counted[name]:8d}  " + "  ".join(cells))
 
 
-def write_csv(path: Path, rows: list[dict], append: bool = False) -> None:
+def write_csv(path: Path, rows: list[dict]) -> None:
+    """Replace `path` with `rows`: a re-run of the same table must not add its rows a second time."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    new = not (append and path.is_file())
-    with path.open("w" if new else "a", newline="") as f:
+    with path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        if new:
-            writer.writeheader()
+        writer.writeheader()
         writer.writerows(rows)
 
 
