@@ -85,3 +85,49 @@ def critic_scores(trials: Iterable[CriticTrial | tuple[bool | None, bool]]) -> C
 
 def _ratio(numerator: int, denominator: int) -> float | None:
     return numerator / denominator if denominator else None
+
+
+# ---- the matched critic experiment: scores with an interval, and ROC-AUC ---------------------------------------
+def roc_auc(scores: list[float], labels: list[bool]) -> float | None:
+    """The probability that a random positive (label True) scores above a random negative, ties counting half
+    (the Mann-Whitney U statistic over n_pos * n_neg); None without both classes."""
+    pos = [s for s, y in zip(scores, labels) if y]
+    neg = [s for s, y in zip(scores, labels) if not y]
+    if not pos or not neg:
+        return None
+    wins = sum((p > n) + 0.5 * (p == n) for p in pos for n in neg)
+    return wins / (len(pos) * len(neg))
+
+
+def confusion_scores(pairs: list[tuple[bool, bool]]) -> dict[str, float | int | None]:
+    """TP / FP / TN / FN, precision, recall, F1 and accuracy of (decision, real success) pairs (None: undefined)."""
+    tp = sum(d and y for d, y in pairs)
+    fp = sum(d and not y for d, y in pairs)
+    tn = sum(not d and not y for d, y in pairs)
+    fn = sum(not d and y for d, y in pairs)
+    return {"n": len(pairs), "tp": tp, "fp": fp, "tn": tn, "fn": fn, "precision": _ratio(tp, tp + fp),
+            "recall": _ratio(tp, tp + fn), "f1": _ratio(2 * tp, 2 * tp + fp + fn),
+            "accuracy": _ratio(tp + tn, len(pairs)), "base_rate": _ratio(tp + fn, len(pairs))}
+
+
+def bootstrap_over_groups(groups: list[list], statistic, resamples: int = 2000, seed: int = 0,
+                          level: float = 0.95) -> tuple[float | None, float | None]:
+    """A percentile interval of `statistic(items)` with whole groups resampled (the candidates of one trial share
+    its scene and start, so trials, not candidates, are the independent units). Resamples where the statistic
+    is undefined (None) are left out; (None, None) when none is defined."""
+    import numpy as np
+
+    if not groups:
+        return None, None
+    rng = np.random.default_rng(seed)
+    values = []
+    for _ in range(resamples):
+        pick = rng.integers(0, len(groups), len(groups))
+        v = statistic([item for i in pick for item in groups[i]])
+        if v is not None:
+            values.append(v)
+    if not values:
+        return None, None
+    tail = (1 - level) / 2 * 100
+    lo, hi = np.percentile(values, [tail, 100 - tail])
+    return float(lo), float(hi)

@@ -522,11 +522,29 @@ def critic_table(con) -> list[str]:
     # the confusion counts behind each ratio (tab:real_critic gives them in the text)
     counts = con.execute("SELECT planner, family, n_trials, n_decided, tp, fp, tn, fn FROM critic_scores "
                          "ORDER BY family, planner").fetchall()
-    lines += ["", *_header(["Method", "Task family", "Trials", "Decided", "TP", "FP", "TN", "FN"])]
+    # beside each critic, the trivial one on the same trials: accepting every plan scores the base rate as its
+    # precision (recall 1); and a Wilson interval on the precision, whose counts are small
+    lines += ["", *_header(["Method", "Task family", "Trials", "Decided", "TP", "FP", "TN", "FN",
+                            "Precision [95 % Wilson]", "Base rate = accept-all precision", "Accept-all F1"])]
     for planner, family, *numbers in counts:
+        n_decided, tp, fp, tn, fn = numbers[1:]
+        extra = ["—", "—", "—"]
+        if n_decided:
+            lo, hi = wilson_interval(tp, tp + fp)
+            base = (tp + fn) / n_decided
+            extra = [f"{tp / (tp + fp):.2f} [{lo:.2f}, {hi:.2f}]" if tp + fp else "na", f"{base:.2f}",
+                     f"{2 * base / (1 + base):.2f}"]
         lines.append(f"| {planner} | {family_title(family)} | " + " | ".join(
-            "—" if v is None else str(v) for v in numbers) + " |")
+            "—" if v is None else str(v) for v in numbers) + " | " + " | ".join(extra) + " |")
     return lines
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (95 % by default)."""
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * (p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5
+    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def _critic_value(row, i: int) -> float | None:

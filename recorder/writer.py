@@ -115,7 +115,7 @@ class EpisodeWriter:
             self._write(topics.prediction_info(name), t_ns, info)
         self.add_image(topic, t_ns, rgb)
 
-    def add_image(self, topic: topics.Topic, t_ns: int, rgb: np.ndarray) -> None:
+    def add_image(self, topic: topics.Topic, t_ns: int, rgb: np.ndarray, frame_id: str = "third_view") -> None:
         rgb = np.asarray(rgb)
         if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
             raise SchemaError(f"{topic.name}: expected an HxWx3 uint8 frame, got {rgb.dtype} {rgb.shape}")
@@ -125,7 +125,7 @@ class EpisodeWriter:
             raise SchemaError(f"{topic.name}: frame size {rgb.shape[1]}x{rgb.shape[0]} differs from the log's "
                               f"{self._frame_shape[1]}x{self._frame_shape[0]}")
         height, width = rgb.shape[:2]
-        header = m.RawImage(timestamp=m.timestamp(t_ns), frame_id="third_view", width=width, height=height,
+        header = m.RawImage(timestamp=m.timestamp(t_ns), frame_id=frame_id, width=width, height=height,
                             encoding="rgb8", step=width * 3)
         self._write_bytes(topic, t_ns, _with_bytes_field(header.SerializeToString(), _RAW_IMAGE_DATA, rgb))
 

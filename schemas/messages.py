@@ -316,6 +316,13 @@ def timestamp(t_ns: int) -> timestamp_pb2.Timestamp:
     return ts
 
 
+def raw_image(rgb, t_ns: int = 0, frame_id: str = "third_view") -> RawImage:
+    """An HxWx3 uint8 array as a rgb8 RawImage (`tobytes` copies row-major whatever the array's strides)."""
+    h, w = rgb.shape[:2]
+    return RawImage(timestamp=timestamp(t_ns), frame_id=frame_id, width=w, height=h, encoding="rgb8", step=w * 3,
+                    data=rgb.astype("uint8", copy=False).tobytes())
+
+
 __all__ = [
     "BY_SCHEMA_NAME",
     "ActionChunk",

@@ -86,6 +86,10 @@ VERDICT = Topic(
 TRIAL_OUTCOME = Topic(
     "/planner/trial_outcome", "trial_outcome", m.TrialOutcome, "planning trial: accepted vs executed outcome"
 )
+JUDGE_STILL = Topic(
+    "/planner/judge_still", "judge_still", m.RawImage,
+    "a still a judge saw, after its verdict (frame_id: which substage, source and fraction)", "rgb8",
+)
 VLM_CALL = Topic(
     "/planner/vlm", "vlm_call", m.VLMCall, "VLM request / reply exchanges (call, model, prompt, reply, latency, error)"
 )
@@ -120,6 +124,7 @@ STATIC_TOPICS: tuple[Topic, ...] = (
     ACTION_CHUNK,
     VERDICT,
     TRIAL_OUTCOME,
+    JUDGE_STILL,
     VLM_CALL,
     BUS_GAP,
     ROLLOUT_SERVICE,

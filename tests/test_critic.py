@@ -101,7 +101,7 @@ def test_no_decision_trials_from_logs_to_the_critic_table(tmp_path: Path, monkey
 
     import evaluator.eval as E
     from evaluator.metrics import WeightsConfig
-    from evaluator.paper_tables import critic_table
+    from evaluator.paper_tables import critic_table, wilson_interval
     from vptwin_rt.planner.trial import critic_from_logs
 
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
@@ -129,9 +129,22 @@ def test_no_decision_trials_from_logs_to_the_critic_table(tmp_path: Path, monkey
     assert rows["ours"][:3] == (4, 3, 1) and rows["ours"][7] == pytest.approx(1 / 4)
     assert "| pi05 | **2/4** | na | na | na |" in table  # the better success rate is bold
     assert "| ours | 1/4 | 0.50 | 1.00 | 0.67 |" in table
-    counts = {line.split(" | ")[0]: line for line in table if line.endswith(" |") and line.count(" | ") == 7}
-    assert counts["| ours"].split(" | ")[2:] == ["4", "3", "1", "1", "1", "0 |"]  # trials, decided, TP FP TN FN
-    assert counts["| pi05"].split(" | ")[2:] == ["4", "0", "—", "—", "—", "— |"]  # no decision: no counts
+    counts = {line.split(" | ")[0]: line for line in table if line.endswith(" |") and line.count(" | ") == 10}
+    # trials, decided, TP FP TN FN; precision with its Wilson interval (1 of 2 accepted succeed); the base rate of
+    # the decided trials (1 success of 3), which is accept-all's precision, and accept-all's F1 = 2b / (1 + b)
+    lo, hi = wilson_interval(1, 2)
+    assert counts["| ours"].split(" | ")[2:] == ["4", "3", "1", "1", "1", "0", f"0.50 [{lo:.2f}, {hi:.2f}]", "0.33",
+                                                 "0.50 |"]
+    assert counts["| pi05"].split(" | ")[2:] == ["4", "0", "—", "—", "—", "—", "—", "—", "— |"]  # no decision
+
+
+def test_the_wilson_interval_matches_its_closed_form_values():
+    from evaluator.paper_tables import wilson_interval
+
+    # the textbook values (Wilson 1927; e.g. Newcombe 1998, Table I): 0/10 -> [0, 0.2775], 5/10 -> [0.2366, 0.7634]
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson_interval(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    assert wilson_interval(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
 
 
 def test_logs_written_before_no_decision_read_as_decided(tmp_path: Path):

@@ -97,3 +97,49 @@ def test_critic_mode_goes_on_with_the_best_ranked_candidate(scene, tmp_path):
     assert result.actions is not None
     assert len(result.actions) == 2 + (2 + 2) + 2  # substage 1 committed its round-2 candidate (4 frames)
     assert ("judge", 2, 0) in backend.calls  # planning continued after the failed substage
+
+
+def test_simpacts_revision_moves_the_move_its_failure_names_by_the_measured_shortfall(scene, tmp_path):
+    """SIMPACT as published revises the geometry from its verdict: a cup lifted too little raises the carry, one
+    set down in the wrong place moves the set-down and the release there; the next move keeps its own target."""
+    from vptwin_rt.planner.backend import (
+        WHOLE_SKILL,
+        OfflineBackend,
+        ProposeRequest,
+        RefineRequest,
+        whole_skill_shortfall,
+    )
+    from vptwin_rt.planner.loop import initial_context
+    from vptwin_rt.planner.twin import TwinRollouts
+    from vptwin_rt.world.outcomes import PoseTrajectory
+
+    frame, q0, kin = scene
+    twin = TwinRollouts("t", "grasp_cup", "center", "green", 1, frame.shape[:2], tmp_path / "twins", q0)
+    ctx = initial_context("grasp_cup", "green", "center", q0, twin, kin)
+    twin.close()
+    backend = OfflineBackend(kin)
+    request = ProposeRequest(None, WHOLE_SKILL, ctx, frame, 0, task="lift it")
+    plan = backend.propose(request)
+    # the stills saw the cup rise 3 cm at most, and end 4 cm off to the side: the lift is 2 cm short
+    pos = np.zeros((6, 1, 3))
+    pos[:, 0, 2] = [0.0, 0.01, 0.03, 0.02, 0.0, 0.0]
+    pos[-1, 0, :2] = [0.04, 0.0]
+    seen = PoseTrajectory(["cup"], pos, np.tile([1.0, 0, 0, 0], (6, 1, 1)))
+    short = whole_skill_shortfall("grasp_cup", ctx, "not_lifted", seen)
+    assert short == pytest.approx([0.0, 0.0, 0.02])
+    assert whole_skill_shortfall("grasp_cup", ctx, "misplaced", seen) == pytest.approx([-0.04, 0.0, 0.0])
+    assert whole_skill_shortfall("grasp_cup", ctx, "tipped_over", seen) is None
+
+    def revised(code, shortfall):
+        verdict = Verdict(False, None, code, "sim stills: short", 0.5, shortfall)
+        revision = backend.refine(RefineRequest(request, plan, verdict, [(plan, verdict)]))
+        return {w.role: w.pos for w in revision.waypoints}
+
+    before = {w.role: w.pos for w in plan.waypoints}
+    lifted = revised("not_lifted", short)
+    assert lifted["move_object"] == pytest.approx(before["move_object"] + np.array([0, 0, 0.02]))
+    assert all(np.array_equal(lifted[r], before[r]) for r in ("to_object", "return_object", "release", "clear"))
+    placed = revised("misplaced", [-0.04, 0.0, 0.0])
+    for role in ("return_object", "release"):
+        assert placed[role] == pytest.approx(before[role] + np.array([-0.04, 0, 0]))
+    assert all(np.array_equal(placed[r], before[r]) for r in ("to_object", "move_object", "clear"))

@@ -70,6 +70,12 @@ def test_one_trial_through_the_cli(family, placement, tmp_path, capsys):
         assert sum(map(min, lengths.values())) <= len(actions) <= sum(map(max, lengths.values()))
         assert log.meta.outcome == ("success" if outcome.executed_success else "failure")
         assert log.meta.provenance["reconstructed_slot"] == placement
+        # each verdict is followed by what its judge saw: 6 predicted stills and seed 0 at 0 / 50 / 100 %
+        stills = [s.frame_id for _, s in log.records(topics.JUDGE_STILL)]
+        assert len(stills) == 9 * len(verdicts) and stills[:7] == [
+            "substage 0 predicted 0%", "substage 0 predicted 20%", "substage 0 predicted 40%",
+            "substage 0 predicted 60%", "substage 0 predicted 80%", "substage 0 predicted 100%",
+            "substage 0 seed 0 0%"]
     assert summary["critic"]["n_trials"] == 1
 
 
@@ -84,6 +90,10 @@ def test_sim_only_baseline_judges_the_whole_skill_without_video(tmp_path, capsys
     with open_log(path) as log:
         verdicts = [v for _, v in log.records(topics.VERDICT)]
         assert verdicts and all(v.substage == -1 and "b_vp not judged" in v.feedback for v in verdicts)
+        # SIMPACT's judge is shown its rendered seed-0 stills at 0, 20, ..., 100 % (kept in the log)
+        stills = [s for _, s in log.records(topics.JUDGE_STILL)]
+        assert len(stills) == 6 * len(verdicts) and stills[5].frame_id == "whole skill seed 0 100%"
+        assert len(stills[0].data) == stills[0].width * stills[0].height * 3 > 0
         plans = [p for _, p in log.records(topics.PLAN)]
         first = len([p for p in plans if p.round == 0])  # ten whole-skill samples, unless one passed before
         assert first == 10 or (verdicts[-1].accepted and first == len(plans))

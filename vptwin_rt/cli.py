@@ -86,6 +86,7 @@ _VERB_MODULES: list[str] = [
     "vptwin_rt.verbs.train",
     "vptwin_rt.verbs.evaluate",
     "vptwin_rt.verbs.plan",
+    "vptwin_rt.verbs.critic",
     "vptwin_rt.verbs.bus",
     "vptwin_rt.verbs.up",
     "vptwin_rt.verbs.view",

@@ -56,6 +56,15 @@ class Verdict:
     feedback: str
     score: float  # closeness to success, for ranking candidates
     shortfall: list[float] | None = None  # world metres the failed action fell short by (from b_sim)
+    sim_score: float | None = None  # b_sim's and b_vp's own closeness (1 = comfortably passing); None: only
+    vp_score: float | None = None  # the boolean is known (a VLM verdict), `judge_scores` stands in
+
+    def judge_scores(self) -> tuple[float, float | None]:
+        """(b_sim's score, b_vp's score or None when no video was judged), the booleans where none was given."""
+        sim = float(self.b_sim) if self.sim_score is None else self.sim_score
+        if self.b_vp is None:
+            return sim, None
+        return sim, float(self.b_vp) if self.vp_score is None else self.vp_score
 
     @property
     def passed(self) -> bool:
@@ -109,6 +118,7 @@ class JudgeRequest:
     round: int = 0  # refinement round of the candidate (0: the proposal)
     demo: DemoTrace | None = None
     task: str = ""
+    whole_at: tuple[float, ...] = J.BASELINE_STILLS  # whole-skill judging: the seed-0 stills' fractions
 
 
 @dataclass
@@ -137,14 +147,15 @@ def stages_of(note: MotionNote | None, index: int) -> list[tuple[int, Substage]]
     return list(enumerate(note.substages)) if index == WHOLE_SKILL else [(index, note.substages[index])]
 
 
-def waypoint_spread(note: MotionNote, index: int, count: int) -> list[np.ndarray]:
-    """Per waypoint of substage `index`: the spread (1 sigma, heading frame) of the demonstrations that have
-    `count` waypoints there."""
+def waypoint_spread(note: MotionNote, index: int, count: int, scale: float = 1.0,
+                    floor_m: float = 0.0) -> list[np.ndarray]:
+    """Per waypoint of substage `index`: `scale` x the spread (1 sigma, heading frame) of the demonstrations that
+    have `count` waypoints there, or `floor_m` on every axis where fewer than two of them do."""
     rows = [np.asarray([w.rel for w in d.waypoints[index]], float) for d in note.demos
             if len(d.waypoints[index]) == count]
     if len(rows) < 2:
-        return [np.zeros(3) for _ in range(count)]
-    return list(np.stack(rows).std(axis=0))
+        return [np.full(3, float(floor_m)) for _ in range(count)]
+    return list(scale * np.stack(rows).std(axis=0))
 
 
 def expectation(note: MotionNote, index: int, demo: DemoTrace, ctx: SceneContext) -> dict:
@@ -172,6 +183,9 @@ class OfflineBackend:
 
         self.kin = kin
         self.parser = scene_parser or OfflineSceneParser()
+        # PROPOSE's noise: the demos' spread times `spread_scale`, `spread_floor_m` where fewer than two demos
+        # share a substage's waypoint count (the planner: 1 and 0; the critic experiment widens both, on val)
+        self.spread_scale, self.spread_floor_m = 1.0, 0.0
 
     def _rng(self, request: ProposeRequest, round_: int) -> np.random.Generator:
         return np.random.default_rng([0x9A11, request.trial_seed, request.index + 1, round_, request.sample])
@@ -196,7 +210,8 @@ class OfflineBackend:
             ctx.object_start = ctx.object_now.copy()
         rng = self._rng(request, 0)
         count = len(request.demo.waypoints[request.index])
-        noise = [rng.normal(0.0, s) for s in waypoint_spread(request.note, request.index, count)]
+        noise = [rng.normal(0.0, s) for s in waypoint_spread(request.note, request.index, count, self.spread_scale,
+                                                             self.spread_floor_m)]
         wps = demo_waypoints(request.demo, request.index, ctx, noise)
         name = request.note.substages[request.index].name
         return SymbolicPlan(request.index, name, 0, {"demo": 0.0}, wps,
@@ -207,9 +222,12 @@ class OfflineBackend:
         family, roll = request.ctx.family, request.rollout
         if request.index == WHOLE_SKILL:  # the baseline: whole-skill success on seed-0 stills, no video
             tr = PoseTrajectory(list(roll.names), roll.pos, roll.quat)
-            out = twin_success.judge_stills(family, request.ctx.variant, tr, J.BASELINE_STILLS)
+            out = twin_success.judge_stills(family, request.ctx.variant, tr, request.whole_at)
+            seen = twin_success.still_indices(len(tr.pos), request.whole_at)
+            short = None if out.success else whole_skill_shortfall(
+                family, request.ctx, out.failure_mode, PoseTrajectory(tr.names, tr.pos[seen], tr.quat[seen]))
             return Verdict(out.success, None, out.failure_mode, f"sim stills: {out.reason}",
-                           1.0 if out.success else 0.5)
+                           1.0 if out.success else 0.5, short)
         stage = request.note.substages[request.index]
         expect = expectation(request.note, request.index, request.demo, request.ctx)
         kind = OBJECT_KIND[family]
@@ -221,7 +239,8 @@ class OfflineBackend:
         code = sim.code or (vp.code if vp is not None else "")
         feedback = sim.text + ("" if vp is None else "; " + vp.text)
         score = sim.score + (0.0 if vp is None else vp.score)
-        return Verdict(sim.ok, None if vp is None else vp.ok, code, feedback, score, sim.shortfall)
+        return Verdict(sim.ok, None if vp is None else vp.ok, code, feedback, score, sim.shortfall, sim.score,
+                       None if vp is None else vp.score)
 
     def refine(self, request: RefineRequest) -> SymbolicPlan:
         """One action changes, from the feedback alone (module doc). Deterministic: the same failed plan, feedback
@@ -233,10 +252,18 @@ class OfflineBackend:
         wps = [Waypoint(w.role, w.primitive, w.arm, w.jaw, w.duration_s, None if w.pos is None else w.pos.copy(),
                         w.rot) for w in request.failed.waypoints]
         moves = [i for i, w in enumerate(wps) if w.primitive == "MOVE" and w.pos is not None]
+        whole = request.failed.substage == WHOLE_SKILL
+        if whole:  # a whole-skill plan: the move the failure names (the lift, the push back, ...)
+            role = WHOLE_SKILL_FIX.get(v.code)
+            moves = [i for i in moves if wps[i].role == role] or moves
         if v.shortfall is not None and moves:
             i = moves[-1]
             step = np.asarray(v.shortfall, float) * gain
-            for w in wps[i:]:  # the failed action and what holds after it move together
+            after = wps[i:]
+            if whole:  # the move and the grip / release at its end; the next move keeps its own target
+                nxt = next((k for k in range(i + 1, len(wps)) if wps[k].primitive == "MOVE"), len(wps))
+                after = wps[i:nxt]
+            for w in after:  # the failed action and what holds after it move together
                 if w.pos is not None:
                     w.pos = w.pos + step
             why = f"moved {wps[i].role} by {_fmt(step)} m after {v.code}: {v.feedback}"
@@ -272,6 +299,38 @@ class OfflineBackend:
                Waypoint("home", "HOME", arm, jaw, 1.0)]
         return SymbolicPlan(WHOLE_SKILL, "whole_skill", 0, {"travel": travel}, wps,
                             f"whole-skill sample {request.sample} for: {request.task}")
+
+
+# Which move of the whole-skill template a failure names: the move that carries the object out (not lifted, not
+# opened) or the one that brings it back (set down in the wrong place or in the air, not closed).
+WHOLE_SKILL_FIX = {"not_lifted": "move_object", "never_opened": "move_object", "misplaced": "return_object",
+                   "not_placed": "return_object", "not_closed": "return_object", "tipped_over": "return_object"}
+
+
+def whole_skill_shortfall(family: str, ctx: SceneContext, code: str, seen: PoseTrajectory) -> list[float] | None:
+    """World metres the whole-skill plan fell short by, measured on the stills the judge saw (None: no distance
+    names the failure, e.g. a tipped cup)."""
+    from vptwin_rt.world import outcomes as OC
+    from vptwin_rt.world.families import relocation_target
+
+    direction = np.asarray(ctx.extras["direction"], float)
+    if family == "grasp_cup":
+        p = seen.p("cup")
+        if code == "not_lifted":
+            lift = float((p[1:-1, 2] - p[0, 2]).max()) if len(p) > 2 else 0.0
+            return (direction * (OC.LIFT_MIN - lift)).tolist()
+        if code == "not_placed":
+            return [0.0, 0.0, -float(p[-1, 2] - p[0, 2])]
+        if code == "misplaced":
+            target = relocation_target(p[0, :2]) if ctx.variant.endswith("relocate") else p[0, :2]
+            return [*(target - p[-1, :2]).tolist(), 0.0]
+        return None
+    opening = OC.drawer_openings(seen)
+    if code == "never_opened":
+        return (direction * (OC.DRAWER_OPEN_MIN - float(opening.max()))).tolist()
+    if code == "not_closed":
+        return (-direction * float(opening[-1])).tolist()
+    return None
 
 
 def _fmt(v: np.ndarray) -> str:

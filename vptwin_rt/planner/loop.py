@@ -9,9 +9,10 @@
         candidate is committed, planning goes on, and the plan keeps its rejection verdict
 
 The baseline (`planner="sim-only"`, SIMPACT as published) gets no motion note, no teleop strips, no substages
-and no predictor: ten whole-skill plans from I0, each rolled out in seed 0 and judged on its stills at 0, 20,
-..., 100 % against the whole-skill success text; the first passing plan is accepted, else the best-ranked one is
-revised up to three times.
+and no predictor: ten whole-skill plans from I0, each rolled out (and rendered) in seed 0 and judged on its stills
+at 0, 20, ..., 100 % against the whole-skill success text; the first passing plan is accepted, else the
+best-ranked one is revised up to three times, each revision moving the move the failure names by the shortfall
+measured on those stills (`backend.whole_skill_shortfall`).
 """
 
 from __future__ import annotations
@@ -56,6 +57,20 @@ class Attempt:
     plan: SymbolicPlan
     chunk: Chunk
     verdict: Verdict
+    stills: list[tuple[str, np.ndarray]] = field(default_factory=list)  # what its judge saw: (label, image)
+
+
+def judge_stills(substage: int, predicted: list[np.ndarray] | None, roll, at: tuple[float, ...] = J.SIM_WINDOW
+                 ) -> list[tuple[str, np.ndarray]]:
+    """The stills a judge is shown for one candidate, labelled for the trial log: the predicted stills at 0, 20,
+    ..., 100 % (b_vp) and seed 0's rendered rollout at `at` (what a VLM judge sees of the simulation)."""
+    where = "whole skill" if substage == WHOLE_SKILL else f"substage {substage}"
+    out = [(f"{where} predicted {f:.0%}", img) for f, img in zip(J.STILLS, predicted or [])]
+    clips = np.asarray(roll.clips)
+    if clips.ndim == 5 and clips.shape[1]:
+        seed0 = clips[0]
+        out += [(f"{where} seed 0 {f:.0%}", seed0[int(round(f * (len(seed0) - 1)))]) for f in at]
+    return out
 
 
 @dataclass
@@ -212,7 +227,7 @@ def plan_staged(backend: PlannerBackend, predictor: Predictor | None, family: st
                 stills = J.stills_of(image, predicted)
                 judged = JudgeRequest(note, index, image, i0, roll, stills, ctx, twin.drawer, round_, demo, task)
                 verdict = backend.judge(judged)
-                attempt = Attempt(index, round_, plan, chunk, verdict)
+                attempt = Attempt(index, round_, plan, chunk, verdict, judge_stills(index, stills, roll))
                 attempts.append(attempt)
                 tried.append((attempt, roll, predicted))
                 if verdict.passed:
@@ -247,10 +262,11 @@ def _plan_baseline(backend: PlannerBackend, twin, ctx: SceneContext, i0: np.ndar
         request = ProposeRequest(None, WHOLE_SKILL, ctx, i0, trial_seed, task=task, sample=k)
         plan = backend.propose(request)
         chunk = action_ik(plan.waypoints, ctx.q, kin)
-        roll = twin.rollout(chunk.actions, render=False)
+        roll = twin.rollout(chunk.actions, render=True)  # its judge sees seed-0 stills
         judged = JudgeRequest(None, WHOLE_SKILL, i0, i0, roll, None, ctx, twin.drawer, 0, None, task)
         verdict = backend.judge(judged)
-        attempts.append(Attempt(WHOLE_SKILL, 0, plan, chunk, verdict))
+        attempts.append(Attempt(WHOLE_SKILL, 0, plan, chunk, verdict, judge_stills(WHOLE_SKILL, None, roll,
+                                                                                   J.BASELINE_STILLS)))
         if verdict.passed:
             return PlanResult(True, chunk.actions, attempts, slot)
         if best is None or verdict.score > best[0].verdict.score:
@@ -261,10 +277,11 @@ def _plan_baseline(backend: PlannerBackend, twin, ctx: SceneContext, i0: np.ndar
     for round_ in range(1, MAX_REFINE + 1):
         plan = backend.refine(RefineRequest(request, plan, history[-1][1], list(history), judged))
         chunk = action_ik(plan.waypoints, ctx.q, kin)
-        roll = twin.rollout(chunk.actions, render=False)
+        roll = twin.rollout(chunk.actions, render=True)  # its judge sees seed-0 stills
         judged = JudgeRequest(None, WHOLE_SKILL, i0, i0, roll, None, ctx, twin.drawer, round_, None, task)
         verdict = backend.judge(judged)
-        attempts.append(Attempt(WHOLE_SKILL, round_, plan, chunk, verdict))
+        attempts.append(Attempt(WHOLE_SKILL, round_, plan, chunk, verdict, judge_stills(WHOLE_SKILL, None, roll,
+                                                                                        J.BASELINE_STILLS)))
         if verdict.passed:
             return PlanResult(True, chunk.actions, attempts, slot)
         history.append((plan, verdict))

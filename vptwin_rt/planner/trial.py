@@ -45,23 +45,26 @@ class TrialSummary:
     failure_mode: str
     rejection: str
     no_decision: bool = False  # executed without an acceptance decision (the open-loop policy)
+    undecided: str = ""  # the VLM gave no usable reply after its retries: nothing executed, the batch goes on
 
 
-def execute(world: ProxyRealWorld, obs, actions: np.ndarray, writer: EpisodeWriter, family: str,
+def execute(world: ProxyRealWorld, obs, actions: np.ndarray, writer: EpisodeWriter | None, family: str,
             variant: str) -> Outcome:
-    """Run the trajectory on the world, logging each step (frame i is observed before action i)."""
+    """Run the trajectory on the world, logging each step (frame i is observed before action i) unless `writer`
+    is None."""
     return execute_closed_loop(world, obs, lambda _obs, i: actions[i], len(actions), writer, family, variant)
 
 
-def execute_closed_loop(world: ProxyRealWorld, obs, act, steps: int, writer: EpisodeWriter, family: str,
+def execute_closed_loop(world: ProxyRealWorld, obs, act, steps: int, writer: EpisodeWriter | None, family: str,
                         variant: str) -> Outcome:
     """Run `steps` actions on the world, `act(obs, i)` choosing action i from observation i (an open-loop policy;
     `execute` for a planned trajectory), logging each step (frame i is observed before action i)."""
     samples = []
     for i in range(steps):
         action = act(obs, i)
-        writer.add_step(obs.time_ns, frame=obs.frame, action=action, joint_state=obs.joint_state,
-                        object_poses=obs.object_poses)
+        if writer is not None:
+            writer.add_step(obs.time_ns, frame=obs.frame, action=action, joint_state=obs.joint_state,
+                            object_poses=obs.object_poses)
         samples.append(obs.object_poses)
         obs = world.step(action)
     samples.append(obs.object_poses)  # the state after the last action decides the outcome too
@@ -81,8 +84,8 @@ def vlm_records(backend: PlannerBackend, trial_id: str, t_ns: int) -> list[tuple
 
 def planning_records(trial_id: str, result: PlanResult, t_ns: int, backend_id: str,
                      calls: list[tuple[topics.Topic, object]] = ()) -> list[tuple[topics.Topic, object]]:
-    """Every VLM exchange (`calls`, from `vlm_records`), plan, chunk and verdict of a planning result, as
-    (topic, message) in log order."""
+    """Every VLM exchange (`calls`, from `vlm_records`), plan, chunk and verdict of a planning result, each verdict
+    followed by the stills its judge saw, as (topic, message) in log order."""
     out: list[tuple[topics.Topic, object]] = list(calls)
     for a in result.attempts:
         out.append((topics.PLAN, a.plan.to_message(trial_id, t_ns)))
@@ -91,6 +94,7 @@ def planning_records(trial_id: str, result: PlanResult, t_ns: int, backend_id: s
             joint_names=list(topics.JOINT_NAMES), values=a.chunk.actions.astype(np.float32).ravel().tolist(),
             frames=len(a.chunk.actions), fps=topics.FPS)))
         out.append((topics.VERDICT, verdict_message(a.verdict, trial_id, a.substage, a.round, t_ns, backend_id)))
+        out += [(topics.JUDGE_STILL, m.raw_image(img, t_ns, label)) for label, img in a.stills]
     return out
 
 
@@ -100,7 +104,7 @@ def _write_planning(writer: EpisodeWriter, trial_id: str, result: PlanResult, t_
         writer.add_message(topic, t_ns, msg)
 
 
-def _write_stopped(path: Path, meta: EpisodeMeta, obs, calls: list, reason: str, overwrite: bool) -> None:
+def write_stopped(path: Path, meta: EpisodeMeta, obs, calls: list, reason: str, overwrite: bool) -> None:
     """Planning stopped (a VLM that never gave a usable reply): a finished log of I0 and every VLM exchange, its
     metadata saying why. It has no TrialOutcome, so critic scores skip it."""
     meta.provenance["stopped"] = reason
@@ -134,12 +138,16 @@ def run_trial(index: int, family: str, placement: str, variant: str, out: Path, 
                                  note=note, strips=strips)
         except VPTwinError as exc:
             calls = vlm_records(backend, trial_id, obs.time_ns)
-            if calls:  # what the VLM was asked and answered is kept, in a log that says planning stopped
-                meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement,
-                                   fps=topics.FPS, seed=seed * 1000 + index,
-                                   provenance={"planner": planner, "backend": backend.backend_id})
-                _write_stopped(path, meta, obs, calls, str(exc), overwrite)
-            raise
+            if not calls:  # not the VLM: a user error that every trial would meet
+                raise
+            # the VLM gave up on this trial: what it was asked and answered is kept, in a log that says planning
+            # stopped; the trial is undecided and the batch goes on
+            meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement,
+                               fps=topics.FPS, seed=seed * 1000 + index,
+                               provenance={"planner": planner, "backend": backend.backend_id})
+            write_stopped(path, meta, obs, calls, str(exc), overwrite)
+            return TrialSummary(trial_id, path, placement, "", False, False, False, 0, "undecided", "",
+                                undecided=str(exc))
         calls = vlm_records(backend, trial_id, obs.time_ns)
         provenance = {"planner": planner, "backend": backend.backend_id, "critic_mode": str(critic).lower(),
                       "predictor": predictor.model_id if predictor is not None else "",

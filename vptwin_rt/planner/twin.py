@@ -35,6 +35,8 @@ class Rollout:
     opening: np.ndarray | None  # (T,) seed-0 drawer opening, or None
     end_states: list[np.ndarray]  # per seed, MuJoCo state after the chunk
     end_q: np.ndarray  # (14,) seed-0 joint state after the chunk
+    seed_pos: np.ndarray | None = None  # (K, T, n, 3) object positions in every seed (names as seed 0's)
+    seed_quat: np.ndarray | None = None  # (K, T, n, 4)
 
 
 def _get_state(sim) -> np.ndarray:
@@ -82,20 +84,24 @@ class TwinRollouts:
     def rollout(self, actions: np.ndarray, seeds: list[int] | None = None, render: bool = True) -> Rollout:
         """Run `actions` after the committed prefix in each seed (restoring the prefix state first)."""
         seeds = self.seed_ids if seeds is None else seeds
-        clips, end_states = [], []
+        clips, end_states, seed_pos, seed_quat = [], [], [], []
         rec: dict = {}
         end_q = None
         for k in seeds:
             sim = self.sims[k]
             _set_state(sim, self.committed[k])
-            frames, poses = [], []
+            frames, poses, track = [], [], []
             for i in range(len(actions) + 1):
                 if render:
                     frames.append(sim.render())
                 if k == seeds[0]:
                     poses.append(self.observe(sim))
+                _, p, q = sim.object_poses()  # every seed's objects: the bank's own outcome (a bank vote)
+                track.append((p.copy(), q.copy()))
                 if i < len(actions):
                     sim.step(actions[i])
+            seed_pos.append(np.stack([t[0] for t in track]))
+            seed_quat.append(np.stack([t[1] for t in track]))
             end_states.append(_get_state(sim))
             if render:
                 clips.append(np.stack(frames))
@@ -106,7 +112,8 @@ class TwinRollouts:
                        "opening": None if poses[0][4] is None else np.array([p[4] for p in poses])}
                 end_q = sim.joint_state()
         clip_arr = np.stack(clips) if clips else np.zeros((0,), np.uint8)
-        return Rollout(clip_arr, list(seeds), end_states=end_states, end_q=end_q, **rec)
+        return Rollout(clip_arr, list(seeds), end_states=end_states, end_q=end_q, seed_pos=np.stack(seed_pos),
+                       seed_quat=np.stack(seed_quat), **rec)
 
     def render_current(self) -> np.ndarray:
         """One seed-0 frame of the committed state (what PROPOSE is shown next to the current image)."""

@@ -315,8 +315,9 @@ def _judge_images(request: JudgeRequest) -> tuple[list[np.ndarray], list[str]]:
     clips = np.asarray(request.rollout.clips)
     if clips.ndim == 5 and clips.shape[1]:
         seed0 = clips[0]
-        images += [seed0[int(round(f * (len(seed0) - 1)))] for f in SIM_WINDOW]
-        labels.append("the seed-0 simulation window at 0, 50, 100 %")
+        at = request.whole_at if request.index == WHOLE_SKILL else SIM_WINDOW
+        images += [seed0[int(round(f * (len(seed0) - 1)))] for f in at]
+        labels.append(f"the seed-0 simulation at {', '.join(f'{f * 100:.0f}' for f in at)} %")
     if request.stills is None:
         labels.append("no predicted video: judge the simulation alone and set b_vp to true")
     return images, labels

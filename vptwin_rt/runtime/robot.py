@@ -19,7 +19,7 @@ from schemas import topics
 from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime import wire
-from vptwin_rt.runtime.services import _image, _rows
+from vptwin_rt.runtime.services import _rows
 
 
 def frame_transforms(t_ns: int, poses) -> m.FrameTransforms:
@@ -34,7 +34,7 @@ def frame_transforms(t_ns: int, poses) -> m.FrameTransforms:
 
 def observation_items(obs, action: np.ndarray | None = None) -> list:
     """The registry messages of one observation (and the action taken at it)."""
-    items = [(topics.CAMERA, _image(obs.frame, obs.time_ns))]
+    items = [(topics.CAMERA, m.raw_image(obs.frame, obs.time_ns))]
     if action is not None:
         items.append((topics.ACTION, encode_joint_states(obs.time_ns, action, topics.ACTION.name)))
     items.append((topics.JOINT_STATE, encode_joint_states(obs.time_ns, obs.joint_state, topics.JOINT_STATE.name)))

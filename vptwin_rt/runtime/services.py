@@ -18,12 +18,6 @@ from vptwin_rt.predictor.interface import PredictionRequest, Predictor
 from vptwin_rt.runtime import wire
 
 
-def _image(rgb: np.ndarray, t_ns: int = 0) -> m.RawImage:
-    h, w = rgb.shape[:2]
-    return m.RawImage(timestamp=m.timestamp(t_ns), frame_id="third_view", width=w, height=h, encoding="rgb8",
-                      step=w * 3, data=np.ascontiguousarray(rgb, np.uint8).tobytes())
-
-
 def _rows(values, where: str) -> np.ndarray:
     """(N, 14) float64 rows of a float32 wire field: the twin computes in float64, as it does in process."""
     arr = np.asarray(values, np.float32).astype(np.float64)
@@ -44,14 +38,14 @@ def predict_request(name: str, request: PredictionRequest) -> bytes:
     anchor = request.anchor_frame
     items: list = [(topics.PREDICT_SERVICE, m.PredictRequest(name=name, fps=request.fps,
                                                              anchor_frame=anchor is not None))]
-    items += [(topics.CAMERA, _image(f)) for f in ([anchor] if anchor is not None else [])]
-    items += [(topics.CAMERA, _image(f)) for f in request.context_frames]
+    items += [(topics.CAMERA, m.raw_image(f)) for f in ([anchor] if anchor is not None else [])]
+    items += [(topics.CAMERA, m.raw_image(f)) for f in request.context_frames]
     items.append((topics.ACTION_CHUNK, m.ActionChunk(joint_names=list(topics.JOINT_NAMES),
                                                      values=np.asarray(request.actions, np.float32).ravel().tolist(),
                                                      frames=len(request.actions), fps=request.fps)))
     if request.seed_frames is not None:
         for k, clip in zip(request.seed_ids, request.seed_frames):
-            items += [(topics.seed_camera(k), _image(f)) for f in clip]
+            items += [(topics.seed_camera(k), m.raw_image(f)) for f in clip]
     return wire.encode(items)
 
 
@@ -77,7 +71,7 @@ def serve_predict(predictor: Predictor, data: bytes, spec: str = "") -> bytes:
     info = m.PredictionInfo(name=name, model_id=predictor.model_id, checkpoint_hash=predictor.checkpoint_hash,
                             context_k=request.n_context, predictor_spec=spec)
     return wire.encode([(topics.prediction_info(name), info),
-                        *((topics.prediction_camera(name), _image(f)) for f in frames)])
+                        *((topics.prediction_camera(name), m.raw_image(f)) for f in frames)])
 
 
 def read_prediction(data: bytes, name: str) -> tuple[m.PredictionInfo, np.ndarray]:
@@ -185,7 +179,7 @@ class RolloutService:
             items.append((topics.seed_rollout(k), m.SeedRollout(seed=k, setting="measured-catalog",
                                                                 twin_usd=self._twin.usd.get(k, ""))))
             if not req.skip_frames:
-                items += [(topics.seed_camera(k), _image(f)) for f in roll.clips[i]]
+                items += [(topics.seed_camera(k), m.raw_image(f)) for f in roll.clips[i]]
         return wire.encode(items)
 
     def close_twin(self) -> None:
@@ -240,15 +234,15 @@ def judge_request(trial_id: str, request) -> bytes:
     image and I0, the predicted stills, the seed-0 state and the seed-0 clip (what a VLM judge looks at)."""
     head = m.JudgeRequest(trial_id=trial_id, substage=request.index, round=request.round, task=request.task,
                           context=judge_context(request))
-    current, i0 = _image(request.image), _image(request.i0)
+    current, i0 = m.raw_image(request.image), m.raw_image(request.i0)
     current.frame_id, i0.frame_id = _CURRENT, _I0
     items: list = [(topics.JUDGE_SERVICE, head), (topics.CAMERA, current), (topics.CAMERA, i0)]
-    items += [(topics.prediction_camera(STILLS), _image(f)) for f in (request.stills or ())]
+    items += [(topics.prediction_camera(STILLS), m.raw_image(f)) for f in (request.stills or ())]
     roll = request.rollout
     items.append((topics.ROLLOUT_STATE, rollout_state(roll, roll.seed_ids[0] if roll.seed_ids else 0)))
     clips = np.asarray(roll.clips)
     if clips.ndim == 5 and clips.shape[1]:
-        items += [(topics.seed_camera(roll.seed_ids[0]), _image(f)) for f in clips[0]]
+        items += [(topics.seed_camera(roll.seed_ids[0]), m.raw_image(f)) for f in clips[0]]
     return wire.encode(items)
 
 

@@ -101,10 +101,11 @@ def plan_cmd(args) -> int:
         trials = run_trials(args.family, args.trials, Path(args.out), predictor, args.planner, args.critic,
                             args.seed, args.placement, seeds=args.seeds, size=args.size, backend=backend,
                             overwrite=args.overwrite, note=note, strips=strips)
-    scores = critic_from_logs([t.path for t in trials]) if args.critic else None
+    decided = [t.path for t in trials if not t.undecided]
+    scores = critic_from_logs(decided) if args.critic and decided else None
     summary = {
         "planner": args.planner, "predictor": predictor.model_id if predictor else ("bus" if args.bus else ""),
-        "trials": len(trials),
+        "trials": len(trials), "undecided": sum(bool(t.undecided) for t in trials),
         "accepted": sum(t.accepted for t in trials), "executed": sum(t.executed for t in trials),
         "executed_successes": sum(t.executed_success for t in trials),
         "critic": asdict(scores) if scores else None,
@@ -114,8 +115,12 @@ def plan_cmd(args) -> int:
         print(json.dumps(summary, indent=2))
         return 0
     print(f"{args.planner} on {args.family}: accepted {summary['accepted']}/{len(trials)}, executed "
-          f"{summary['executed']}, executed successes {summary['executed_successes']}")
+          f"{summary['executed']}, executed successes {summary['executed_successes']}"
+          + (f", undecided {summary['undecided']} (the VLM gave no usable reply)" if summary["undecided"] else ""))
     for t in trials:
+        if t.undecided:
+            print(f"  {t.trial_id}: undecided, nothing executed [{t.undecided}]")
+            continue
         state = "accepted" if t.accepted else "rejected"
         print(f"  {t.trial_id}: slot {t.slot} ({t.placement}), {state}, "
               f"{'success' if t.executed_success else t.failure_mode or 'failure'}, {t.rounds} refinement rounds"
@@ -126,6 +131,8 @@ def plan_cmd(args) -> int:
         print(f"critic: TP {count(scores.tp)} FP {count(scores.fp)} TN {count(scores.tn)} FN {count(scores.fn)} over "
               f"{scores.n_decided} decided trials; precision {fmt(scores.precision)}"
               f" recall {fmt(scores.recall)} F1 {fmt(scores.f1)}")
+    elif args.critic:
+        print("critic scores: no trial was decided")
     else:
         print("critic scores: run with --critic (rejected plans must be executed to score the critic)")
     return 0

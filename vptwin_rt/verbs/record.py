@@ -16,6 +16,9 @@ def _args(p) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="recording seed (same seed, same bytes)")
     p.add_argument("--size", type=int, default=128, help="frame width and height in pixels (default 128)")
+    p.add_argument("--gap", type=float, default=1.0,
+                   help="sim-to-real gap scale of the proxy-real world's hidden physics (default 1: as designed; "
+                        "2 doubles every hidden range around the twin's nominal value; docs/world.md)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
@@ -32,6 +35,7 @@ def record_cmd(args) -> int:
         seed=args.seed,
         size=args.size,
         progress=True,
+        gap=args.gap,
     )
     if args.json:
         print(json.dumps(summary.as_dict(), indent=2))

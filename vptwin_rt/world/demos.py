@@ -577,20 +577,22 @@ def run_demo(
     world: ProxyRealWorld | None = None,
     action_hook=None,
     on_step=None,
+    gap: float = 1.0,
 ) -> DemoEpisode:
     """Run one scripted demonstration on the proxy-real world and check its outcome.
 
     A failure the family's CORRECTIONS mend is followed by the fix, in the same episode, and checked again.
     `action_hook(actions) -> actions` may alter the plan and every fix (tests use it to execute deliberate
     failures); `on_step(t_ns, frame, action, joint_state, object_poses)` sees every step as it happens, before
-    the action runs (`vptwin record` streams it to disk).
+    the action runs (`vptwin record` streams it to disk). `gap` scales the sim-to-real gap of the world this
+    builds (`RealityDistribution.with_gap`); a given `world` keeps its own.
     """
     fam = get_family(family)
     variant = variant or fam.variants[0]
     size = (size, size) if isinstance(size, int) else tuple(size)
     layout = make_layout(family, placement, variant)
     own_world = world is None
-    world = world or ProxyRealWorld(size=size)
+    world = world or ProxyRealWorld(size=size, gap=gap)
     try:
         obs = world.reset(layout, seed=seed)
         frames, states, times, samples, all_actions = [], [], [], [], []

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vptwin_rt.errors import VPTwinError
 from vptwin_rt.world import objects as ob
 from vptwin_rt.world.driver import Observation
 from vptwin_rt.world.families import Layout
@@ -44,6 +45,55 @@ class RealityDistribution:
     cloth_friction: tuple[float, float] = (0.5, 0.8)
     cloth_stiffness_timeconst: tuple[float, float] = (0.006, 0.02)
 
+
+    def with_gap(self, g: float) -> RealityDistribution:
+        """The sim-to-real gap scaled by `g`: each hidden range [lo, hi] around the twin's nominal n becomes
+        [n + g (lo - n), n + g (hi - n)], clipped to `PHYSICAL_BOUNDS`, and the placement error g x its own.
+        g = 1 is this distribution itself (the same object, so recordings stay byte-identical); g = 0 is the
+        twin's nominal physics with no placement error. The look and the sensor model do not scale."""
+        if not np.isfinite(g) or g < 0:
+            raise VPTwinError(f"--gap must be a finite number >= 0, got {g}")
+        if g == 1.0:
+            return self
+        changes: dict[str, object] = {"placement_error_m": g * self.placement_error_m}
+        for name, (lo, hi) in PHYSICAL_BOUNDS.items():
+            n, (a, b) = NOMINAL[name], getattr(self, name)
+            changes[name] = (float(np.clip(n + g * (a - n), lo, hi)), float(np.clip(n + g * (b - n), lo, hi)))
+        return dataclasses.replace(self, **changes)
+
+
+def _default(cls, name: str) -> float:
+    return next(f.default for f in dataclasses.fields(cls) if f.name == name)
+
+
+# The twin's catalog value of every hidden quantity (the centre the gap scale stretches the ranges around).
+NOMINAL: dict[str, float] = {
+    "cup_mass": _default(ob.Cup, "mass"), "cup_friction": _default(ob.Cup, "friction"),
+    "cup_wall": _default(ob.Cup, "wall_thickness"),
+    "cube_mass": _default(ob.Cube, "mass"), "cube_friction": _default(ob.Cube, "friction"),
+    "drawer_static_effort": _default(ob.Drawer, "static_effort"), "drawer_damping": _default(ob.Drawer, "damping"),
+    "drawer_tray_mass": _default(ob.Drawer, "tray_mass"), "drawer_friction": _default(ob.Drawer, "friction"),
+    "towel_mass": _default(ob.TowelPack, "mass"), "towel_friction": _default(ob.TowelPack, "friction"),
+    "towel_stiffness_timeconst": _default(ob.TowelPack, "stiffness_timeconst"),
+    "towel_height": _default(ob.TowelPack, "size")[2],
+    "cloth_mass": _default(ob.ClothSheet, "mass"), "cloth_friction": _default(ob.ClothSheet, "friction"),
+    "cloth_stiffness_timeconst": _default(ob.ClothSheet, "stiffness_timeconst"),
+}
+# What a scaled range may not cross: positive masses, frictions MuJoCo can hold an object with, a cup wall the
+# contact shell can be built from, soft-contact time constants above twice the ~2 ms physics step (1/510 s), a
+# towel that stays a pack.
+PHYSICAL_BOUNDS: dict[str, tuple[float, float]] = {
+    "cup_mass": (0.005, 0.5), "cup_friction": (0.1, 3.0), "cup_wall": (0.0003, 0.004),
+    "cube_mass": (0.005, 0.5), "cube_friction": (0.1, 3.0),
+    "drawer_static_effort": (0.0, 20.0), "drawer_damping": (0.0, 40.0), "drawer_tray_mass": (0.05, 3.0),
+    "drawer_friction": (0.1, 3.0),
+    "towel_mass": (0.005, 0.5), "towel_friction": (0.1, 3.0), "towel_stiffness_timeconst": (0.004, 0.1),
+    "towel_height": (0.008, 0.04),
+    "cloth_mass": (0.0005, 0.05), "cloth_friction": (0.1, 3.0), "cloth_stiffness_timeconst": (0.004, 0.1),
+}
+if set(NOMINAL) != set(PHYSICAL_BOUNDS) or set(NOMINAL) | {"placement_error_m"} != {
+        f.name for f in dataclasses.fields(RealityDistribution)}:
+    raise ImportError("proxy_real: NOMINAL and PHYSICAL_BOUNDS must name every hidden range of RealityDistribution")
 
 REALITY = RealityDistribution()
 
@@ -152,10 +202,13 @@ class ProxyRealWorld:
         look: Look = REALITY_LOOK,
         reality: RealityDistribution = REALITY,
         sensor: SensorModel = SensorModel(),
+        gap: float = 1.0,
     ):
+        """`gap`: the sim-to-real gap scale applied to `reality` (`RealityDistribution.with_gap`)."""
         self.size = size
         self.look = look
-        self.reality = reality
+        self.gap = gap
+        self.reality = reality.with_gap(gap)
         self.sensor = sensor
         self.sim: Simulator | None = None
         self.true_objects: list[ob.SceneObject] = []

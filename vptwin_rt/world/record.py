@@ -19,6 +19,7 @@ from schemas.records import EpisodeMeta
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.world.demos import DemoEpisode, run_demo
 from vptwin_rt.world.families import FAMILIES, assign_splits, episode_schedule
+from vptwin_rt.world.proxy_real import REALITY
 
 SOURCE = "proxy-real"
 
@@ -65,8 +66,9 @@ def record_attempt(path: Path, meta: EpisodeMeta, run) -> DemoEpisode:
 
 
 def record(families: list[str], episodes: int, out_dir: str | Path, placement: str | None = None,
-           seed: int = 0, size: int = 128, progress: bool = True) -> RecordSummary:
-    """`episodes` attempts per family (cycling through its placements and variants); keeps the successes."""
+           seed: int = 0, size: int = 128, progress: bool = True, gap: float = 1.0) -> RecordSummary:
+    """`episodes` attempts per family (cycling through its placements and variants); keeps the successes.
+    `gap` scales the proxy-real world's sim-to-real gap (`RealityDistribution.with_gap`; 1: as designed)."""
     if episodes < 1:
         raise VPTwinError(f"--episodes must be at least 1 (got {episodes})")
     if not 16 <= size <= 1024:
@@ -82,6 +84,7 @@ def record(families: list[str], episodes: int, out_dir: str | Path, placement: s
         schedule = episode_schedule(family, episodes, placement)
         for i, ((pl, var), split) in enumerate(zip(schedule, assign_splits(family, schedule))):
             plans.append((family, i, pl, var, split))
+    REALITY.with_gap(gap)  # a bad gap is refused before anything is written
     out.mkdir(parents=True, exist_ok=True)
     summary = RecordSummary()
     bar = None
@@ -97,10 +100,11 @@ def record(families: list[str], episodes: int, out_dir: str | Path, placement: s
                 episode_id=episode_id, family=family, variant=var, placement=pl, split=split, setting="",
                 outcome="", failure_mode="", fps=15.0, width=size, height=size, seed=ep_seed,
                 provenance={"source": SOURCE, "controller": "scripted DLS-IK demonstration",
-                            "recording_seed": str(seed), "attempt": str(i)})
+                            "recording_seed": str(seed), "attempt": str(i),
+                            **({} if gap == 1.0 else {"reality_gap": f"{gap:g}"})})
             ep = record_attempt(out / f"{episode_id}.mcap", meta,
                                 lambda on_step, s=ep_seed, f=family, p=pl, v=var: run_demo(
-                                    f, p, v, seed=s, size=(size, size), on_step=on_step))
+                                    f, p, v, seed=s, size=(size, size), on_step=on_step, gap=gap))
             summary.attempts += 1
             if ep.outcome.success:
                 summary.kept.append(str(out / f"{episode_id}.mcap"))

@@ -1,0 +1,295 @@
+"""Running the matched critic experiment: the pool spread and the bank vote's m chosen on val, then the trials.
+
+A work folder holds one family at one gap:
+
+    WORK/build.json          what the runs were made with (family, gap, predictor checkpoint hash, demos, spread,
+                             seeds, size, candidates, code and package versions); val and test must agree on it
+    WORK/choices.json        the val-chosen spread and bank-vote m, each with the command that chose it
+    WORK/<split>/<trial>.json    one trial's candidate rows (written when the trial is done: the resume unit)
+    WORK/<split>/<trial>-cK.mcap the candidate's log (real trajectory, plans, chunks, verdicts, judge stills)
+
+`vptwin critic spread` and `vptwin critic choose` read val only and refuse test; `vptwin critic run --split test`
+needs both choices and the val run's model build.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+from dataclasses import asdict, dataclass
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from vptwin_rt.critic import pool as P
+from vptwin_rt.critic import protocol
+from vptwin_rt.errors import VPTwinError
+from vptwin_rt.files import atomic_write_text, file_sha256
+from vptwin_rt.provenance import code_version
+
+SPREADS = (1.0, 2.0, 3.0, 4.0, 6.0)  # --spread values the calibration tries, smallest first
+FAIL_SHARE = (0.3, 0.7)  # the pool's failure share the spread is chosen for (on val)
+CALIBRATION_TRIALS = 10
+PACKAGES = ("mujoco", "numpy", "scipy", "torch", "opencv-python-headless")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    family: str
+    gap: float
+    split: str
+    work: Path
+    demos: Path
+    predictor: str | None  # a stage-2 VPTwin-Core checkpoint (None: the spread calibration, which judges nothing)
+    trials: int | None = None  # the protocol's first N trials of the split (default: all 30)
+    candidates: int = protocol.CANDIDATES
+    seeds: int = 10
+    size: int = 64
+    spread: float | None = None  # None: the val-chosen one from choices.json
+
+    def check(self) -> None:
+        if self.family not in P.OBJECT_KIND:
+            raise VPTwinError(f"the critic experiment covers {', '.join(P.OBJECT_KIND)}, not {self.family!r}")
+        if self.split not in protocol.SPLITS:
+            raise VPTwinError(f"--split must be one of {', '.join(protocol.SPLITS)}, got {self.split!r}")
+        if self.candidates < 2:
+            raise VPTwinError(f"--candidates must be at least 2, got {self.candidates}")
+        if not 1 <= self.seeds <= 10:
+            raise VPTwinError(f"--seeds must be 1..10, got {self.seeds}")
+        if self.spread is not None and not (np.isfinite(self.spread) and self.spread > 0):
+            raise VPTwinError(f"--spread must be a positive number, got {self.spread}")
+        if not self.demos.is_dir():
+            raise VPTwinError(f"--demos {self.demos}: not a folder of recorded demonstrations")
+
+
+def package_versions() -> dict[str, str]:
+    out = {}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+def read_choices(work: Path) -> dict:
+    path = work / "choices.json"
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise VPTwinError(f"{path}: damaged ({exc}); choose again (vptwin critic spread / choose)") from None
+
+
+def _write_choice(work: Path, key: str, value: dict) -> None:
+    choices = read_choices(work)
+    choices[key] = {**value, "command": shlex.join(["vptwin", *sys.argv[1:]]) if sys.argv[1:] else ""}
+    work.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(work / "choices.json", json.dumps(choices, indent=1, sort_keys=True) + "\n")
+
+
+def _refuse_test(split: str, what: str) -> None:
+    if split != "val":
+        raise VPTwinError(f"{what} is chosen on val trials only; --split {split} is refused (the test trials run "
+                          "once, at the end, with the val choices)")
+
+
+def _backend(spread: float, backend=None):
+    from vptwin_rt.planner.backend import OfflineBackend
+    from vptwin_rt.world import ik as ikm
+    from vptwin_rt.world import rig
+
+    kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
+    backend = backend or OfflineBackend(kin)
+    backend.spread_scale, backend.spread_floor_m = spread, spread * P.SPREAD_FLOOR_M
+    return backend, kin
+
+
+def _note(demos: Path, family: str):
+    from vptwin_rt.planner.derive import derive_note, load_strips
+
+    note = derive_note(demos, family)
+    return note, load_strips(demos, note)
+
+
+def calibrate_spread(family: str, gap: float, demos: Path, work: Path, split: str = "val",
+                     trials: int = CALIBRATION_TRIALS, candidates: int = protocol.CANDIDATES, size: int = 64,
+                     spreads: tuple[float, ...] = SPREADS, echo=print) -> float:
+    """The smallest --spread whose pool fails in the proxy-real world at a share within FAIL_SHARE on the first
+    `trials` val trials (else the one closest to half); written to choices.json with every share measured."""
+    _refuse_test(split, "the pool spread")
+    RunConfig(family, gap, split, work, demos, None, trials, candidates, 1, size, 1.0).check()
+    note, strips = _note(demos, family)
+    shares: dict[str, float] = {}
+    for spread in spreads:
+        backend, kin = _backend(spread)
+        outcomes = []
+        for trial in protocol.trials(family, split, trials):
+            setup = P.setup_trial(trial, size, gap, backend, work / "twins")
+            for cand in P.build_candidates(setup, backend, None, note, strips, candidates, 1, size, work / "twins",
+                                           kin, judge=False):
+                outcomes.append(P.run_real(setup, cand, size, gap, None, backend.backend_id, {}).success)
+        shares[f"{spread:g}"] = 1 - float(np.mean(outcomes))
+        echo(f"spread {spread:g}: {sum(not o for o in outcomes)} of {len(outcomes)} candidates fail "
+             f"({shares[f'{spread:g}']:.2f})")
+    inside = [s for s in spreads if FAIL_SHARE[0] <= shares[f"{s:g}"] <= FAIL_SHARE[1]]
+    chosen = inside[0] if inside else min(spreads, key=lambda s: abs(shares[f"{s:g}"] - 0.5))
+    _write_choice(work, "spread", {"value": chosen, "fail_share": shares, "trials": trials, "candidates": candidates,
+                                   "target": list(FAIL_SHARE), "in_target": bool(inside)})
+    return chosen
+
+
+def choose_bank_vote(work: Path, family: str, gap: float, split: str = "val", seeds: int = 10) -> int:
+    """m for the bank vote: the F1-best on the val rows (ties: the larger m, the more precise), written to
+    choices.json with every m's val figures."""
+    from evaluator.critic import confusion_scores
+
+    _refuse_test(split, "the bank vote's m")
+    rows = [r for r in read_rows(work, "val") if not r["undecided"] and r["real_success"] is not None]
+    if not rows:
+        raise VPTwinError(f"{work}/val: no judged val candidates yet (vptwin critic run --split val first)")
+    if any(r["family"] != family or float(r["gap"]) != gap for r in rows):
+        raise VPTwinError(f"{work}: its rows are not {family} at gap {gap:g}")
+    table = {}
+    for m in range(1, seeds + 1):
+        s = confusion_scores([(r["score_bank-vote"] * r["bank_seeds"] >= m - 1e-9, r["real_success"]) for r in rows])
+        table[str(m)] = s
+    best = max(range(1, seeds + 1), key=lambda m: (table[str(m)]["f1"] or 0.0, m))
+    _write_choice(work, "bank_vote_m", {"value": best, "val": table, "candidates": len(rows)})
+    return best
+
+
+def read_rows(work: Path, split: str) -> list[dict]:
+    """Every finished trial's candidate rows of `split` in the work folder, in trial order."""
+    folder = work / split
+    rows = []
+    for path in sorted(folder.glob("critic-*.json")) if folder.is_dir() else []:
+        try:
+            rows += json.loads(path.read_text())["rows"]
+        except (json.JSONDecodeError, KeyError) as exc:
+            raise VPTwinError(f"{path}: damaged trial rows ({exc}); delete it to run that trial again") from None
+    return rows
+
+
+def _build_record(cfg: RunConfig, spread: float, model_id: str, checkpoint: str) -> dict:
+    return {"family": cfg.family, "gap": cfg.gap, "predictor": model_id, "checkpoint_sha256": checkpoint,
+            "demos": sorted(p.name for p in cfg.demos.glob("*.mcap")), "spread": spread, "seeds": cfg.seeds,
+            "size": cfg.size, "candidates": cfg.candidates}
+
+
+def _checkpoint_hash(predictor: str) -> str:
+    from vptwin_rt.predictor import checkpoint as ckpt
+
+    path = Path(predictor) / ckpt.weights_file(2)
+    if not path.is_file():
+        raise VPTwinError(f"--predictor {predictor}: no stage-2 weights ({path.name}); train it first")
+    return file_sha256(path)
+
+
+def run_split(cfg: RunConfig, backend=None, predictor=None, echo=print, progress: bool = True) -> list[dict]:
+    """Every trial of the split (resuming: a trial whose rows are on disk is skipped), then all the rows."""
+    from vptwin_rt.planner.derive import check_checkpoint
+    from vptwin_rt.planner.judge import load_judge_predictor
+    from vptwin_rt.planner.trial import vlm_records
+    from vptwin_rt.progress import progress_bar
+    from vptwin_rt.world.proxy_real import T0_NS
+
+    cfg.check()
+    choices = read_choices(cfg.work)
+    spread = cfg.spread if cfg.spread is not None else choices.get("spread", {}).get("value")
+    if spread is None:
+        raise VPTwinError(f"{cfg.work}: no pool spread chosen yet; run `vptwin critic spread` on val first (or "
+                          "give --spread for a val run)")
+    if cfg.split == "test":
+        missing = [k for k in ("spread", "bank_vote_m") if k not in choices]
+        if missing or cfg.spread is not None and cfg.spread != choices["spread"]["value"]:
+            raise VPTwinError(f"{cfg.work}: the test trials run once, with the val choices; "
+                              + (f"choose {' and '.join(missing)} on val first" if missing
+                                 else "--spread differs from the val-chosen one"))
+    if predictor is None:
+        if cfg.predictor is None:
+            raise VPTwinError("--predictor is required: the failure-aware VPTwin-Core checkpoint b_vp judges with")
+        check_checkpoint(cfg.predictor, cfg.family)
+        predictor = load_judge_predictor(cfg.predictor)
+    checkpoint = _checkpoint_hash(cfg.predictor) if cfg.predictor else predictor.model_id
+    backend, kin = _backend(spread, backend)
+    build = _build_record(cfg, spread, predictor.model_id, checkpoint)
+    build_path = cfg.work / "build.json"
+    if build_path.is_file():
+        before = json.loads(build_path.read_text())
+        differs = [k for k in build if before.get(k) != build[k]]
+        if differs:
+            raise VPTwinError(f"{build_path}: this run's {', '.join(differs)} differ from the earlier run's in this "
+                              "work folder (val and test must share one model build); use another --work")
+    else:
+        cfg.work.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(build_path, json.dumps({**build, "code_version": code_version(),
+                                                  "packages": package_versions()}, indent=1) + "\n")
+    note, strips = _note(cfg.demos, cfg.family)
+    folder = cfg.work / cfg.split
+    folder.mkdir(parents=True, exist_ok=True)
+    todo = [t for t in protocol.trials(cfg.family, cfg.split, cfg.trials)
+            if not (folder / f"{t.trial_id}.json").is_file()]
+    if len(todo) < len(protocol.trials(cfg.family, cfg.split, cfg.trials)):
+        echo(f"{cfg.split}: {len(protocol.trials(cfg.family, cfg.split, cfg.trials)) - len(todo)} trials done "
+             f"before, {len(todo)} to run")
+    bar = progress_bar(total=len(todo) * cfg.candidates, desc=f"critic {cfg.family} g{cfg.gap:g} {cfg.split}",
+                       unit="cand", disable=not progress)
+    versions = package_versions()
+    try:
+        for trial in todo:
+            provenance = {"experiment": "critic", "gap": f"{cfg.gap:g}", "spread": f"{spread:g}",
+                          "predictor": predictor.model_id, "backend": backend.backend_id}
+            try:
+                setup = P.setup_trial(trial, cfg.size, cfg.gap, backend, cfg.work / "twins")
+            except VPTwinError as exc:  # a VLM that gave up on RECONSTRUCT: the trial is undecided, the batch goes on
+                calls = vlm_records(backend, trial.trial_id, T0_NS)
+                if not calls:
+                    raise
+                P.write_undecided(folder / f"{trial.trial_id}-c0.mcap", trial, str(exc), calls, provenance,
+                                  cfg.size, cfg.gap)
+                rows = [_base_row(cfg, trial, c, str(exc), versions) for c in range(cfg.candidates)]
+                atomic_write_text(folder / f"{trial.trial_id}.json", json.dumps({"rows": rows}, indent=1) + "\n")
+                bar.update(cfg.candidates)
+                continue
+            pool = P.build_candidates(setup, backend, predictor, note, strips, cfg.candidates, cfg.seeds, cfg.size,
+                                      cfg.work / "twins", kin, progress=lambda: bar.update(1))
+            rows = []
+            for cand in pool:
+                path = folder / f"{trial.trial_id}-c{cand.index}.mcap"
+                outcome = P.run_real(setup, cand, cfg.size, cfg.gap, path, backend.backend_id, provenance)
+                rows.append(_row(cfg, setup, cand, outcome, versions))
+            atomic_write_text(folder / f"{trial.trial_id}.json", json.dumps({"rows": rows}, indent=1) + "\n")
+    finally:
+        bar.close()
+    return read_rows(cfg.work, cfg.split)
+
+
+def _base_row(cfg: RunConfig, t: protocol.Trial, candidate: int, undecided: str, versions: dict[str, str]) -> dict:
+    return {"family": t.family, "gap": cfg.gap, "split": t.split, "trial": t.trial_id, "trial_seed": t.seed,
+            "placement": t.placement, "variant": t.variant, "slot": "", "perception_gap_mm": None,
+            "candidate": candidate, "real_success": None, "real_failure_mode": "", "undecided": undecided,
+            "bank_seeds": 0, "bank_successes": 0, **{f"{k}_{name}": None for name in P.CRITICS
+                                                     for k in ("decision", "score")},
+            "vptwin_feedback": "", "code_version": code_version(), **{f"pkg_{k}": v for k, v in versions.items()}}
+
+
+def _row(cfg: RunConfig, setup: P.TrialSetup, cand: P.Candidate, outcome, versions: dict[str, str]) -> dict:
+    row = _base_row(cfg, setup.trial, cand.index, cand.undecided, versions)
+    row.update({"slot": setup.slot, "perception_gap_mm": round(setup.perception_gap_mm, 3),
+                "bank_seeds": len(cand.bank), "bank_successes": int(sum(cand.bank))})
+    if outcome is not None:
+        row.update({"real_success": bool(outcome.success), "real_failure_mode": outcome.failure_mode})
+    for name, (decision, score) in cand.decisions().items():
+        row[f"decision_{name}"] = decision
+        row[f"score_{name}"] = None if score is None else round(float(score), 6)
+    first = next((a.verdict for a in cand.substages if not a.verdict.passed), None)
+    row["vptwin_feedback"] = first.feedback if first is not None else ""
+    return row
+
+
+def as_dict(cfg: RunConfig) -> dict:
+    return {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()}
