@@ -11,6 +11,8 @@
 #    bank vote's m, on val), `vptwin critic run --split test`, `vptwin critic report`
 #
 # THREADS (default 2) sets the torch threads of training and of the predictor: 1 when two of these run side by side.
+# VAL_TRIALS (default 30, the protocol's all) runs the protocol's first N val trials (a shorter val split when the
+# session's time is short; the test split always runs whole).
 # SMOKE=1 runs every step at a toy size (a few training steps, 2 trials a split, 2 candidates) to check the chain.
 set -euo pipefail
 OUT=${1:?usage: critic_results.sh OUT FAMILY GAP}
@@ -72,7 +74,8 @@ if ! done_mark spread; then
     mark spread
 fi
 say "critic experiment: val"
-"$V" critic run "${common[@]}" "${pool[@]}" --predictor "$D/models/failmix" --threads "$T" --split val
+val=(); [ -n "${VAL_TRIALS:-}" ] && val=(--trials "$VAL_TRIALS")
+"$V" critic run "${common[@]}" "${pool[@]}" --predictor "$D/models/failmix" --threads "$T" --split val "${val[@]}"
 say "thresholds from val"
 "$V" critic choose "${common[@]}"
 say "critic experiment: test"

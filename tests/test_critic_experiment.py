@@ -18,7 +18,7 @@ from tests.test_vlm_backend import Script
 from vptwin_rt.critic import pool as P
 from vptwin_rt.critic import protocol
 from vptwin_rt.critic.report import critic_table, load_work, markdown, paired_difference
-from vptwin_rt.critic.run import RunConfig, choose_bank_vote, run_split
+from vptwin_rt.critic.run import RunConfig, choose_thresholds, run_split
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import OfflineBackend
 from vptwin_rt.planner.derive import derive_note
@@ -215,13 +215,30 @@ def test_paired_differences_resample_the_same_trials_for_both_critics():
 
 
 # ---- choices, hygiene and the whole chain -----------------------------------------------------------------------
+def test_the_val_choices_are_the_f1_best_thresholds_on_hand_made_rows(tmp_path):
+    rows = [{**r, "family": "grasp_cup", "gap": 1.0, "split": "val", "bank_seeds": 10,
+             "score_b_sim": r["score_vptwin"], "score_b_vp": 1.0 - 0.1 * r["candidate"]} for r in HAND]
+    (tmp_path / "val").mkdir()
+    (tmp_path / "val" / "critic-x.json").write_text(json.dumps({"rows": rows}))
+    chosen = choose_thresholds(tmp_path, "grasp_cup", 1.0)
+    # bank vote, by hand (successes' votes 9, 10, 6, 9, 10, 8; failures' 8, 3, 7, 2, 1, 9): m = 6 accepts every
+    # success and 8, 7, 9 (TP 6 FP 3 FN 0, F1 12/15 = 0.80); m = 7: 5, 3, 1 (0.71); m = 8: 5, 2, 1 (0.77);
+    # m = 9: 4, 1, 2 (0.73): 6 is the best
+    assert chosen["bank-vote"] == 6
+    # vptwin: at its pass (1.0) TP 5 FP 1 FN 1 (F1 10/12); at 0.6 one more TP, and 1 FN less: 12/13 -> 0.6
+    assert chosen["vptwin"] == pytest.approx(0.6)
+    with pytest.raises(VPTwinError, match="not grasp_cup at gap 2"):
+        choose_thresholds(tmp_path, "grasp_cup", 2.0)
+
+
+
 def test_threshold_choices_refuse_test_trials(tmp_path):
     for verb in (["spread", "--demos", str(tmp_path)], ["choose"]):
         r = run_cli("critic", *verb, "--family", "grasp_cup", "--work", str(tmp_path / "w"), "--split", "test")
         assert r.returncode == 1, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and "chosen on val trials only" in r.stderr
     with pytest.raises(VPTwinError, match="val trials only"):
-        choose_bank_vote(tmp_path, "grasp_cup", 1.0, "test")
+        choose_thresholds(tmp_path, "grasp_cup", 1.0, "test")
 
 
 def test_a_run_on_val_chooses_m_and_the_test_run_needs_both_choices(demos, tmp_path):
@@ -238,15 +255,17 @@ def test_a_run_on_val_chooses_m_and_the_test_run_needs_both_choices(demos, tmp_p
     (work / "choices.json").write_text(json.dumps({"spread": {"value": 3.0}}))
     with pytest.raises(VPTwinError, match="choose bank_vote_m on val first"):
         run_split(test, predictor=sim0, progress=False)
-    m = choose_bank_vote(work, "grasp_cup", 1.0, seeds=2)
+    chosen = choose_thresholds(work, "grasp_cup", 1.0, seeds=2)
+    m = chosen["bank-vote"]
     assert 1 <= m <= 2 and json.loads((work / "choices.json").read_text())["bank_vote_m"]["value"] == m
+    assert set(chosen) == {"bank-vote", "b_sim", "b_vp", "vptwin"}
     with pytest.raises(VPTwinError, match="differ from the earlier run"):
         run_split(dataclasses.replace(test, seeds=3), predictor=sim0, progress=False)
     run_split(test, predictor=sim0, progress=False)
     w = load_work(work)
     assert w["m"] == m and all(r["decision_bank-vote"] is not None for r in w["rows"]["test"])
     text = markdown([w], resamples=100)
-    assert "## grasp_cup, gap g = 1" in text and "- Goal: VPTwin precision" in text
+    assert "## grasp_cup, gap g = 1" in text and "- Goal: vptwin precision" in text
     r = run_cli("log", "validate", str(work / "val"))
     assert r.returncode == 0, r.stdout + r.stderr
     from replay import open_log
@@ -296,4 +315,4 @@ def test_an_undecided_vlm_trial_does_not_stop_the_critic_run(tmp_path, kin, demo
     w = load_work(tmp_path / "w")
     assert "4 undecided" in markdown([w], resamples=100)
     with pytest.raises(VPTwinError, match="no judged val candidates"):
-        choose_bank_vote(tmp_path / "w", "grasp_cup", 1.0)
+        choose_thresholds(tmp_path / "w", "grasp_cup", 1.0)

@@ -20,11 +20,13 @@ import numpy as np
 from evaluator.critic import bootstrap_over_groups, confusion_scores, roc_auc
 from vptwin_rt.critic import protocol
 from vptwin_rt.critic.pool import CRITICS
-from vptwin_rt.critic.run import read_choices, read_rows
+from vptwin_rt.critic.run import TUNED, read_choices, read_rows
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text
 
 GOAL_PRECISION, GOAL_RECALL = 0.95, 0.8
+# every critic's own decision, then the graded ones at the score threshold chosen on val
+ALL_CRITICS: tuple[str, ...] = (*CRITICS, *(f"{c}@val" for c in TUNED))
 SCORED = ("precision", "recall", "f1", "accuracy")
 
 
@@ -36,13 +38,18 @@ def load_work(work: Path) -> dict:
     build = json.loads(build_path.read_text())
     choices = read_choices(work)
     m = choices.get("bank_vote_m", {}).get("value")
+    tuned = {c: v["value"] for c, v in choices.get("score_thresholds", {}).get("critics", {}).items()}
     rows = {split: read_rows(work, split) for split in protocol.SPLITS}
     for split_rows in rows.values():
         for r in split_rows:
             score = r["score_bank-vote"]
             r["decision_bank-vote"] = None if m is None or score is None or r["undecided"] else \
-                bool(score * r["bank_seeds"] >= m - 1e-9)
-    return {"work": work, "build": build, "choices": choices, "m": m, "rows": rows}
+                bool(round(score * r["bank_seeds"]) >= m)
+            for critic in TUNED:
+                t, score = tuned.get(critic), r[f"score_{critic}"]
+                r[f"decision_{critic}@val"] = None if t is None or score is None else bool(score >= t - 1e-9)
+                r[f"score_{critic}@val"] = score
+    return {"work": work, "build": build, "choices": choices, "m": m, "tuned": tuned, "rows": rows}
 
 
 def _by_trial(rows: list[dict]) -> list[list[dict]]:
@@ -53,11 +60,11 @@ def _by_trial(rows: list[dict]) -> list[list[dict]]:
 
 
 def _pairs(items: list[dict], critic: str) -> list[tuple[bool, bool]]:
-    return [(r[f"decision_{critic}"], r["real_success"]) for r in items if r[f"decision_{critic}"] is not None]
+    return [(r[f"decision_{critic}"], r["real_success"]) for r in items if r.get(f"decision_{critic}") is not None]
 
 
 def _auc(items: list[dict], critic: str) -> float | None:
-    got = [r for r in items if r[f"score_{critic}"] is not None and r[f"decision_{critic}"] is not None]
+    got = [r for r in items if r.get(f"score_{critic}") is not None and r.get(f"decision_{critic}") is not None]
     return roc_auc([r[f"score_{critic}"] for r in got], [r["real_success"] for r in got])
 
 
@@ -65,7 +72,7 @@ def critic_table(rows: list[dict], resamples: int = 2000) -> dict[str, dict]:
     """Every critic's scores on `rows`, each with its bootstrap interval (over trials) and its AUC."""
     groups = _by_trial(rows)
     out = {}
-    for critic in CRITICS:
+    for critic in ALL_CRITICS:
         s = confusion_scores(_pairs(rows, critic))
         for key in (*SCORED, "base_rate"):
             s[f"{key}_ci"] = bootstrap_over_groups(
@@ -103,7 +110,9 @@ def markdown(works: list[dict], resamples: int = 2000) -> str:
              f"{works[0]['build']['candidates']} per trial), each run in a freshly reset proxy-real world for its "
              "outcome. Counts over each critic's decided candidates; [95 % interval] bootstrapped over trials; AUC "
              "of each critic's score (docs/critic.md).", ""]
-    lines += ["| critic | what it reads |", "| --- | --- |"] + [f"| {k} | {v} |" for k, v in CRITICS.items()] + [""]
+    lines += ["| critic | what it reads |", "| --- | --- |"] + [f"| {k} | {v} |" for k, v in CRITICS.items()]
+    lines += [f"| {c}@val | {c}'s score at the threshold chosen on val (F1-best), not the pass on every substage |"
+              for c in TUNED] + [""]
     for w in sorted(works, key=lambda w: (w["build"]["family"], w["build"]["gap"])):
         b = w["build"]
         lines += [f"## {b['family']}, gap g = {b['gap']:g}", ""]
@@ -111,8 +120,9 @@ def markdown(works: list[dict], resamples: int = 2000) -> str:
         share = w["choices"].get("spread", {}).get("fail_share", {}).get(key)
         m = w["m"] if w["m"] is not None else "not chosen"
         lines.append(f"Model: `{b['predictor']}` (stage-2 weights sha256 {b['checkpoint_sha256'][:12]}); spread "
-                     f"{key} (val failure share {_f(share)}); bank-vote m = {m} of {b['seeds']} seeds (chosen on "
-                     f"val); code {b.get('code_version', '?')}.")
+                     f"{key} (val failure share {_f(share)}); bank-vote m = {m} of {b['seeds']} seeds and score "
+                     "thresholds " + (", ".join(f"{c} >= {t:.3g}" for c, t in w["tuned"].items()) or "not chosen")
+                     + f" (chosen on val); code {b.get('code_version', '?')}.")
         lines.append("")
         for split in ("test", "val"):
             rows = w["rows"][split]
@@ -141,16 +151,23 @@ def markdown(works: list[dict], resamples: int = 2000) -> str:
 
 
 def goal_lines(rows: list[dict], table: dict, resamples: int = 2000) -> list[str]:
-    v = table["vptwin"]
-    met = (v["precision"] or 0) >= GOAL_PRECISION and (v["recall"] or 0) >= GOAL_RECALL
-    out = [f"- Goal: VPTwin precision >= {GOAL_PRECISION} at recall >= {GOAL_RECALL}: "
-           f"{_f(v['precision'])} / {_f(v['recall'])} -> {'met' if met else 'MISSED'}"]
-    for other, stat in (("simpact", "precision"), ("bank-vote", "precision"), ("bank-vote", "auc")):
-        d, (lo, hi) = paired_difference(rows, "vptwin", other, stat, resamples)
-        above = lo is not None and lo > 0
-        out.append(f"- Goal: VPTwin's {stat} above {other}'s: difference {_ci(d, (lo, hi))} -> "
-                   f"{'met' if above else 'MISSED'}")
+    out = []
+    for mine in ("vptwin", "vptwin@val"):
+        v = table[mine]
+        met = (v["precision"] or 0) >= GOAL_PRECISION and (v["recall"] or 0) >= GOAL_RECALL
+        out.append(f"- Goal: {mine} precision >= {GOAL_PRECISION} at recall >= {GOAL_RECALL}: "
+                   f"{_f(v['precision'])} / {_f(v['recall'])} -> {'met' if met else 'MISSED'}")
+        for other, stat in (("simpact", "precision"), ("bank-vote", "precision")):
+            out.append(_above(rows, mine, other, stat, resamples))
+    out.append(_above(rows, "vptwin", "bank-vote", "auc", resamples))
     return out
+
+
+def _above(rows: list[dict], mine: str, other: str, stat: str, resamples: int) -> str:
+    d, (lo, hi) = paired_difference(rows, mine, other, stat, resamples)
+    above = lo is not None and lo > 0
+    return (f"- Goal: {mine}'s {stat} above {other}'s: difference {_ci(d, (lo, hi))} (paired over trials) -> "
+            f"{'met' if above else 'MISSED'}")
 
 
 CSV_LEAD = ("family", "gap", "split", "trial", "trial_seed", "placement", "variant", "slot", "perception_gap_mm",
@@ -159,7 +176,7 @@ CSV_LEAD = ("family", "gap", "split", "trial", "trial_seed", "placement", "varia
 
 def csv_text(works: list[dict]) -> str:
     rows = [r for w in works for split in protocol.SPLITS for r in w["rows"][split]]
-    critics = [f"{kind}_{c}" for c in CRITICS for kind in ("decision", "score")]
+    critics = [f"{kind}_{c}" for c in ALL_CRITICS for kind in ("decision", "score")]
     rest = sorted({k for r in rows for k in r} - set(CSV_LEAD) - set(critics))
     buf = io.StringIO()
     writer = csv.DictWriter(buf, [*CSV_LEAD, *critics, *rest], lineterminator="\n")
@@ -184,8 +201,8 @@ def plot(works: list[dict], path: Path, resamples: int = 1000) -> None:
         tables = [(w["build"]["gap"], critic_table(w["rows"]["test"], resamples)) for w in mine]
         for col, key in enumerate(("precision", "recall")):
             ax = axes[row][col]
-            for k, critic in enumerate(CRITICS):
-                pts = [(g + 0.03 * (k - 2.5), t[critic][key], t[critic][f"{key}_ci"]) for g, t in tables
+            for k, critic in enumerate(ALL_CRITICS):
+                pts = [(g + 0.025 * (k - 4), t[critic][key], t[critic][f"{key}_ci"]) for g, t in tables
                        if t[critic][key] is not None]
                 if not pts:
                     continue

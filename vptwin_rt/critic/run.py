@@ -142,24 +142,43 @@ def calibrate_spread(family: str, gap: float, demos: Path, work: Path, split: st
     return chosen
 
 
-def choose_bank_vote(work: Path, family: str, gap: float, split: str = "val", seeds: int = 10) -> int:
-    """m for the bank vote: the F1-best on the val rows (ties: the larger m, the more precise), written to
-    choices.json with every m's val figures."""
+# Critics with a graded score also get an operating point chosen on val (reported beside their own decision):
+# the planner's b_sim / b_vp / VPTwin accept only a pass on every substage, which is a threshold no one chose.
+TUNED = ("b_sim", "b_vp", "vptwin")
+
+
+def _f1_best(rows: list[dict], score, values=None) -> tuple[float, dict]:
+    """The threshold t (among `values`, default the candidates' own scores) at which accepting `score(row) >= t`
+    has the best val F1 (ties: the larger t, the more precise), with every t's figures."""
     from evaluator.critic import confusion_scores
 
-    _refuse_test(split, "the bank vote's m")
+    got = [r for r in rows if score(r) is not None]
+    values = sorted(values if values is not None else {score(r) for r in got})
+    table = {f"{t:g}": confusion_scores([(score(r) >= t - 1e-9, r["real_success"]) for r in got]) for t in values}
+    best = max(values, key=lambda t: (table[f"{t:g}"]["f1"] or 0.0, t))
+    return best, table
+
+
+def choose_thresholds(work: Path, family: str, gap: float, split: str = "val", seeds: int = 10) -> dict[str, float]:
+    """From the val rows only: the bank vote's m (at least m of `seeds` seeds succeed in the twin) and the score
+    threshold of each graded critic (TUNED), each the F1-best; written to choices.json with every value's val
+    figures."""
+    _refuse_test(split, "a critic threshold")
     rows = [r for r in read_rows(work, "val") if not r["undecided"] and r["real_success"] is not None]
     if not rows:
         raise VPTwinError(f"{work}/val: no judged val candidates yet (vptwin critic run --split val first)")
     if any(r["family"] != family or float(r["gap"]) != gap for r in rows):
         raise VPTwinError(f"{work}: its rows are not {family} at gap {gap:g}")
-    table = {}
-    for m in range(1, seeds + 1):
-        s = confusion_scores([(r["score_bank-vote"] * r["bank_seeds"] >= m - 1e-9, r["real_success"]) for r in rows])
-        table[str(m)] = s
-    best = max(range(1, seeds + 1), key=lambda m: (table[str(m)]["f1"] or 0.0, m))
-    _write_choice(work, "bank_vote_m", {"value": best, "val": table, "candidates": len(rows)})
-    return best
+    m, table = _f1_best(rows, lambda r: round(r["score_bank-vote"] * r["bank_seeds"]), range(1, seeds + 1))
+    _write_choice(work, "bank_vote_m", {"value": int(m), "val": table, "candidates": len(rows), "seeds": seeds})
+    chosen = {"bank-vote": float(m)}
+    tuned = {}
+    for critic in TUNED:
+        t, table = _f1_best(rows, lambda r, c=critic: r[f"score_{c}"])
+        tuned[critic] = {"value": t, "val": table}
+        chosen[critic] = t
+    _write_choice(work, "score_thresholds", {"critics": tuned, "candidates": len(rows)})
+    return chosen
 
 
 def read_rows(work: Path, split: str) -> list[dict]:

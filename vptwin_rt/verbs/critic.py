@@ -94,12 +94,14 @@ def _choose_args(p) -> None:
     p.add_argument("--seeds", type=int, default=10, help="the bank's seeds (default 10)")
 
 
-@verb("critic", "choose", args=_choose_args, help="Choose the bank vote's m on the val rows (refuses test)")
+@verb("critic", "choose", args=_choose_args,
+      help="Choose the bank vote's m and the graded critics' score thresholds on the val rows (refuses test)")
 def choose_cmd(args) -> int:
-    from vptwin_rt.critic.run import choose_bank_vote
+    from vptwin_rt.critic.run import choose_thresholds
 
-    m = choose_bank_vote(Path(args.work), args.family, args.gap, args.split, args.seeds)
-    print(f"bank vote: m = {m} of {args.seeds} seeds; written to {Path(args.work) / 'choices.json'}")
+    chosen = choose_thresholds(Path(args.work), args.family, args.gap, args.split, args.seeds)
+    print(f"bank vote: m = {chosen.pop('bank-vote'):g} of {args.seeds} seeds; score thresholds "
+          + ", ".join(f"{c} >= {t:g}" for c, t in chosen.items()) + f"; written to {Path(args.work) / 'choices.json'}")
     return 0
 
 
