@@ -530,10 +530,12 @@ def critic_table(con) -> list[str]:
         n_decided, tp, fp, tn, fn = numbers[1:]
         extra = ["—", "—", "—"]
         if n_decided:
-            lo, hi = wilson_interval(tp, tp + fp)
             base = (tp + fn) / n_decided
-            extra = [f"{tp / (tp + fp):.2f} [{lo:.2f}, {hi:.2f}]" if tp + fp else "na", f"{base:.2f}",
-                     f"{2 * base / (1 + base):.2f}"]
+            precision = "na"  # nothing accepted
+            if tp + fp:
+                lo, hi = wilson_interval(tp, tp + fp)
+                precision = f"{tp / (tp + fp):.2f} [{lo:.2f}, {hi:.2f}]"
+            extra = [precision, f"{base:.2f}", f"{2 * base / (1 + base):.2f}"]
         lines.append(f"| {planner} | {family_title(family)} | " + " | ".join(
             "—" if v is None else str(v) for v in numbers) + " | " + " | ".join(extra) + " |")
     return lines

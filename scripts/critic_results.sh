@@ -24,7 +24,7 @@ export MUJOCO_GL="${MUJOCO_GL:-egl}"
 D="$OUT/$FAMILY/g$GAP"
 mkdir -p "$D"
 if [ "${SMOKE:-0}" = 1 ]; then
-    ATTEMPTS=8; S1=4; S2=4; CONFIG=micro; TRIALS=(--trials 2 --candidates 2)
+    ATTEMPTS=20; S1=4; S2=4; CONFIG=micro; TRIALS=(--trials 2 --candidates 2)  # 20: every variant has a train demo
 else
     ATTEMPTS=28; S1=1500; S2=1800; CONFIG=tiny; TRIALS=()
 fi

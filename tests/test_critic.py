@@ -136,6 +136,12 @@ def test_no_decision_trials_from_logs_to_the_critic_table(tmp_path: Path, monkey
     assert counts["| ours"].split(" | ")[2:] == ["4", "3", "1", "1", "1", "0", f"0.50 [{lo:.2f}, {hi:.2f}]", "0.33",
                                                  "0.50 |"]
     assert counts["| pi05"].split(" | ")[2:] == ["4", "0", "—", "—", "—", "—", "—", "—", "— |"]  # no decision
+    # a planner that accepted nothing: precision undefined beside its base rate (the quick demo's sim-only drawer)
+    con = duckdb.connect(str(db))
+    con.execute("UPDATE critic_scores SET tp = 0, fp = 0, tn = 2, fn = 1 WHERE planner = 'ours'")
+    rejecting = critic_table(con)
+    con.close()
+    assert any(line.startswith("| ours |") and line.endswith("| na | 0.33 | 0.50 |") for line in rejecting)
 
 
 def test_the_wilson_interval_matches_its_closed_form_values():

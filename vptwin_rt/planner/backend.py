@@ -56,8 +56,11 @@ class Verdict:
     feedback: str
     score: float  # closeness to success, for ranking candidates
     shortfall: list[float] | None = None  # world metres the failed action fell short by (from b_sim)
-    sim_score: float | None = None  # b_sim's and b_vp's own closeness (1 = comfortably passing); None: only
-    vp_score: float | None = None  # the boolean is known (a VLM verdict), `judge_scores` stands in
+    # b_sim's and b_vp's own closeness (1 = comfortably passing); None: only the boolean is known (a VLM verdict,
+    # or one from the judge node: the wire carries `score` alone), `judge_scores` stands in. Not compared: a
+    # verdict is the same verdict whether or not its parts' scores travelled with it
+    sim_score: float | None = field(default=None, compare=False)
+    vp_score: float | None = field(default=None, compare=False)
 
     def judge_scores(self) -> tuple[float, float | None]:
         """(b_sim's score, b_vp's score or None when no video was judged), the booleans where none was given."""
