@@ -316,3 +316,16 @@ def test_an_undecided_vlm_trial_does_not_stop_the_critic_run(tmp_path, kin, demo
     assert "4 undecided" in markdown([w], resamples=100)
     with pytest.raises(VPTwinError, match="no judged val candidates"):
         choose_thresholds(tmp_path / "w", "grasp_cup", 1.0)
+
+
+def test_a_damaged_work_folder_gets_one_line(tmp_path):
+    work = tmp_path / "w"
+    (work / "val").mkdir(parents=True)
+    (work / "build.json").write_text("{not json")
+    r = run_cli("critic", "report", str(work), "--out", str(tmp_path / "out"))
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "damaged build record" in r.stderr
+    (work / "build.json").write_text(json.dumps({"family": "grasp_cup", "gap": 1.0}))
+    (work / "val" / "critic-x.json").write_bytes(b"\xff\xfe")
+    r = run_cli("critic", "report", str(work), "--out", str(tmp_path / "out"))
+    assert r.returncode == 1 and "damaged trial rows file" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "out" / "report.md").exists()

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from collections import defaultdict
 from pathlib import Path
 
@@ -20,7 +19,7 @@ import numpy as np
 from evaluator.critic import bootstrap_over_groups, confusion_scores, roc_auc
 from vptwin_rt.critic import protocol
 from vptwin_rt.critic.pool import CRITICS
-from vptwin_rt.critic.run import TUNED, read_choices, read_rows
+from vptwin_rt.critic.run import TUNED, read_choices, read_json, read_rows
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text
 
@@ -35,7 +34,7 @@ def load_work(work: Path) -> dict:
     build_path = work / "build.json"
     if not build_path.is_file():
         raise VPTwinError(f"{work}: not a critic work folder (no build.json; vptwin critic run writes one)")
-    build = json.loads(build_path.read_text())
+    build = read_json(build_path, "build record")
     choices = read_choices(work)
     m = choices.get("bank_vote_m", {}).get("value")
     tuned = {c: v["value"] for c, v in choices.get("score_thresholds", {}).get("critics", {}).items()}

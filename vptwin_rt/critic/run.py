@@ -74,14 +74,20 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def read_json(path: Path, what: str) -> dict:
+    """A work folder's JSON record, or one line naming the file (a damaged or foreign file is no traceback)."""
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise VPTwinError(f"{path}: damaged {what} ({exc})") from None
+    if not isinstance(doc, dict):
+        raise VPTwinError(f"{path}: not a {what} (a JSON object was expected)")
+    return doc
+
+
 def read_choices(work: Path) -> dict:
     path = work / "choices.json"
-    if not path.is_file():
-        return {}
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise VPTwinError(f"{path}: damaged ({exc}); choose again (vptwin critic spread / choose)") from None
+    return read_json(path, "choices file; choose again (vptwin critic spread / choose)") if path.is_file() else {}
 
 
 def _write_choice(work: Path, key: str, value: dict) -> None:
@@ -186,10 +192,10 @@ def read_rows(work: Path, split: str) -> list[dict]:
     folder = work / split
     rows = []
     for path in sorted(folder.glob("critic-*.json")) if folder.is_dir() else []:
-        try:
-            rows += json.loads(path.read_text())["rows"]
-        except (json.JSONDecodeError, KeyError) as exc:
-            raise VPTwinError(f"{path}: damaged trial rows ({exc}); delete it to run that trial again") from None
+        doc = read_json(path, "trial rows file; delete it to run that trial again")
+        if not isinstance(doc.get("rows"), list):
+            raise VPTwinError(f"{path}: no rows; delete it to run that trial again")
+        rows += doc["rows"]
     return rows
 
 
@@ -238,7 +244,7 @@ def run_split(cfg: RunConfig, backend=None, predictor=None, echo=print, progress
     build = _build_record(cfg, spread, predictor.model_id, checkpoint)
     build_path = cfg.work / "build.json"
     if build_path.is_file():
-        before = json.loads(build_path.read_text())
+        before = read_json(build_path, "build record")
         differs = [k for k in build if before.get(k) != build[k]]
         if differs:
             raise VPTwinError(f"{build_path}: this run's {', '.join(differs)} differ from the earlier run's in this "
