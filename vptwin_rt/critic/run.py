@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import shlex
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
@@ -256,11 +256,10 @@ def run_split(cfg: RunConfig, backend=None, predictor=None, echo=print, progress
     note, strips = _note(cfg.demos, cfg.family)
     folder = cfg.work / cfg.split
     folder.mkdir(parents=True, exist_ok=True)
-    todo = [t for t in protocol.trials(cfg.family, cfg.split, cfg.trials)
-            if not (folder / f"{t.trial_id}.json").is_file()]
-    if len(todo) < len(protocol.trials(cfg.family, cfg.split, cfg.trials)):
-        echo(f"{cfg.split}: {len(protocol.trials(cfg.family, cfg.split, cfg.trials)) - len(todo)} trials done "
-             f"before, {len(todo)} to run")
+    every = protocol.trials(cfg.family, cfg.split, cfg.trials)
+    todo = [t for t in every if not (folder / f"{t.trial_id}.json").is_file()]
+    if len(todo) < len(every):
+        echo(f"{cfg.split}: {len(every) - len(todo)} trials done before, {len(todo)} to run")
     bar = progress_bar(total=len(todo) * cfg.candidates, desc=f"critic {cfg.family} g{cfg.gap:g} {cfg.split}",
                        unit="cand", disable=not progress)
     versions = package_versions()
@@ -315,6 +314,3 @@ def _row(cfg: RunConfig, setup: P.TrialSetup, cand: P.Candidate, outcome, versio
     row["vptwin_feedback"] = first.feedback if first is not None else ""
     return row
 
-
-def as_dict(cfg: RunConfig) -> dict:
-    return {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()}

@@ -59,6 +59,8 @@ def _run_args(p) -> None:
 @verb("critic", "run", args=_run_args,
       help="Run the protocol's trials of a split: candidate plans, every critic's verdict, the real outcomes")
 def run_cmd(args) -> int:
+    import dataclasses
+
     from vptwin_rt.critic.run import RunConfig, run_split
     from vptwin_rt.errors import VPTwinError
     from vptwin_rt.planner.chat import backend_from_args
@@ -80,7 +82,7 @@ def run_cmd(args) -> int:
         if args.predictor is None:
             raise VPTwinError("--reference-predictor needs --predictor (copy-last, sim-seed0 or module:factory)")
         predictor = load_predictor(args.predictor)
-        cfg = RunConfig(**{**cfg.__dict__, "predictor": None})
+        cfg = dataclasses.replace(cfg, predictor=None)
     rows = run_split(cfg, backend_from_args(args), predictor)
     judged = [r for r in rows if not r["undecided"]]
     print(f"{args.split}: {len({r['trial'] for r in rows})} trials, {len(rows)} candidates "
