@@ -52,7 +52,7 @@ def main() -> None:
         print(f"read only (baseline): {args.episodes * args.frames / read_s:8.1f} frames/s")
         for spec in ("copy-last", "sim-seed0"):
             start = time.perf_counter()
-            replay_logs(eps, ReplayConfig(predictor=spec, name=spec, out_dir=root / "pred"), progress=False)
+            replay_logs(ReplayConfig(logs=tuple(eps), predictor=spec, name=spec, out=root / "pred"), progress=False)
             seconds = time.perf_counter() - start
             ratio = read_s / seconds
             print(f"replay {spec:10s}: {predicted / seconds:8.1f} frames/s  ({ratio:.2f}x the read-only rate)")

@@ -23,11 +23,9 @@ provenance key `failure.onset` written by `vptwin failures`.
 from __future__ import annotations
 
 import json
-import os
 import random
 import time
-from collections.abc import Iterable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,32 +37,11 @@ from schemas import messages as m
 from schemas import topics
 from schemas.artifacts import PREDICTION_MARK, bank_path, bank_source, classify_path, prediction_path
 from schemas.records import SETTINGS, EpisodeMeta
+from vptwin_rt.config.evaluate import FAILED_POOL, START_MODES, ReplayConfig
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import content_key, file_sha256
 
-START_MODES = ("first", "perturbed")
-FAILED_POOL = "failed"  # context_seeds: each episode's failed rollouts, as its bank records them
 ONSET_KEY = "failure.onset"  # provenance key of the perturbation onset frame (vptwin_rt/twin/failures.py)
-
-
-@dataclass
-class ReplayConfig:
-    predictor: str  # spec: built-in name, checkpoint directory, or package.module:factory
-    name: str  # prediction stream name (topic /prediction/<name>/...)
-    out_dir: Path
-    context_k: int | None = None  # distinct rollouts shown (None: the whole conditioning set; 0: none)
-    start: str = "first"  # "first" or "perturbed" (failure episodes: the perturbation onset)
-    rollouts_dir: Path | None = None
-    setting: str | None = None  # which rollout bank to use when several exist
-    seed: int = 0  # evaluation seed: context draw and predictor noise
-    overwrite: bool = False
-    split: str | None = None  # only episodes of this split (None: all given)
-    context_frames: int = 1  # observed frames given to the predictor
-    context_seeds: list[int] | str | None = None  # restrict the rollout pool; FAILED_POOL: each bank's failed ones
-    context_label: str = ""  # names the pool in reports, e.g. "fail"
-    model_group: str = ""  # the model this run belongs to (several training seeds share one); default: name
-    predictor_options: dict[str, Any] = field(default_factory=dict)  # keywords for a plugin or checkpoint predictor
-    latent_cache: Path | None = None  # checkpoint predictors: keep encoded seed clips here (changes no frame)
 
 
 @dataclass
@@ -143,12 +120,11 @@ def resolve_episode(path: Path, setting: str | None, rollouts_dir: Path | None) 
     return EpisodeSource(meta.episode_id, meta, path, bank, False, path)
 
 
-def gather_sources(paths: Iterable[str | os.PathLike], config: ReplayConfig) -> tuple[list[EpisodeSource],
-                                                                                      list[ReplayResult]]:
+def gather_sources(config: ReplayConfig) -> tuple[list[EpisodeSource], list[ReplayResult]]:
     """One source per episode (an episode given with its bank counts once), in the order given."""
     sources: dict[str, EpisodeSource] = {}
     excluded: list[ReplayResult] = []
-    for path in expand_logs(paths):
+    for path in expand_logs(config.logs):
         if classify_path(path) in ("predictions", "partial"):
             continue
         with open_log(path) as log:
@@ -193,8 +169,8 @@ class Replayer:
         self.is_checkpoint = Path(config.predictor).is_dir()
         if self.is_checkpoint:  # the learned predictor selects and cycles the context itself, with the same rule
             options = {"context_k": config.context_k, "context_seed": config.seed,
-                       "context_ids": None if config.context_seeds == FAILED_POOL else config.context_seeds,
-                       "noise_seed": config.seed, "latent_cache": config.latent_cache,
+                       "context_ids": None if config.failed_pool else config.seed_pool,
+                       "noise_seed": config.seed, "latent_cache": config.latent_cache_dir,
                        **config.predictor_options}  # e.g. decoder_steps
         elif ":" in config.predictor:
             options = dict(config.predictor_options)
@@ -210,7 +186,7 @@ class Replayer:
         c = self.config
         parts = {"model_id": self.predictor.model_id, "checkpoint_hash": self.predictor.checkpoint_hash,
                  "spec": c.predictor, "context_k": c.context_k, "start": c.start, "seed": c.seed,
-                 "context_frames": c.context_frames, "context_seeds": c.context_seeds,
+                 "context_frames": c.context_frames, "context_seeds": c.seed_pool,
                  "options": c.predictor_options, "source_sha256": source_sha}
         return content_key(parts)
 
@@ -241,10 +217,10 @@ class Replayer:
             raise VPTwinError(f"{source.given}: {len(t_ns)} frames leave nothing to predict after frame "
                               f"{start} + {n_context} context frame(s)")
         only = self._pool(source)
-        if only is not None and c.context_seeds == FAILED_POOL and len(only) < max(c.context_k or 1, 1):
+        if only is not None and c.failed_pool and len(only) < max(c.context_k or 1, 1):
             return ReplayResult(source.given, None, "excluded", f"{len(only)} failed rollout(s) in its bank, "
                                 f"k={c.context_k or 1} asked for")
-        if self.is_checkpoint and c.context_seeds == FAILED_POOL:
+        if self.is_checkpoint and c.failed_pool:
             self.predictor.context_ids = only  # the learned predictor picks the k lowest-index of these itself
         seed_ids, seed_frames, rollouts_sha = self._context(source, t_ns, start, only)
         self._seed_rngs()
@@ -274,8 +250,8 @@ class Replayer:
 
     def _pool(self, source: EpisodeSource) -> list[int] | None:
         """The seeds the context may come from: the configured list, or the episode's failed rollouts."""
-        if self.config.context_seeds != FAILED_POOL:
-            return self.config.context_seeds
+        if not self.config.failed_pool:
+            return self.config.seed_pool
         from vptwin_rt.twin.bank import failed_seeds
 
         if source.rollouts_path is None or source.is_failure:
@@ -330,7 +306,7 @@ class Replayer:
         return {
             "n_context": str(n_context), "start": c.start, "eval_seed": str(c.seed),
             "context_seeds": ",".join(map(str, chosen)), "context_label": c.context_label,
-            "model_group": c.model_group or c.name, "uses_seeds": str(bool(self.predictor.uses_seeds)).lower(),
+            "model_group": c.model_group, "uses_seeds": str(bool(self.predictor.uses_seeds)).lower(),
             "setting": source.meta.setting, "rollouts_sha256": rollouts_sha, "replay_key": key,
             "predictor_options": json.dumps(c.predictor_options, sort_keys=True, default=str),
         }
@@ -376,17 +352,16 @@ def _existing(path: Path, name: str) -> tuple[str | None, int, bool]:
         return None, 0, True
 
 
-def replay_logs(paths: Iterable[str | os.PathLike], config: ReplayConfig, *, progress: bool = True,
-                ray: str | None = None) -> list[ReplayResult]:
-    """Replay every episode of `paths` through `config.predictor` (see module doc); with `ray` (an address or
-    `scaleout.LOCAL_RAY`) one Ray task per episode, each with this process's torch thread count."""
+def replay_logs(config: ReplayConfig, *, progress: bool = True) -> list[ReplayResult]:
+    """Replay every episode of `config.logs` through `config.predictor` (see module doc); with `config.ray` (an
+    address or `scaleout.LOCAL_RAY`) one Ray task per episode, each with this process's torch thread count."""
     from tqdm import tqdm
 
-    sources, results = gather_sources(paths, config)
+    sources, results = gather_sources(config)
     if not sources:
         raise VPTwinError("no episodes to replay" + (f" (all {len(results)} excluded: {results[0].reason})"
                                                      if results else ""))
-    if ray is None:
+    if config.ray is None:
         replayer = Replayer(config)  # checked and loaded once, before any episode
         done = (replayer.run(source) for source in sources)
     else:
@@ -395,7 +370,7 @@ def replay_logs(paths: Iterable[str | os.PathLike], config: ReplayConfig, *, pro
         from vptwin_rt.scaleout import run_jobs
 
         Replayer(config)  # a bad predictor or option fails here, in one line, before any task starts
-        done = run_jobs(replay_one, [(config, s) for s in sources], ray=ray, threads=torch.get_num_threads())
+        done = run_jobs(replay_one, [(config, s) for s in sources], ray=config.ray, threads=torch.get_num_threads())
     for result in tqdm(done, total=len(sources), desc=f"replay {config.name}", unit="episode",
                        disable=not progress):
         results.append(result)

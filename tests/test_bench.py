@@ -19,8 +19,9 @@ from tests.conftest import run_cli
 
 def _toy_bench(tmp_path: Path, calls: list[list[str]]):
     """A bench whose steps copy files: `split` per episode (item step), then `merge` over all outputs."""
-    from vptwin_rt.bench.pipeline import Bench, Step
+    from vptwin_rt.bench.executor import Step
     from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.bench.protocol import Bench
 
     src, out = tmp_path / "src", tmp_path / "out"
 
@@ -136,8 +137,9 @@ def test_an_interrupted_training_step_resumes_from_its_checkpoint_under_the_same
     """A training step cut short (a kill, a failed command) is run again with --resume when its key is the one
     it was cut short under and its output folder holds a checkpoint to go on from; under a changed key, or
     with nothing to go on from, it starts afresh; a finished step leaves no pending record."""
-    from vptwin_rt.bench.pipeline import Bench, Step
+    from vptwin_rt.bench.executor import Step
     from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.bench.protocol import Bench
     from vptwin_rt.errors import VPTwinError
 
     out, calls = tmp_path / "out", []
@@ -204,8 +206,9 @@ def _jobs_bench(out: Path, jobs: int, spawned: list[str]):
     import subprocess
     import sys
 
-    from vptwin_rt.bench.pipeline import Bench, Step
+    from vptwin_rt.bench.executor import Step
     from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.bench.protocol import Bench
 
     def spawn(argv: list[str], log: Path):
         spawned.append(argv[0])
@@ -249,8 +252,9 @@ def test_a_job_with_nothing_beside_it_gets_every_core_and_side_by_side_jobs_shar
     import subprocess
     import sys
 
-    from vptwin_rt.bench.pipeline import Bench, Step
+    from vptwin_rt.bench.executor import Step
     from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.bench.protocol import Bench
 
     monkeypatch.setattr("os.cpu_count", lambda: 4)
     out, spawned = tmp_path / "out", {}
@@ -314,7 +318,7 @@ def test_replay_keys_use_the_shared_content_key(tmp_path, episode):
     from replay.runner import ReplayConfig, Replayer
     from vptwin_rt.files import content_key
 
-    replayer = Replayer(ReplayConfig("copy-last", "c", tmp_path))
+    replayer = Replayer(ReplayConfig(logs=(), predictor="copy-last", name="c", out=tmp_path))
     parts = {"model_id": replayer.predictor.model_id, "checkpoint_hash": replayer.predictor.checkpoint_hash,
              "spec": "copy-last", "context_k": None, "start": "first", "seed": 0, "context_frames": 1,
              "context_seeds": None, "options": {}, "source_sha256": "abc"}
@@ -383,9 +387,9 @@ def test_replay_context_seeds_failed_reads_each_bank_and_skips_banks_with_too_fe
                     w.add_seed_frame(k, frame_time(i), synthetic_frame(i, seed=k + 1),
                                      SeedParams(k, setting="measured-catalog") if i == 0 else None)
     SeedEcho.seen.clear()
-    config = ReplayConfig("tests.test_bench:make_seed_echo", "fail", tmp_path / "pred", context_k=2,
-                          context_seeds=FAILED_POOL, context_label="fail")
-    results = {r.source.name: r for r in replay_logs([logs], config, progress=False)}
+    config = ReplayConfig(logs=(logs,), predictor="tests.test_bench:make_seed_echo", name="fail", out=tmp_path / "pred",
+                          context_k=2, context_seeds=FAILED_POOL, context_label="fail")
+    results = {r.source.name: r for r in replay_logs(config, progress=False)}
     assert results["a.mcap"].status == "written"
     assert results["b.mcap"].status == "excluded" and "1 failed rollout" in results["b.mcap"].reason
     assert SeedEcho.seen == [[2, 5]]  # the two lowest-index failed seeds of a, not 7
@@ -624,7 +628,7 @@ def test_bench_micro_end_to_end_then_cached_then_one_changed_episode(tmp_path):
     first = run_cli("bench", "--scale", "micro", "--out", out, "--jobs", "2", timeout=1800)
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
     assert "started beside 1 other step(s)" in first.stdout and any((out / ".bench" / "logs").glob("train__*.log"))
-    for command in ("$ vptwin record", "$ vptwin rollouts", "$ vptwin failures", "$ vptwin train --family",
+    for command in ("$ vptwin record", "$ vptwin rollouts", "$ vptwin failures", "$ vptwin train --stage 1 --family",
                     "--context none", "--context sim", "$ vptwin replay", "--context-seeds failed",
                     "--context-slots 3", "--failmix", "--start perturbed", "$ vptwin eval", "$ vptwin report"):
         assert command in first.stdout, command
@@ -692,8 +696,8 @@ def _rewrite_one_pixel(path: Path) -> None:
 
 def test_bench_commands_do_not_depend_on_the_callers_working_directory(tmp_path, monkeypatch):
     """Steps name files relative to the output folder, so their commands (and keys) are the same from any cwd."""
-    from vptwin_rt.bench.pipeline import Bench
     from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.bench.protocol import Bench
 
     printed = []
     for cwd in (tmp_path, tmp_path / "a" / "b"):
@@ -727,8 +731,8 @@ def test_a_changed_default_of_the_model_size_changes_every_training_steps_key(tm
     from dataclasses import dataclass
 
     from vptwin_rt.bench.cache import step_key
-    from vptwin_rt.bench.pipeline import Bench
     from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.bench.protocol import Bench
     from vptwin_rt.predictor import config as predictor_config
 
     def train_keys():
@@ -750,8 +754,8 @@ def test_a_changed_default_of_the_model_size_changes_every_training_steps_key(tm
 def test_small_scale_plan_and_planning_steps(tmp_path):
     """What the small scale trains and replays, and the planning steps: a wrong seed rule, a k-ablation on the
     wrong setting or a planner judging with the success-only model instead of the failure-aware one is caught."""
-    from vptwin_rt.bench.pipeline import Bench
     from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.bench.protocol import Bench
 
     scale = get_scale("small", ("grasp_cup", "wipe_table"))
     bench = Bench(scale, tmp_path / "out", planner_trials=3, echo=lambda line: None)
@@ -791,8 +795,8 @@ def test_small_scale_plan_and_planning_steps(tmp_path):
 def test_a_training_steps_checkpoint_to_resume_from_is_read_from_its_own_folder(tmp_path):
     """The small scale's training steps find an interrupted run's checkpoint in their own output folder (its
     step count toward the scale's steps), and a stage-2 step only on the stage 1 it started from."""
-    from vptwin_rt.bench.pipeline import Bench
     from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.bench.protocol import Bench
     from vptwin_rt.predictor import checkpoint as ckpt
     from vptwin_rt.predictor.config import make_config
 
@@ -840,7 +844,7 @@ def test_stamps_name_the_code_that_made_their_outputs_and_a_partly_redone_step_b
 
 _TERM_SCRIPT = """
 import pathlib, subprocess, sys
-from vptwin_rt.bench import pipeline, run_bench
+from vptwin_rt.bench import executor, protocol, run_bench
 
 out = pathlib.Path(sys.argv[1])
 def spawn(argv, log):  # a training step that runs until it is stopped
@@ -848,9 +852,9 @@ def spawn(argv, log):  # a training step that runs until it is stopped
     (out / "child.pid").write_text(str(child.pid))
     return child
 def steps(self):
-    return [pipeline.Step("train/x", "train x", {}, lambda _: ["train"], concurrent=True),
-            pipeline.Step("train/y", "train y", {}, lambda _: ["train"], concurrent=True)]
-pipeline._spawn, pipeline.Bench.steps = spawn, steps
+    return [executor.Step("train/x", "train x", {}, lambda _: ["train"], concurrent=True),
+            executor.Step("train/y", "train y", {}, lambda _: ["train"], concurrent=True)]
+executor._spawn, protocol.Bench.steps = spawn, steps
 try:
     run_bench("micro", out, jobs=2)
 except KeyboardInterrupt:

@@ -15,10 +15,11 @@ from scipy.stats import mannwhitneyu
 from evaluator.critic import bootstrap_over_groups, confusion_scores, roc_auc
 from tests.conftest import run_cli
 from tests.test_vlm_backend import Script
+from vptwin_rt.config.critic import CriticRunConfig
 from vptwin_rt.critic import pool as P
 from vptwin_rt.critic import protocol
 from vptwin_rt.critic.report import critic_table, load_work, markdown, paired_difference
-from vptwin_rt.critic.run import RunConfig, choose_thresholds, run_split
+from vptwin_rt.critic.run import choose_thresholds, run_split
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import OfflineBackend
 from vptwin_rt.planner.derive import derive_note
@@ -243,8 +244,8 @@ def test_threshold_choices_refuse_test_trials(tmp_path):
 
 def test_a_run_on_val_chooses_m_and_the_test_run_needs_both_choices(demos, tmp_path):
     work = tmp_path / "work"
-    cfg = RunConfig("grasp_cup", 1.0, "val", work, demos, None, trials=1, candidates=2, seeds=2, size=SIZE,
-                    spread=3.0)
+    cfg = CriticRunConfig(family="grasp_cup", gap=1.0, split="val", work=str(work), demos=str(demos), predictor=None,
+                          trials=1, candidates=2, seeds=2, size=SIZE, spread=3.0)
     sim0 = load_predictor("sim-seed0")
     test = dataclasses.replace(cfg, split="test", spread=None)
     with pytest.raises(VPTwinError, match="no pool spread chosen yet"):
@@ -306,8 +307,8 @@ def test_an_undecided_vlm_trial_does_not_stop_the_critic_run(tmp_path, kin, demo
     server = Script([(200, "no json here", 0)] * 8)
     try:
         backend = OpenAIBackend(ChatConfig(server.url, "test-vlm", timeout_s=5.0, retries=0, backoff_s=0), kin)
-        cfg = RunConfig("grasp_cup", 1.0, "val", tmp_path / "w", demos, None, trials=2, candidates=2, seeds=1,
-                        size=SIZE, spread=1.0)
+        cfg = CriticRunConfig(family="grasp_cup", gap=1.0, split="val", work=str(tmp_path / "w"), demos=str(demos),
+                              predictor=None, trials=2, candidates=2, seeds=1, size=SIZE, spread=1.0)
         rows = run_split(cfg, backend=backend, predictor=load_predictor("sim-seed0"), progress=False)
     finally:
         server.close()
@@ -316,6 +317,22 @@ def test_an_undecided_vlm_trial_does_not_stop_the_critic_run(tmp_path, kin, demo
     assert "4 undecided" in markdown([w], resamples=100)
     with pytest.raises(VPTwinError, match="no judged val candidates"):
         choose_thresholds(tmp_path / "w", "grasp_cup", 1.0)
+
+
+def test_the_critic_run_verb_counts_undecided_candidates_apart(tmp_path, demos, capsys):
+    """Its summary once summed the real outcomes of undecided rows (None) and died after writing them."""
+    from vptwin_rt.cli import main
+
+    server = Script([(200, "no json here", 0)] * 4)
+    try:
+        code = main(["critic", "run", "--family", "grasp_cup", "--work", str(tmp_path / "w"), "--demos", str(demos),
+                     "--trials", "1", "--candidates", "2", "--seeds", "1", "--size", str(SIZE), "--spread", "1",
+                     "--reference-predictor", "--predictor", "sim-seed0", "--backend", "openai", "--base-url",
+                     server.url, "--model", "test-vlm", "--vlm-retries", "0", "--vlm-timeout", "5"])
+    finally:
+        server.close()
+    assert code == 0
+    assert "1 trials, 2 candidates (2 undecided), 0 of the judged succeed" in capsys.readouterr().out
 
 
 def test_a_damaged_work_folder_gets_one_line(tmp_path):

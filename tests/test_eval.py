@@ -39,7 +39,8 @@ def _predictions(tmp_path: Path, n_episodes: int = 2, n: int = 12) -> list[Path]
     eps = [write_episode(tmp_path / f"ep{i}.mcap", n=n, seeds=2, episode_id=f"ep{i}") for i in range(n_episodes)]
     out = []
     for spec in ("copy-last", "sim-seed0"):
-        results = replay_logs(eps, ReplayConfig(predictor=spec, name=spec, out_dir=tmp_path / "pred"), progress=False)
+        results = replay_logs(ReplayConfig(logs=tuple(eps), predictor=spec, name=spec, out=tmp_path / "pred"),
+                              progress=False)
         out += [r.out for r in results]
     return out
 
@@ -95,9 +96,9 @@ def test_rerun_is_idempotent_and_changed_logs_replace_rows(tmp_path: Path, no_we
     E.evaluate([tmp_path / "pred"], _config(tmp_path, no_weights, force=True))
     assert _dump(tmp_path / "m.duckdb") == tables
     # re-replay one stream with 2 context frames: its rows are replaced, nobody else's change
-    config = ReplayConfig(predictor="sim-seed0", name="sim-seed0", out_dir=tmp_path / "pred", context_frames=2,
-                          overwrite=True)
-    replay_logs([tmp_path / "ep0.mcap"], config, progress=False)
+    config = ReplayConfig(logs=(tmp_path / "ep0.mcap",), predictor="sim-seed0", name="sim-seed0",
+                          out=tmp_path / "pred", context_frames=2, overwrite=True)
+    replay_logs(config, progress=False)
     third = E.evaluate([tmp_path / "pred"], _config(tmp_path, no_weights))
     assert len(third.scored) == 1
     after = _dump(tmp_path / "m.duckdb")
@@ -230,7 +231,8 @@ def test_damaged_trial_logs_are_refused_by_eval_and_the_planner_alike(tmp_path: 
 
 def test_default_size_resizes_both_sides(tmp_path: Path, no_weights) -> None:
     [ep] = [write_episode(tmp_path / "ep.mcap", n=4, seeds=1)]
-    [result] = replay_logs([ep], ReplayConfig(predictor="copy-last", name="c", out_dir=tmp_path / "p"), progress=False)
+    [result] = replay_logs(ReplayConfig(logs=(ep,), predictor="copy-last", name="c", out=tmp_path / "p"),
+                           progress=False)
     E.evaluate([result.out], E.EvalConfig(db=tmp_path / "m.duckdb", weights=no_weights, skip_unavailable=True,
                                           progress=False))
     with open_log(ep) as src:

@@ -28,8 +28,9 @@ def _replay(tmp_path: Path, episode_id: str, **options) -> Path:
     ep = tmp_path / f"{episode_id}.mcap"
     if not ep.exists():
         write_episode(ep, n=10, episode_id=episode_id)
-    config = ReplayConfig(predictor="copy-last", name="copy", out_dir=tmp_path / "pred", overwrite=True, **options)
-    return replay_logs([ep], config, progress=False)[0].out
+    config = ReplayConfig(logs=(ep,), predictor="copy-last", name="copy", out=tmp_path / "pred", overwrite=True,
+                          **options)
+    return replay_logs(config, progress=False)[0].out
 
 
 def _dump(db: Path) -> dict[str, list[tuple]]:

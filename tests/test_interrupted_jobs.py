@@ -34,18 +34,18 @@ def _interrupt_after(monkeypatch, method: str, calls: int) -> None:
 
 def test_interrupted_replay_resumes_to_a_complete_log(tmp_path, monkeypatch):
     episode = write_episode(tmp_path / "ep.mcap", n=12)
-    config = ReplayConfig(predictor="copy-last", name="copy", out_dir=tmp_path / "pred")
+    config = ReplayConfig(logs=(episode,), predictor="copy-last", name="copy", out=tmp_path / "pred")
     out = prediction_path(tmp_path / "pred", "ep", "copy")
     _interrupt_after(monkeypatch, "add_prediction_frame", 5)
     with pytest.raises(KeyboardInterrupt):
-        replay_logs([episode], config, progress=False)
+        replay_logs(config, progress=False)
     assert not out.exists() and partial_path(out).exists()  # not published: a resume cannot take it as done
     monkeypatch.undo()
 
-    [result] = replay_logs([episode], config, progress=False)
+    [result] = replay_logs(config, progress=False)
     assert result.status == "written" and result.n_frames == 11
     assert validate(out) == [] and not partial_path(out).exists()
-    [again] = replay_logs([episode], config, progress=False)
+    [again] = replay_logs(config, progress=False)
     assert again.status == "skipped"
 
 
@@ -53,8 +53,8 @@ def test_published_but_short_prediction_log_is_done_again(tmp_path):
     """A log under the final name with the right replay key but missing frames (e.g. published on Ctrl-C by an
     older version) is redone, not skipped."""
     episode = write_episode(tmp_path / "ep.mcap", n=12)
-    config = ReplayConfig(predictor="copy-last", name="copy", out_dir=tmp_path / "pred")
-    [first] = replay_logs([episode], config, progress=False)
+    config = ReplayConfig(logs=(episode,), predictor="copy-last", name="copy", out=tmp_path / "pred")
+    [first] = replay_logs(config, progress=False)
     with open_log(first.out) as log:
         meta, info = log.meta, log.prediction_info("copy")
         t, frames = log.prediction_frames("copy")
@@ -63,7 +63,7 @@ def test_published_but_short_prediction_log_is_done_again(tmp_path):
         for i in range(3):
             w.add_prediction_frame("copy", int(t[i]), frames[i], info=info if i == 0 else None)
 
-    [result] = replay_logs([episode], config, progress=False)
+    [result] = replay_logs(config, progress=False)
     assert result.status == "written"
     with open_log(first.out) as log:
         assert log.message_count("/prediction/copy/image") == 11

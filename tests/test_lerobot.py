@@ -312,7 +312,7 @@ def test_predictions_join_their_episode_as_a_camera(tmp_path: Path) -> None:
     from replay.runner import ReplayConfig, replay_logs
 
     ep = _smooth_episode(tmp_path / "ep.mcap", 8, 0)
-    [pred] = replay_logs([ep], ReplayConfig(predictor="copy-last", name="copy", out_dir=tmp_path / "pred"),
+    [pred] = replay_logs(ReplayConfig(logs=(ep,), predictor="copy-last", name="copy", out=tmp_path / "pred"),
                          progress=False)
     export_lerobot([ep, pred.out], tmp_path / "ds", progress=False)
     [result] = import_lerobot(tmp_path / "ds", tmp_path / "back", "grasp_cup", camera="pred_copy", progress=False)

@@ -37,15 +37,15 @@ PLUGIN = textwrap.dedent('''
 ''')
 
 
-def _config(out: Path, predictor: str, name: str, **kw) -> ReplayConfig:
-    return ReplayConfig(predictor=predictor, name=name, out_dir=out, **kw)
+def _config(logs: list[Path], out: Path, predictor: str, name: str, **kw) -> ReplayConfig:
+    return ReplayConfig(logs=tuple(logs), predictor=predictor, name=name, out=out, **kw)
 
 
 def test_builtins_write_valid_logs_at_source_timestamps(tmp_path: Path) -> None:
     ep = write_episode(tmp_path / "ep.mcap", n=12, seeds=3)
     source_sha = file_sha256(ep)
     for spec in ("copy-last", "sim-seed0"):
-        [result] = replay_logs([ep], _config(tmp_path / "pred", spec, spec), progress=False)
+        [result] = replay_logs(_config([ep], tmp_path / "pred", spec, spec), progress=False)
         assert result.status == "written" and result.n_frames == 11
         assert validate(result.out) == []
         with open_log(result.out) as log:
@@ -65,15 +65,15 @@ def test_builtins_write_valid_logs_at_source_timestamps(tmp_path: Path) -> None:
 
 def test_resumable_and_refuses_other_settings(tmp_path: Path) -> None:
     ep = write_episode(tmp_path / "ep.mcap", n=8, seeds=2)
-    config = _config(tmp_path / "pred", "sim-seed0", "sim")
-    [first] = replay_logs([ep], config, progress=False)
+    config = _config([ep], tmp_path / "pred", "sim-seed0", "sim")
+    [first] = replay_logs(config, progress=False)
     stamp = first.out.stat().st_mtime_ns
-    [again] = replay_logs([ep], config, progress=False)
+    [again] = replay_logs(config, progress=False)
     assert again.status == "skipped" and again.out.stat().st_mtime_ns == stamp
     with pytest.raises(VPTwinError, match="different model"):
-        replay_logs([ep], _config(tmp_path / "pred", "sim-seed0", "sim", context_frames=2), progress=False)
-    [replaced] = replay_logs([ep], _config(tmp_path / "pred", "sim-seed0", "sim", context_frames=2,
-                                           overwrite=True), progress=False)
+        replay_logs(_config([ep], tmp_path / "pred", "sim-seed0", "sim", context_frames=2), progress=False)
+    [replaced] = replay_logs(_config([ep], tmp_path / "pred", "sim-seed0", "sim", context_frames=2,
+                                     overwrite=True), progress=False)
     assert replaced.status == "written" and replaced.n_frames == 6
 
 
@@ -90,9 +90,9 @@ def test_plugin_factory_with_bank_next_to_episode(tmp_path: Path, monkeypatch) -
             for k in range(4):
                 w.add_seed_frame(k, frame_time(i), synthetic_frame(i, 32, seed=k + 1),
                                  SeedParams(k, setting="measured-catalog") if i == 0 else None)
-    config = _config(tmp_path / "pred", "my_predictor:make", "mean", context_k=2, seed=3,
-                     predictor_options={"bias": 1})
-    [result] = replay_logs([ep], config, progress=False)
+    config = _config([ep], tmp_path / "pred", "my_predictor:make", "mean", context_k=2, seed=3,
+                     predictor_option=("bias=1",))
+    [result] = replay_logs(config, progress=False)
     assert validate(result.out) == []
     with open_log(result.out) as log:
         _, frames = log.prediction_frames("mean")
@@ -114,7 +114,7 @@ def test_perturbed_start_on_failure_episode(tmp_path: Path) -> None:
             w.add_action(frame_time(i), np.zeros(14))
             for k in range(1, 4):
                 w.add_seed_frame(k, frame_time(i), synthetic_frame(i, seed=k), SeedParams(k) if i == 0 else None)
-    [result] = replay_logs([path], _config(tmp_path / "pred", "copy-last", "copy", start="perturbed"),
+    [result] = replay_logs(_config([path], tmp_path / "pred", "copy-last", "copy", start="perturbed"),
                            progress=False)
     with open_log(result.out) as log:
         t, frames = log.prediction_frames("copy")
@@ -124,9 +124,9 @@ def test_perturbed_start_on_failure_episode(tmp_path: Path) -> None:
     # a success episode has no onset: excluded, and sim-seed0 cannot run on failure context (seeds 1..10)
     ep = write_episode(tmp_path / "ok.mcap", n=8, seeds=2)
     with pytest.raises(VPTwinError, match="all 1 excluded"):
-        replay_logs([ep], _config(tmp_path / "pred", "copy-last", "copy", start="perturbed"), progress=False)
+        replay_logs(_config([ep], tmp_path / "pred", "copy-last", "copy", start="perturbed"), progress=False)
     with pytest.raises(VPTwinError, match="seed 0"):
-        replay_logs([path], _config(tmp_path / "pred", "sim-seed0", "sim"), progress=False)
+        replay_logs(_config([path], tmp_path / "pred", "sim-seed0", "sim"), progress=False)
 
 
 def test_cli_replay_and_one_line_errors(tmp_path: Path) -> None:

@@ -24,10 +24,11 @@ def _build_db(tmp_path: Path, monkeypatch) -> Path:
     monkeypatch.delenv("VPTWIN_WEIGHTS_DIR", raising=False)
     eps = [write_episode(tmp_path / f"{fam}{i}.mcap", n=12, seeds=3, family=fam, episode_id=f"{fam}{i}")
            for fam in ("grasp_cup", "open_close_drawer") for i in range(2)]
-    replay_logs(eps, ReplayConfig(predictor="copy-last", name="copy", out_dir=tmp_path / "pred"), progress=False)
+    replay_logs(ReplayConfig(logs=tuple(eps), predictor="copy-last", name="copy", out=tmp_path / "pred"),
+                progress=False)
     for k in (1, 2, 3):  # sim-seed0 shown k rollouts, seed 0 always in the pool: a context-count ablation
-        replay_logs(eps, ReplayConfig(predictor="sim-seed0", name=f"sim-k{k}", model_group="sim", context_k=k,
-                                      context_seeds=[0, 1, 2][:max(k, 1)], out_dir=tmp_path / "pred"),
+        replay_logs(ReplayConfig(logs=tuple(eps), predictor="sim-seed0", name=f"sim-k{k}", model="sim", context_k=k,
+                                 context_seeds=",".join(map(str, [0, 1, 2][:max(k, 1)])), out=tmp_path / "pred"),
                     progress=False)
     trials = tmp_path / "trials.mcap"
     with EpisodeWriter(trials, EpisodeMeta("trials", "grasp_cup")) as w:

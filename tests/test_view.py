@@ -122,7 +122,7 @@ def test_predictions_are_shown_beside_their_ground_truth_with_psnr(tmp_path):
     from replay.runner import ReplayConfig, replay_logs
 
     ep = write_episode(tmp_path / "src" / "ep.mcap", n=12)
-    [result] = replay_logs([ep], ReplayConfig(predictor="copy-last", name="copy", out_dir=tmp_path / "pred"),
+    [result] = replay_logs(ReplayConfig(logs=(ep,), predictor="copy-last", name="copy", out=tmp_path / "pred"),
                            progress=False)
     with open_log(ep) as log:
         real = log.frames()[1]

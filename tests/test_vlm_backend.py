@@ -16,8 +16,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from vptwin_rt.config.common import BackendOptions
 from vptwin_rt.errors import VPTwinError
-from vptwin_rt.planner.chat import API_KEY_ENV, ChatClient, ChatConfig, config_from_args, extract_json
+from vptwin_rt.planner.chat import API_KEY_ENV, ChatClient, ChatConfig, extract_json
 
 PLAN_SCHEMA = {"type": "object", "required": ["substage", "steps", "rationale"],
                "properties": {"substage": {"type": "integer"}, "rationale": {"type": "string"},
@@ -283,18 +284,19 @@ def test_the_vlm_scene_parser_gives_reconstruct_its_slot(serve):
 
 
 def test_backend_flags_give_one_clear_line():
-    args = lambda **kw: SimpleNamespace(**{"backend": "openai", "base_url": None, "model": None,  # noqa: E731
-                                           "vlm_timeout": 5.0, "vlm_retries": 2, **kw})
-    assert config_from_args(args(backend="offline")) is None
+    # the options check themselves when made (`__post_init__` calls `chat()`), so each is made inside the raises
+    chat = lambda **kw: BackendOptions(**{"backend": "openai", "vlm_timeout": 5.0, "vlm_retries": 2,  # noqa: E731
+                                          **kw}).chat()
+    assert chat(backend="offline") is None
     with pytest.raises(VPTwinError, match="needs --base-url"):
-        config_from_args(args())
+        chat()
     with pytest.raises(VPTwinError, match="--model is required"):
-        config_from_args(args(base_url="http://127.0.0.1:1/v1"))
+        chat(base_url="http://127.0.0.1:1/v1")
     with pytest.raises(VPTwinError, match="http"):
-        config_from_args(args(base_url="127.0.0.1:8000", model="m"))
+        chat(base_url="127.0.0.1:8000", model="m")
     with pytest.raises(VPTwinError, match="need --backend openai"):
-        config_from_args(args(backend="offline", model="m"))
-    config = config_from_args(args(base_url="http://user:pw@127.0.0.1:8000/v1/", model="m"))
+        chat(backend="offline", model="m")
+    config = chat(base_url="http://user:pw@127.0.0.1:8000/v1/", model="m")
     assert config.endpoint == "http://user:pw@127.0.0.1:8000/v1/chat/completions"
     assert config.safe_endpoint == "http://127.0.0.1:8000/v1/chat/completions"
 

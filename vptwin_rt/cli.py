@@ -1,6 +1,7 @@
 """`vptwin` — the one command-line entry point. Each verb is a thin shell over a library call.
 
-Every verb registers itself with `@verb(...)`; its handler takes the parsed args and returns an exit code.
+Every verb registers itself with `@verb(..., config=Cls)`: its options are the config dataclass `Cls`
+(`vptwin_rt/config/`), its handler takes the config built from the parsed arguments and returns an exit code.
 User errors (`VPTwinError`) print one line `vptwin <verb>: <message>` on stderr and exit 1, never a traceback.
 """
 
@@ -10,33 +11,36 @@ import argparse
 import sys
 from collections.abc import Callable
 
+from vptwin_rt.config import add_arguments, from_namespace, to_argv
 from vptwin_rt.errors import VPTwinError
 
-_VERBS: list[tuple[tuple[str, ...], str, Callable[[argparse.ArgumentParser], None], Callable]] = []
+_VERBS: list[tuple[tuple[str, ...], str, type, Callable]] = []
+VERB_OF: dict[type, tuple[str, ...]] = {}  # config class -> the verb it configures
 
 
-def verb(*path: str, help: str, args: Callable[[argparse.ArgumentParser], None] = lambda p: None):
-    """Register a handler for `vptwin PATH...`; `args` adds the verb's arguments to its parser."""
+def verb(*path: str, help: str, config: type):
+    """Register a handler for `vptwin PATH...` whose options are the config dataclass `config`."""
 
-    def register(fn: Callable[[argparse.Namespace], int]):
-        _VERBS.append((path, help, args, fn))
+    def register(fn: Callable):
+        _VERBS.append((path, help, config, fn))
+        VERB_OF[config] = path
         return fn
 
     return register
 
 
-def add_latent_cache_arg(parser: argparse.ArgumentParser) -> None:
-    """`--latent-cache DIR`, shared by train and replay (vptwin_rt/predictor/latents.py)."""
-    parser.add_argument("--latent-cache", metavar="DIR",
-                        help="keep clips encoded by the stage-1 encoder in DIR and reuse them (models sharing one "
-                             "stage 1 encode each clip once; ~16 KiB per frame at 128 px; changes no result)")
+def command(config) -> list[str]:
+    """The `vptwin` arguments that run `config`'s verb with it: the words a user would type."""
+    if type(config) not in VERB_OF:
+        _load_verbs()
+    return [*VERB_OF[type(config)], *to_argv(config)]
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vptwin", description=__doc__.splitlines()[0])
     subparsers = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
     groups: dict[str, argparse._SubParsersAction] = {}
-    for path, help_text, add_args, fn in _VERBS:
+    for path, help_text, config, fn in _VERBS:
         parent = subparsers
         for depth, name in enumerate(path[:-1]):
             key = " ".join(path[: depth + 1])
@@ -45,8 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
                 groups[key] = group.add_subparsers(dest=f"verb_{depth + 1}", required=True, metavar="VERB")
             parent = groups[key]
         sub = parent.add_parser(path[-1], help=help_text, description=help_text)
-        add_args(sub)
-        sub.set_defaults(handler=fn, verb_name=" ".join(path))
+        add_arguments(sub, config)
+        sub.set_defaults(handler=fn, config=config, verb_name=" ".join(path))
     return parser
 
 
@@ -55,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.handler(args) or 0)
+        return int(args.handler(from_namespace(args.config, args)) or 0)
     except VPTwinError as exc:
         print(f"vptwin {args.verb_name}: {exc}", file=sys.stderr)
         return 1
@@ -77,8 +81,8 @@ def _load_verbs() -> None:
 
 # One line per module that defines verbs. Keep in the order they appear in `vptwin --help`.
 _VERB_MODULES: list[str] = [
-    "vptwin_rt.verbs.demo",
     "vptwin_rt.verbs.bench",
+    "vptwin_rt.verbs.demo",
     "vptwin_rt.verbs.record",
     "vptwin_rt.verbs.log",
     "vptwin_rt.verbs.data",

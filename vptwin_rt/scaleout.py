@@ -23,12 +23,6 @@ from vptwin_rt.errors import VPTwinError
 LOCAL_RAY = "local"  # `--ray` without an address
 
 
-def add_ray_arg(parser) -> None:
-    parser.add_argument("--ray", nargs="?", const=LOCAL_RAY, default=None, metavar="ADDRESS",
-                        help="run the per-episode jobs as Ray tasks: a local Ray started on demand, or the cluster "
-                             "at ADDRESS (e.g. ray://head:10001); needs `pip install -e .[ray]`")
-
-
 def run_jobs(fn: Callable[..., Any], jobs: Sequence[tuple], *, workers: int = 1, ray: str | None = None,
              threads: int | None = None) -> Iterator[Any]:
     """fn(*job) for every job, yielded in the order of `jobs`. `fn` must be a module-level function (it is

@@ -5,8 +5,8 @@ import sys
 from pathlib import Path
 
 from recorder.signals import graceful_termination
-from vptwin_rt.bench.pipeline import Bench
 from vptwin_rt.bench.plan import get_scale
+from vptwin_rt.bench.protocol import Bench
 
 DRAWER_FM = "train/open_close_drawer/vlm-authored/failmix-s0"
 BLOCK = [DRAWER_FM, "plan/grasp_cup/vptwin", "plan/open_close_drawer/vptwin", "plan/grasp_cup/sim-only",

@@ -1,6 +1,7 @@
 """The bench: the paper's video-prediction protocol on the proxy-real world as one resumable pipeline.
 
-`plan` holds the scales, `cache` the content keys and stamps that say a step is done, `pipeline` the steps.
+`plan` holds the scales, `protocol` the steps (each a verb's config), `executor` runs them, with `cache` (the
+content keys and stamps that say a step is done).
 `run_bench` is what `vptwin bench` and `vptwin demo` call.
 """
 
@@ -17,8 +18,8 @@ def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = 
               threads: int | None = None, train_seeds: tuple[int, ...] | None = None, jobs: int = 1) -> int:
     """Run (or with `dry_run` print and check) the bench of `scale_name` into `out`; returns 0.
     `train_seeds` replaces the scale's training seeds (the demo trains one)."""
-    from vptwin_rt.bench.pipeline import Bench, check_config
     from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.bench.protocol import Bench, check_config
 
     stream = stream or sys.stdout
 
@@ -32,12 +33,6 @@ def run_bench(scale_name: str, out: Path, *, families: tuple[str, ...] | None = 
     scale = get_scale(scale_name, families)
     if train_seeds is not None:
         scale = replace(scale, train_seeds=tuple(train_seeds))
-    if threads is not None and threads < 1:
-        raise VPTwinError(f"--threads must be at least 1, got {threads}")
-    if jobs < 1:
-        raise VPTwinError(f"--jobs must be at least 1, got {jobs}")
-    if planner_trials < 0:
-        raise VPTwinError(f"--planner-trials must be 0 or more, got {planner_trials}")
     bench = Bench(scale, Path(out), planner_trials=planner_trials, recording=recording, echo=echo, threads=threads,
                   jobs=jobs)
     echo(f"bench scale {scale.name}: families {', '.join(scale.families)}; settings {', '.join(scale.settings)}; "

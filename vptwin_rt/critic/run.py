@@ -17,9 +17,8 @@ from __future__ import annotations
 import json
 import shlex
 import sys
-from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,7 +26,10 @@ from vptwin_rt.critic import pool as P
 from vptwin_rt.critic import protocol
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text, file_sha256
-from vptwin_rt.provenance import code_version
+from vptwin_rt.provenance import code_version, library_versions
+
+if TYPE_CHECKING:
+    from vptwin_rt.config.critic import CriticRunConfig, CriticSpreadConfig
 
 SPREADS = (1.0, 2.0, 3.0, 4.0, 6.0)  # --spread values the calibration tries, smallest first
 FAIL_SHARE = (0.3, 0.7)  # the pool's failure share the spread is chosen for (on val)
@@ -35,43 +37,25 @@ CALIBRATION_TRIALS = 10
 PACKAGES = ("mujoco", "numpy", "scipy", "torch", "opencv-python-headless")
 
 
-@dataclass(frozen=True)
-class RunConfig:
-    family: str
-    gap: float
-    split: str
-    work: Path
-    demos: Path
-    predictor: str | None  # a stage-2 VPTwin-Core checkpoint (None: the spread calibration, which judges nothing)
-    trials: int | None = None  # the protocol's first N trials of the split (default: all 30)
-    candidates: int = protocol.CANDIDATES
-    seeds: int = 10
-    size: int = 64
-    spread: float | None = None  # None: the val-chosen one from choices.json
-
-    def check(self) -> None:
-        if self.family not in P.OBJECT_KIND:
-            raise VPTwinError(f"the critic experiment covers {', '.join(P.OBJECT_KIND)}, not {self.family!r}")
-        if self.split not in protocol.SPLITS:
-            raise VPTwinError(f"--split must be one of {', '.join(protocol.SPLITS)}, got {self.split!r}")
-        if self.candidates < 2:
-            raise VPTwinError(f"--candidates must be at least 2, got {self.candidates}")
-        if not 1 <= self.seeds <= 10:
-            raise VPTwinError(f"--seeds must be 1..10, got {self.seeds}")
-        if self.spread is not None and not (np.isfinite(self.spread) and self.spread > 0):
-            raise VPTwinError(f"--spread must be a positive number, got {self.spread}")
-        if not self.demos.is_dir():
-            raise VPTwinError(f"--demos {self.demos}: not a folder of recorded demonstrations")
+def _check(cfg: CriticSpreadConfig | CriticRunConfig, seeds: int = 1, spread: float | None = None) -> None:
+    """What the experiment can run: its families and splits, two candidates or more, 1..10 seeds, a positive
+    spread and a folder of demonstrations (a spread calibration has no --seeds or --spread)."""
+    if cfg.family not in P.OBJECT_KIND:
+        raise VPTwinError(f"the critic experiment covers {', '.join(P.OBJECT_KIND)}, not {cfg.family!r}")
+    if cfg.split not in protocol.SPLITS:
+        raise VPTwinError(f"--split must be one of {', '.join(protocol.SPLITS)}, got {cfg.split!r}")
+    if cfg.candidates < 2:
+        raise VPTwinError(f"--candidates must be at least 2, got {cfg.candidates}")
+    if not 1 <= seeds <= 10:
+        raise VPTwinError(f"--seeds must be 1..10, got {seeds}")
+    if spread is not None and not (np.isfinite(spread) and spread > 0):
+        raise VPTwinError(f"--spread must be a positive number, got {spread}")
+    if not cfg.demos_dir.is_dir():
+        raise VPTwinError(f"--demos {cfg.demos}: not a folder of recorded demonstrations")
 
 
 def package_versions() -> dict[str, str]:
-    out = {}
-    for name in PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "absent"
-    return out
+    return library_versions(PACKAGES)
 
 
 def read_json(path: Path, what: str) -> dict:
@@ -103,13 +87,15 @@ def _refuse_test(split: str, what: str) -> None:
                           "once, at the end, with the val choices)")
 
 
-def _backend(spread: float, backend=None):
+def _backend(spread: float, backend=None, vlm=None):
+    """`backend` (default: the one the `BackendOptions` `vlm` ask for, else the offline rules) at `spread`, and
+    the arms' kinematics."""
     from vptwin_rt.planner.backend import OfflineBackend
     from vptwin_rt.world import ik as ikm
     from vptwin_rt.world import rig
 
     kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
-    backend = backend or OfflineBackend(kin)
+    backend = backend or (vlm.planner_backend(kin) if vlm is not None else OfflineBackend(kin))
     backend.spread_scale, backend.spread_floor_m = spread, spread * P.SPREAD_FLOOR_M
     return backend, kin
 
@@ -121,19 +107,20 @@ def _note(demos: Path, family: str):
     return note, load_strips(demos, note)
 
 
-def calibrate_spread(family: str, gap: float, demos: Path, work: Path, split: str = "val",
-                     trials: int = CALIBRATION_TRIALS, candidates: int = protocol.CANDIDATES, size: int = 64,
-                     spreads: tuple[float, ...] = SPREADS, echo=print) -> float:
+def calibrate_spread(cfg: CriticSpreadConfig, spreads: tuple[float, ...] = SPREADS, echo=print) -> float:
     """The smallest --spread whose pool fails in the proxy-real world at a share within FAIL_SHARE on the first
-    `trials` val trials (else the one closest to half); written to choices.json with every share measured."""
-    _refuse_test(split, "the pool spread")
-    RunConfig(family, gap, split, work, demos, None, trials, candidates, 1, size, 1.0).check()
-    note, strips = _note(demos, family)
+    `cfg.trials` val trials (default CALIBRATION_TRIALS; else the one closest to half); written to choices.json
+    with every share measured."""
+    _refuse_test(cfg.split, "the pool spread")
+    _check(cfg)
+    family, gap, work, candidates, size = cfg.family, cfg.gap, cfg.work_dir, cfg.candidates, cfg.size
+    trials = cfg.trials or CALIBRATION_TRIALS
+    note, strips = _note(cfg.demos_dir, family)
     shares: dict[str, float] = {}
     for spread in spreads:
         backend, kin = _backend(spread)
         outcomes = []
-        for trial in protocol.trials(family, split, trials):
+        for trial in protocol.trials(family, cfg.split, trials):
             setup = P.setup_trial(trial, size, gap, backend, work / "twins")
             for cand in P.build_candidates(setup, backend, None, note, strips, candidates, 1, size, work / "twins",
                                            kin, judge=False):
@@ -199,9 +186,10 @@ def read_rows(work: Path, split: str) -> list[dict]:
     return rows
 
 
-def _build_record(cfg: RunConfig, spread: float, model_id: str, checkpoint: str) -> dict:
+def _build_record(cfg: CriticRunConfig, spread: float, model_id: str, checkpoint: str) -> dict:
+    """What build.json records of a run (the keys every earlier build.json has: val and test compare them)."""
     return {"family": cfg.family, "gap": cfg.gap, "predictor": model_id, "checkpoint_sha256": checkpoint,
-            "demos": sorted(p.name for p in cfg.demos.glob("*.mcap")), "spread": spread, "seeds": cfg.seeds,
+            "demos": sorted(p.name for p in cfg.demos_dir.glob("*.mcap")), "spread": spread, "seeds": cfg.seeds,
             "size": cfg.size, "candidates": cfg.candidates}
 
 
@@ -214,24 +202,36 @@ def _checkpoint_hash(predictor: str) -> str:
     return file_sha256(path)
 
 
-def run_split(cfg: RunConfig, backend=None, predictor=None, echo=print, progress: bool = True) -> list[dict]:
-    """Every trial of the split (resuming: a trial whose rows are on disk is skipped), then all the rows."""
+def run_split(cfg: CriticRunConfig, backend=None, predictor=None, echo=print, progress: bool = True) -> list[dict]:
+    """Every trial of the split (resuming: a trial whose rows are on disk is skipped), then all the rows.
+
+    `backend` (default: the one `cfg.vlm` asks for) proposes and judges; `predictor` (default: the --predictor
+    checkpoint, or with --reference-predictor the reference predictor it names) is what b_vp judges with."""
     from vptwin_rt.planner.derive import check_checkpoint
     from vptwin_rt.planner.judge import load_judge_predictor
     from vptwin_rt.planner.trial import vlm_records
     from vptwin_rt.progress import progress_bar
     from vptwin_rt.world.proxy_real import T0_NS
 
-    cfg.check()
-    choices = read_choices(cfg.work)
+    if cfg.threads is not None:
+        import torch
+
+        torch.set_num_threads(cfg.threads)
+    if predictor is None and cfg.reference_predictor:
+        from vptwin_rt.predictor.interface import load_predictor
+
+        predictor = load_predictor(cfg.predictor)
+    _check(cfg, cfg.seeds, cfg.spread)
+    work = cfg.work_dir
+    choices = read_choices(work)
     spread = cfg.spread if cfg.spread is not None else choices.get("spread", {}).get("value")
     if spread is None:
-        raise VPTwinError(f"{cfg.work}: no pool spread chosen yet; run `vptwin critic spread` on val first (or "
+        raise VPTwinError(f"{work}: no pool spread chosen yet; run `vptwin critic spread` on val first (or "
                           "give --spread for a val run)")
     if cfg.split == "test":
         missing = [k for k in ("spread", "bank_vote_m") if k not in choices]
         if missing or cfg.spread is not None and cfg.spread != choices["spread"]["value"]:
-            raise VPTwinError(f"{cfg.work}: the test trials run once, with the val choices; "
+            raise VPTwinError(f"{work}: the test trials run once, with the val choices; "
                               + (f"choose {' and '.join(missing)} on val first" if missing
                                  else "--spread differs from the val-chosen one"))
     if predictor is None:
@@ -239,10 +239,10 @@ def run_split(cfg: RunConfig, backend=None, predictor=None, echo=print, progress
             raise VPTwinError("--predictor is required: the failure-aware VPTwin-Core checkpoint b_vp judges with")
         check_checkpoint(cfg.predictor, cfg.family)
         predictor = load_judge_predictor(cfg.predictor)
-    checkpoint = _checkpoint_hash(cfg.predictor) if cfg.predictor else predictor.model_id
-    backend, kin = _backend(spread, backend)
+    checkpoint = _checkpoint_hash(cfg.checkpoint) if cfg.checkpoint else predictor.model_id
+    backend, kin = _backend(spread, backend, cfg.vlm)
     build = _build_record(cfg, spread, predictor.model_id, checkpoint)
-    build_path = cfg.work / "build.json"
+    build_path = work / "build.json"
     if build_path.is_file():
         before = read_json(build_path, "build record")
         differs = [k for k in build if before.get(k) != build[k]]
@@ -250,11 +250,11 @@ def run_split(cfg: RunConfig, backend=None, predictor=None, echo=print, progress
             raise VPTwinError(f"{build_path}: this run's {', '.join(differs)} differ from the earlier run's in this "
                               "work folder (val and test must share one model build); use another --work")
     else:
-        cfg.work.mkdir(parents=True, exist_ok=True)
+        work.mkdir(parents=True, exist_ok=True)
         atomic_write_text(build_path, json.dumps({**build, "code_version": code_version(),
                                                   "packages": package_versions()}, indent=1) + "\n")
-    note, strips = _note(cfg.demos, cfg.family)
-    folder = cfg.work / cfg.split
+    note, strips = _note(cfg.demos_dir, cfg.family)
+    folder = work / cfg.split
     folder.mkdir(parents=True, exist_ok=True)
     every = protocol.trials(cfg.family, cfg.split, cfg.trials)
     todo = [t for t in every if not (folder / f"{t.trial_id}.json").is_file()]
@@ -268,7 +268,7 @@ def run_split(cfg: RunConfig, backend=None, predictor=None, echo=print, progress
             provenance = {"experiment": "critic", "gap": f"{cfg.gap:g}", "spread": f"{spread:g}",
                           "predictor": predictor.model_id, "backend": backend.backend_id}
             try:
-                setup = P.setup_trial(trial, cfg.size, cfg.gap, backend, cfg.work / "twins")
+                setup = P.setup_trial(trial, cfg.size, cfg.gap, backend, work / "twins")
             except VPTwinError as exc:  # a VLM that gave up on RECONSTRUCT: the trial is undecided, the batch goes on
                 calls = vlm_records(backend, trial.trial_id, T0_NS)
                 if not calls:
@@ -280,7 +280,7 @@ def run_split(cfg: RunConfig, backend=None, predictor=None, echo=print, progress
                 bar.update(cfg.candidates)
                 continue
             pool = P.build_candidates(setup, backend, predictor, note, strips, cfg.candidates, cfg.seeds, cfg.size,
-                                      cfg.work / "twins", kin, progress=lambda: bar.update(1))
+                                      work / "twins", kin, progress=lambda: bar.update(1))
             rows = []
             for cand in pool:
                 path = folder / f"{trial.trial_id}-c{cand.index}.mcap"
@@ -289,10 +289,11 @@ def run_split(cfg: RunConfig, backend=None, predictor=None, echo=print, progress
             atomic_write_text(folder / f"{trial.trial_id}.json", json.dumps({"rows": rows}, indent=1) + "\n")
     finally:
         bar.close()
-    return read_rows(cfg.work, cfg.split)
+    return read_rows(work, cfg.split)
 
 
-def _base_row(cfg: RunConfig, t: protocol.Trial, candidate: int, undecided: str, versions: dict[str, str]) -> dict:
+def _base_row(cfg: CriticRunConfig, t: protocol.Trial, candidate: int, undecided: str,
+              versions: dict[str, str]) -> dict:
     return {"family": t.family, "gap": cfg.gap, "split": t.split, "trial": t.trial_id, "trial_seed": t.seed,
             "placement": t.placement, "variant": t.variant, "slot": "", "perception_gap_mm": None,
             "candidate": candidate, "real_success": None, "real_failure_mode": "", "undecided": undecided,
@@ -301,7 +302,7 @@ def _base_row(cfg: RunConfig, t: protocol.Trial, candidate: int, undecided: str,
             "vptwin_feedback": "", "code_version": code_version(), **{f"pkg_{k}": v for k, v in versions.items()}}
 
 
-def _row(cfg: RunConfig, setup: P.TrialSetup, cand: P.Candidate, outcome, versions: dict[str, str]) -> dict:
+def _row(cfg: CriticRunConfig, setup: P.TrialSetup, cand: P.Candidate, outcome, versions: dict[str, str]) -> dict:
     row = _base_row(cfg, setup.trial, cand.index, cand.undecided, versions)
     row.update({"slot": setup.slot, "perception_gap_mm": round(setup.perception_gap_mm, 3),
                 "bank_seeds": len(cand.bank), "bank_successes": int(sum(cand.bank))})

@@ -83,53 +83,6 @@ class ChatConfig:
         return urllib.parse.urlunsplit(url._replace(netloc=url.hostname + (f":{url.port}" if url.port else "")))
 
 
-def add_backend_args(p, *, what: str = "the planner's propose / judge / refine and the scene parse") -> None:
-    """`--backend offline|openai --base-url URL --model NAME --vlm-timeout S --vlm-retries N` on a verb."""
-    p.add_argument("--backend", default="offline", choices=BACKENDS,
-                   help=f"who does {what}: offline rules (default) or an OpenAI-compatible VLM server")
-    p.add_argument("--base-url", default=None,
-                   help="with --backend openai: the server's API root, e.g. http://127.0.0.1:8000/v1 (POST "
-                        "{base-url}/chat/completions); the API key, if the server needs one, is read from "
-                        f"${API_KEY_ENV}")
-    p.add_argument("--model", default=None, help="with --backend openai: the model name to request")
-    p.add_argument("--vlm-timeout", type=float, default=120.0, help="seconds per VLM request (default 120)")
-    p.add_argument("--vlm-retries", type=int, default=2,
-                   help="extra attempts per VLM call after a bad reply, timeout or server error (default 2)")
-
-
-def config_from_args(args) -> ChatConfig | None:
-    """The chat config a verb's `add_backend_args` flags ask for; None for the offline backend."""
-    if args.backend == "offline":
-        if args.base_url or args.model:
-            raise VPTwinError("--base-url and --model need --backend openai")
-        return None
-    if not args.base_url:
-        raise VPTwinError("--backend openai needs --base-url (e.g. http://127.0.0.1:8000/v1)")
-    return ChatConfig(args.base_url, args.model or "", timeout_s=args.vlm_timeout, retries=args.vlm_retries).check()
-
-
-def backend_from_args(args, kin=None):
-    """The planner backend the `add_backend_args` flags ask for: the offline rules or the OpenAI-compatible VLM."""
-    from vptwin_rt.planner.backend import OfflineBackend
-    from vptwin_rt.world import ik as ikm
-    from vptwin_rt.world import rig
-
-    chat = config_from_args(args)
-    kin = kin or {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
-    if chat is None:
-        return OfflineBackend(kin)
-    from vptwin_rt.planner.vlm import OpenAIBackend
-
-    return OpenAIBackend(chat, kin)
-
-
-def backend_argv(args) -> list[str]:
-    """The `add_backend_args` flags of `args` as arguments again (for a node process)."""
-    out = ["--backend", args.backend, "--vlm-timeout", str(args.vlm_timeout), "--vlm-retries", str(args.vlm_retries)]
-    out += ["--base-url", args.base_url] if args.base_url else []
-    return out + (["--model", args.model] if args.model else [])
-
-
 # ---------------------------------------------------------------------------------------------------------------
 # replies: the JSON inside
 # ---------------------------------------------------------------------------------------------------------------

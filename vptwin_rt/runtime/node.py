@@ -22,11 +22,11 @@ import zenoh
 
 from recorder.signals import graceful_termination
 from schemas import topics
-from vptwin_rt.bus.session import Inbox, check_wire_name, key_for, open_session
+from vptwin_rt.bus.session import Inbox, key_for, open_session
+from vptwin_rt.config import add_arguments, from_namespace
+from vptwin_rt.config.up import KINDS as KINDS  # the node kinds, here where the supervisor has them from
+from vptwin_rt.config.up import NodeConfig
 from vptwin_rt.errors import VPTwinError
-from vptwin_rt.planner.chat import add_backend_args
-
-KINDS = ("predictor", "sim", "robot", "judge")
 
 
 @dataclass
@@ -70,27 +70,27 @@ def _answer(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
         query.drop()
 
 
-def run_predictor(node: Node, args) -> None:
+def run_predictor(node: Node, c: NodeConfig) -> None:
     from vptwin_rt.planner.judge import load_judge_predictor
     from vptwin_rt.runtime.services import serve_predict
 
-    predictor = load_judge_predictor(args.predictor)  # the node serves the planner's judge
-    node.serve(topics.PREDICT_SERVICE, lambda data: serve_predict(predictor, data, args.predictor))
+    predictor = load_judge_predictor(c.predictor)  # the node serves the planner's judge
+    node.serve(topics.PREDICT_SERVICE, lambda data: serve_predict(predictor, data, c.predictor))
 
 
-def run_sim(node: Node, args) -> None:
+def run_sim(node: Node, c: NodeConfig) -> None:
     from vptwin_rt.runtime.simpool import SimPool
 
-    with SimPool(args.workers) as pool:
+    with SimPool(c.workers) as pool:
         try:
-            node.serve(topics.ROLLOUT_SERVICE, pool.run, concurrency=args.workers)
+            node.serve(topics.ROLLOUT_SERVICE, pool.run, concurrency=c.workers)
         except KeyboardInterrupt:
             if pool.failed:
                 raise VPTwinError(f"sim pool: {pool.failed} died") from None
             raise
 
 
-def run_robot(node: Node, args) -> None:
+def run_robot(node: Node, c: NodeConfig) -> None:
     from vptwin_rt.bus.play import BusPublisher
     from vptwin_rt.runtime.robot import RobotService
 
@@ -103,11 +103,10 @@ def run_robot(node: Node, args) -> None:
         publisher.close()
 
 
-def run_judge(node: Node, args) -> None:
-    from vptwin_rt.planner.chat import backend_from_args
+def run_judge(node: Node, c: NodeConfig) -> None:
     from vptwin_rt.runtime.services import serve_judge
 
-    backend = backend_from_args(args)
+    backend = c.vlm.planner_backend()
     node.serve(topics.JUDGE_SERVICE, lambda data: serve_judge(backend, data))
 
 
@@ -116,20 +115,14 @@ RUN = {"predictor": run_predictor, "sim": run_sim, "robot": run_robot, "judge": 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="vptwin-node", description=__doc__.splitlines()[0])
-    p.add_argument("kind", choices=KINDS)
-    p.add_argument("--name", required=True)
-    p.add_argument("--connect", required=True, help="the hub's endpoint")
-    p.add_argument("--session", default="default", help="bus session name")
-    p.add_argument("--predictor", default="copy-last", help="predictor spec (predictor nodes)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (sim nodes)")
-    add_backend_args(p, what="the judge node's verdicts")
+    add_arguments(p, NodeConfig)
     args = p.parse_args(argv)
     try:
-        name = topics.check_name(check_wire_name(args.name, "node name"))
-        with graceful_termination(), open_session(connect=[args.connect], mode="client") as session:
-            node = Node(session, check_wire_name(args.session, "bus session name"), name)
+        c = from_namespace(NodeConfig, args)  # checks the name, the session name and the backend flags
+        with graceful_termination(), open_session(connect=[c.connect], mode="client") as session:
+            node = Node(session, c.session, c.name)
             try:
-                RUN[args.kind](node, args)
+                RUN[c.kind](node, c)
             except KeyboardInterrupt:
                 pass
             finally:

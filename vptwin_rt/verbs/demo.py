@@ -12,10 +12,9 @@ nothing that is done. `--quick` is the micro scale (one small family, 32 px, a h
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 from vptwin_rt.cli import verb
-from vptwin_rt.verbs.bench import add_jobs_args
+from vptwin_rt.config.bench import DemoConfig
 
 DEMO_FAMILY = "grasp_cup"  # the full demo's family (the quick one keeps the micro scale's)
 DEMO_TRIALS = {"small": 4, "micro": 1}  # planning trials per planner
@@ -24,19 +23,12 @@ DEMO_TRIALS = {"small": 4, "micro": 1}  # planning trials per planner
 DEMO_TRAIN_SEEDS = (0,)
 
 
-def _args(p) -> None:
-    p.add_argument("--out", type=Path, default=Path("demo_out"), help="directory for every demo output")
-    p.add_argument("--quick", action="store_true",
-                   help="the bench's micro scale (one family, 32 px, a few training steps) to see every step work")
-    add_jobs_args(p)
-
-
 @verb("demo", help="Run the end-to-end demo on the embedded defaults: record, twin rollouts, train, replay, "
-      "eval, report", args=_args)
-def demo(args) -> int:
+      "eval, report", config=DemoConfig)
+def demo(c: DemoConfig) -> int:
     from vptwin_rt.bench import run_bench
 
-    scale = "micro" if args.quick else "small"
-    return run_bench(scale, args.out, families=None if args.quick else (DEMO_FAMILY,),
+    scale = "micro" if c.quick else "small"
+    return run_bench(scale, c.out, families=None if c.quick else (DEMO_FAMILY,),
                      planner_trials=DEMO_TRIALS[scale], recording=True, stream=sys.stdout,
-                     train_seeds=DEMO_TRAIN_SEEDS, jobs=args.jobs, threads=args.threads)
+                     train_seeds=DEMO_TRAIN_SEEDS, jobs=c.run.jobs, threads=c.run.threads)

@@ -14,21 +14,29 @@ A prediction log shown with its source episode (`source=`) gets the source's rea
 states in the same subtree, on the source's frame indexes, and each prediction stream its per-frame PSNR
 against the real frame at the same timestamp (`<prediction image entity>/psnr`, the evaluator's convention);
 the blueprint then puts each prediction beside its ground truth with the PSNR series under them.
+
+`view` is `vptwin view`: logs (or the live bus) into one recording, saved as .rrd, in a spawned viewer or
+streamed to a running one.
 """
 
 from __future__ import annotations
 
 import re
-from collections.abc import Callable, Iterable
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from replay.log import EpisodeLog, image_array, joint_vector
+from recorder.signals import graceful_termination
+from replay.log import EpisodeLog, decode, expand_logs, image_array, joint_vector, open_log
 from schemas import messages as m
 from schemas import topics
-from vptwin_rt.errors import SchemaError
+from vptwin_rt.bus.session import KEY_ROOT, Inbox, Stamp, open_session, topic_of
+from vptwin_rt.errors import SchemaError, VPTwinError
 
 APP_ID = "vptwin"
 SERIES_TOPICS = (topics.ACTION.name, topics.JOINT_STATE.name)
@@ -233,3 +241,113 @@ class LiveView:
             self.rec.log(entity, rr.Scalars(joint_vector(msg, topic_name).astype(np.float64)))
         elif isinstance(msg, m.JudgeVerdict):
             self.rec.log(entity, _verdict_log(msg))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# `vptwin view`: logs or the live bus into one recording
+# ---------------------------------------------------------------------------------------------------------------
+def view(paths: Sequence[Path], *, save: Path | None = None, spawn: bool = False, connect: str | None = None,
+         bus: str | None = None, session: str = "default", duration: float | None = None,
+         sources: Iterable[Path] = (), on_log: Callable[[Path, dict[str, int]], None] | None = None) -> None:
+    """Show the logs at `paths`, then the live bus at endpoint `bus` (session `session`, for `duration` seconds
+    or until interrupted), in one recording: written to the .rrd file `save`, in a spawned viewer (`spawn`) or
+    streamed to the viewer at `connect`. A prediction log without real frames is shown with its source episode
+    (given too, at its recorded path, or found under the `sources` folders); `on_log(path, rows per entity)`
+    after each log."""
+    rec = rr.RecordingStream(APP_ID, recording_id=save.stem if save else None)
+    logs = [open_log(p) for p in paths]
+    found = _prediction_sources(logs, list(sources))
+    # One log: entity paths exactly as Rerun's MCAP import names them. Several: one subtree per episode
+    # (derived logs join the subtree of the episode they come from), so episodes never overlay.
+    prefixes = [episode_prefix(log.meta.source_episode or log.meta.episode_id) if len(logs) > 1 else ""
+                for log in logs]
+    episodes: dict[str, set[str]] = {}
+    for log, prefix in zip(logs, prefixes):
+        names = episodes.setdefault(prefix, set())
+        names.update(log.topic_names)
+        if log.path in found:  # the source's real frames and series join it, with a PSNR series per stream
+            names.update((topics.CAMERA.name, topics.ACTION.name, topics.JOINT_STATE.name))
+            names.update(psnr_entity(p) for p in log.prediction_names())
+    bp = blueprint(episodes) if logs else None
+    if save:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(save, default_blueprint=bp)
+    elif spawn:
+        rec.spawn(default_blueprint=bp)
+    else:
+        rec.connect_grpc(connect, default_blueprint=bp)
+    given = {log.path.resolve() for log in logs}
+    shown: set[tuple[str, Path]] = set()  # (prefix, source) whose channels are already in the recording
+    for log, prefix in zip(logs, prefixes):
+        source_path = found.get(log.path)
+        if source_path is None:
+            counts = log_episode(rec, log, prefix)
+        else:
+            key = (prefix, source_path.resolve())
+            with open_log(source_path) as source:
+                counts = log_episode(rec, log, prefix, source=source,
+                                     with_source_channels=key[1] not in given and key not in shown)
+            shown.add(key)
+        if on_log is not None:
+            on_log(log.path, counts)
+        log.close()
+    if bus is not None:
+        _view_bus(rec, bus, session, duration)
+    rec.flush()
+    rec.disconnect()
+
+
+def _prediction_sources(logs, source_dirs: list[Path]) -> dict[Path, Path]:
+    """prediction log path -> its source episode log (the recorded path when unchanged, else one given on the
+    command line or found under --sources by episode id), for every prediction log without real frames."""
+    from evaluator.streams import find_source
+    from schemas.artifacts import is_derived
+
+    wanted = [log for log in logs if log.prediction_names() and topics.CAMERA.name not in log.channels]
+    if not wanted:
+        return {}
+    for d in source_dirs:
+        if not d.is_dir():
+            raise VPTwinError(f"--sources {d}: not a directory")
+    episodes: dict[str, Path] = {}
+    for log in logs:
+        if topics.CAMERA.name in log.channels and not is_derived(log.path):
+            episodes.setdefault(log.meta.episode_id, log.path)
+    for path in expand_logs(source_dirs):
+        if is_derived(path):
+            continue
+        with open_log(path) as episode:
+            episodes.setdefault(episode.meta.episode_id, path)
+    hint = "pass --sources DIR with the folder that holds it now"
+    return {log.path: find_source(log.path, log.meta.provenance, log.prediction_info(log.prediction_names()[0]),
+                                  episodes, hint) for log in wanted}
+
+
+def _view_bus(rec: rr.RecordingStream, endpoint: str, session_name: str, duration: float | None) -> None:
+    live = LiveView(rec)
+    started = time.monotonic()
+    with graceful_termination(), open_session(connect=[endpoint]) as session:
+        # Newest samples win when the viewer falls behind: a live view must never slow the bus down.
+        with Inbox(session, f"{KEY_ROOT}/{session_name}/**", 256, drop_oldest=True) as inbox:
+            try:
+                while True:
+                    left = None if duration is None else duration - (time.monotonic() - started)
+                    if left is not None and left <= 0:
+                        break
+                    sample = inbox.get(timeout=left)
+                    if sample is not None:
+                        _show(live, session_name, sample)
+            except KeyboardInterrupt:
+                pass
+
+
+def _show(live: LiveView, session_name: str, sample) -> None:
+    name = topic_of(session_name, str(sample.key_expr))
+    try:
+        topic = topics.classify(name)
+        if topic is None:
+            return
+        live.on_sample(name, Stamp.from_sample(sample).t_ns, decode(topic.schema_name, sample.payload.to_bytes(),
+                                                                     name))
+    except (ValueError, SchemaError) as exc:  # one bad sample must not end a live view
+        print(f"skipped {name}: {exc}", file=sys.stderr)
