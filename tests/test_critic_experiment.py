@@ -242,6 +242,7 @@ def test_threshold_choices_refuse_test_trials(tmp_path):
         choose_thresholds(tmp_path, "grasp_cup", 1.0, "test")
 
 
+@pytest.mark.slow
 def test_a_run_on_val_chooses_m_and_the_test_run_needs_both_choices(demos, tmp_path):
     work = tmp_path / "work"
     cfg = CriticRunConfig(family="grasp_cup", gap=1.0, split="val", work=str(work), demos=str(demos), predictor=None,

@@ -35,6 +35,7 @@ def test_cheap_verbs_survive_damaged_logs(sources, tmp_path):
     assert report.exits[("log validate", 1)] > 0  # the damage is seen, not ignored
 
 
+@pytest.mark.slow
 def test_heavy_verbs_survive_damaged_logs(sources, tmp_path):
     report = fuzzing.fuzz(sources, tmp_path, fuzzing.HEAVY_VERBS, n=60, seed=14, limit_s=LIMIT_S)
     _assert_clean(report)

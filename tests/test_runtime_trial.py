@@ -18,6 +18,7 @@ from vptwin_rt.runtime.supervisor import parse_nodes, runtime
 from vptwin_rt.runtime.trial import run_bus_trials
 
 
+@pytest.mark.slow
 def test_trial_through_nodes_stops_cleanly_when_a_node_dies(tmp_path, monkeypatch):
     marker = tmp_path / "predicting"
     monkeypatch.setenv("VPTWIN_TEST_MARKER", str(marker))
@@ -61,6 +62,7 @@ def _messages(path) -> dict[str, list[tuple[int, object]]]:
         return {t: [(ts, msg) for _, ts, msg in log.messages([t])] for t in log.topic_names}
 
 
+@pytest.mark.slow
 def test_a_trial_through_the_nodes_equals_the_in_process_trial(tmp_path):
     """The happy path end to end: the same trial planned in process and through robot, sim-pool and predictor
     nodes (recorded from the bus as it runs) gives the same log, message for message: same topics, counts and

@@ -22,7 +22,9 @@ def _rate(family: str, seeds: range) -> tuple[float, list[str]]:
     return float(np.mean(results)), failures
 
 
-@pytest.mark.parametrize("family", ["grasp_cup", "open_close_drawer", "wipe_table", "place_cube_drawer"])
+# the towel's demonstrations simulate the cloth (~25 s): out of the fast lane
+@pytest.mark.parametrize("family", ["grasp_cup", "open_close_drawer",
+                                    pytest.param("wipe_table", marks=pytest.mark.slow), "place_cube_drawer"])
 def test_rigid_and_towel_demos_succeed(family):
     rate, failures = _rate(family, range(2) if family != "place_cube_drawer" else range(1))
     assert rate >= 0.7, failures
