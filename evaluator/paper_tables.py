@@ -18,16 +18,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-METRICS = ("mse", "lpips", "fid", "fvd", "psnr", "ssim", "uiqi")
-LOWER_IS_BETTER = {"mse": True, "lpips": True, "fid": True, "fvd": True, "psnr": False, "ssim": False,
-                   "uiqi": False}
-LABELS = {"mse": "MSE", "lpips": "LPIPS", "fid": "FID", "fvd": "FVD", "psnr": "PSNR", "ssim": "SSIM",
-          "uiqi": "UIQI"}
-DIGITS = {"mse": 3, "lpips": 3, "fid": 1, "fvd": 1, "psnr": 2, "ssim": 3, "uiqi": 3}
+from evaluator.metrics.pixel import PSNR_CAP_DB
+
+METRICS = ("mse", "lpips", "fid", "fvd", "psnr", "ssim", "uiqi")  # the paper's columns (every table)
+# The main tables add PSNR from each episode's mean MSE beside the mean of per-frame PSNR (the headline, as the
+# paper and IWS report it): a near-static episode with a few identical frames (each capped at 100 dB) lifts the
+# per-frame mean far above what its pixel error says (docs/bench.md "Aggregation").
+MAIN_METRICS = ("mse", "lpips", "fid", "fvd", "psnr", "psnr_mse", "ssim", "uiqi")
+LOWER_IS_BETTER = {"mse": True, "lpips": True, "fid": True, "fvd": True, "psnr": False, "psnr_mse": False,
+                   "ssim": False, "uiqi": False}
+LABELS = {"mse": "MSE", "lpips": "LPIPS", "fid": "FID", "fvd": "FVD", "psnr": "PSNR", "psnr_mse": "PSNR(MSE)",
+          "ssim": "SSIM", "uiqi": "UIQI"}
+DIGITS = {"mse": 3, "lpips": 3, "fid": 1, "fvd": 1, "psnr": 2, "psnr_mse": 2, "ssim": 3, "uiqi": 3}
 FAMILY_TITLES = {"wipe_table": "Wipe Table", "grasp_cup": "Grasp Cup", "pickup_cup_cloth": "Pickup Cup and Cloth",
                  "remove_cloth": "Remove Cloth", "open_close_drawer": "Open and Close Drawer",
                  "place_cube_drawer": "Place Cube into Drawer"}
-PIXEL = ("mse", "lpips", "psnr", "ssim", "uiqi")
+PIXEL = ("mse", "lpips", "psnr", "psnr_mse", "ssim", "uiqi")
+# Each pixel metric's episode value as SQL on episode_metrics `e`; psnr_mse: 10 log10(1 / the episode's mean MSE),
+# capped like a frame's PSNR (`evaluator.metrics.pixel.PSNR_CAP_DB`).
+PIXEL_SQL = {m: f"e.{m}" for m in PIXEL} | {
+    "psnr_mse": f"CASE WHEN e.mse <= 0 THEN {PSNR_CAP_DB} ELSE least({PSNR_CAP_DB}, -10 * log10(e.mse)) END"}
 POOLED = ("fid", "fvd")
 # Predictions of recorded (successful) episodes; failure episodes only enter their own table.
 SUCCESS = "coalesce(p.outcome, '') <> 'failure'"
@@ -91,6 +101,8 @@ class ScoreSet:
     scores: dict = field(default_factory=lambda: defaultdict(lambda: defaultdict(lambda: defaultdict(dict))))
     episodes: dict = field(default_factory=lambda: defaultdict(dict))  # setting -> family -> n test episodes
     n: dict = field(default_factory=lambda: defaultdict(lambda: defaultdict(dict)))  # setting -> model -> family -> n
+    # setting -> model -> family -> scored frames whose PSNR hit the cap (identical to the target), over all runs
+    capped: dict = field(default_factory=lambda: defaultdict(lambda: defaultdict(dict)))
 
 
 def _mean_std(values: list[float]) -> Cell:
@@ -127,7 +139,8 @@ def family_scores(con, where: str = "TRUE", params: list | None = None, main: bo
                 f"AND q.context_label = '' AND q.start_mode = 'first' AND {SUCCESS_Q})") if main else ""
     pixel = con.execute(f"""
         SELECT p.setting, p.model, p.family, p.name, p.eval_seed, p.context_k,
-               count(*), {', '.join(f'avg(e.{m}), stddev_samp(e.{m})' for m in PIXEL)}
+               count(*), sum(e.n_psnr_capped), {', '.join(f'avg({PIXEL_SQL[m]}), stddev_samp({PIXEL_SQL[m]})'
+                                                          for m in PIXEL)}
         FROM episode_metrics e JOIN predictions p USING (pred_path, name)
         WHERE e.horizon = 'full' AND {where} {k_filter}
         GROUP BY ALL ORDER BY ALL""", params).fetchall()
@@ -140,7 +153,8 @@ def family_scores(con, where: str = "TRUE", params: list | None = None, main: bo
     runs: dict = defaultdict(lambda: defaultdict(list))  # (setting, model, family) -> metric -> [run values]
     spread: dict = defaultdict(lambda: defaultdict(list))
     out = ScoreSet()
-    for setting, model, family, _name, _seed, _k, n, *values in pixel:
+    for setting, model, family, _name, _seed, _k, n, capped, *values in pixel:
+        out.capped[setting][model][family] = out.capped[setting][model].get(family, 0) + int(capped or 0)
         for i, metric in enumerate(PIXEL):
             runs[(setting, model, family)][metric].append(values[2 * i])
             spread[(setting, model, family)][metric].append(values[2 * i + 1])
@@ -149,7 +163,7 @@ def family_scores(con, where: str = "TRUE", params: list | None = None, main: bo
     for setting, model, family, _name, _seed, _k, metric, value in pooled:
         runs[(setting, model, family)][metric].append(value)
     for (setting, model, family), by_metric in runs.items():
-        for metric in METRICS:
+        for metric in MAIN_METRICS:
             values = [v for v in by_metric.get(metric, []) if v is not None]
             stds = [v for v in spread[(setting, model, family)].get(metric, []) if v is not None]
             mean = float(np.mean(values)) if values else None
@@ -168,19 +182,21 @@ def _header(columns: list[str]) -> list[str]:
 
 def family_averaged_table(scores: ScoreSet, order: list[str], skipped: frozenset[str] = frozenset()) -> list[str]:
     """Table 1: mean +- std across family scores, one row per model, per setting; n = test episodes (total and
-    per family, in family order)."""
-    lines = _header(["Model", "n"] + [arrow(m) for m in METRICS])
+    per family, in family order); capped = scored frames at the PSNR cap, summed over the families."""
+    lines = _header(["Model", "n"] + [arrow(m) for m in MAIN_METRICS] + ["capped"])
     for setting in sorted(scores.scores):
         families = sorted({f for model in scores.scores[setting].values() for f in model})
-        lines.append(f"| *{setting_title(setting)} ({len(families)} families)* | |" + " |" * len(METRICS))
+        lines.append(f"| *{setting_title(setting)} ({len(families)} families)* | |" + " |" * (len(MAIN_METRICS) + 1))
         models = [m for m in order if m in scores.scores[setting]]
         cells = {m: {metric: _mean_std([scores.scores[setting][m][f].get(metric, Cell(None)).mean
-                                        for f in scores.scores[setting][m]]) for metric in METRICS} for m in models}
-        for metric in METRICS:
+                                        for f in scores.scores[setting][m]]) for metric in MAIN_METRICS}
+                 for m in models}
+        for metric in MAIN_METRICS:
             _mark_best([cells[m][metric] for m in models], metric)
         for m in models:
             lines.append(f"| {m} | {n_text(scores.n[setting][m])} | "
-                         + " | ".join(cells[m][metric].text(metric, skipped=skipped) for metric in METRICS) + " |")
+                         + " | ".join(cells[m][metric].text(metric, skipped=skipped) for metric in MAIN_METRICS)
+                         + f" | {sum(scores.capped[setting][m].values())} |")
     return lines
 
 
@@ -210,20 +226,21 @@ def sample_count_table(con, where: str = MAIN) -> list[str]:
 
 def per_family_table(scores: ScoreSet, order: list[str], skipped: frozenset[str] = frozenset()) -> list[str]:
     """Per-family scores; each cell lists the models in order ("Baseline / Ours"), the better one bold."""
-    lines = _header(["Task family", "n"] + [arrow(m) for m in METRICS])
+    lines = _header(["Task family", "n"] + [arrow(m) for m in MAIN_METRICS] + ["capped"])
     for setting in sorted(scores.scores):
         models = [m for m in order if m in scores.scores[setting]]
-        lines.append(f"| *{setting_title(setting)}: {' / '.join(models)}* | |" + " |" * len(METRICS))
+        lines.append(f"| *{setting_title(setting)}: {' / '.join(models)}* | |" + " |" * (len(MAIN_METRICS) + 1))
         families = sorted({f for model in scores.scores[setting].values() for f in model})
         for family in families:
             row = [family_title(family), str(scores.episodes[setting].get(family, ""))]
-            for metric in METRICS:
+            for metric in MAIN_METRICS:
                 cells = [scores.scores[setting][m].get(family, {}).get(metric, Cell(None)) for m in models]
                 cells = [Cell(c.mean, c.std) for c in cells]
                 _mark_best(cells, metric)
                 digits = 4 if metric == "mse" else None
                 row.append(" / ".join(c.text(metric, with_std=metric in PIXEL, digits=digits, skipped=skipped)
                                       for c in cells))
+            row.append(" / ".join(str(scores.capped[setting][m].get(family, 0)) for m in models))
             lines.append("| " + " | ".join(row) + " |")
     return lines
 
@@ -358,29 +375,35 @@ def controls_table(con) -> list[str]:
 
 def failure_episode_table(con, order: list[str]) -> list[str]:
     """tab:failmix_277: failure episodes, PSNR (dB), start (first / perturbed frame) x family, 30-frame prefix and
-    full rollout; n = test failure episodes."""
-    rows = con.execute("""
-        SELECT p.start_mode, p.family, p.model, e.horizon, avg(e.psnr), count(*)
+    full rollout; each cell the mean of per-frame PSNR, then (in brackets) the mean over episodes of PSNR from the
+    episode's mean MSE; n = test failure episodes; capped = full-rollout frames at the PSNR cap, per model."""
+    rows = con.execute(f"""
+        SELECT p.start_mode, p.family, p.model, e.horizon, avg(e.psnr), avg({PIXEL_SQL['psnr_mse']}),
+               sum(e.n_psnr_capped), count(*)
         FROM episode_metrics e JOIN predictions p USING (pred_path, name)
         WHERE p.outcome = 'failure' GROUP BY ALL ORDER BY ALL""").fetchall()
     if not rows:
         return []
-    values = {(s, f, m, h): v for s, f, m, h, v, _ in rows}
-    counts = {(s, f): n for s, f, _, h, _, n in rows if h == "full"}
+    values = {(s, f, m, h): (v, v_mse) for s, f, m, h, v, v_mse, _, _ in rows}
+    capped = {(s, f, m): c for s, f, m, h, _, _, c, _ in rows if h == "full"}
+    counts = {(s, f): n for s, f, _, h, _, _, _, n in rows if h == "full"}
     present = {k[2] for k in values}
     models = [m for m in order if m in present] + sorted(present - set(order))
     models = sorted(models, key=lambda m: m != "failmix")  # Failmix first, as the paper
     horizons = (f"prefix{30}", "full")
     lines = _header(["Start", "Task", "n"] + [f"{m} ({'30 frames' if h != 'full' else 'full'})"
-                                              for h in horizons for m in models])
+                                              for h in horizons for m in models] + ["capped"])
     for start in ("first", "perturbed"):
         for family in sorted({f for s, f, _, _ in values if s == start}):
             row = ["First frame" if start == "first" else "Perturbed frame", family_title(family),
                    str(counts.get((start, family), 0))]
             for h in horizons:
-                cells = [Cell(values.get((start, family, m, h))) for m in models]
+                pairs = [values.get((start, family, m, h), (None, None)) for m in models]
+                cells = [Cell(v) for v, _ in pairs]
                 _mark_best(cells, "psnr")
-                row += [c.text("psnr", False) for c in cells]
+                row += [c.text("psnr", False) + ("" if v_mse is None else f" ({v_mse:.2f})")
+                        for c, (_, v_mse) in zip(cells, pairs)]
+            row.append(" / ".join(str(capped.get((start, family, m), 0)) for m in models))
             lines.append("| " + " | ".join(row) + " |")
     return lines
 

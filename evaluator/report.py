@@ -79,7 +79,12 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
             if failure_lines:
                 lines += ["## Failure episodes, PSNR (dB)", "", "Failmix (trained on successes and failures) "
                           "against the success-only model on the test failure episodes (each inherits its parent "
-                          "episode's split), from the first and the perturbed frame.", ""]
+                          "episode's split), from the first and the perturbed frame. The targets are the "
+                          "counterfactual failures rendered by the twin with rollout seed 0 (`vptwin failures`), "
+                          "not proxy-real recordings: only failmix trained on such renders (of the train "
+                          "episodes). Each cell: the mean of per-frame PSNR, then (in brackets) PSNR from each "
+                          "episode's mean MSE; capped = full-rollout frames identical to their target (PSNR at "
+                          "the 100 dB cap), per model.", ""]
                 lines += failure_lines + [""]
         critic = T.critic_table(con)
         if critic:

@@ -7,11 +7,12 @@ if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi
 stamp=.venv/.vptwin-setup
-want="$(sha256sum pyproject.toml | cut -d' ' -f1)"
+want="$(cat pyproject.toml constraints.txt | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     .venv/bin/pip install -q --upgrade pip
     # torch and torchvision first, pinned: pip takes the wheels already on this machine's disk.
     .venv/bin/pip install -q torch==2.14.1 torchvision==0.29.1
-    .venv/bin/pip install -q -e ".[dev,ray]"
+    # Everything else at the versions in constraints.txt (what the committed results were computed with)
+    .venv/bin/pip install -q -c constraints.txt -e ".[dev,ray]"
     echo "$want" > "$stamp"
 fi

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-import os
+import vptwin_rt  # noqa: F401  (first: it pins numpy's CPU kernels before numpy loads)
+
+# isort: split
 import shutil
 import subprocess
 import sys
@@ -10,8 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -45,7 +45,7 @@ def test_report_tables_and_plots(tmp_path: Path, monkeypatch) -> None:
     db = _build_db(tmp_path, monkeypatch)
     written = write_report(db, tmp_path / "report", baseline="copy", ours="sim")
     text = (tmp_path / "report" / "report.md").read_text()
-    assert "| Model | n | MSE ↓ | LPIPS ↓ | FID ↓ | FVD ↓ | PSNR ↑ | SSIM ↑ | UIQI ↑ |" in text
+    assert "| Model | n | MSE ↓ | LPIPS ↓ | FID ↓ | FVD ↓ | PSNR ↑ | PSNR(MSE) ↑ | SSIM ↑ | UIQI ↑ | capped |" in text
     assert "| *no setting (2 families)* |" in text
     table1 = [line for line in text.splitlines() if line.startswith("| copy |") or line.startswith("| sim |")]
     assert len(table1) == 2
@@ -95,3 +95,43 @@ def test_documented_queries_run(tmp_path: Path, monkeypatch) -> None:
     assert all(results)
     assert {r[1] for r in results[0]} == {"copy", "sim"} and results[0][0][2] == 2
     assert {r[3] for r in results[2]} == {"skipped"}
+
+
+def test_psnr_from_episode_mse_and_capped_frames_beside_the_per_frame_mean(tmp_path: Path) -> None:
+    """A near-static episode (three identical frames, PSNR at the 100 dB cap, beside one poor frame) lifts the
+    per-frame mean far above its pixel error: the main tables give PSNR from the episode's mean MSE and the
+    capped-frame count next to it (computed here from the frame MSEs with numpy)."""
+    import duckdb
+
+    from evaluator import paper_tables as T
+    from evaluator import schema as S
+    from evaluator.metrics.pixel import psnr_from_mse
+
+    frames = {"static": np.array([0.0, 0.0, 0.0, 0.01]), "moving": np.array([0.002, 0.004, 0.003, 0.005])}
+    con = duckdb.connect(str(tmp_path / "m.duckdb"))
+    S.ensure_tables(con)
+    for model in ("copy", "sim"):
+        for episode, mses in frames.items():
+            mses = mses if model == "copy" else mses + 0.001
+            pred = f"{model}-{episode}.mcap"
+            row = dict.fromkeys(S.PREDICTION_COLUMNS) | {
+                "pred_path": pred, "name": model, "model": model, "episode_id": episode, "family": "grasp_cup",
+                "setting": "measured-catalog", "split": "test", "outcome": "success", "start_mode": "first",
+                "context_k": 0, "context_label": "", "eval_seed": 0}
+            S.insert(con, "predictions", S.PREDICTION_COLUMNS, [tuple(row[c] for c in S.PREDICTION_COLUMNS)])
+            psnr = psnr_from_mse(mses)
+            S.insert(con, "episode_metrics", S.EPISODE_COLUMNS, [(
+                pred, model, "full", episode, "grasp_cup", "measured-catalog", model, 0, "first", 0, "", len(mses),
+                0, float(mses.mean()), float(psnr.mean()), 0.9, 0.5, None, int((mses == 0).sum()))])
+    scores = T.family_scores(con, T.MAIN)
+    table = "\n".join(T.per_family_table(scores, ["copy", "sim"]))
+    con.close()
+    assert "PSNR(MSE) ↑" in table and "| capped |" in table.splitlines()[0] + " |"
+    for model, shift in (("copy", 0.0), ("sim", 0.001)):
+        per_frame = np.mean([psnr_from_mse(v + shift).mean() for v in frames.values()])
+        from_mse = np.mean([10 * np.log10(1 / (v + shift).mean()) for v in frames.values()])
+        cell = scores.scores["measured-catalog"][model]["grasp_cup"]
+        assert abs(cell["psnr"].mean - per_frame) < 1e-9 and abs(cell["psnr_mse"].mean - from_mse) < 1e-9
+        if model == "copy":
+            assert from_mse < per_frame - 10  # the cap inflates the per-frame mean by tens of dB here
+    assert table.splitlines()[-1].endswith("| 3 / 0 |")  # three identical frames for copy, none for sim
