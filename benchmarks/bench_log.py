@@ -3,12 +3,16 @@
 Write: EpisodeWriter (typed: builds and serialises RawImage / JointStates per step, checks times, fsyncs at
 close) against two bare `mcap.writer.Writer` baselines with the same chunk size, zstd compression and fsync:
 one that also builds and serialises the same protobuf messages (timed together with the write: the fair
-comparison, target ratio >= 0.9), and one given the payload bytes serialised beforehand (the ceiling).
+comparison, target ratio >= 1.0), and one given the payload bytes serialised beforehand (the ceiling).
 Throughput counts payload bytes.
-Read: `open_log(path).frames()` (decode to a uint8 array stack) against a bare `iter_messages` over the camera
-topic, with and without the protobuf decode. Median of --runs runs; the write ratio target is >= 0.9.
+Read: `open_log(path).frames()` (the bounded reader: checked summary and chunk headers, CRCs; decode to a
+uint8 array stack) against a bare `iter_messages` over the camera topic, with and without the protobuf decode
+(target ratio >= 0.95 of the bare + decode). Median of --runs runs.
 
     .venv/bin/python benchmarks/bench_log.py [--frames 600] [--runs 5] [--profile]
+
+It uses only the public API, so one copy of it measures another checkout the same way:
+`PYTHONPATH=OTHER .venv/bin/python benchmarks/bench_log.py` from OTHER.
 """
 
 from __future__ import annotations
@@ -138,7 +142,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=600)
     parser.add_argument("--runs", type=int, default=5)
-    parser.add_argument("--profile", action="store_true", help="print where EpisodeWriter spends its time")
+    parser.add_argument("--profile", action="store_true",
+                        help="print where EpisodeWriter and open_log().frames() spend their time")
     args = parser.parse_args()
 
     frames = camera_frames(args.frames)
@@ -162,6 +167,8 @@ def main() -> None:
             "bare iter_messages (bytes)": lambda: read_bare(ours_path, decode=False),
         }
         names = list(readers)
+        for name in names:  # warm-up: the first 30 MB array stack of the process pays for its memory pages
+            readers[name]()
         for run in range(args.runs):  # rotate the order so no reader always goes first
             for name in names[run % 3 :] + names[: run % 3]:
                 reads[name].append(readers[name]())
@@ -179,21 +186,24 @@ def main() -> None:
               f"({args.frames / t_pb:6.0f} frames/s)")
         print(f"write  bare Writer, bytes given       {payload_mb / t_bare:7.1f} MB/s  "
               f"({args.frames / t_bare:6.0f} frames/s)")
-        print(f"write  ratio ours / (bare + encode)   {t_pb / t_ours:7.3f}   (target >= 0.9)")
+        print(f"write  ratio ours / (bare + encode)   {t_pb / t_ours:7.3f}   (target >= 1.0)")
         print(f"write  ratio ours / (bare, bytes)     {t_bare / t_ours:7.3f}")
         base = statistics.median(reads["bare iter_messages + decode"])
         for name, times in reads.items():
             t = statistics.median(times)
-            print(f"read   {name:28s} {frame_mb / t:7.1f} MB/s of frames  (x{base / t:.3f} vs bare + decode)")
+            print(f"read   {name:28s} {frame_mb / t:7.1f} MB/s of frames  (x{base / t:.3f} vs bare + decode)"
+                  + ("   (target >= 0.95)" if name == "open_log().frames()" else ""))
 
         if args.profile:
-            profiler = cProfile.Profile()
-            profiler.enable()
-            write_ours(ours_path, frames, actions)
-            profiler.disable()
-            text = io.StringIO()
-            pstats.Stats(profiler, stream=text).sort_stats("tottime").print_stats(12)
-            print(text.getvalue())
+            for what, run in (("EpisodeWriter", lambda: write_ours(ours_path, frames, actions)),
+                              ("open_log().frames()", lambda: read_ours(ours_path))):
+                profiler = cProfile.Profile()
+                profiler.enable()
+                run()
+                profiler.disable()
+                text = io.StringIO()
+                pstats.Stats(profiler, stream=text).sort_stats("tottime").print_stats(12)
+                print(f"\nprofile of {what}:\n{text.getvalue()}")
 
 
 if __name__ == "__main__":

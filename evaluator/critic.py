@@ -25,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from evaluator import schema as D
 from vptwin_rt.errors import VPTwinError
 
 
@@ -131,3 +132,17 @@ def bootstrap_over_groups(groups: list[list], statistic, resamples: int = 2000, 
     tail = (1 - level) / 2 * 100
     lo, hi = np.percentile(values, [tail, 100 - tail])
     return float(lo), float(hi)
+
+
+def refresh_critic_scores(con) -> None:
+    """Recompute the `critic_scores` table from `critic_trials` (per planner, family and setting)."""
+    con.execute("DELETE FROM critic_scores")
+    groups = con.execute("SELECT planner, family, setting, list(accepted ORDER BY trial_path, trial_id), "
+                         "list(executed_success ORDER BY trial_path, trial_id) FROM critic_trials "
+                         "GROUP BY ALL ORDER BY ALL").fetchall()
+    rows = []
+    for planner, family, setting, accepted, success in groups:
+        s = critic_scores(list(zip(accepted, success)))
+        rows.append((planner, family, setting, s.n_trials, s.tp, s.fp, s.tn, s.fn, s.precision, s.recall, s.f1,
+                     s.acceptance_rate, s.success_rate, s.n_decided))
+    D.insert(con, "critic_scores", D.CRITIC_COLUMNS, rows)

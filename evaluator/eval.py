@@ -31,11 +31,13 @@ from typing import Any
 from evaluator import schema as D
 from evaluator import scoring
 from evaluator import streams as S
-from evaluator.critic import critic_scores
+from evaluator.critic import refresh_critic_scores
 from evaluator.metrics import FeatureCache, I3DFeatures, InceptionFeatures, LpipsScorer, WeightsConfig, plan_metrics
 from evaluator.metrics.availability import PIXEL_METRICS
 from evaluator.sql import connect
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.progress import progress_bar
+from vptwin_rt.scaleout import run_jobs
 
 DEFAULT_SIZE = 128  # the paper evaluates at 128 x 128
 
@@ -83,9 +85,7 @@ def _scored(to_score: list[S.Stream], lpips: LpipsScorer | None, lpips_skip: str
             S.load_frames(stream, config.size)
             yield stream, *scoring.score_stream(stream, lpips, lpips_skip)
         return
-    import torch
-
-    from vptwin_rt.scaleout import run_jobs
+    import torch  # lazy: only the Ray path asks torch for its thread count
 
     jobs = [(stream, config.size, config.weights if lpips is not None else None, lpips_skip) for stream in to_score]
     for stream, (row, f_rows, e_rows) in zip(to_score, run_jobs(scoring.score_stream_job, jobs, ray=config.ray,
@@ -96,8 +96,6 @@ def _scored(to_score: list[S.Stream], lpips: LpipsScorer | None, lpips_skip: str
 
 def evaluate(paths: Iterable[str | os.PathLike], config: EvalConfig) -> EvalReport:
     """Score every prediction stream and trial log among `paths` into `config.db` (see module doc)."""
-    from vptwin_rt.progress import progress_bar
-
     paths = list(paths)
     started = dt.datetime.now(dt.UTC).replace(tzinfo=None)
     report = EvalReport(run_id=uuid.uuid4().hex)
@@ -186,7 +184,7 @@ def _write_run(con, paths: list, started: dt.datetime, to_score: list[S.Stream],
         con.execute("DELETE FROM critic_trials WHERE trial_path = ?", [str(path.resolve())])
         D.insert(con, "critic_trials", D.TRIAL_COLUMNS, S.trial_rows(path))
         report.trial_logs.append(str(path))
-    _refresh_critic_scores(con)
+    refresh_critic_scores(con)
     finished = dt.datetime.now(dt.UTC).replace(tzinfo=None)
     D.insert(con, "eval_runs", D.RUN_COLUMNS, [(
         report.run_id, started, finished, [str(p) for p in paths], list(plan.run) if plan else [],
@@ -232,18 +230,3 @@ def _pool(con, keys: list[tuple], streams: dict[tuple[str, str], S.Stream], skip
             rows += [(*r, inputs) for r in pooled]
             report.pooled_groups += 1
     return rows
-
-
-def _refresh_critic_scores(con) -> None:
-    con.execute("DELETE FROM critic_scores")
-    groups = con.execute("SELECT planner, family, setting, list(accepted ORDER BY trial_path, trial_id), "
-                         "list(executed_success ORDER BY trial_path, trial_id) FROM critic_trials "
-                         "GROUP BY ALL ORDER BY ALL").fetchall()
-    rows = []
-    for planner, family, setting, accepted, success in groups:
-        s = critic_scores(list(zip(accepted, success)))
-        rows.append((planner, family, setting, s.n_trials, s.tp, s.fp, s.tn, s.fn, s.precision, s.recall, s.f1,
-                     s.acceptance_rate, s.success_rate, s.n_decided))
-    D.insert(con, "critic_scores", D.CRITIC_COLUMNS, rows)
-
-

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from evaluator.metrics.fvd import clip_starts
 from evaluator.metrics.pixel import PSNR_CAP_DB
 
 METRICS = ("mse", "lpips", "fid", "fvd", "psnr", "ssim", "uiqi")  # the paper's columns (every table)
@@ -203,8 +204,6 @@ def family_averaged_table(scores: ScoreSet, order: list[str], skipped: frozenset
 def sample_count_table(con, where: str = MAIN) -> list[str]:
     """tab:fid_fvd_protocol: per setting and family, test episodes n, frames for FID and 16-frame clips for FVD
     (stride 8 plus a final clip ending at the last frame), counted from the scored episodes of one model."""
-    from evaluator.metrics.fvd import clip_starts
-
     rows = con.execute(f"""
         SELECT p.setting, p.family, p.name, list(e.n_frames ORDER BY e.episode_id)
         FROM episode_metrics e JOIN predictions p USING (pred_path, name)
@@ -245,31 +244,40 @@ def per_family_table(scores: ScoreSet, order: list[str], skipped: frozenset[str]
     return lines
 
 
+def train_seed_sql(con) -> str:
+    """A prediction's training seed as SQL on `p`: the column, or where it is NULL or missing (databases scored
+    before it existed, opened read-only), the bench's run name at the end of the model id (`...:vptwin-s1`)."""
+    named = r"TRY_CAST(regexp_extract(p.model_id, '-s(\d+)$', 1) AS INTEGER)"
+    has_column = "train_seed" in {r[0] for r in con.execute("DESCRIBE predictions").fetchall()}
+    return f"coalesce(p.train_seed, {named})" if has_column else named
+
+
 def training_seed_table(con, order: list[str]) -> list[str]:
-    """Full-episode PSNR / SSIM of each training seed (one prediction run per model name) for the families where
-    a model has more than one, and the spread across them (max - min); the main tables average these runs."""
+    """Full-episode PSNR / SSIM of each training seed's model for the families where a model has more than
+    one, and their mean ± std across seeds (sample std); the main tables average these runs. A run whose seed
+    is unknown counts under its name."""
     rows = con.execute(f"""
-        SELECT p.setting, p.family, p.model, p.name, avg(e.psnr), avg(e.ssim), count(*)
+        SELECT p.setting, p.family, p.model, {train_seed_sql(con)} AS seed, p.name, avg(e.psnr), avg(e.ssim), count(*)
         FROM episode_metrics e JOIN predictions p USING (pred_path, name)
         WHERE e.horizon = 'full' AND {MAIN} AND p.context_k = (
               SELECT max(q.context_k) FROM predictions q WHERE q.model = p.model AND q.context_label = ''
               AND q.start_mode = 'first' AND {SUCCESS_Q})
-        GROUP BY ALL ORDER BY ALL""").fetchall()
+        GROUP BY ALL ORDER BY p.setting, p.family, p.model, seed NULLS LAST, p.name""").fetchall()
     runs: dict = defaultdict(list)
-    for setting, family, model, name, psnr, ssim, n in rows:
-        runs[(setting, family, model)].append((name, psnr, ssim, n))
+    for setting, family, model, seed, name, psnr, ssim, n in rows:
+        runs[(setting, family, model)].append((str(seed) if seed is not None else name, psnr, ssim, n))
     multi = {key: r for key, r in runs.items() if len(r) > 1}
     if not multi:
         return []
-    lines = _header(["Setting", "Task family", "Model", "n", "PSNR per training seed", "PSNR spread",
-                     "SSIM per training seed", "SSIM spread"])
+    lines = _header(["Setting", "Task family", "Model", "n", "Training seeds", "PSNR per seed", "PSNR mean ± std",
+                     "SSIM per seed", "SSIM mean ± std"])
     rank = {m: i for i, m in enumerate(order)}
     for (setting, family, model), r in sorted(multi.items(), key=lambda kv: (kv[0][0], kv[0][1],
                                                                           rank.get(kv[0][2], len(rank)))):
-        psnr, ssim = [x[1] for x in r], [x[2] for x in r]
+        psnr, ssim = _mean_std([x[1] for x in r]), _mean_std([x[2] for x in r])
         lines.append(f"| {setting_title(setting)} | {family_title(family)} | {model} | {r[0][3]} | "
-                     f"{' / '.join(f'{v:.2f}' for v in psnr)} | {max(psnr) - min(psnr):.2f} | "
-                     f"{' / '.join(f'{v:.3f}' for v in ssim)} | {max(ssim) - min(ssim):.3f} |")
+                     f"{' / '.join(x[0] for x in r)} | {' / '.join(f'{x[1]:.2f}' for x in r)} | "
+                     f"{psnr.text('psnr')} | {' / '.join(f'{x[2]:.3f}' for x in r)} | {ssim.text('ssim')} |")
     return lines
 
 

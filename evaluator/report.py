@@ -2,18 +2,24 @@
 
 from __future__ import annotations
 
+import csv
+import io
+import json
+import os
 from pathlib import Path
 
 from evaluator import paper_tables as T
+from evaluator.shards import code_lines
 from evaluator.sql import connect
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text
 
 
 def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str | None = None,
-                 plots: bool = True, steps: Path | None = None) -> list[Path]:
+                 plots: bool = True, steps: Path | None = None, shards: list | None = None) -> list[Path]:
     """Write `out/report.md` (and the plots); return the files written. `steps`: a `vptwin bench` step list
-    (JSON: number, title, command, seconds) whose wall times the report lists."""
+    (JSON: number, title, command, seconds) whose wall times the report lists; `shards`: the bench shards
+    (`evaluator.shards.Shard`) `db` was assembled from, listed with their code versions."""
     step_rows = _read_steps(steps) if steps is not None else None
     con = connect(db, read_only=True)
     try:
@@ -30,8 +36,12 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
         order = T.model_order(sorted({*main_models, *(m for m in (baseline, ours) if m)}) or models,
                               T.model_ids(con), baseline, ours)
         out.mkdir(parents=True, exist_ok=True)
-        lines = ["# VPTwin evaluation report", "", f"Database: `{db}`. Models, in column order: "
+        source = (f"Shards: {', '.join(f'`{_shown(sh.path, out)}`' for sh in shards)}" if shards
+                  else f"Database: `{db}`")
+        lines = ["# VPTwin evaluation report", "", f"{source}. Models, in column order: "
                  f"{' / '.join(order) or 'none'}.", ""]
+        if shards:
+            lines += ["## Shards and their code", ""] + _shard_lines(shards, out) + [""]
         written: list[Path] = []
         if models:
             skipped = T.skipped_metrics(con)
@@ -55,8 +65,9 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
             seed_lines = T.training_seed_table(con, order)
             if seed_lines:
                 lines += ["## Spread over training seeds", "", "Full-episode means over the test episodes of each "
-                          "training seed's model (run names in seed order); spread = max − min. The tables above "
-                          "average these runs.", ""] + seed_lines + [""]
+                          "training seed's model (the `train_seed` column; stage 1 and stage 2 of a seed share it "
+                          "where the scale trains a stage 1 per seed), then their mean ± std across seeds (sample "
+                          "std). The tables above average these runs.", ""] + seed_lines + [""]
             k_lines = T.context_k_table(con, order, skipped)
             if k_lines:
                 lines += ["## Context-count ablation (k distinct rollouts cycled over the slots)", "",
@@ -97,13 +108,16 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
                       "took when it ran); with a share column, steps ran beside each other (`--jobs`) and the "
                       "shares add up to the run's wall time.", ""] + T.steps_table(step_rows) + [""]
         if plots and models:
-            from evaluator import plots as P
+            from evaluator import plots as P  # lazy: matplotlib
 
             images = [P.psnr_timeline(con, out, order), P.metric_vs_k(con, out, order)]
-            images += P.frame_strips(con, out, order)
+            # a shard has no prediction logs: its own report's frame strips are linked instead
+            images += P.frame_strips(con, out, order) if not shards else []
             images = [p for p in images if p is not None]
-            if images:
-                lines += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in images] + [""]
+            strips = sorted(p for sh in shards or [] for p in (sh.path / "report").glob("strip_*.png"))
+            if images or strips:
+                lines += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in images]
+                lines += [f"![{p.stem}]({_shown(p, out)})" for p in strips] + [""]
             written += images
         if models:
             written.append(write_metric_rows(con, out / METRIC_ROWS))
@@ -119,18 +133,16 @@ def write_report(db: Path, out: Path, *, baseline: str | None = None, ours: str 
 METRIC_ROWS = "metric_rows.csv"
 # What identifies a row, then its scores: the episode-level table joined with its prediction's provenance.
 ROW_COLUMNS = ("family", "setting", "model", "name", "episode_id", "split", "outcome", "context_k", "context_label",
-               "start_mode", "eval_seed", "horizon", "n_frames", "mse", "psnr", "ssim", "uiqi", "lpips")
+               "start_mode", "eval_seed", "train_seed", "horizon", "n_frames", "mse", "psnr", "ssim", "uiqi", "lpips",
+               "n_psnr_capped")
 
 
 def write_metric_rows(con, path: Path) -> Path:
     """The metric rows behind every table, as CSV (written whole or not at all)."""
-    import csv
-    import io
-
     rows = con.execute(f"""
         SELECT p.family, p.setting, p.model, p.name, e.episode_id, p.split, p.outcome, p.context_k,
-               p.context_label, p.start_mode, p.eval_seed, e.horizon, e.n_frames, e.mse, e.psnr, e.ssim, e.uiqi,
-               e.lpips
+               p.context_label, p.start_mode, p.eval_seed, {T.train_seed_sql(con)}, e.horizon, e.n_frames, e.mse,
+               e.psnr, e.ssim, e.uiqi, e.lpips, e.n_psnr_capped
         FROM episode_metrics e JOIN predictions p USING (pred_path, name)
         ORDER BY {", ".join(f"{c} NULLS FIRST" for c in ("p.family", "p.setting", "p.model", "p.name",
                                                          "e.episode_id", "e.horizon"))}""").fetchall()
@@ -142,9 +154,24 @@ def write_metric_rows(con, path: Path) -> Path:
     return path
 
 
-def _read_steps(path: Path) -> list[dict]:
-    import json
+def _shown(path: Path, out: Path) -> str:
+    """`path` as a link from the report's folder."""
+    return os.path.relpath(path, out)
 
+
+def _shard_lines(shards: list, out: Path) -> list[str]:
+    lines = code_lines(shards) + ["", "| Shard | Command | Steps | Wall time (sum of shares) | Its report |",
+                                  "|---|---|---|---|---|"]
+    for shard in shards:
+        steps = shard.facts.get("steps") or []
+        seconds = sum(float(r.get("share", r.get("seconds", 0)) or 0) for r in steps)
+        report = shard.path / "report" / "report.md"
+        link = f"[report.md]({_shown(report, out)})" if report.is_file() else "—"
+        lines.append(f"| {shard.name} | `{shard.facts['command']}` | {len(steps)} | {seconds / 3600:.2f} h | {link} |")
+    return lines
+
+
+def _read_steps(path: Path) -> list[dict]:
     try:
         rows = json.loads(Path(path).read_text())
         return [{"number": int(r["number"]), "title": str(r["title"]), "command": str(r["command"]),

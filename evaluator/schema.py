@@ -11,7 +11,10 @@ CREATE TABLE IF NOT EXISTS predictions (
     n_context INTEGER, context_k INTEGER, context_seeds VARCHAR, context_label VARCHAR, eval_seed INTEGER,
     uses_seeds BOOLEAN, source_path VARCHAR, source_sha256 VARCHAR, rollouts_path VARCHAR,
     n_source_frames INTEGER, n_predicted INTEGER, eval_size INTEGER, lpips_status VARCHAR, lpips_reason VARCHAR,
-    PRIMARY KEY (pred_path, name));
+    train_seed INTEGER, stage1_seed INTEGER, PRIMARY KEY (pred_path, name));
+-- databases written before the training seeds were columns: NULL (rescoring with --force fills them)
+ALTER TABLE predictions ADD COLUMN IF NOT EXISTS train_seed INTEGER;
+ALTER TABLE predictions ADD COLUMN IF NOT EXISTS stage1_seed INTEGER;
 CREATE TABLE IF NOT EXISTS frame_metrics (
     pred_path VARCHAR, name VARCHAR, frame_index INTEGER, step INTEGER, t_ns BIGINT, progress DOUBLE,
     mse DOUBLE, psnr DOUBLE, ssim DOUBLE, uiqi DOUBLE, lpips DOUBLE,
@@ -52,7 +55,7 @@ PREDICTION_COLUMNS = (
     "pred_path", "name", "pred_sha256", "model", "model_id", "checkpoint_hash", "predictor_spec", "episode_id",
     "family", "setting", "split", "outcome", "failure_mode", "start_mode", "start_frame", "n_context", "context_k",
     "context_seeds", "context_label", "eval_seed", "uses_seeds", "source_path", "source_sha256", "rollouts_path",
-    "n_source_frames", "n_predicted", "eval_size", "lpips_status", "lpips_reason")
+    "n_source_frames", "n_predicted", "eval_size", "lpips_status", "lpips_reason", "train_seed", "stage1_seed")
 FRAME_COLUMNS = ("pred_path", "name", "frame_index", "step", "t_ns", "progress", "mse", "psnr", "ssim", "uiqi",
                  "lpips")
 EPISODE_COLUMNS = ("pred_path", "name", "horizon", "episode_id", "family", "setting", "model", "context_k",

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -12,9 +13,9 @@ from typing import Any
 import numpy as np
 
 from replay.log import expand_logs, open_log
-from replay.runner import file_sha256
 from schemas import topics
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.files import file_sha256
 
 
 @dataclass
@@ -79,8 +80,19 @@ def stream_row(path: Path, name: str, episodes: dict[str, Path], size: int) -> d
         "uses_seeds": options.get("uses_seeds", "false") == "true", "source_path": str(source.resolve()),
         "source_sha256": info.source_sha256, "rollouts_path": meta.provenance.get("rollouts.path", ""),
         "n_source_frames": n_source, "n_predicted": n_predicted, "eval_size": size,
-        "lpips_status": "", "lpips_reason": "",
+        "lpips_status": "", "lpips_reason": "", **training_seeds(options, info.model_id),
     }
+
+
+def training_seeds(options: dict[str, str], model_id: str) -> dict[str, int | None]:
+    """The prediction's training seeds (stage 2's is `train_seed`): from the replay's options, or for logs
+    replayed before they were recorded, from the bench's run name (`...:vptwin-s1`); None for untrained
+    predictors."""
+    stage2, stage1 = options.get("stage2_seed"), options.get("stage1_seed")
+    if stage2 is None:
+        named = re.search(r":[^:]*-s(\d+)$", model_id or "")
+        return {"train_seed": int(named.group(1)) if named else None, "stage1_seed": None}
+    return {"train_seed": int(stage2), "stage1_seed": None if stage1 is None else int(stage1)}
 
 
 def find_source(path: Path, provenance: dict[str, str], info, episodes: dict[str, Path],

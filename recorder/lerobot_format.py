@@ -29,7 +29,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from vptwin_rt.errors import VPTwinError
+from schemas.errors import VPTwinError
 
 READABLE_VERSIONS = ("v2.0", "v2.1", "v3.0")
 WRITABLE_VERSIONS = ("v3.0", "v2.1")

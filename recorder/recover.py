@@ -22,11 +22,11 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from recorder.writer import CHUNK_SIZE
-from replay.mcapio import MCAP_MAGIC, READ_ERRORS, RECORD_PREFIX, check_chunk, chunk_limit
 from schemas import messages, topics
 from schemas.artifacts import partial_path
+from schemas.errors import LogFormatError, SchemaError, VPTwinError
+from schemas.framing import MCAP_MAGIC, READ_ERRORS, RECORD_PREFIX, check_chunk, chunk_limit
 from schemas.records import METADATA_RECORD, START_METADATA_RECORD, EpisodeMeta
-from vptwin_rt.errors import LogFormatError, SchemaError, VPTwinError
 
 
 @dataclass

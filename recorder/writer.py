@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import json
 import os
-import struct
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from google.protobuf.message import Message
@@ -24,11 +22,12 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from recorder.signals import critical
+from schemas import codec, topics
 from schemas import messages as m
-from schemas import topics
 from schemas.artifacts import PARTIAL_SUFFIX, partial_path  # noqa: F401  (re-exported: recorder.partial_path)
+from schemas.codec import encode_joint_states  # noqa: F401  (re-exported: recorder.writer.encode_joint_states)
+from schemas.errors import SchemaError, VPTwinError
 from schemas.records import METADATA_RECORD, START_METADATA_RECORD, EpisodeMeta, SeedParams
-from vptwin_rt.errors import SchemaError, VPTwinError
 
 CHUNK_SIZE = 128 * 1024
 LIBRARY = "vptwin-rt/0.1"
@@ -78,15 +77,15 @@ class EpisodeWriter:
         self.add_image(topics.CAMERA, t_ns, rgb)
 
     def add_action(self, t_ns: int, action: np.ndarray) -> None:
-        self._write_bytes(topics.ACTION, t_ns, encode_joint_states(t_ns, action, topics.ACTION.name))
+        self._write_bytes(topics.ACTION, t_ns, codec.encode_joint_states(t_ns, action, topics.ACTION.name))
 
     def add_joint_state(self, t_ns: int, q: np.ndarray) -> None:
-        self._write_bytes(topics.JOINT_STATE, t_ns, encode_joint_states(t_ns, q, topics.JOINT_STATE.name))
+        self._write_bytes(topics.JOINT_STATE, t_ns, codec.encode_joint_states(t_ns, q, topics.JOINT_STATE.name))
 
     def add_object_poses(self, t_ns: int, names: list[str], positions: np.ndarray, quats_wxyz: np.ndarray,
                          *, seed: int | None = None) -> None:
         topic = topics.OBJECT_POSES if seed is None else topics.seed_object_poses(seed)
-        self._write(topic, t_ns, _frame_transforms(t_ns, names, positions, quats_wxyz, topic.name))
+        self._write(topic, t_ns, codec.frame_transforms(t_ns, names, positions, quats_wxyz, topic.name))
 
     def add_seed_frame(self, k: int, t_ns: int, rgb: np.ndarray, params: SeedParams | None = None) -> None:
         """A frame of simulation rollout seed k; pass `params` with the seed's first frame."""
@@ -116,18 +115,13 @@ class EpisodeWriter:
         self.add_image(topic, t_ns, rgb)
 
     def add_image(self, topic: topics.Topic, t_ns: int, rgb: np.ndarray, frame_id: str = "third_view") -> None:
-        rgb = np.asarray(rgb)
-        if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
-            raise SchemaError(f"{topic.name}: expected an HxWx3 uint8 frame, got {rgb.dtype} {rgb.shape}")
+        rgb = codec.check_rgb8(rgb, topic.name)
         if self._frame_shape is None:
             self._frame_shape = rgb.shape[:2]
         elif rgb.shape[:2] != self._frame_shape:
             raise SchemaError(f"{topic.name}: frame size {rgb.shape[1]}x{rgb.shape[0]} differs from the log's "
                               f"{self._frame_shape[1]}x{self._frame_shape[0]}")
-        height, width = rgb.shape[:2]
-        header = m.RawImage(timestamp=m.timestamp(t_ns), frame_id=frame_id, width=width, height=height,
-                            encoding="rgb8", step=width * 3)
-        self._write_bytes(topic, t_ns, _with_bytes_field(header.SerializeToString(), _RAW_IMAGE_DATA, rgb))
+        self._write_bytes(topic, t_ns, codec.encode_image(t_ns, rgb, frame_id))
 
     def add_message(self, topic: topics.Topic, t_ns: int, msg: Message) -> None:
         """Any registered typed record (plans, verdicts, trial outcomes...)."""
@@ -200,7 +194,7 @@ class EpisodeWriter:
         return channel_id
 
     def _write(self, topic: topics.Topic, t_ns: int, msg: Message, *, check_order: bool = True) -> None:
-        self._write_bytes(topic, t_ns, msg.SerializeToString(deterministic=True), check_order=check_order)
+        self._write_bytes(topic, t_ns, codec.encode_message(msg), check_order=check_order)
 
     def _write_bytes(self, topic: topics.Topic, t_ns: int, data: bytes, *, check_order: bool = True) -> None:
         if self._closed:
@@ -219,73 +213,3 @@ class EpisodeWriter:
         self._last_time[topic.name] = t_ns
         if self._first_time is None or t_ns < self._first_time:
             self._first_time = t_ns
-
-
-_RAW_IMAGE_DATA = m.RawImage.DESCRIPTOR.fields_by_name["data"].number
-
-
-def _varint(value: int) -> bytes:
-    out = bytearray()
-    while True:
-        byte = value & 0x7F
-        value >>= 7
-        if value:
-            out.append(byte | 0x80)
-        else:
-            out.append(byte)
-            return bytes(out)
-
-
-def _with_bytes_field(head: bytes, number: int, array: np.ndarray) -> bytes:
-    """`head` plus a length-delimited field holding the array's bytes, in one copy (protobuf accepts fields in
-    any order, so this decodes exactly like the message with the field set)."""
-    data = np.ascontiguousarray(array).data
-    return b"".join((head, _varint(number << 3 | 2), _varint(data.nbytes), data))
-
-
-def _joint_prefixes() -> list[bytes]:
-    """Wire bytes of each named JointState entry up to its position value (a fixed64 double comes last)."""
-    joints = m.JointStates.DESCRIPTOR.fields_by_name["joints"].number
-    name_tag = m.JointState.DESCRIPTOR.fields_by_name["name"].number << 3 | 2
-    position_tag = m.JointState.DESCRIPTOR.fields_by_name["position"].number << 3 | 1
-    out = []
-    for name in topics.JOINT_NAMES:
-        body = _varint(name_tag) + _varint(len(name)) + name.encode() + _varint(position_tag)
-        out.append(_varint(joints << 3 | 2) + _varint(len(body) + 8) + body)
-    return out
-
-
-_JOINT_PREFIXES = _joint_prefixes()
-# All 14 entries in one pack: the constant prefix bytes, then each position as a little-endian double.
-_JOINTS_STRUCT = struct.Struct("<" + "".join(f"{len(prefix)}sd" for prefix in _JOINT_PREFIXES))
-_TIMESTAMP_TAG = _varint(m.JointStates.DESCRIPTOR.fields_by_name["timestamp"].number << 3 | 2)
-
-
-def encode_joint_states(t_ns: int, values: Any, where: str) -> bytes:
-    """Serialized foxglove.JointStates of the 14 named joints, byte-identical to protobuf's own encoding but
-    an order of magnitude cheaper than building 14 sub-messages per step."""
-    vec = np.asarray(values, dtype=np.float64).reshape(-1)
-    if vec.shape != (topics.ACTION_DIM,):
-        raise SchemaError(f"{where}: expected {topics.ACTION_DIM} joint values, got shape {np.shape(values)}")
-    if not np.all(np.isfinite(vec)):
-        bad = [topics.JOINT_NAMES[i] for i in np.flatnonzero(~np.isfinite(vec))]
-        raise SchemaError(f"{where}: non-finite values for {', '.join(bad)}")
-    stamp = m.timestamp(t_ns).SerializeToString()
-    fields = [item for pair in zip(_JOINT_PREFIXES, vec.tolist()) for item in pair]
-    return b"".join((_TIMESTAMP_TAG, _varint(len(stamp)), stamp, _JOINTS_STRUCT.pack(*fields)))
-
-
-def _frame_transforms(t_ns: int, names: list[str], positions: np.ndarray, quats: np.ndarray,
-                      where: str) -> m.FrameTransforms:
-    pos = np.asarray(positions, dtype=np.float64).reshape(len(names), 3)
-    quat = np.asarray(quats, dtype=np.float64).reshape(len(names), 4)
-    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))):
-        raise SchemaError(f"{where}: non-finite object pose")
-    ts = m.timestamp(t_ns)
-    transforms = [
-        m.FrameTransform(timestamp=ts, parent_frame_id="table", child_frame_id=name,
-                         translation=m.Vector3(x=p[0], y=p[1], z=p[2]),
-                         rotation=m.Quaternion(w=q[0], x=q[1], y=q[2], z=q[3]))
-        for name, p, q in zip(names, pos, quat)
-    ]
-    return m.FrameTransforms(transforms=transforms)

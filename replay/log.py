@@ -15,13 +15,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from google.protobuf.message import DecodeError, Message
+from google.protobuf.message import Message
 
 from replay.mcapio import MCAP_MAGIC, READ_ERRORS, BoundedReader, describe
+from schemas import codec, topics
 from schemas import messages as m
-from schemas import topics
+from schemas.codec import decode, image_array, joint_vector  # noqa: F401  (re-exported: replay.log's readers)
+from schemas.errors import LogFormatError, SchemaError
 from schemas.records import METADATA_RECORD, EpisodeMeta, SeedParams
-from vptwin_rt.errors import LogFormatError, SchemaError
 
 
 def check_mcap_file(path: Path) -> None:
@@ -41,33 +42,6 @@ def check_mcap_file(path: Path) -> None:
         if size < 2 * len(MCAP_MAGIC) or f.read() != MCAP_MAGIC:
             raise LogFormatError(f"{path}: truncated or unfinished MCAP (no footer); "
                                  f"try `vptwin log recover {path} OUT.mcap`")
-
-
-def decode(schema_name: str, data: bytes, where: str) -> Message:
-    cls = m.BY_SCHEMA_NAME.get(schema_name)
-    if cls is None:
-        raise SchemaError(f"{where}: unknown schema {schema_name!r}")
-    try:
-        return cls.FromString(data)
-    except DecodeError as exc:
-        raise SchemaError(f"{where}: payload does not decode as {schema_name}: {exc}") from None
-
-
-def image_array(msg: m.RawImage, where: str) -> np.ndarray:
-    if msg.encoding != "rgb8":
-        raise SchemaError(f"{where}: encoding {msg.encoding!r}, expected rgb8")
-    data = msg.data  # each read of a bytes field copies it
-    if msg.step != msg.width * 3 or len(data) != msg.height * msg.step:
-        raise SchemaError(f"{where}: {len(data)} bytes do not make a {msg.width}x{msg.height} rgb8 image")
-    return np.frombuffer(data, np.uint8).reshape(msg.height, msg.width, 3)
-
-
-def joint_vector(msg: m.JointStates, where: str, dtype=np.float32) -> np.ndarray:
-    """The 14 positions; float32 as the logs' arrays, or float64, the wire's full precision (a planner that
-    plans from a received state must see the state the robot sent, not a rounded one)."""
-    if len(msg.joints) != topics.ACTION_DIM:
-        raise SchemaError(f"{where}: {len(msg.joints)} joints, expected {topics.ACTION_DIM}")
-    return np.array([j.position for j in msg.joints], dtype=dtype)
 
 
 @dataclass
@@ -189,20 +163,25 @@ class EpisodeLog:
     def messages(self, topic_names: Iterable[str], *, start_ns: int | None = None,
                  end_ns: int | None = None) -> Iterator[tuple[str, int, Message]]:
         """(topic, log_time, decoded message) in log-time order; the time window is [start_ns, end_ns)."""
+        try:
+            for schema, channel, message in self._iter(topic_names, start_ns, end_ns):
+                where = f"{self.path}: {channel.topic} message {message.sequence}"
+                yield channel.topic, message.log_time, decode(schema.name if schema else "", message.data, where)
+        except READ_ERRORS as exc:
+            raise self._damaged(exc) from exc
+
+    def _iter(self, topic_names: Iterable[str], start_ns: int | None = None, end_ns: int | None = None):
+        """The reader's (schema, channel, message) records of the topics this log has, in log-time order; the
+        time window is [start_ns, end_ns). Read errors are the caller's to turn into `_damaged`."""
         wanted = [t for t in topic_names if t in self.channels]
         if not wanted:
-            return
+            return iter(())
         kwargs: dict[str, int] = {}
         if start_ns is not None:
             kwargs["starting_at"] = int(start_ns)
         if end_ns is not None:
             kwargs["ending_before"] = int(end_ns)
-        try:
-            for schema, channel, message in self._reader.iter_messages(topics=wanted, **kwargs):
-                where = f"{self.path}: {channel.topic} message {message.sequence}"
-                yield channel.topic, message.log_time, decode(schema.name if schema else "", message.data, where)
-        except READ_ERRORS as exc:
-            raise self._damaged(exc) from exc
+        return self._reader.iter_messages(topics=wanted, **kwargs)
 
     def _require(self, topic: str) -> None:
         if topic not in self.channels:
@@ -212,9 +191,14 @@ class EpisodeLog:
         """(t_ns (N,), frames (N,H,W,3) uint8) of any image topic."""
         self._require(topic)
         times, frames = [], []
-        for _, t, msg in self.messages([topic]):
-            frames.append(image_array(msg, f"{self.path}: {topic} at {t}"))
-            times.append(t)
+        where = f"{self.path}: {topic}"
+        try:  # messages() and image_array() in one loop, each payload decoded in place as it comes
+            for schema, _, t, sequence, payload in self._reader.iter_payloads([topic]):
+                msg = decode(schema.name if schema else "", payload, f"{where} message {sequence}")
+                frames.append(image_array(msg, f"{where} at {t}"))
+                times.append(t)
+        except READ_ERRORS as exc:
+            raise self._damaged(exc) from exc
         if not frames:
             return np.zeros(0, np.int64), np.zeros((0, self.meta.height, self.meta.width, 3), np.uint8)
         return np.asarray(times, np.int64), np.stack(frames)
@@ -242,12 +226,12 @@ class EpisodeLog:
         self._require(topic)
         times, names, pos, quat = [], None, [], []
         for _, t, msg in self.messages([topic]):
-            step_names = [tf.child_frame_id for tf in msg.transforms]
+            step_names, step_pos, step_quat = codec.pose_lists(msg)
             names = names or step_names
             if step_names != names:
                 raise SchemaError(f"{self.path}: {topic} at {t}: objects {step_names} differ from {names}")
-            pos.append([[tf.translation.x, tf.translation.y, tf.translation.z] for tf in msg.transforms])
-            quat.append([[tf.rotation.w, tf.rotation.x, tf.rotation.y, tf.rotation.z] for tf in msg.transforms])
+            pos.append(step_pos)
+            quat.append(step_quat)
             times.append(t)
         n = len(names or [])
         return (np.asarray(times, np.int64), list(names or []), np.asarray(pos, np.float64).reshape(-1, n, 3),

@@ -36,10 +36,13 @@ from replay.log import EpisodeLog, expand_logs, open_log
 from schemas import messages as m
 from schemas import topics
 from schemas.artifacts import PREDICTION_MARK, bank_path, bank_source, classify_path, prediction_path
-from schemas.records import SETTINGS, EpisodeMeta
+from schemas.records import SETTINGS, EpisodeMeta, failed_seeds
 from vptwin_rt.config.evaluate import FAILED_POOL, START_MODES, ReplayConfig
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import content_key, file_sha256
+from vptwin_rt.predictor.context import choose_context, conditioning_seeds
+from vptwin_rt.predictor.interface import PredictionRequest, load_predictor
+from vptwin_rt.scaleout import run_jobs
 
 ONSET_KEY = "failure.onset"  # provenance key of the perturbation onset frame (vptwin_rt/twin/failures.py)
 
@@ -158,8 +161,6 @@ class Replayer:
     """Holds one loaded predictor and replays episodes through it (see module doc)."""
 
     def __init__(self, config: ReplayConfig) -> None:
-        from vptwin_rt.predictor.interface import load_predictor
-
         if config.start not in START_MODES:
             raise VPTwinError(f"--start must be one of {', '.join(START_MODES)}, got {config.start!r}")
         if config.context_frames < 1:
@@ -224,7 +225,6 @@ class Replayer:
             self.predictor.context_ids = only  # the learned predictor picks the k lowest-index of these itself
         seed_ids, seed_frames, rollouts_sha = self._context(source, t_ns, start, only)
         self._seed_rngs()
-        from vptwin_rt.predictor.interface import PredictionRequest
 
         request = PredictionRequest(context_frames=frames[start:start + n_context], actions=actions[start:],
                                     seed_frames=seed_frames, seed_ids=seed_ids, fps=source.meta.fps,
@@ -252,7 +252,6 @@ class Replayer:
         """The seeds the context may come from: the configured list, or the episode's failed rollouts."""
         if not self.config.failed_pool:
             return self.config.seed_pool
-        from vptwin_rt.twin.bank import failed_seeds
 
         if source.rollouts_path is None or source.is_failure:
             raise VPTwinError(f"{source.given}: --context-seeds {FAILED_POOL} needs a successful episode's "
@@ -267,8 +266,6 @@ class Replayer:
     def _context(self, source: EpisodeSource, t_ns: np.ndarray, start: int, only: list[int] | None = None
                  ) -> tuple[list[int] | None, np.ndarray | None, str]:
         """(seed ids, (K, T-start, H, W, 3) clips, rollout file sha256) the request carries."""
-        from vptwin_rt.predictor.context import choose_context, conditioning_seeds
-
         if not self.predictor.uses_seeds:
             return None, None, ""
         if source.rollouts_path is None:
@@ -295,8 +292,6 @@ class Replayer:
         if not seed_ids:
             return []
         if self.is_checkpoint:
-            from vptwin_rt.predictor.context import choose_context
-
             return choose_context(seed_ids, self.config.context_k, self.config.seed, only)
         return list(seed_ids)
 
@@ -309,6 +304,9 @@ class Replayer:
             "model_group": c.model_group, "uses_seeds": str(bool(self.predictor.uses_seeds)).lower(),
             "setting": source.meta.setting, "rollouts_sha256": rollouts_sha, "replay_key": key,
             "predictor_options": json.dumps(c.predictor_options, sort_keys=True, default=str),
+            # the learned model's training seeds (stage 2's is the run's; absent for untrained predictors)
+            **{f"stage{stage}_seed": str(seed) for stage, seed in
+               sorted(getattr(self.predictor, "training_seeds", {}).items())},
         }
 
     def _meta(self, source: EpisodeSource, source_sha: str, rollouts_sha: str) -> EpisodeMeta:
@@ -366,8 +364,6 @@ def replay_logs(config: ReplayConfig, *, progress: bool = True) -> list[ReplayRe
         done = (replayer.run(source) for source in sources)
     else:
         import torch
-
-        from vptwin_rt.scaleout import run_jobs
 
         Replayer(config)  # a bad predictor or option fails here, in one line, before any task starts
         done = run_jobs(replay_one, [(config, s) for s in sources], ray=config.ray, threads=torch.get_num_threads())

@@ -17,10 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from replay.log import EpisodeLog, decode, image_array, joint_vector
+from replay.log import EpisodeLog
 from schemas import messages as m
 from schemas import topics
-from vptwin_rt.errors import LogFormatError, SchemaError
+from schemas.codec import decode, image_array, joint_vector
+from schemas.errors import LogFormatError, SchemaError
 
 MAX_PER_CHECK = 10  # problems printed per (topic, check) before summarising the rest
 

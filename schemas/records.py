@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
 
 from schemas import messages as m
-from vptwin_rt.errors import SchemaError
+from schemas.errors import SchemaError, VPTwinError
 
 FAMILIES: tuple[str, ...] = (
     "wipe_table", "grasp_cup", "pickup_cup_cloth", "remove_cloth", "open_close_drawer", "place_cube_drawer",
@@ -18,6 +19,7 @@ OUTCOMES: tuple[str, ...] = ("success", "failure", "")
 
 METADATA_RECORD = "vptwin.episode"  # name of the MCAP metadata record mirroring EpisodeMeta (written at close)
 START_METADATA_RECORD = "vptwin.episode.start"  # the same, as known when recording started (for recovery)
+FAILED_SEEDS_KEY = "bank.failed_seeds"  # a rollout bank's provenance: seeds whose rollout fails the success check
 
 
 @dataclass
@@ -123,3 +125,17 @@ class SeedParams:
         return cls(seed=msg.seed, setting=msg.setting, physics={k: json.loads(v) for k, v in msg.physics.items()},
                    perturbation_axis=msg.perturbation_axis, perturbation_mm=msg.perturbation_mm,
                    twin_usd=msg.twin_usd)
+
+
+def failed_seeds(meta: EpisodeMeta, path: Path | None = None) -> list[int] | None:
+    """A rollout bank's failed rollouts in seed order (the fail-context pool), or None for a bank written before
+    banks recorded them (rebuild it with `vptwin rollouts --overwrite`). Written by `vptwin_rt.twin.bank`, read
+    by the replay runner and the bench."""
+    raw = meta.provenance.get(FAILED_SEEDS_KEY)
+    if raw is None:
+        return None
+    try:
+        return [int(v) for v in raw.split(",") if v.strip()]
+    except ValueError:
+        raise VPTwinError(f"{path or meta.episode_id}: provenance[{FAILED_SEEDS_KEY!r}] = {raw!r} is not a seed list"
+                          ) from None

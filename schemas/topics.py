@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from google.protobuf.message import Message
 
 from schemas import messages as m
-from vptwin_rt.errors import BadNameError
+from schemas.errors import BadNameError
 
 FPS = 15.0  # frames and actions per second (the paper's control and camera rate)
 

@@ -403,8 +403,9 @@ def test_replay_context_seeds_failed_reads_each_bank_and_skips_banks_with_too_fe
 
 
 def _pred_row(D, name, model, model_id, family, episode, *, setting="measured-catalog", k=10, label="",
-              start="first", seed=0, outcome="success", uses_seeds=True):
+              start="first", seed=0, outcome="success", uses_seeds=True, train_seed=None):
     row = {c: None for c in D.PREDICTION_COLUMNS}
+    row["train_seed"] = train_seed if train_seed is not None else (0 if model in ("vptwin", "iws") else None)
     row.update(pred_path=f"/p/{setting}/{episode}.pred-{name}.mcap", name=name, model=model, model_id=model_id,
                family=family, setting=setting, split="test", outcome=outcome, start_mode=start, context_k=k,
                context_label=label, eval_seed=seed, uses_seeds=uses_seeds, episode_id=episode,
@@ -444,7 +445,8 @@ def _metric_db(tmp_path: Path, second_seed: bool = False) -> Path:
                 add(_pred_row(D, model, model, model, family, episode, k=k, uses_seeds=k > 0), value, ssim=ssim)
     if second_seed:  # training seed 1 of VPTwin-Core on grasp: 26 and 28 (family 27), SSIM 0.7
         for episode, value in zip(episodes["grasp_cup"], (26.0, 28.0)):
-            add(_pred_row(D, "vptwin-s1", "vptwin", ids["vptwin"] + "-s1", "grasp_cup", episode), value, ssim=0.7)
+            add(_pred_row(D, "vptwin-s1", "vptwin", ids["vptwin"] + "-s1", "grasp_cup", episode, train_seed=1),
+                value, ssim=0.7)
     add(_pred_row(D, "k0", "vptwin", ids["vptwin"], "grasp_cup", "g1", k=0), 20.0)
     for seed, value in enumerate((27.0, 28.0, 29.0)):
         add(_pred_row(D, f"k1-e{seed}", "vptwin", ids["vptwin"], "grasp_cup", "g1", k=1, seed=seed), value)
@@ -594,11 +596,25 @@ def test_training_seeds_are_averaged_in_the_main_table_and_their_spread_reported
     # grasp: seed 0 scores 30, seed 1 27 -> 28.5; drawer 26 -> 27.25 family-averaged
     assert _row(main, "vptwin")[col["PSNR"]].startswith("**27.25 ±")
     seeds = text.split("## Spread over training seeds")[1].split("##")[0]
-    assert _row(seeds, "Measured-catalog")[1:] == ["Grasp Cup", "vptwin", "2", "30.00 / 27.00", "3.00",
-                                                   "0.800 / 0.700", "0.100"]
+    assert _row(seeds, "Measured-catalog")[1:] == ["Grasp Cup", "vptwin", "2", "0 / 1", "30.00 / 27.00",
+                                                   "28.50 ± 2.12", "0.800 / 0.700", "0.750 ± 0.071"]
     assert "Open and Close Drawer" not in seeds  # one training seed there: no spread to report
     # the k=10 of the k=1 gain is the training seed the k runs used (seed 0: 30), not both seeds' 28.5
     assert re.search(r"k=1 recovers most .*k=10 30\.00 dB", text.split("## Goals")[1].split("##")[0])
+    # a database scored before the seed columns existed, opened read-only: the seeds come from the run names
+    import duckdb
+
+    old = tmp_path / "old"
+    old.mkdir()
+    db = _metric_db(old, second_seed=True)
+    con = duckdb.connect(str(db))
+    con.execute("UPDATE predictions SET model_id = model_id || '-s0' WHERE name = 'vptwin'")
+    con.execute("ALTER TABLE predictions DROP COLUMN train_seed")
+    con.execute("ALTER TABLE predictions DROP COLUMN stage1_seed")
+    con.close()
+    write_report(db, old / "report", plots=False)
+    old_seeds = (old / "report" / "report.md").read_text().split("## Spread over training seeds")[1].split("##")[0]
+    assert _row(old_seeds, "Measured-catalog")[1:5] == ["Grasp Cup", "vptwin", "2", "0 / 1"]
     one_seed = tmp_path / "one-seed"
     one_seed.mkdir()
     write_report(_metric_db(one_seed), one_seed / "report", plots=False)
@@ -760,14 +776,28 @@ def test_small_scale_plan_and_planning_steps(tmp_path):
     scale = get_scale("small", ("grasp_cup", "wipe_table"))
     bench = Bench(scale, tmp_path / "out", planner_trials=3, echo=lambda line: None)
     ids = [s.id for s in bench.steps()]
-    trained = {i.removeprefix("train/") for i in ids if i.startswith("train/") and not i.endswith("stage1")}
+    trained = {i.removeprefix("train/") for i in ids if i.startswith("train/") and "/stage1" not in i}
     assert trained == {
         "grasp_cup/measured-catalog/vptwin-s0", "grasp_cup/measured-catalog/vptwin-s1",
-        "grasp_cup/measured-catalog/iws-s0", "grasp_cup/measured-catalog/iws-s1",
+        "grasp_cup/measured-catalog/vptwin-s2",
+        "grasp_cup/measured-catalog/iws-s0", "grasp_cup/measured-catalog/iws-s1", "grasp_cup/measured-catalog/iws-s2",
         "grasp_cup/measured-catalog/vptwin3slot-s0",
         "grasp_cup/vlm-authored/vptwin-s0", "grasp_cup/vlm-authored/iws-s0", "grasp_cup/vlm-authored/failmix-s0",
         "wipe_table/measured-catalog/vptwin-s0", "wipe_table/measured-catalog/iws-s0",
         "wipe_table/vlm-authored/vptwin-s0", "wipe_table/vlm-authored/iws-s0"}
+    # each training seed has its own stage 1, trained with that seed, and both models of the seed start from it
+    # (catches: a seed spread that shares seed 0's stage 1 and so covers stage 2 only)
+    assert {i for i in ids if "/stage1" in i} == {"train/grasp_cup/stage1", "train/grasp_cup/stage1-s1",
+                                                  "train/grasp_cup/stage1-s2", "train/wipe_table/stage1"}
+    by_id = {s.id: s for s in bench.steps()}
+    for seed, core in ((0, "core"), (1, "core-s1"), (2, "core-s2")):
+        stage1 = by_id["train/grasp_cup/stage1" + (f"-s{seed}" if seed else "")].argv(None)
+        assert stage1[stage1.index("--seed") + 1] == str(seed) and stage1[stage1.index("--out") + 1].endswith(core)
+        for model in ("vptwin", "iws"):
+            step = by_id[f"train/grasp_cup/measured-catalog/{model}-s{seed}"]
+            argv = step.argv(None)
+            assert argv[argv.index("--stage1") + 1].endswith(f"models/grasp_cup/{core}")
+            assert step.needs == ("train/grasp_cup/stage1" + (f"-s{seed}" if seed else ""),)
     k_replays = {i for i in ids if "/vptwin-k" in i and i.startswith("replay/")}
     assert k_replays and all(i.startswith("replay/measured-catalog/grasp_cup/") for i in k_replays)
     assert "replay/vlm-authored/grasp_cup/vptwin-fail-k1" in ids  # fail-context runs in both settings
@@ -804,7 +834,8 @@ def test_a_training_steps_checkpoint_to_resume_from_is_read_from_its_own_folder(
     out = tmp_path / "out"
     steps = {s.id: s for s in Bench(scale, out, echo=lambda line: None).steps() if s.resumable is not None}
     assert all(step.resumable() == 0 for step in steps.values())  # nothing there yet
-    stage1, model = out / "models/grasp_cup/core", out / "models/grasp_cup/measured-catalog/iws-s1"
+    # seed 1's stage-2 models start from seed 1's own stage 1
+    stage1, model = out / "models/grasp_cup/core-s1", out / "models/grasp_cup/measured-catalog/iws-s1"
     for folder, stage, done, total in ((stage1, 1, 1500, 1500), (model, 2, 500, scale.stage2_steps)):
         folder.mkdir(parents=True)
         manifest = ckpt.new_manifest(make_config(scale.config), "grasp_cup")
@@ -813,7 +844,7 @@ def test_a_training_steps_checkpoint_to_resume_from_is_read_from_its_own_folder(
         (folder / ckpt.state_file(stage)).write_bytes(b"state")
     (stage1 / ckpt.weights_file(1)).write_bytes(b"stage 1")
     (model / ckpt.weights_file(1)).write_bytes(b"stage 1")
-    assert steps["train/grasp_cup/stage1"].resumable() == 0  # finished
+    assert steps["train/grasp_cup/stage1-s1"].resumable() == 0  # finished
     assert steps["train/grasp_cup/measured-catalog/iws-s1"].resumable() == 500
     assert steps["train/grasp_cup/measured-catalog/iws-s0"].resumable() == 0
     (stage1 / ckpt.weights_file(1)).write_bytes(b"another stage 1")

@@ -127,3 +127,27 @@ def test_only_the_train_split_and_each_episode_once(tmp_path):
     assert [ep.episode_id for ep in val] == ["ep1"]
     every, _ = episodes_from_logs([tmp_path], "grasp_cup", with_context=False, failmix=False, split=None)
     assert sorted(ep.episode_id for ep in every) == ["ep0-rollouts", "ep1"]
+
+
+def test_the_training_seeds_reach_the_database_as_columns(logs, tmp_path, capsys):
+    """Stage 1 trained with seed 4 and stage 2 with seed 5 (the run named so that its name says another seed):
+    the replayed predictions carry both into `predictions.train_seed` / `stage1_seed`, from the checkpoint,
+    not the run name; an untrained predictor's are NULL."""
+    import duckdb
+
+    out = tmp_path / "vptwin-s9"
+    common = ["--family", "grasp_cup", "--logs", str(logs / "ok0.mcap"), str(logs / "ok1.mcap"), "--out", str(out),
+              "--quiet", "--json"]
+    assert main(["train", "--stage", "1", "--config", "micro", "--steps", "2", "--seed", "4", *common]) == 0
+    assert main(["train", "--stage", "2", "--steps", "2", "--seed", "5", *common]) == 0
+    for predictor, name in ((str(out), "learned"), ("copy-last", "copy")):
+        assert main(["replay", str(logs / "ok1.mcap"), "--predictor", predictor, "--name", name,
+                     "--out", str(tmp_path / "pred")]) == 0
+    db = tmp_path / "m.duckdb"
+    assert main(["eval", str(tmp_path / "pred"), "--db", str(db), "--size", "0", "--skip-unavailable",
+                 "--no-fid-fvd"]) == 0
+    capsys.readouterr()
+    con = duckdb.connect(str(db), read_only=True)
+    rows = dict((r[0], r[1:]) for r in con.execute("SELECT name, train_seed, stage1_seed FROM predictions").fetchall())
+    con.close()
+    assert rows == {"learned": (5, 4), "copy": (None, None)}

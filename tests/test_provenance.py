@@ -42,3 +42,28 @@ def test_the_code_version_covers_the_computing_libraries(monkeypatch):
     finally:
         monkeypatch.undo()
         provenance.code_version.cache_clear()
+
+
+def test_the_import_closure_holds_every_module_the_code_really_loads():
+    """The static closure a shard hashes as "what produces or scores it", against what Python really imports
+    for the same modules in a fresh process (an independent reference): a missed relative import, `__init__.py`
+    or `from a import module` would leave files out, and a change there unflagged."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    modules = ["vptwin_rt.verbs.record", "vptwin_rt.verbs.evaluate", "evaluator.report"]
+    root = Path(provenance.__file__).resolve().parent.parent
+    probe = ("import json, sys; from pathlib import Path; import importlib\n"
+             f"for m in {modules!r}: importlib.import_module(m)\n"
+             f"root = Path({str(root)!r})\n"
+             "files = [Path(m.__file__).resolve() for m in list(sys.modules.values())\n"
+             "         if getattr(m, '__file__', None)]\n"
+             "print(json.dumps(sorted(f.relative_to(root).as_posix() for f in files if f.is_relative_to(root))))")
+    loaded = json.loads(subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
+                                       cwd=root).stdout)
+    loaded = [f for f in loaded if f.split("/")[0] in provenance.PACKAGE_TREES]
+    closure = set(provenance.import_closure(modules))
+    assert loaded and set(loaded) <= closure, sorted(set(loaded) - closure)
+    assert "vptwin_rt/verbs/up.py" not in closure  # named only in the CLI's verb list, never imported by these

@@ -11,6 +11,8 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import run_cli
 
 # `vptwin record --family all --episodes 1 --size 32 --seed 0`
@@ -24,6 +26,7 @@ EXPECTED = {
 }
 
 
+@pytest.mark.slow  # six recordings, ~30 s: CI runs it, the fast lane does not
 def test_every_family_records_the_committed_bytes(tmp_path: Path) -> None:
     result = run_cli("record", "--family", "all", "--episodes", "1", "--size", "32", "--seed", "0", "--out", tmp_path)
     assert result.returncode == 0, result.stderr[-2000:]

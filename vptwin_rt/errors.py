@@ -1,24 +1,15 @@
-"""Error types a caller can catch; the CLI turns each into one clear line and exit code 1."""
+"""Error types a caller can catch; the CLI turns each into one clear line and exit code 1.
 
+The log layer's own (`VPTwinError`, `LogFormatError`, `SchemaError`, `BadNameError`) are defined in
+`schemas.errors`, at the bottom, and re-exported here: one definition, importable from either place."""
 
-class VPTwinError(Exception):
-    """A user-facing problem: bad input, a missing file, a wrong shape. str(e) is the whole message."""
+from schemas.errors import BadNameError, LogFormatError, SchemaError, VPTwinError
 
-
-class LogFormatError(VPTwinError):
-    """A file is not a readable VPTwin MCAP log (random bytes, truncated, foreign, empty)."""
-
-
-class SchemaError(VPTwinError):
-    """A message does not match its channel's schema or the log's invariants."""
+__all__ = ["BadNameError", "LogFormatError", "MissingWeightsError", "NodeDied", "SchemaError", "VPTwinError"]
 
 
 class MissingWeightsError(VPTwinError):
     """Pretrained weights a metric needs are not on disk (they are never downloaded)."""
-
-
-class BadNameError(VPTwinError):
-    """A name the user chose (a prediction stream) cannot become a topic or file name."""
 
 
 class NodeDied(VPTwinError):

@@ -64,3 +64,76 @@ def code_version() -> str:
     source = tree_hash(here / name for name in PACKAGE_TREES if (here / name).is_dir())
     digest = hashlib.sha256(json.dumps({"source": source, "libraries": library_versions()}, sort_keys=True).encode())
     return f"{version}+src.{digest.hexdigest()[:12]}"
+
+
+def _package_root() -> Path:
+    return Path(__file__).resolve().parent.parent
+
+
+def source_manifest(files: Iterable[str] | None = None) -> dict[str, str]:
+    """{path relative to the checkout: the first 16 hex of its sha256} for `files` (default: every file of the
+    package trees), so two manifests say which files two code versions differ in."""
+    root = _package_root()
+    if files is None:
+        files = [p.relative_to(root).as_posix() for name in PACKAGE_TREES if (root / name).is_dir()
+                 for p in (root / name).rglob("*") if p.is_file() and "__pycache__" not in p.parts
+                 and p.suffix not in (".pyc", ".pyo")]
+    return {f: hashlib.sha256((root / f).read_bytes()).hexdigest()[:16] for f in sorted(files)}
+
+
+def import_closure(modules: Iterable[str]) -> list[str]:
+    """The files of the package trees that `modules` import, directly or through each other, at module level
+    or inside a function (read from the source, nothing is imported), with the packages' `__init__.py` files,
+    any data file beside a module and the packages read with `importlib.resources.files`: what runs when those
+    modules run. A module named only in a string (the CLI's verb list) is not followed."""
+    import ast
+
+    root = _package_root()
+
+    def file_of(name: str) -> Path | None:
+        parts = name.split(".")
+        if parts[0] not in PACKAGE_TREES:
+            return None
+        for candidate in (root.joinpath(*parts).with_suffix(".py"), root.joinpath(*parts, "__init__.py")):
+            if candidate.is_file():
+                return candidate
+        return None
+
+    seen: set[Path] = set()
+    todo = [f for f in (file_of(m) for m in modules) if f is not None]
+    while todo:
+        path = todo.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        package = path.relative_to(root).parent
+        while package.parts:  # importing a.b.c runs a/__init__.py and a/b/__init__.py first
+            init = root / package / "__init__.py"
+            if init.is_file() and init not in seen:
+                todo.append(init)
+            package = package.parent
+        this = ".".join(path.relative_to(root).with_suffix("").parts).removesuffix(".__init__")
+        for node in ast.walk(ast.parse(path.read_bytes(), filename=str(path))):
+            names: list[str] = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:  # a relative import, from this module's package
+                    anchor = this.split(".") if path.name == "__init__.py" else this.split(".")[:-1]
+                    anchor = anchor[: len(anchor) - node.level + 1]
+                    base = ".".join([*anchor, base] if base else anchor)
+                names = [base] + [f"{base}.{a.name}" for a in node.names]  # `from a import b`: b may be a module
+            elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "files"
+                  and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
+                # `importlib.resources.files("pkg")`: the package's data files (prompts) are read, not imported
+                folder = root.joinpath(*node.args[0].value.split("."))
+                if node.args[0].value.split(".")[0] in PACKAGE_TREES and folder.is_dir():
+                    seen.update(p for p in folder.iterdir() if p.is_file() and p.suffix not in (".pyc", ".pyo"))
+            for name in names:
+                found = file_of(name)
+                if found is not None and found not in seen:
+                    todo.append(found)
+    data = {p for f in seen for p in f.parent.iterdir()
+            if p.is_file() and p.suffix in (".json", ".txt", ".md") and f.parent != root}
+    return sorted(p.relative_to(root).as_posix() for p in seen | data)

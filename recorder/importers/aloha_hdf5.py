@@ -26,8 +26,8 @@ from tqdm import tqdm
 
 from recorder.writer import EpisodeWriter, partial_path
 from schemas import topics
+from schemas.errors import VPTwinError
 from schemas.records import EpisodeMeta
-from vptwin_rt.errors import VPTwinError
 
 ALOHA_FPS = 50.0
 QPOS = "/observations/qpos"

@@ -20,8 +20,8 @@ import numpy as np
 from recorder import lerobot_format as fmt
 from recorder.writer import EpisodeWriter, partial_path
 from schemas import topics
+from schemas.errors import VPTwinError
 from schemas.records import EpisodeMeta
-from vptwin_rt.errors import VPTwinError
 from vptwin_rt.progress import progress_bar
 
 _HUB_ID = re.compile(r"^[A-Za-z0-9][\w.\-]*/[\w.\-]+$")

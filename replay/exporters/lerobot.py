@@ -34,7 +34,7 @@ from recorder.writer import LIBRARY
 from replay.log import EpisodeLog, expand_logs, open_log
 from schemas import topics
 from schemas.artifacts import PARTIAL_SUFFIX, classify_path
-from vptwin_rt.errors import VPTwinError
+from schemas.errors import VPTwinError
 from vptwin_rt.files import file_sha256
 
 MARKER = "meta/vptwin_export.json"

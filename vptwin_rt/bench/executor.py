@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from vptwin_rt.bench.cache import Cache, Item, Stamp, step_key
+from vptwin_rt.cli import main as cli_main
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text, content_key
 from vptwin_rt.provenance import code_version
@@ -106,8 +107,6 @@ class Executor:
 
     # -- running -----------------------------------------------------------------------------------------------
     def run(self, dry_run: bool = False) -> BenchResult:
-        from vptwin_rt.cli import main as cli_main
-
         main = self.call or cli_main
         started = time.monotonic()
         result = BenchResult()

@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 
 from schemas.records import FAMILIES, PLANNING_FAMILIES, SETTINGS
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.predictor.config import PaperConfig
 
 # The paper's VLM-authored set: wipe table, grasp cup, pickup cup and cloth, open and close drawer (277 eps).
 VLM_FAMILIES: tuple[str, ...] = ("wipe_table", "grasp_cup", "pickup_cup_cloth", "open_close_drawer")
@@ -38,7 +39,8 @@ class Scale:
     config: str  # predictor config (vptwin_rt.predictor.config.CONFIGS)
     stage1_steps: int
     stage2_steps: int
-    train_seeds: tuple[int, ...]  # training seeds of the ablation families' models (the paper: five); others: 0
+    # training seeds of the ablation families' models (the paper: five), each with its own stage 1; others: 0
+    train_seeds: tuple[int, ...]
     ablation_families: tuple[str, ...]  # context k, fail-context, 10 -> 3 / 3 -> 3, failmix
     failure_attempts: int  # perturbation plans tried per failure mode
     failure_modes: tuple[str, ...]  # `vptwin failures --modes` (empty: every mode of the family)
@@ -105,7 +107,7 @@ class Scale:
 
 def _paper_attempts() -> tuple[tuple[str, int], ...]:
     """The published measured-catalog episode counts (train + val + test per family: 548 in all)."""
-    from vptwin_rt.world.families import FAMILIES as TABLE
+    from vptwin_rt.world.families import FAMILIES as TABLE  # lazy: mujoco
 
     return tuple((f, sum(TABLE[f].split_counts)) for f in FAMILIES)
 
@@ -122,11 +124,12 @@ SCALES: dict[str, Scale] = {
     # model on two threads): at 600 and 1200 the action-only model stayed at or below copy-last on
     # grasp_cup's val split, at 1800 it passed it (docs/bench.md). One family and setting's main table:
     # stage 1 (shared by both settings) + two stage-2 models + rollouts + replays, about 12 minutes;
-    # grasp_cup and open_close_drawer also train a second seed (measured-catalog), a 3-slot and a failmix model
-    # and run the ablations, the context-count one on measured-catalog only (docs/bench.md).
+    # grasp_cup and open_close_drawer also train seeds 1 and 2 (measured-catalog, each with its own stage 1), a
+    # 3-slot and a failmix model and run the ablations, the context-count one on measured-catalog only
+    # (docs/bench.md).
     "small": Scale(name="small", families=FAMILIES, vlm_families=VLM_FAMILIES,
                    attempts=tuple((f, 28) for f in FAMILIES), size=64, seeds=10, config="tiny",
-                   stage1_steps=1500, stage2_steps=1800, train_seeds=(0, 1),
+                   stage1_steps=1500, stage2_steps=1800, train_seeds=(0, 1, 2),
                    ablation_families=("grasp_cup", "open_close_drawer"), failure_attempts=12, failure_modes=(),
                    eval_size=64, fid_fvd=True, all_settings_ablations=False),
 }
@@ -135,8 +138,6 @@ SCALES: dict[str, Scale] = {
 def paper_scale() -> Scale:
     """The published sizes (Appendix "Video Prediction Implementation Details"): 548 measured-catalog episodes,
     128 px, ten rollouts, the paper config's 1,000,005 steps per stage, five training seeds, every ablation."""
-    from vptwin_rt.predictor.config import PaperConfig
-
     paper = PaperConfig()
     return Scale(name="paper", families=FAMILIES, vlm_families=VLM_FAMILIES, attempts=_paper_attempts(),
                  size=paper.image_size, seeds=10, config="paper", stage1_steps=paper.stage1_steps,

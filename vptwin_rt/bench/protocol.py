@@ -15,16 +15,22 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from schemas.artifacts import bank_path, failure_path, is_derived
+import torch
+
+from replay import expand_logs, open_log
+from schemas.artifacts import bank_path, failure_path, is_derived, prediction_path
+from schemas.records import PLANNING_FAMILIES, failed_seeds
 from vptwin_rt.bench.executor import Executor, Step
 from vptwin_rt.bench.plan import ABLATION_EVAL_SEEDS, CONTROL_SEEDS, Scale
 from vptwin_rt.cli import command
 from vptwin_rt.config import key_of
+from vptwin_rt.config.bench import ShardConfig
 from vptwin_rt.config.evaluate import FAILED_POOL, EvalConfig, ReplayConfig, ReportConfig
 from vptwin_rt.config.plan import PlanConfig
 from vptwin_rt.config.record import RecordConfig
@@ -32,8 +38,13 @@ from vptwin_rt.config.train import TrainConfig, TrainPolicyConfig
 from vptwin_rt.config.twin import FailuresConfig, RolloutsConfig
 from vptwin_rt.config.view import ViewConfig
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.files import atomic_write_text
 from vptwin_rt.predictor import checkpoint as ckpt
 from vptwin_rt.predictor.config import make_config
+from vptwin_rt.predictor.model import VPTwinCore
+from vptwin_rt.predictor.synthetic import synthetic_episodes
+from vptwin_rt.predictor.training import train_stage1, train_stage2
+from vptwin_rt.twin.failures import MODE_FAMILIES, MODES
 
 
 @dataclass(frozen=True)
@@ -73,6 +84,14 @@ class Layout:
         return self.root / "bench_steps.json"  # the steps' commands and wall times, read by the report
 
     @property
+    def facts(self) -> Path:
+        return self.root / "bench.json"  # what was asked for (scale, families, the command), read by the shard
+
+    @property
+    def shard(self) -> Path:
+        return self.root / "shard"  # the run's results packed for committing (`vptwin shard`)
+
+    @property
     def recording(self) -> Path:
         return self.root / "bench.rrd"
 
@@ -96,20 +115,28 @@ class Bench(Executor):
     """The protocol of one scale into one output folder (see module doc)."""
 
     def __init__(self, scale: Scale, out: Path, *, planner_trials: int = 0, recording: bool = False,
-                 **executor) -> None:
+                 command_line: str = "", **executor) -> None:
         super().__init__(out, **executor)
         self.scale, self.layout = scale, Layout(self.root)
         self.planner_trials, self.recording = planner_trials, recording
+        self.command_line = command_line  # how the run was asked for (the shard names it)
         self._meta: dict[tuple[str, str], object] = {}
 
     @property
     def steps_file(self) -> Path:
         return self.layout.steps_file
 
+    def write_facts(self) -> None:
+        """What the run was asked for (the shard reads it); left alone when unchanged."""
+        facts = {"scale": self.scale.name, "families": list(self.scale.families),
+                 "planner_trials": self.planner_trials, "command": self.command_line}
+        text = json.dumps(facts, indent=1) + "\n"
+        self.root.mkdir(parents=True, exist_ok=True)
+        if not self.layout.facts.is_file() or self.layout.facts.read_text() != text:
+            atomic_write_text(self.layout.facts, text)
+
     # -- what is on disk -------------------------------------------------------------------------------------
     def meta(self, path: Path):
-        from replay import open_log
-
         sha = self.cache.sha256(path) or ""
         key = (str(path), sha)
         if key not in self._meta:
@@ -118,8 +145,6 @@ class Bench(Executor):
         return self._meta[key]
 
     def episodes(self, family: str | None = None) -> list[Path]:
-        from replay import expand_logs
-
         if not self.layout.real.is_dir():
             return []
         logs = [p for p in expand_logs([self.layout.real]) if not is_derived(p) and p.parent == self.layout.real]
@@ -131,16 +156,12 @@ class Bench(Executor):
         return [b for b in found if b.is_file() and (split is None or self.meta(b).split == split)]
 
     def failure_logs(self, family: str, split: str) -> list[Path]:
-        from replay import expand_logs
-
         if not self.layout.failures.is_dir():
             return []
         return [p for p in expand_logs([self.layout.failures])
                 if not p.name.endswith(".partial") and self.meta(p).family == family and self.meta(p).split == split]
 
     def failed_seeds(self, bank: Path) -> list[int]:
-        from vptwin_rt.twin.bank import failed_seeds
-
         return failed_seeds(self.meta(bank), bank) or []
 
 
@@ -168,6 +189,7 @@ class Bench(Executor):
             steps += self._planning()
         steps.append(self._eval())
         steps.append(self._report())
+        steps.append(self._shard())
         if self.recording:
             view = ViewConfig(logs=(_shown(L.predictions(s.settings[0])),), save=_shown(L.recording))
             steps.append(Step("view", "save a Rerun recording of the test episodes and their predictions",
@@ -198,8 +220,6 @@ class Bench(Executor):
                     _key(config), argv, items=items)
 
     def _failures(self) -> Step:
-        from vptwin_rt.twin.failures import MODE_FAMILIES, MODES
-
         s, L = self.scale, self.layout
         config = FailuresConfig(logs=(), out=_shown(L.failures), setting=s.failmix_setting,
                                 attempts=s.failure_attempts, modes=",".join(s.failure_modes), overwrite=True)
@@ -244,19 +264,33 @@ class Bench(Executor):
                     needs=tuple(needs), concurrent=True, resumable=resumable)
 
     def _training(self, family: str) -> list[Step]:
+        """Per training seed of the family, its own stage 1 (seed 0's is `core`, shared by the ablation models
+        and the other settings' seed-0 models) and from it both learned models, so a seed spread covers both
+        stages; the 3-slot and failmix models start from seed 0's."""
         s, L = self.scale, self.layout
-        core = _shown(L.model(family, None, "core"))
+        seeds = sorted({seed for st in s.settings if family in s.families_of(st)
+                        for seed in s.train_seeds_of(family, st)})
+
+        def core(seed: int) -> str:
+            return _shown(L.model(family, None, "core" if seed == 0 else f"core-s{seed}"))
+
+        def stage1_step(seed: int) -> str:
+            return f"train/{family}/stage1" + ("" if seed == 0 else f"-s{seed}")
 
         def stage2(model: str, seed: int, **options) -> TrainConfig:
             out = _shown(L.model(family, setting, f"{model}-s{seed}"))
-            return TrainConfig(stage=2, family=family, logs=(), out=out, model_config=s.config, stage1=core,
+            return TrainConfig(stage=2, family=family, logs=(), out=out, model_config=s.config, stage1=core(seed),
                                steps=s.stage2_steps, seed=seed, **options)
 
-        stage1 = TrainConfig(stage=1, family=family, logs=(), out=core, model_config=s.config, steps=s.stage1_steps,
-                             image_size=s.size, seed=0)
-        steps = [self._train(f"train/{family}/stage1", f"train stage 1 of {family} (encoder + consistency decoder)",
-                             stage1, lambda: [p for p in self.episodes(family) if self.meta(p).split == "train"], [])]
-        needs = [steps[0].id]
+        def train_logs():
+            return [p for p in self.episodes(family) if self.meta(p).split == "train"]
+
+        steps = []
+        for seed in seeds:
+            stage1 = TrainConfig(stage=1, family=family, logs=(), out=core(seed), model_config=s.config,
+                                 steps=s.stage1_steps, image_size=s.size, seed=seed)
+            steps.append(self._train(stage1_step(seed), f"train stage 1 of {family} (encoder + consistency decoder)"
+                                     + ("" if seed == 0 else f", training seed {seed}"), stage1, train_logs, []))
         for setting in s.settings:
             if family not in s.families_of(setting):
                 continue
@@ -270,20 +304,21 @@ class Bench(Executor):
                     steps.append(self._train(
                         f"train/{family}/{setting}/{model}-s{seed}",
                         f"train stage 2 of {label}, {family}, {setting}, training seed {seed}",
-                        stage2(model, seed, context=context), train_banks, needs))
+                        stage2(model, seed, context=context), train_banks, [stage1_step(seed)]))
             if family in s.ablation_families and setting == s.settings[0] and s.seeds >= len(CONTROL_SEEDS):
                 steps.append(self._train(
                     f"train/{family}/{setting}/vptwin3slot-s0",
                     f"train stage 2 of VPTwin-Core with 3 conditioning slots (the 3 -> 3 control), {family}",
-                    stage2("vptwin3slot", 0, context="sim", context_slots=len(CONTROL_SEEDS)), train_banks, needs))
+                    stage2("vptwin3slot", 0, context="sim", context_slots=len(CONTROL_SEEDS)), train_banks,
+                    [stage1_step(0)]))
             if family in s.failure_families and setting == s.failmix_setting:
                 steps.append(self._train(
                     f"train/{family}/{setting}/failmix-s0",
                     f"train stage 2 of VPTwin-Core on successes + failures (failmix), {family}",
                     stage2("failmix", 0, context="sim", failmix=True),
                     lambda st=setting: self.banks(family, st, "train") + self.failure_logs(family, "train"),
-                    needs))  # the failure logs' own hashes, not the failures step's key: a test episode's new
-                #   failure leaves this model alone
+                    [stage1_step(0)]))  # the failure logs' own hashes, not the failures step's key: a test
+                #   episode's new failure leaves this model alone
         return steps
 
     def _replay(self, step_id: str, title: str, folder: str, sources: Callable[[], list[Path]], name: str,
@@ -296,8 +331,6 @@ class Bench(Executor):
                               overwrite=True, **options)
 
         def items():
-            from schemas.artifacts import prediction_path
-
             result = {}
             for p in sources():
                 episode = self.meta(p).source_episode if self.meta(p).outcome != "failure" else ""
@@ -399,7 +432,6 @@ class Bench(Executor):
         judging with the failure-aware model (failmix, where the scale trains one), the SIMPACT-style sim-only
         planner, and the open-loop policy trained on the family's train split (no decision to judge)."""
         s, L = self.scale, self.layout
-        from schemas.records import PLANNING_FAMILIES
 
         steps = []
         for family in (f for f in s.families if f in PLANNING_FAMILIES):
@@ -482,6 +514,19 @@ class Bench(Executor):
                     reads_steps=True)
 
 
+    def _shard(self) -> Step:
+        L = self.layout
+        config = ShardConfig(bench=".", out=_shown(L.shard))
+
+        def inputs():
+            return {"report": self.keys["report"], **self.cache.hashes([L.steps_file, L.facts])}
+
+        return Step("shard", "pack the results into a shard to commit (tables, steps, recording hashes, code)",
+                    key_of(config), lambda _: command(config), inputs=inputs,
+                    outputs=lambda: sorted(p for p in L.shard.rglob("*") if p.is_file()) if L.shard.is_dir() else [],
+                    reads_steps=True)
+
+
 def _key(config) -> dict:
     """A per-episode (or per-log-set) step's key: what its config computes, less the logs it is given (the
     items' or inputs' own hashes cover them)."""
@@ -493,14 +538,6 @@ def _key(config) -> dict:
 def check_config(scale: Scale, echo: Callable[[str], None] = print) -> dict:
     """`--dry-run`: the scale's predictor config at its frame size, checked by one training step per stage on
     synthetic episodes (shapes, parameter counts, seconds per step), without any recorded data."""
-    import tempfile
-
-    import torch
-
-    from vptwin_rt.predictor.model import VPTwinCore
-    from vptwin_rt.predictor.synthetic import synthetic_episodes
-    from vptwin_rt.predictor.training import train_stage1, train_stage2
-
     config = make_config(scale.config, image_size=scale.size, checkpoint_every=10**9)
     if config.image_size % 2 ** config.latent_downsample:
         raise VPTwinError(f"scale {scale.name}: {scale.size} px is not divisible by {2 ** config.latent_downsample}")

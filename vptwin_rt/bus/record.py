@@ -18,9 +18,9 @@ import zenoh
 
 from recorder.signals import critical
 from recorder.writer import EpisodeWriter, partial_path
-from replay.log import decode, image_array, joint_vector
 from schemas import messages as m
 from schemas import topics
+from schemas.codec import decode, image_array, joint_vector
 from schemas.records import EpisodeMeta
 from vptwin_rt.bus.sequence import Gap, SequenceTracker
 from vptwin_rt.bus.session import KEY_ROOT, Inbox, Stamp, check_wire_name, topic_of

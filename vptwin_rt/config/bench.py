@@ -46,3 +46,12 @@ class DemoConfig:
     quick: bool = opt("--quick", default=False, action="store_true",
                       help="the bench's micro scale (one family, 32 px, a few training steps) to see every step work")
     run: JobsOptions = group(JobsOptions)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ShardConfig:
+    """One bench run's results packed to commit: metric tables, steps, recording hashes, code version."""
+
+    bench: str = opt("bench", help="a `vptwin bench` output folder")
+    out: str | None = opt("--out", default=None, help="the shard folder to write (default: BENCH/shard; replaced "
+                                                        "whole)")

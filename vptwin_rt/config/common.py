@@ -7,6 +7,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from replay.log import expand_logs
 from vptwin_rt.config import opt
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.chat import API_KEY_ENV, BACKENDS, ChatConfig
@@ -48,15 +49,15 @@ class BackendOptions:
 
     def planner_backend(self, kin=None):
         """The planner backend these options ask for: the offline rules or the OpenAI-compatible VLM."""
-        from vptwin_rt.planner.backend import OfflineBackend
-        from vptwin_rt.world import ik as ikm
-        from vptwin_rt.world import rig
+        from vptwin_rt.planner.backend import OfflineBackend  # lazy: cv2, mujoco, pinocchio
+        from vptwin_rt.world import ik as ikm  # lazy: mujoco, pinocchio
+        from vptwin_rt.world import rig  # lazy: mujoco
 
         chat = self.chat()
         kin = kin or {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
         if chat is None:
             return OfflineBackend(kin)
-        from vptwin_rt.planner.vlm import OpenAIBackend
+        from vptwin_rt.planner.vlm import OpenAIBackend  # lazy: cv2, mujoco, pinocchio
 
         return OpenAIBackend(chat, kin)
 
@@ -114,8 +115,6 @@ def predictor_options(pairs: tuple[str, ...]) -> dict:
 
 def named_files(names: tuple[str, ...], pattern: str = "*.mcap") -> list[Path]:
     """The files named (folders searched for `pattern`); one line when names were given but none is found."""
-    from replay.log import expand_logs  # replay loads the MCAP reader: not at CLI start-up
-
     files = expand_logs(names, pattern=pattern)
     if names and not files:
         raise VPTwinError(f"no {pattern.lstrip('*')} files in {' '.join(names)}")

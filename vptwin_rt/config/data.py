@@ -55,7 +55,7 @@ class ImportAlohaHdf5Config:
 
     def frame_size(self) -> tuple[int, int] | None:
         """`--size` as (width, height); None: keep the source size."""
-        from recorder.importers import parse_size
+        from recorder.importers import parse_size  # lazy: cv2, h5py
 
         return parse_size(self.size)
 

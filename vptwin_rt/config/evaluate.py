@@ -130,7 +130,10 @@ class EvalConfig:
 class ReportConfig:
     """Markdown tables laid out like the paper's and PNG plots, from the metric tables."""
 
-    db: str = opt("--db", help="DuckDB file written by `vptwin eval`")
+    db: str | None = opt("--db", default=None, help="DuckDB file written by `vptwin eval`")
+    shards: tuple[str, ...] = opt("--shards", default=(), nargs="+", metavar="DIR",
+                                  help="instead of --db: bench shards (`vptwin shard` folders, one family each) "
+                                       "assembled into one report that names each shard's code version")
     out: str = opt("--out", help="folder for report.md and the PNG plots")
     baseline: str | None = opt("--baseline", default=None,
                                help="model shown first / as Baseline (default: the action-only model if known)")
@@ -139,3 +142,9 @@ class ReportConfig:
     no_plots: bool = opt("--no-plots", default=False, action="store_true", help="Markdown tables only")
     steps: str | None = opt("--steps", default=None,
                             help="a `vptwin bench` step list (JSON) whose wall times the report lists")
+
+    def __post_init__(self) -> None:
+        if (self.db is None) == (not self.shards):
+            raise VPTwinError("give --db DB or --shards DIR [DIR ...], not both and not neither")
+        if self.shards and self.steps:
+            raise VPTwinError("--steps goes with --db; a shard carries its own steps")

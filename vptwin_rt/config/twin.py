@@ -5,17 +5,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from replay import expand_logs
+from schemas.artifacts import is_derived
 from schemas.records import SETTINGS
 from vptwin_rt.config import group, opt
 from vptwin_rt.config.common import BackendOptions, ray
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.twin.failures import MODES
 
 
 def _episode_logs(paths: tuple[str, ...]) -> list[Path]:
     """The episode logs among `paths` (banks, predictions, failures and .partial files left out), all present."""
-    from replay import expand_logs
-    from schemas.artifacts import is_derived
-
     logs = [p for p in expand_logs(paths) if not is_derived(p)]  # banks, predictions, failures, .partial
     if not logs:
         raise VPTwinError(f"no episode logs in {' '.join(map(str, paths))}")
@@ -55,7 +55,7 @@ class RolloutsConfig:
         chat = self.backend.chat()
         if chat is None:
             return None
-        from vptwin_rt.planner.vlm import VLMSceneParser, scene_client
+        from vptwin_rt.planner.vlm import VLMSceneParser, scene_client  # lazy: cv2, mujoco, pinocchio
 
         return VLMSceneParser(scene_client(chat))
 
@@ -80,8 +80,6 @@ class FailuresConfig:
 
     def mode_list(self) -> tuple[str, ...] | None:
         """The --modes asked for; None: all that apply to each episode."""
-        from vptwin_rt.twin.failures import MODES
-
         modes = tuple(m.strip() for m in self.modes.split(",") if m.strip()) or None
         for m in modes or ():
             if m not in MODES:

@@ -22,11 +22,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from evaluator.critic import confusion_scores
 from vptwin_rt.critic import pool as P
 from vptwin_rt.critic import protocol
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text, file_sha256
+from vptwin_rt.planner.backend import OfflineBackend
+from vptwin_rt.planner.derive import check_checkpoint, derive_note, load_strips
+from vptwin_rt.planner.judge import load_judge_predictor
+from vptwin_rt.planner.trial import vlm_records
+from vptwin_rt.predictor.interface import load_predictor
+from vptwin_rt.progress import progress_bar
 from vptwin_rt.provenance import code_version, library_versions
+from vptwin_rt.world import ik as ikm
+from vptwin_rt.world import rig
+from vptwin_rt.world.proxy_real import T0_NS
 
 if TYPE_CHECKING:
     from vptwin_rt.config.critic import CriticRunConfig, CriticSpreadConfig
@@ -90,10 +100,6 @@ def _refuse_test(split: str, what: str) -> None:
 def _backend(spread: float, backend=None, vlm=None):
     """`backend` (default: the one the `BackendOptions` `vlm` ask for, else the offline rules) at `spread`, and
     the arms' kinematics."""
-    from vptwin_rt.planner.backend import OfflineBackend
-    from vptwin_rt.world import ik as ikm
-    from vptwin_rt.world import rig
-
     kin = {arm: ikm.ArmKinematics(arm) for arm in rig.ARMS}
     backend = backend or (vlm.planner_backend(kin) if vlm is not None else OfflineBackend(kin))
     backend.spread_scale, backend.spread_floor_m = spread, spread * P.SPREAD_FLOOR_M
@@ -101,8 +107,6 @@ def _backend(spread: float, backend=None, vlm=None):
 
 
 def _note(demos: Path, family: str):
-    from vptwin_rt.planner.derive import derive_note, load_strips
-
     note = derive_note(demos, family)
     return note, load_strips(demos, note)
 
@@ -143,8 +147,6 @@ TUNED = ("b_sim", "b_vp", "vptwin")
 def _f1_best(rows: list[dict], score, values=None) -> tuple[float, dict]:
     """The threshold t (among `values`, default the candidates' own scores) at which accepting `score(row) >= t`
     has the best val F1 (ties: the larger t, the more precise), with every t's figures."""
-    from evaluator.critic import confusion_scores
-
     got = [r for r in rows if score(r) is not None]
     values = sorted(values if values is not None else {score(r) for r in got})
     table = {f"{t:g}": confusion_scores([(score(r) >= t - 1e-9, r["real_success"]) for r in got]) for t in values}
@@ -194,7 +196,7 @@ def _build_record(cfg: CriticRunConfig, spread: float, model_id: str, checkpoint
 
 
 def _checkpoint_hash(predictor: str) -> str:
-    from vptwin_rt.predictor import checkpoint as ckpt
+    from vptwin_rt.predictor import checkpoint as ckpt  # lazy: torch
 
     path = Path(predictor) / ckpt.weights_file(2)
     if not path.is_file():
@@ -207,19 +209,11 @@ def run_split(cfg: CriticRunConfig, backend=None, predictor=None, echo=print, pr
 
     `backend` (default: the one `cfg.vlm` asks for) proposes and judges; `predictor` (default: the --predictor
     checkpoint, or with --reference-predictor the reference predictor it names) is what b_vp judges with."""
-    from vptwin_rt.planner.derive import check_checkpoint
-    from vptwin_rt.planner.judge import load_judge_predictor
-    from vptwin_rt.planner.trial import vlm_records
-    from vptwin_rt.progress import progress_bar
-    from vptwin_rt.world.proxy_real import T0_NS
-
     if cfg.threads is not None:
         import torch
 
         torch.set_num_threads(cfg.threads)
     if predictor is None and cfg.reference_predictor:
-        from vptwin_rt.predictor.interface import load_predictor
-
         predictor = load_predictor(cfg.predictor)
     _check(cfg, cfg.seeds, cfg.spread)
     work = cfg.work_dir

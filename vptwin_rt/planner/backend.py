@@ -28,9 +28,12 @@ from vptwin_rt.planner import judge as J
 from vptwin_rt.planner.notes import DemoTrace, MotionNote, Substage, heading_frame
 from vptwin_rt.planner.skills import SceneContext, SymbolicPlan, Waypoint, demo_waypoints, held_frame, set_down_disp
 from vptwin_rt.twin import success as twin_success
+from vptwin_rt.twin.perception import OfflineSceneParser
 from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import objects as O
+from vptwin_rt.world import outcomes as OC
 from vptwin_rt.world import rig
+from vptwin_rt.world.families import relocation_target
 from vptwin_rt.world.outcomes import PoseTrajectory
 
 
@@ -182,8 +185,6 @@ class OfflineBackend:
     backend_id = "offline-rules/v2"
 
     def __init__(self, kin: dict[str, ikm.ArmKinematics], scene_parser=None):
-        from vptwin_rt.twin.perception import OfflineSceneParser
-
         self.kin = kin
         self.parser = scene_parser or OfflineSceneParser()
         # PROPOSE's noise: the demos' spread times `spread_scale`, `spread_floor_m` where fewer than two demos
@@ -313,9 +314,6 @@ WHOLE_SKILL_FIX = {"not_lifted": "move_object", "never_opened": "move_object", "
 def whole_skill_shortfall(family: str, ctx: SceneContext, code: str, seen: PoseTrajectory) -> list[float] | None:
     """World metres the whole-skill plan fell short by, measured on the stills the judge saw (None: no distance
     names the failure, e.g. a tipped cup)."""
-    from vptwin_rt.world import outcomes as OC
-    from vptwin_rt.world.families import relocation_target
-
     direction = np.asarray(ctx.extras["direction"], float)
     if family == "grasp_cup":
         p = seen.p("cup")

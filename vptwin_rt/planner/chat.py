@@ -36,6 +36,7 @@ import urllib.request
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from schemas import messages as m
 from vptwin_rt import schema_check
 from vptwin_rt.errors import VPTwinError
 
@@ -275,8 +276,6 @@ class ChatClient:
             raise _Transport(f"connection failed ({exc})") from None
 
     def _record(self, call: str, substage: int, round_: int, attempt: int, body: dict, images: list):
-        from schemas import messages as m
-
         refs = {img.data_url: img.sha_ref for img in images}
         logged = json.loads(json.dumps(body))
         for message in logged["messages"]:

@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from replay import open_log
+from schemas.artifacts import classify_path
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.notes import (
     DemoTrace,
@@ -144,8 +146,6 @@ def _verb(d: np.ndarray, head: np.ndarray) -> str:
 
 def trace_episode(path: Path, kin: dict[str, ikm.ArmKinematics] | None = None) -> tuple[DemoTrace, list[str]]:
     """One demo -> its trace and the six substage names."""
-    from replay import open_log
-
     kin = kin or {a: ikm.ArmKinematics(a) for a in rig.ARMS}
     with open_log(path) as log:
         meta = log.meta
@@ -274,9 +274,6 @@ def select_demos(demo_dir: Path, family: str, count: int | None = None) -> list[
     distinct (slot, task) pairs, then the rest. A demonstration only transfers to slots its arm serves (its
     offsets are in that arm's heading frame): with (slot, task) coverage alone the five grasp demos held one
     relocate, from the left arm, and the right arm's far-slot relocate replaying it ended 60 cm short."""
-    from replay import open_log
-    from schemas.artifacts import classify_path
-
     if not demo_dir.is_dir():
         raise VPTwinError(f"--demos {demo_dir}: not a directory of recorded episodes")
     count = count or DEMO_COUNT[family]
@@ -336,8 +333,6 @@ def derive_note(demo_dir: Path, family: str, count: int | None = None, use_cache
 
 def load_strips(demo_dir: Path, note: MotionNote) -> dict[str, np.ndarray]:
     """The teleop strip (21 stills) of every demonstration in the note, by episode file name."""
-    from replay import open_log
-
     out = {}
     for d in note.demos:
         path = Path(demo_dir) / d.episode
@@ -351,7 +346,7 @@ def load_strips(demo_dir: Path, note: MotionNote) -> dict[str, np.ndarray]:
 
 def check_checkpoint(spec: str | None, family: str) -> None:
     """VPTwin mode needs a trained, simulation-conditioned VPTwin-Core for the family (one clear line if not)."""
-    from vptwin_rt.predictor import checkpoint as ckpt
+    from vptwin_rt.predictor import checkpoint as ckpt  # lazy: torch
 
     train = (f"vptwin train --stage 1 --family {family} --logs DIR --out CKPT, then vptwin train --stage 2 "
              f"--family {family} --logs DIR --failmix --out CKPT")

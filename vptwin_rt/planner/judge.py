@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from vptwin_rt.predictor.interface import load_predictor
 from vptwin_rt.twin.perception import Camera, red_mask, table_region
 from vptwin_rt.world import objects as O
 from vptwin_rt.world import outcomes as OC
@@ -327,7 +328,5 @@ def stills_of(current: np.ndarray, predicted: np.ndarray) -> list[np.ndarray]:
 def load_judge_predictor(spec: str, options: dict | None = None):
     """The predictor whose stills b_vp judges: a checkpoint gets JUDGE_PREDICTOR_OPTIONS under `options`;
     built-ins and plugins get `options` only."""
-    from vptwin_rt.predictor.interface import load_predictor
-
     base = JUDGE_PREDICTOR_OPTIONS if Path(spec).is_dir() else {}
     return load_predictor(spec, **{**base, **(options or {})})

@@ -36,6 +36,7 @@ from vptwin_rt.planner.backend import (
     RefineRequest,
     Verdict,
 )
+from vptwin_rt.planner.derive import is_relocate
 from vptwin_rt.planner.notes import DemoTrace, MotionNote
 from vptwin_rt.planner.skills import SceneContext, SymbolicPlan, arm_for
 from vptwin_rt.planner.twin import TwinRollouts
@@ -114,8 +115,6 @@ def match_demo(note: MotionNote, slot: str, variant: str) -> DemoTrace:
     """MatchDemo: the cached demonstration of the same task (relocate or not) at the same slot, else one by the
     arm that serves this slot at the nearest slot, else the nearest slot's; VPTwinError when the cache holds no
     demonstration of the task."""
-    from vptwin_rt.planner.derive import is_relocate
-
     same = [d for d in note.demos if is_relocate(d.variant) == is_relocate(variant)]
     if not same:
         task = "relocate" if is_relocate(variant) else "put back"

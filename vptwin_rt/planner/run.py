@@ -10,7 +10,11 @@ from __future__ import annotations
 from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
-from vptwin_rt.planner.trial import TrialSummary, critic_from_logs
+from recorder.signals import graceful_termination
+from vptwin_rt.planner.derive import check_checkpoint, derive_note, load_strips
+from vptwin_rt.planner.judge import load_judge_predictor
+from vptwin_rt.planner.trial import TrialSummary, critic_from_logs, run_trials
+from vptwin_rt.policy.run import run_policy_trials
 
 if TYPE_CHECKING:
     from vptwin_rt.config.plan import PlanConfig
@@ -27,8 +31,6 @@ def run_plan(c: PlanConfig, progress: bool = True) -> dict[str, Any]:
         torch.set_num_threads(c.threads)
     note = strips = None
     if c.planner == "vptwin":
-        from vptwin_rt.planner.derive import check_checkpoint, derive_note, load_strips
-
         if c.bus is None and not c.reference_predictor:
             check_checkpoint(c.predictor, c.family)
         demos = c.demos_dir()
@@ -36,8 +38,7 @@ def run_plan(c: PlanConfig, progress: bool = True) -> dict[str, Any]:
         strips = load_strips(demos, note)
     backend = c.vlm.planner_backend()
     if c.bus is not None:
-        from recorder.signals import graceful_termination
-        from vptwin_rt.runtime.trial import run_bus_trials
+        from vptwin_rt.runtime.trial import run_bus_trials  # lazy: zenoh
 
         predictor = None
         with graceful_termination():  # SIGTERM finishes the running trial's log, flagged, instead of killing it
@@ -46,9 +47,6 @@ def run_plan(c: PlanConfig, progress: bool = True) -> dict[str, Any]:
                                     overwrite=c.overwrite, node_timeout_s=c.node_timeout, note=note, strips=strips,
                                     require_core=c.planner == "vptwin" and not c.reference_predictor)
     else:
-        from vptwin_rt.planner.judge import load_judge_predictor
-        from vptwin_rt.planner.trial import run_trials
-
         predictor = load_judge_predictor(c.predictor, c.predictor_options) if c.planner == "vptwin" else None
         trials = run_trials(c.family, c.trials, c.out_dir, predictor, c.planner, c.critic, c.seed, c.placement,
                             seeds=c.seeds, size=c.size, backend=backend, overwrite=c.overwrite, progress=progress,
@@ -68,8 +66,6 @@ def run_plan(c: PlanConfig, progress: bool = True) -> dict[str, Any]:
 def _open_loop(c: PlanConfig, progress: bool) -> dict[str, Any]:
     """`--planner open-loop`: the policy runs each trial without verification; only a success rate is scored."""
     import torch
-
-    from vptwin_rt.policy.run import run_policy_trials
 
     torch.set_num_threads(c.threads or 1)
     trials = run_policy_trials(c.policy, c.family, c.trials, c.out_dir, c.seed, c.placement, size=c.size,

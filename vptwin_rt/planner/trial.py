@@ -16,6 +16,7 @@ import numpy as np
 
 from evaluator.critic import CriticScores, critic_scores
 from recorder import EpisodeWriter
+from replay import open_log
 from schemas import messages as m
 from schemas import topics
 from schemas.records import EpisodeMeta
@@ -23,6 +24,7 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import OfflineBackend, PlannerBackend, verdict_message
 from vptwin_rt.planner.loop import PlanResult, plan_staged
 from vptwin_rt.predictor.interface import Predictor
+from vptwin_rt.progress import progress_bar
 from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import rig
 from vptwin_rt.world.families import episode_schedule, make_layout
@@ -198,8 +200,6 @@ def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None,
                seeds: int = 10, size: int = 64, backend: PlannerBackend | None = None, overwrite: bool = False,
                progress: bool = True, note=None, strips=None) -> list[TrialSummary]:
     """`note` / `strips`: the family's cached motion note and teleop strips (`planner.derive`), for vptwin."""
-    from vptwin_rt.progress import progress_bar
-
     schedule, kin, backend = trial_setup(family, trials, out, seeds, placement, variant, backend)
     summaries = []
     for i, (pl, var) in enumerate(progress_bar(schedule, desc=f"plan {family} ({planner})", unit="trial",
@@ -212,8 +212,6 @@ def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None,
 def outcomes_from_logs(paths: list[Path]) -> list[tuple[bool | None, bool]]:
     """(accepted, executed_success) of every trial in the logs (`EpisodeLog.trial_outcomes`); accepted is None
     for a trial without an acceptance decision (`TrialOutcome.no_decision`)."""
-    from replay import open_log
-
     pairs = []
     for path in paths:
         with open_log(path) as log:

@@ -42,6 +42,8 @@ from vptwin_rt.planner.backend import (
 from vptwin_rt.planner.chat import ChatClient, ChatConfig
 from vptwin_rt.planner.notes import MotionNote, heading_frame
 from vptwin_rt.planner.skills import SceneContext, SymbolicPlan, Waypoint
+from vptwin_rt.twin import perception as P
+from vptwin_rt.twin import ranges as R
 from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import rig
 
@@ -74,9 +76,6 @@ class VLMSceneParser:
         return self.client.take_calls()
 
     def parse(self, stills: dict[float, np.ndarray], family_hint: str | None = None) -> dict:
-        from vptwin_rt.twin import perception as P
-        from vptwin_rt.twin import ranges as R
-
         if 0.0 not in stills:
             raise VPTwinError("scene parse needs the 0 % still")
         content: list = [P.PROMPTS["scene_parse"], "Image 01 (0 %):", stills[0.0]]

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_path, atomic_write_text, file_sha256
+from vptwin_rt.weights_io import read_safetensors
 
 FORMAT = "vptwin-policy/1"
 CONFIG_FILE = "config.json"
@@ -51,8 +52,7 @@ def save(directory: str | Path, model, manifest: dict) -> None:
 
 def load(directory: str | Path):
     """(ChunkPolicy in eval mode, manifest) from a checkpoint directory, or VPTwinError with one line."""
-    from vptwin_rt.policy.model import ChunkPolicy, PolicyConfig
-    from vptwin_rt.weights_io import read_safetensors
+    from vptwin_rt.policy.model import ChunkPolicy, PolicyConfig  # lazy: torch
 
     directory = Path(directory)
     manifest = read_manifest(directory)

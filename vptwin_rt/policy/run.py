@@ -12,7 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from recorder import EpisodeWriter
+from schemas import messages as m
+from schemas import topics
+from schemas.records import EpisodeMeta
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.policy import checkpoint
+from vptwin_rt.progress import progress_bar
 
 PLANNER = "open-loop"
 EXECUTIONS = ("ensemble", "chunk")
@@ -68,13 +74,13 @@ class PolicyController:
 
 def run_policy_trial(index: int, family: str, placement: str, variant: str, out: Path, model, policy: str,
                      execution: str, seed: int, size: int, overwrite: bool = False):
-    from recorder import EpisodeWriter
-    from schemas import messages as m
-    from schemas import topics
-    from schemas.records import EpisodeMeta
-    from vptwin_rt.planner.trial import TrialSummary, execute_closed_loop, trial_name
-    from vptwin_rt.world.families import make_layout
-    from vptwin_rt.world.proxy_real import ProxyRealWorld
+    from vptwin_rt.planner.trial import (  # lazy: cv2, mujoco, pinocchio, pxr, scipy
+        TrialSummary,
+        execute_closed_loop,
+        trial_name,
+    )
+    from vptwin_rt.world.families import make_layout  # lazy: mujoco
+    from vptwin_rt.world.proxy_real import ProxyRealWorld  # lazy: mujoco
 
     trial_id = trial_name(PLANNER, family, seed, index)
     path = out / f"{trial_id}.mcap"
@@ -106,9 +112,7 @@ def run_policy_trials(policy_dir: str | Path, family: str, trials: int, out: Pat
                       placement: str | None = None, variant: str | None = None, size: int = 64,
                       execution: str = "ensemble", overwrite: bool = False, progress: bool = True) -> list:
     """Open-loop trials of the policy in `policy_dir` on the family's layouts (placements cycle unless given)."""
-    from vptwin_rt.policy import checkpoint
-    from vptwin_rt.progress import progress_bar
-    from vptwin_rt.world.families import episode_schedule
+    from vptwin_rt.world.families import episode_schedule  # lazy: mujoco
 
     if trials < 1:
         raise VPTwinError(f"--trials must be at least 1, got {trials}")

@@ -15,7 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
+from replay import expand_logs, open_log
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.files import file_sha256
+from vptwin_rt.policy import checkpoint
+from vptwin_rt.progress import progress_bar
 
 
 @dataclass
@@ -45,9 +49,6 @@ def chunk_indices(n: int, t: int, k: int) -> np.ndarray:
 def demos_from_logs(paths: Iterable[str | os.PathLike], family: str,
                     split: str | None = "train") -> tuple[list[Demo], dict[str, str]]:
     """Successful episodes of `family` (and `split`; None: any) from log files / directories, and {path: sha256}."""
-    from replay import expand_logs, open_log
-    from vptwin_rt.files import file_sha256
-
     paths = expand_logs(paths)
     if not paths:
         raise VPTwinError("no .mcap logs found in the given --logs paths")
@@ -82,9 +83,7 @@ def train_policy(demos: list[Demo], out_dir: str | Path, family: str, config=Non
 
     import torch
 
-    from vptwin_rt.policy import checkpoint
-    from vptwin_rt.policy.model import ChunkPolicy, PolicyConfig
-    from vptwin_rt.progress import progress_bar
+    from vptwin_rt.policy.model import ChunkPolicy, PolicyConfig  # lazy: torch
 
     if steps < 1:
         raise VPTwinError(f"--steps must be at least 1, got {steps}")

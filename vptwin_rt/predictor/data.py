@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from replay import expand_logs, open_log
+from schemas import topics
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
 from vptwin_rt.predictor.config import PredictorConfig
@@ -64,9 +66,6 @@ def episodes_sha256(episodes: list[Episode]) -> str:
 
 def episode_from_log(path: str | os.PathLike, with_context: bool = True) -> Episode:
     """Read one typed log (via `replay.open_log`) into an Episode; raises VPTwinError subclasses on bad logs."""
-    from replay import open_log
-    from schemas import topics
-
     with open_log(path) as log:
         meta = log.meta
         seeds = log.seed_ids()
@@ -102,8 +101,6 @@ def episodes_from_logs(paths: Iterable[str | os.PathLike], family: str, with_con
     `with_context`, episodes without any seed channel are left out. Without `failmix`, failure episodes are
     left out (the success-only comparator).
     """
-    from replay import expand_logs, open_log
-
     paths = expand_logs(paths)
     if not paths:
         raise VPTwinError("no .mcap logs found in the given --logs paths")

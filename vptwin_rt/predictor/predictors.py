@@ -14,9 +14,9 @@ from vptwin_rt.predictor import checkpoint as ckpt
 from vptwin_rt.predictor.context import choose_context, cycle_slots
 from vptwin_rt.predictor.encoder import to_uint8_frames
 from vptwin_rt.predictor.inference import decode_change, decode_latents, rollout_latents
-from vptwin_rt.predictor.interface import ACTION_ONLY, VPTWIN_CORE, PredictionRequest
 from vptwin_rt.predictor.latents import LatentCache, encode_video, encoder_for
 from vptwin_rt.predictor.model import VPTwinCore
+from vptwin_rt.predictor.request import ACTION_ONLY, VPTWIN_CORE, PredictionRequest
 
 
 class CopyLastPredictor:
@@ -71,6 +71,7 @@ class LearnedPredictor:
                               f"trained on), got {stabilization_level}")
         self.model = model.eval()
         self.model_id = model_id
+        self.training_seeds: dict[int, int] = {}  # stage -> training seed (from the checkpoint)
         self.checkpoint_hash = checkpoint_hash
         self.uses_seeds = model.config.context_slots > 0
         self.context_k, self.context_seed, self.context_ids = context_k, context_seed, context_ids
@@ -86,8 +87,12 @@ class LearnedPredictor:
     def from_checkpoint(cls, directory: Path, **options) -> LearnedPredictor:
         model, manifest = ckpt.load_model(directory)
         kind = VPTWIN_CORE if model.config.context_slots else ACTION_ONLY
-        return cls(model, f"{kind}:{manifest.get('family', '')}:{directory.name}", ckpt.checkpoint_hash(directory),
-                   **options)
+        predictor = cls(model, f"{kind}:{manifest.get('family', '')}:{directory.name}",
+                        ckpt.checkpoint_hash(directory), **options)
+        stages = manifest.get("stages", {})
+        predictor.training_seeds = {int(stage): int(record["seed"]) for stage, record in stages.items()
+                                    if isinstance(record, dict) and isinstance(record.get("seed"), int)}
+        return predictor
 
     def slot_seeds(self, request: PredictionRequest) -> list[int | None]:
         chosen = choose_context(list(request.seed_ids), self.context_k, self.context_seed, self.context_ids)

@@ -22,11 +22,15 @@ import zenoh
 
 from recorder.signals import graceful_termination
 from schemas import topics
+from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.bus.session import Inbox, key_for, open_session
 from vptwin_rt.config import add_arguments, from_namespace
 from vptwin_rt.config.up import KINDS as KINDS  # the node kinds, here where the supervisor has them from
 from vptwin_rt.config.up import NodeConfig
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.runtime.robot import RobotService
+from vptwin_rt.runtime.services import serve_judge, serve_predict
+from vptwin_rt.runtime.simpool import SimPool
 
 
 @dataclass
@@ -71,16 +75,13 @@ def _answer(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
 
 
 def run_predictor(node: Node, c: NodeConfig) -> None:
-    from vptwin_rt.planner.judge import load_judge_predictor
-    from vptwin_rt.runtime.services import serve_predict
+    from vptwin_rt.planner.judge import load_judge_predictor  # lazy: cv2, mujoco
 
     predictor = load_judge_predictor(c.predictor)  # the node serves the planner's judge
     node.serve(topics.PREDICT_SERVICE, lambda data: serve_predict(predictor, data, c.predictor))
 
 
 def run_sim(node: Node, c: NodeConfig) -> None:
-    from vptwin_rt.runtime.simpool import SimPool
-
     with SimPool(c.workers) as pool:
         try:
             node.serve(topics.ROLLOUT_SERVICE, pool.run, concurrency=c.workers)
@@ -91,9 +92,6 @@ def run_sim(node: Node, c: NodeConfig) -> None:
 
 
 def run_robot(node: Node, c: NodeConfig) -> None:
-    from vptwin_rt.bus.play import BusPublisher
-    from vptwin_rt.runtime.robot import RobotService
-
     publisher = BusPublisher(node.session, node.bus, node.name)
     service = RobotService(publisher)
     try:
@@ -104,8 +102,6 @@ def run_robot(node: Node, c: NodeConfig) -> None:
 
 
 def run_judge(node: Node, c: NodeConfig) -> None:
-    from vptwin_rt.runtime.services import serve_judge
-
     backend = c.vlm.planner_backend()
     node.serve(topics.JUDGE_SERVICE, lambda data: serve_judge(backend, data))
 

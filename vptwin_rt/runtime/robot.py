@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from recorder.writer import encode_joint_states
 from schemas import messages as m
 from schemas import topics
+from schemas.codec import encode_joint_states
 from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime import wire
@@ -71,7 +71,7 @@ class RobotService:
         raise VPTwinError(f"robot: unknown op {cmd.op!r} (reset, execute, hold)")
 
     def _reset(self, cmd: m.RobotCommand) -> bytes:
-        from vptwin_rt.world.families import make_layout
+        from vptwin_rt.world.families import make_layout  # lazy: mujoco
 
         self.close()
         self.driver = self._make_driver((int(cmd.height) or 64, int(cmd.width) or 64))
@@ -81,7 +81,7 @@ class RobotService:
                             *observation_items(self.obs)])
 
     def _execute(self, cmd: m.RobotCommand, actions: np.ndarray) -> bytes:
-        from vptwin_rt.world.outcomes import PoseTrajectory, check_outcome
+        from vptwin_rt.world.outcomes import PoseTrajectory, check_outcome  # lazy: mujoco
 
         period, next_tick = 1.0 / self.rate_hz, time.monotonic()
         steps = []
@@ -119,6 +119,6 @@ class RobotService:
 
 
 def _proxy_real(size: tuple[int, int]):
-    from vptwin_rt.world.proxy_real import ProxyRealWorld
+    from vptwin_rt.world.proxy_real import ProxyRealWorld  # lazy: mujoco
 
     return ProxyRealWorld(size=size)

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from replay.log import image_array
 from schemas import messages as m
 from schemas import topics
+from schemas.codec import image_array
 from vptwin_rt.errors import SchemaError, VPTwinError
 from vptwin_rt.predictor.interface import PredictionRequest, Predictor
 from vptwin_rt.runtime import wire
@@ -146,7 +146,7 @@ class RolloutService:
         self._prefix = np.zeros((0, topics.ACTION_DIM))  # the rows committed in this worker's twin
 
     def handle(self, data: bytes) -> bytes:
-        from vptwin_rt.planner.twin import TwinRollouts
+        from vptwin_rt.planner.twin import TwinRollouts  # lazy: mujoco, pxr
 
         req = _head(wire.decode_batch(data), topics.ROLLOUT_SERVICE)
         seeds = list(req.seeds)
@@ -248,11 +248,11 @@ def judge_request(trial_id: str, request) -> bytes:
 
 def read_judge_request(data: bytes):
     """(trial id, the `JudgeRequest` a judge node hands its backend; its rollout holds seed 0 only)."""
-    from vptwin_rt.planner.backend import JudgeRequest
-    from vptwin_rt.planner.notes import note_from_dict
-    from vptwin_rt.planner.skills import SceneContext
-    from vptwin_rt.planner.twin import Rollout
-    from vptwin_rt.world import objects as O
+    from vptwin_rt.planner.backend import JudgeRequest  # lazy: cv2, mujoco, pinocchio
+    from vptwin_rt.planner.notes import note_from_dict  # lazy: mujoco
+    from vptwin_rt.planner.skills import SceneContext  # lazy: mujoco
+    from vptwin_rt.planner.twin import Rollout  # lazy: mujoco, pxr
+    from vptwin_rt.world import objects as O  # lazy: mujoco
 
     items = wire.decode_batch(data)
     head = _head(items, topics.JUDGE_SERVICE)
@@ -285,8 +285,8 @@ def read_judge_request(data: bytes):
 
 def serve_judge(backend, data: bytes) -> bytes:
     """The judge node's answer: the verdict (as the trial log writes it) and the VLM exchanges it took."""
-    from vptwin_rt.planner.backend import verdict_message
-    from vptwin_rt.planner.trial import vlm_records
+    from vptwin_rt.planner.backend import verdict_message  # lazy: cv2, mujoco, pinocchio
+    from vptwin_rt.planner.trial import vlm_records  # lazy: cv2, mujoco, pinocchio, pxr, scipy
 
     trial_id, request = read_judge_request(data)
     verdict = backend.judge(request)
@@ -297,7 +297,7 @@ def serve_judge(backend, data: bytes) -> bytes:
 
 def read_verdict(data: bytes) -> tuple:
     """(Verdict, the judge's VLMCall records) of a judge node's reply."""
-    from vptwin_rt.planner.backend import verdict_from_message
+    from vptwin_rt.planner.backend import verdict_from_message  # lazy: cv2, mujoco, pinocchio
 
     items = wire.decode_batch(data)
     verdicts = [msg for t, msg in items if t is topics.VERDICT]

@@ -10,13 +10,12 @@ import signal
 import threading
 
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.runtime.services import RolloutService
 
 _CTX = mp.get_context("spawn")
 
 
 def _worker(jobs, results) -> None:
-    from vptwin_rt.runtime.services import RolloutService
-
     service = RolloutService()
     try:
         while (job := jobs.get()) is not None:

@@ -17,11 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from recorder import EpisodeWriter
-from replay.log import image_array, joint_vector
 from schemas import messages as m
 from schemas import topics
+from schemas.codec import image_array, joint_vector
 from schemas.records import EpisodeMeta
 from vptwin_rt.bus.play import BusPublisher
+from vptwin_rt.bus.session import check_endpoint, open_session
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import PlannerBackend
 from vptwin_rt.planner.loop import plan_staged
@@ -135,8 +136,6 @@ def run_bus_trials(endpoint: str, bus: str, family: str, trials: int, out: Path,
     """`vptwin plan --bus`: every trial of the schedule through the nodes; a dead node stops the run (NodeDied)
     after its trial's log is finished with the reason. With `require_core`, a predictor node that does not
     serve a VPTwin-Core checkpoint of `family` stops the first trial the same way."""
-    from vptwin_rt.bus.session import check_endpoint, open_session
-
     schedule, kin, backend = trial_setup(family, trials, out, seeds, placement, variant, backend)
     needed = ["robot", "sim", "judge"] + (["predictor"] if planner == "vptwin" else [])
     with open_session(connect=[check_endpoint(endpoint)], mode="client") as session:

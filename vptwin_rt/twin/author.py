@@ -24,7 +24,7 @@ from vptwin_rt.twin import ranges as R
 from vptwin_rt.twin import usd
 from vptwin_rt.world import objects as O
 from vptwin_rt.world import rig
-from vptwin_rt.world.families import make_layout
+from vptwin_rt.world.families import get_family, make_layout
 from vptwin_rt.world.sim import CONTROL_HZ, Simulator, compile_spec
 
 # The paper's catalog cloth is 1.0 mm thick; the catalog twin collides with a thicker sheet (world/objects.py:
@@ -145,8 +145,6 @@ def vlm_plan(episode_id: str, family: str, variant: str, parse: dict) -> TwinPla
 
 
 def _default_placement(family: str) -> str:
-    from vptwin_rt.world.families import get_family
-
     return get_family(family).placements[0]
 
 

@@ -18,29 +18,23 @@ from pathlib import Path
 
 import numpy as np
 
+from recorder import EpisodeWriter
+from replay import open_log
+from schemas import topics
 from schemas.artifacts import BANK_MARK, bank_path, is_derived  # noqa: F401  (bank_path, is_derived: re-exported)
-from schemas.records import EpisodeMeta, SeedParams
+from schemas.records import (
+    FAILED_SEEDS_KEY,
+    EpisodeMeta,
+    SeedParams,
+    failed_seeds,  # noqa: F401  (re-exported: the bench reads it here)
+)
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.progress import progress_bar
 from vptwin_rt.scaleout import run_jobs
 from vptwin_rt.twin import author as A
 from vptwin_rt.twin import perception
 from vptwin_rt.twin import success as S
 from vptwin_rt.twin.randomize import SETTINGS, SeedSample
-
-FAILED_SEEDS_KEY = "bank.failed_seeds"  # provenance: seeds whose rollout fails the family's success check
-
-
-def failed_seeds(meta: EpisodeMeta, path: Path | None = None) -> list[int] | None:
-    """The bank's failed rollouts in seed order (the fail-context pool), or None for a bank written before
-    banks recorded them (rebuild it with `vptwin rollouts --overwrite`)."""
-    raw = meta.provenance.get(FAILED_SEEDS_KEY)
-    if raw is None:
-        return None
-    try:
-        return [int(v) for v in raw.split(",") if v.strip()]
-    except ValueError:
-        raise VPTwinError(f"{path or meta.episode_id}: provenance[{FAILED_SEEDS_KEY!r}] = {raw!r} is not a seed list"
-                          ) from None
 
 
 def bank_incomplete(bank: Path, source: Path, seeds: int) -> str:
@@ -51,9 +45,6 @@ def bank_incomplete(bank: Path, source: Path, seeds: int) -> str:
 def derived_incomplete(path: Path, source: Path, seed_ids: list[int]) -> str:
     """Why an existing derived log (a bank, a failure episode) is not complete ("" if it is), decided from the
     summaries: the seeds `seed_ids`, each with one frame per frame of `source`, and no interrupt recorded."""
-    from replay import open_log
-    from schemas import topics
-
     try:
         with open_log(source) as src:
             n_frames = src.message_count(topics.CAMERA.name)
@@ -85,8 +76,6 @@ class Episode:
 
 
 def read_episode(path: Path) -> Episode:
-    from replay import open_log
-
     with open_log(path) as log:
         meta = log.meta
         times, frames, actions = log.frames_and_actions()
@@ -163,9 +152,6 @@ def _failed(family: str, variant: str, rollouts: dict[int, SeedRollout]) -> list
 def write_bank(ep: Episode, plan: A.TwinPlan, samples: dict[int, tuple[SeedSample, Path, str]],
                rollouts: dict[int, SeedRollout], out: Path, overwrite: bool = False, calls: list = ()) -> BankResult:
     """`calls`: the VLMCall records of the scene parse (a VLM parser's), written on the registry's VLM topic."""
-    from recorder import EpisodeWriter
-    from schemas import topics
-
     verdict = S.success_filter(ep.meta.family, ep.meta.variant, rollouts[0])
     accepted = verdict.accepted
     meta = EpisodeMeta(
@@ -207,8 +193,6 @@ def build_banks(logs: list[Path], setting: str, seeds: int = 10, workers: int = 
                 ray: str | None = None) -> list[BankResult]:
     """Bank every episode of `logs`; seed jobs of all episodes share a spawn pool of `workers` processes, or
     run as Ray tasks (`ray`: an address or `scaleout.LOCAL_RAY`) with the same bytes."""
-    from vptwin_rt.progress import progress_bar
-
     if setting not in SETTINGS:
         raise VPTwinError(f"unknown setting {setting!r}; expected one of {', '.join(SETTINGS)}")
     if seeds < 1:

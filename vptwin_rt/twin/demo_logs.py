@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from recorder import EpisodeWriter
 from schemas.records import EpisodeMeta
 
 
@@ -11,8 +12,8 @@ def record_demo(path: Path, family: str, placement: str, variant: str | None = N
                 size: int = 64) -> Path:
     """Run `world.demos.run_demo` and write it like `vptwin record` does (frames, actions, joints, poses), whatever
     its outcome."""
-    from vptwin_rt.world.demos import run_demo
-    from vptwin_rt.world.record import write_episode
+    from vptwin_rt.world.demos import run_demo  # lazy: mujoco, pinocchio, scipy
+    from vptwin_rt.world.record import write_episode  # lazy: mujoco, pinocchio, scipy
 
     ep = run_demo(family, placement, variant, seed=seed, size=size)
     meta = EpisodeMeta(episode_id=Path(path).name.removesuffix(".mcap"), family=family, variant=ep.variant,
@@ -25,10 +26,9 @@ def record_demo(path: Path, family: str, placement: str, variant: str | None = N
 def record_still(path: Path, family: str, placement: str, variant: str | None = None, seed: int = 0,
                  size: int = 64, frames: int = 8, split: str = "") -> Path:
     """An episode log of the proxy-real world holding the arms at home (families without a scripted demo)."""
-    from recorder import EpisodeWriter
-    from vptwin_rt.world.families import get_family, make_layout
-    from vptwin_rt.world.proxy_real import ProxyRealWorld
-    from vptwin_rt.world.rig import home_q14
+    from vptwin_rt.world.families import get_family, make_layout  # lazy: mujoco
+    from vptwin_rt.world.proxy_real import ProxyRealWorld  # lazy: mujoco
+    from vptwin_rt.world.rig import home_q14  # lazy: mujoco
 
     variant = variant or get_family(family).variants[0]
     world = ProxyRealWorld(size=(size, size))

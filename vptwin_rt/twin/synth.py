@@ -16,9 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from recorder import EpisodeWriter
 from schemas.artifacts import failure_path
 from schemas.records import EpisodeMeta
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.progress import progress_bar
 from vptwin_rt.scaleout import run_jobs
 from vptwin_rt.twin import author as A
 from vptwin_rt.twin import bank as B
@@ -54,7 +56,7 @@ class _Kinematics:
     """FK/IK callables for `failures.apply_plan`: IK keeps each frame's original tool orientation."""
 
     def __init__(self, actions: np.ndarray):
-        from vptwin_rt.world.ik import ArmKinematics
+        from vptwin_rt.world.ik import ArmKinematics  # lazy: pinocchio
 
         self.arms = {arm: ArmKinematics(arm) for arm in rig.ARMS}
         self.rot = {arm: [self.arms[arm].fk(q)[1] for q in actions[:, Fm.ARM_SLICES[arm]]] for arm in rig.ARMS}
@@ -73,8 +75,6 @@ class _Kinematics:
 def synthesize(logs: list[Path], out_dir: Path, setting: str = "vlm-authored", modes: tuple[str, ...] | None = None,
                attempts: int = 12, workers: int = 2, overwrite: bool = False,
                parser: perception.SceneParser | None = None, progress: bool = True) -> list[FailureResult]:
-    from vptwin_rt.progress import progress_bar
-
     results = []
     out_dir.mkdir(parents=True, exist_ok=True)
     twin_dir = out_dir / "twins"
@@ -131,8 +131,6 @@ def _one(ep: B.Episode, plan: A.TwinPlan, mode: str, stage0: Path, sha0: str, ki
 
 
 def _write(ep, plan, mode, fplan, outcome, attempt, actions, seed0, sha0, stage0, samples, rolls, out) -> None:
-    from recorder import EpisodeWriter
-
     meta = EpisodeMeta(
         episode_id=out.name.removesuffix(".mcap"), family=ep.meta.family, variant=ep.meta.variant,
         placement=ep.meta.placement, split=ep.meta.split, setting=plan.setting, outcome="failure",

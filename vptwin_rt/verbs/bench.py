@@ -3,15 +3,30 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
-from vptwin_rt.cli import verb
-from vptwin_rt.config.bench import BenchConfig
+from vptwin_rt.cli import command, verb
+from vptwin_rt.config.bench import BenchConfig, ShardConfig
 
 
 @verb("bench", help="Run the paper's video-prediction protocol as one resumable pipeline: record, rollouts, "
       "failures, train, replay, ablations, eval, report", config=BenchConfig)
 def bench(c: BenchConfig) -> int:
-    from vptwin_rt.bench import run_bench
+    from vptwin_rt.bench import run_bench  # lazy: torch
 
     return run_bench(c.scale, c.out, families=c.family_list, dry_run=c.dry_run, stream=sys.stdout,
-                     threads=c.run.threads, jobs=c.run.jobs, planner_trials=c.planner_trials)
+                     threads=c.run.threads, jobs=c.run.jobs, planner_trials=c.planner_trials,
+                     command_line=" ".join(["vptwin", *command(c)]))
+
+
+@verb("shard", help="Pack a bench run's results into a shard to commit: its metric tables, steps, recording "
+      "hashes and code version (`vptwin report --shards` assembles shards)", config=ShardConfig)
+def shard(c: ShardConfig) -> int:
+    from vptwin_rt.bench.shard import pack  # lazy: torch (through the protocol), duckdb
+
+    bench = Path(c.bench)
+    out = Path(c.out) if c.out else bench / "shard"
+    facts = pack(bench, out)
+    print(f"shard {out}: {', '.join(facts['families'])}; code {facts['code_version']}; "
+          + ", ".join(f"{n} {t}" for t, n in facts["tables"].items()) + f"; {len(facts['recordings'])} recordings")
+    return 0

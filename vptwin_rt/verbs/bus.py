@@ -13,7 +13,7 @@ from vptwin_rt.config.bus import BusPlayConfig, BusRecordConfig
 
 @verb("bus", "play", help="Publish logged episodes onto the Zenoh bus at their recorded pace", config=BusPlayConfig)
 def play(c: BusPlayConfig) -> int:
-    from vptwin_rt.bus.play import BusPublisher, play_log
+    from vptwin_rt.bus.play import BusPublisher, play_log  # lazy: zenoh
 
     paths = expand_logs(c.logs)
     listen, connect = c.endpoints
@@ -33,7 +33,7 @@ def play(c: BusPlayConfig) -> int:
 
 @verb("bus", "record", help="Record episodes published on the Zenoh bus into typed logs", config=BusRecordConfig)
 def record(c: BusRecordConfig) -> int:
-    from vptwin_rt.bus.record import record_from_bus
+    from vptwin_rt.bus.record import record_from_bus  # lazy: zenoh
 
     listen, connect = c.endpoints
     with graceful_termination(), open_session(listen, connect) as session:

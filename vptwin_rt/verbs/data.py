@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import sys
 
+from evaluator.sql import print_result, query_db
 from vptwin_rt.cli import verb
 from vptwin_rt.config.data import (
     ExportLerobotConfig,
@@ -23,7 +24,7 @@ from vptwin_rt.errors import VPTwinError
     config=IndexConfig,
 )
 def index(c: IndexConfig) -> int:
-    from evaluator.index import index_logs
+    from evaluator.index import index_logs  # lazy: duckdb
 
     report = index_logs(c.logs, c.db, progress=not c.json)
     if c.json:
@@ -39,8 +40,6 @@ def index(c: IndexConfig) -> int:
 
 @verb("sql", help="Run a read-only SQL query on the index / metrics database and print the result", config=SqlConfig)
 def sql(c: SqlConfig) -> int:
-    from evaluator.sql import print_result, query_db
-
     print_result(query_db(c.db, c.query, allow_files=c.allow_files), c.format)
     return 0
 
@@ -48,7 +47,7 @@ def sql(c: SqlConfig) -> int:
 @verb("import", "aloha-hdf5", help="Convert ALOHA/ACT HDF5 episodes into VPTwin episode logs",
       config=ImportAlohaHdf5Config)
 def import_aloha(c: ImportAlohaHdf5Config) -> int:
-    from recorder.importers import import_aloha_hdf5
+    from recorder.importers import import_aloha_hdf5  # lazy: cv2, h5py
 
     files = c.paths()
     failed = 0
@@ -77,7 +76,7 @@ def import_aloha(c: ImportAlohaHdf5Config) -> int:
 @verb("import", "lerobot", help="Convert a local LeRobot dataset (v2.1 / v3.0) into VPTwin episode logs",
       config=ImportLerobotConfig)
 def import_lerobot(c: ImportLerobotConfig) -> int:
-    from recorder.importers.lerobot import import_lerobot
+    from recorder.importers.lerobot import import_lerobot  # lazy: av, cv2, h5py, pyarrow
 
     results = import_lerobot(c.dataset, c.out, c.family, camera=c.camera, action_key=c.action_key,
                              state_key=c.state_key, split=c.split, overwrite=c.overwrite)
@@ -90,7 +89,7 @@ def import_lerobot(c: ImportLerobotConfig) -> int:
 @verb("export", "lerobot", help="Write VPTwin episode logs as a LeRobot dataset (v3.0 or v2.1)",
       config=ExportLerobotConfig)
 def export_lerobot(c: ExportLerobotConfig) -> int:
-    from replay.exporters.lerobot import export_lerobot
+    from replay.exporters.lerobot import export_lerobot  # lazy: av, pyarrow
 
     result = export_lerobot(c.logs, c.out, version=c.format, overwrite=c.overwrite)
     for note in result.skipped:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import sys
 
-from vptwin_rt.cli import verb
+from vptwin_rt.cli import command, verb
 from vptwin_rt.config.bench import DemoConfig
 
 DEMO_FAMILY = "grasp_cup"  # the full demo's family (the quick one keeps the micro scale's)
@@ -26,9 +26,10 @@ DEMO_TRAIN_SEEDS = (0,)
 @verb("demo", help="Run the end-to-end demo on the embedded defaults: record, twin rollouts, train, replay, "
       "eval, report", config=DemoConfig)
 def demo(c: DemoConfig) -> int:
-    from vptwin_rt.bench import run_bench
+    from vptwin_rt.bench import run_bench  # lazy: torch
 
     scale = "micro" if c.quick else "small"
     return run_bench(scale, c.out, families=None if c.quick else (DEMO_FAMILY,),
                      planner_trials=DEMO_TRIALS[scale], recording=True, stream=sys.stdout,
-                     train_seeds=DEMO_TRAIN_SEEDS, jobs=c.run.jobs, threads=c.run.threads)
+                     train_seeds=DEMO_TRAIN_SEEDS, jobs=c.run.jobs, threads=c.run.threads,
+                     command_line=" ".join(["vptwin", *command(c)]))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tempfile
 from pathlib import Path
 
 from vptwin_rt.cli import verb
@@ -12,7 +13,7 @@ from vptwin_rt.config.evaluate import EvalConfig, ReplayConfig, ReportConfig
 @verb("replay", help="Run a predictor over episode logs; write each episode's predictions as a new log",
       config=ReplayConfig)
 def replay(c: ReplayConfig) -> int:
-    from replay.runner import replay_logs
+    from replay.runner import replay_logs  # lazy: torch
 
     results = replay_logs(c, progress=not c.json)
     for r in results:
@@ -28,8 +29,8 @@ def replay(c: ReplayConfig) -> int:
 @verb("eval", help="Score predictions (pixel, LPIPS, FID, FVD) and planner critics into DuckDB tables",
       config=EvalConfig)
 def eval_(c: EvalConfig) -> int:
-    from evaluator import eval as scoring
-    from evaluator.metrics import WeightsConfig
+    from evaluator import eval as scoring  # lazy: torch, duckdb
+    from evaluator.metrics import WeightsConfig  # lazy: torch
 
     run = scoring.EvalConfig(
         db=Path(c.db), weights=WeightsConfig(weights_dir=Path(c.weights_dir) if c.weights_dir else None),
@@ -44,10 +45,18 @@ def eval_(c: EvalConfig) -> int:
 @verb("report", help="Write Markdown tables laid out like the paper's and PNG plots from the metric tables",
       config=ReportConfig)
 def report(c: ReportConfig) -> int:
-    from evaluator.report import write_report
+    from evaluator.report import write_report  # lazy: duckdb
+    from evaluator.shards import assemble, read_shard  # lazy: duckdb
 
-    written = write_report(Path(c.db), Path(c.out), baseline=c.baseline, ours=c.ours, plots=not c.no_plots,
-                           steps=Path(c.steps) if c.steps else None)
+    options = {"baseline": c.baseline, "ours": c.ours, "plots": not c.no_plots}
+    if c.shards:
+        shards = [read_shard(p) for p in c.shards]
+        with tempfile.TemporaryDirectory(prefix="vptwin-shards-") as tmp:
+            db = Path(tmp) / "shards.duckdb"
+            assemble(shards, db)
+            written = write_report(db, Path(c.out), shards=shards, **options)
+    else:
+        written = write_report(Path(c.db), Path(c.out), steps=Path(c.steps) if c.steps else None, **options)
     for path in written:
         print(path)
     return 0

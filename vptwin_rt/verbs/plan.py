@@ -11,7 +11,7 @@ from vptwin_rt.config.plan import PlanConfig
 @verb("plan", help="Plan and execute trials with the staged Real-Sim-Real planner (or the sim-only baseline)",
       config=PlanConfig)
 def plan_cmd(c: PlanConfig) -> int:
-    from vptwin_rt.planner.run import run_plan, summary_text
+    from vptwin_rt.planner.run import run_plan, summary_text  # lazy: cv2, mujoco, pinocchio, pxr, scipy
 
     summary = run_plan(c)
     print(json.dumps(summary, indent=2) if c.json else summary_text(c, summary))

@@ -11,8 +11,8 @@ from vptwin_rt.config.record import RecordConfig
 @verb("record", help="Record scripted demonstrations from the proxy-real world (kept = verified successes)",
       config=RecordConfig)
 def record_cmd(c: RecordConfig) -> int:
-    from vptwin_rt.world.families import parse_families
-    from vptwin_rt.world.record import record
+    from vptwin_rt.world.families import parse_families  # lazy: mujoco
+    from vptwin_rt.world.record import record  # lazy: mujoco, pinocchio, scipy
 
     summary = record(
         parse_families(c.family),

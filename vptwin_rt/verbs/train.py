@@ -6,15 +6,16 @@ import json
 
 from vptwin_rt.cli import verb
 from vptwin_rt.config.train import TrainConfig, TrainPolicyConfig
+from vptwin_rt.policy.train import demos_from_logs, train_policy
+from vptwin_rt.predictor.config import make_config
 
 
 @verb("train", help="Train the video predictor (stage 1 or 2) for one task family from logs", config=TrainConfig)
 def train(c: TrainConfig) -> int:
     import torch
 
-    from vptwin_rt.predictor.config import make_config
-    from vptwin_rt.predictor.data import episodes_from_logs
-    from vptwin_rt.predictor.training import train_stage1, train_stage2
+    from vptwin_rt.predictor.data import episodes_from_logs  # lazy: torch
+    from vptwin_rt.predictor.training import train_stage1, train_stage2  # lazy: torch
 
     torch.set_num_threads(c.threads)
     episodes, hashes = episodes_from_logs(c.logs, c.family, c.with_context, c.failmix, c.split_filter)
@@ -43,8 +44,7 @@ def train(c: TrainConfig) -> int:
 def train_policy_cmd(c: TrainPolicyConfig) -> int:
     import torch
 
-    from vptwin_rt.policy.model import PolicyConfig
-    from vptwin_rt.policy.train import demos_from_logs, train_policy
+    from vptwin_rt.policy.model import PolicyConfig  # lazy: torch
 
     torch.set_num_threads(c.threads)
     demos, hashes = demos_from_logs(c.logs, c.family, c.split_filter)

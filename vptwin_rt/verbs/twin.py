@@ -12,7 +12,7 @@ from vptwin_rt.config.twin import FailuresConfig, RolloutsConfig
 @verb("rollouts", help="Build the rollout bank: randomized twin rollouts of each episode's recorded actions",
       config=RolloutsConfig)
 def rollouts(c: RolloutsConfig) -> int:
-    from vptwin_rt.twin.bank import build_banks
+    from vptwin_rt.twin.bank import build_banks  # lazy: cv2, mujoco, pxr
 
     results = build_banks(c.episode_logs(), c.setting, seeds=c.seeds, workers=c.workers, overwrite=c.overwrite,
                           ray=c.ray, parser=c.scene_parser())
@@ -29,7 +29,7 @@ def rollouts(c: RolloutsConfig) -> int:
 @verb("failures", help="Synthesize counterfactual failure episodes (grasp, drawer never-open / fail-close)",
       config=FailuresConfig)
 def failures(c: FailuresConfig) -> int:
-    from vptwin_rt.twin.synth import synthesize
+    from vptwin_rt.twin.synth import synthesize  # lazy: cv2, mujoco, pxr
 
     results = synthesize(c.episode_logs(), Path(c.out), setting=c.setting, modes=c.mode_list(),
                          attempts=c.attempts, workers=c.workers, overwrite=c.overwrite)

@@ -14,7 +14,7 @@ from vptwin_rt.errors import VPTwinError
 @verb("up", help="Start runtime nodes (robot, sim pool, predictor, judge) on the bus; report a node that dies",
       config=UpConfig)
 def up(c: UpConfig) -> int:
-    from vptwin_rt.runtime.supervisor import parse_nodes, runtime
+    from vptwin_rt.runtime.supervisor import parse_nodes, runtime  # lazy: zenoh
 
     specs = parse_nodes(c.nodes, c.predictor, c.workers, tuple(to_argv(c.vlm)))
     listen = c.listen_endpoints()

@@ -14,7 +14,7 @@ from vptwin_rt.config.view import ViewConfig
       config=ViewConfig)
 def view(c: ViewConfig) -> int:
     paths = c.paths()
-    from vptwin_rt.view.rerun_view import view as show
+    from vptwin_rt.view.rerun_view import view as show  # lazy: rerun
 
     show(paths, save=c.save, spawn=c.spawn, connect=c.connect, bus=c.bus, session=c.session, duration=c.duration,
          sources=c.sources, on_log=lambda path, counts: print(

@@ -31,10 +31,13 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from evaluator.streams import find_source
 from recorder.signals import graceful_termination
-from replay.log import EpisodeLog, decode, expand_logs, image_array, joint_vector, open_log
+from replay.log import EpisodeLog, expand_logs, open_log
 from schemas import messages as m
 from schemas import topics
+from schemas.artifacts import is_derived
+from schemas.codec import decode, image_array, joint_vector
 from vptwin_rt.bus.session import KEY_ROOT, Inbox, Stamp, open_session, topic_of
 from vptwin_rt.errors import SchemaError, VPTwinError
 
@@ -184,7 +187,7 @@ def _log_topic(rec: rr.RecordingStream, log: EpisodeLog, name: str, prefix: str,
 
 def _log_psnr(rec: rr.RecordingStream, log: EpisodeLog, source: EpisodeLog, name: str, prefix: str,
               camera_times: np.ndarray | None) -> int:
-    from evaluator.metrics.pixel import psnr
+    from evaluator.metrics.pixel import psnr  # lazy: torch
 
     times, predicted = log.prediction_frames(name)
     real_times, real = source.frames()
@@ -300,9 +303,6 @@ def view(paths: Sequence[Path], *, save: Path | None = None, spawn: bool = False
 def _prediction_sources(logs, source_dirs: list[Path]) -> dict[Path, Path]:
     """prediction log path -> its source episode log (the recorded path when unchanged, else one given on the
     command line or found under --sources by episode id), for every prediction log without real frames."""
-    from evaluator.streams import find_source
-    from schemas.artifacts import is_derived
-
     wanted = [log for log in logs if log.prediction_names() and topics.CAMERA.name not in log.channels]
     if not wanted:
         return {}

@@ -17,6 +17,7 @@ import numpy as np
 from recorder import EpisodeWriter, partial_path
 from schemas.records import EpisodeMeta
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.progress import progress_bar
 from vptwin_rt.world.demos import DemoEpisode, run_demo
 from vptwin_rt.world.families import FAMILIES, assign_splits, episode_schedule
 from vptwin_rt.world.proxy_real import REALITY
@@ -89,8 +90,6 @@ def record(families: list[str], episodes: int, out_dir: str | Path, placement: s
     summary = RecordSummary()
     bar = None
     if progress:
-        from vptwin_rt.progress import progress_bar
-
         bar = progress_bar(total=len(plans), desc="record", unit="ep")
     try:
         for family, i, pl, var, split in plans:
