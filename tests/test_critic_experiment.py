@@ -55,6 +55,7 @@ def test_gap_one_is_todays_distribution_and_two_doubles_every_range_around_nomin
             REALITY.with_gap(bad)
 
 
+@pytest.mark.slow  # ~20-35 s of simulation: CI runs it, the fast lane does not
 def test_a_gap_of_two_draws_physics_outside_todays_ranges():
     def masses(gap):
         world = ProxyRealWorld(size=(16, 16), gap=gap)
@@ -73,6 +74,7 @@ def test_a_gap_of_two_draws_physics_outside_todays_ranges():
     assert ((wide < lo) | (wide > hi)).any() and wide.std() > 1.5 * today.std()
 
 
+@pytest.mark.slow  # ~20-35 s of simulation: CI runs it, the fast lane does not
 def test_gap_one_records_the_same_bytes_as_before_and_gap_two_other_ones(tmp_path):
     default = record(["grasp_cup"], 1, tmp_path / "default", size=16, progress=False)
     assert run_cli("record", "--family", "grasp_cup", "--episodes", "1", "--size", "16", "--gap", "1",

@@ -28,6 +28,7 @@ def _assert_clean(report: fuzzing.FuzzReport) -> None:
     assert not report.findings, f"{report.line()}\n" + "\n\n".join(str(f) for f in report.findings[:5])
 
 
+@pytest.mark.slow  # ~20-35 s of simulation: CI runs it, the fast lane does not
 def test_cheap_verbs_survive_damaged_logs(sources, tmp_path):
     report = fuzzing.fuzz(sources, tmp_path, fuzzing.CHEAP_VERBS, n=240, seed=13, limit_s=LIMIT_S)
     _assert_clean(report)

@@ -13,6 +13,7 @@ from evaluator import shards as SH
 from evaluator.report import write_report
 from tests.conftest import run_cli
 from tests.test_report import _build_db
+from vptwin_rt.cli import main
 
 
 def _shard(tmp_path: Path, db: Path, name: str, families: list[str], **facts) -> Path:
@@ -54,7 +55,7 @@ def test_tables_round_trip_exactly_and_the_report_reads_the_same(tmp_path: Path,
     assert "## Shards and their code" in assembled and "`0.1.0+src.aaaa`" in assembled
 
 
-def test_a_family_in_two_shards_and_damaged_shards_get_one_line(tmp_path: Path, monkeypatch) -> None:
+def test_a_family_in_two_shards_and_damaged_shards_get_one_line(tmp_path: Path, monkeypatch, capsys) -> None:
     db = _build_db(tmp_path, monkeypatch)
     a = _shard(tmp_path, db, "a", ["grasp_cup"])
     b = _shard(tmp_path, db, "b", ["grasp_cup"])
@@ -74,14 +75,14 @@ def test_a_family_in_two_shards_and_damaged_shards_get_one_line(tmp_path: Path, 
         shutil.copytree(a, folder)
         damage(folder)
         cases[case] = folder
-    for message, folder in cases.items():
-        result = run_cli("report", "--shards", folder, "--out", tmp_path / "out")
-        assert result.returncode == 1, message
-        assert message in result.stderr and "Traceback" not in result.stderr, (message, result.stderr)
-        assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+    for message, folder in cases.items():  # in process (the CLI's own error path; the first case above ran it
+        # as a command): one line, exit 1
+        assert main(["report", "--shards", str(folder), "--out", str(tmp_path / "out")]) == 1, message
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, (message, err)
     assert not (tmp_path / "out" / "report.md").exists()
-    both = run_cli("report", "--db", db, "--shards", a, "--out", tmp_path / "out")
-    assert both.returncode == 2 or "not both" in both.stderr
+    assert main(["report", "--db", str(db), "--shards", str(a), "--out", str(tmp_path / "out")]) == 1
+    assert "not both" in capsys.readouterr().err
 
 
 def test_code_versions_are_told_apart_by_what_produces_or_scores(tmp_path: Path) -> None:
