@@ -523,8 +523,9 @@ class Bench(Executor):
 
         return Step("shard", "pack the results into a shard to commit (tables, steps, recording hashes, code)",
                     key_of(config), lambda _: command(config), inputs=inputs,
-                    outputs=lambda: sorted(p for p in L.shard.rglob("*") if p.is_file()) if L.shard.is_dir() else [],
-                    reads_steps=True)
+                    # the step list the report read (written before it): a step list rewritten here as well
+                    # would hold the report's own entry, and differ between a run and its cached re-run
+                    outputs=lambda: sorted(p for p in L.shard.rglob("*") if p.is_file()) if L.shard.is_dir() else [])
 
 
 def _key(config) -> dict:

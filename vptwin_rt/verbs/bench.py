@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from vptwin_rt.cli import command, verb
@@ -16,7 +17,13 @@ def bench(c: BenchConfig) -> int:
 
     return run_bench(c.scale, c.out, families=c.family_list, dry_run=c.dry_run, stream=sys.stdout,
                      threads=c.run.threads, jobs=c.run.jobs, planner_trials=c.planner_trials,
-                     command_line=" ".join(["vptwin", *command(c)]))
+                     command_line=what_was_asked(c))
+
+
+def what_was_asked(c) -> str:
+    """The command of a bench or demo config without how it runs (--jobs, --threads): a cached re-run with
+    other jobs asks for the same results, so its shard is not packed again."""
+    return " ".join(["vptwin", *command(replace(c, run=type(c.run)()))])
 
 
 @verb("shard", help="Pack a bench run's results into a shard to commit: its metric tables, steps, recording "

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import sys
 
-from vptwin_rt.cli import command, verb
+from vptwin_rt.cli import verb
 from vptwin_rt.config.bench import DemoConfig
+from vptwin_rt.verbs.bench import what_was_asked
 
 DEMO_FAMILY = "grasp_cup"  # the full demo's family (the quick one keeps the micro scale's)
 DEMO_TRIALS = {"small": 4, "micro": 1}  # planning trials per planner
@@ -32,4 +33,4 @@ def demo(c: DemoConfig) -> int:
     return run_bench(scale, c.out, families=None if c.quick else (DEMO_FAMILY,),
                      planner_trials=DEMO_TRIALS[scale], recording=True, stream=sys.stdout,
                      train_seeds=DEMO_TRAIN_SEEDS, jobs=c.run.jobs, threads=c.run.threads,
-                     command_line=" ".join(["vptwin", *command(c)]))
+                     command_line=what_was_asked(c))
