@@ -822,6 +822,27 @@ def test_small_scale_plan_and_planning_steps(tmp_path):
         assert "--threads" in step.argv(None) and "--threads" not in json.dumps(step.params)
 
 
+def test_the_six_single_family_shards_run_what_the_six_family_bench_runs(tmp_path):
+    """Shards are committed family by family: `--families F` must plan F's part of the full bench, no more (catches
+    a family without ablations that takes them on when run alone: three training seeds and every ablation on
+    wipe_table's shard, twice its share of the run)."""
+    from vptwin_rt.bench.plan import FAMILIES, get_scale
+    from vptwin_rt.bench.protocol import Bench
+
+    def trained(families):
+        bench = Bench(get_scale("small", families), tmp_path / "out", echo=lambda line: None)
+        return {s.id for s in bench.steps() if s.id.startswith("train/")}
+
+    whole = trained(None)
+    shards = [trained((f,)) for f in FAMILIES]
+    assert set().union(*shards) == whole
+    assert sum(len(s) for s in shards) == len(whole)  # no family's training step planned twice
+    assert trained(("wipe_table",)) == {"train/wipe_table/stage1", "train/wipe_table/measured-catalog/vptwin-s0",
+                                        "train/wipe_table/measured-catalog/iws-s0",
+                                        "train/wipe_table/vlm-authored/vptwin-s0",
+                                        "train/wipe_table/vlm-authored/iws-s0"}
+
+
 def test_a_training_steps_checkpoint_to_resume_from_is_read_from_its_own_folder(tmp_path):
     """The small scale's training steps find an interrupted run's checkpoint in their own output folder (its
     step count toward the scale's steps), and a stage-2 step only on the stage 1 it started from."""

@@ -101,7 +101,9 @@ class Scale:
         ordered = tuple(f for f in FAMILIES if f in families)
         default = max(n for _, n in self.attempts)
         attempts = tuple((f, dict(self.attempts).get(f, default)) for f in ordered)
-        ablation = tuple(f for f in ordered if f in self.ablation_families) or ordered[:1]
+        # A family keeps the role the scale gives it: a shard of a family without ablations runs none, so the
+        # six shards together run what one six-family bench runs.
+        ablation = tuple(f for f in ordered if f in self.ablation_families)
         return replace(self, families=ordered, attempts=attempts, ablation_families=ablation)
 
 
