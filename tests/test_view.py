@@ -148,21 +148,78 @@ def test_predictions_are_shown_beside_their_ground_truth_with_psnr(tmp_path):
     np.testing.assert_allclose(values, psnr(predicted, real[1:]))
 
 
-def test_blueprint_puts_each_prediction_beside_the_real_camera():
+def _containers(node) -> list:
+    """Every container under a blueprint or container, depth first."""
+    if isinstance(node, rrb.Blueprint):
+        return _containers(node.root_container)
+    if hasattr(node, "origin"):
+        return []
+    return [node] + [c for child in node.contents for c in _containers(child)]
+
+
+def test_a_bench_episode_reads_at_a_glance():
+    """The bench's recording of one test episode: the four main models beside the ground truth in one grid, the
+    training seeds and ablations in a tab of their own, one PSNR plot holding every stream's series, and no panel
+    for a channel the recording does not have (catches one ground-truth / prediction pair and one PSNR sliver per
+    stream, an empty joint-state plot beside prediction logs, an empty verdict panel)."""
     from vptwin_rt.view.rerun_view import psnr_entity
 
-    names = {topics.CAMERA.name, topics.ACTION.name, topics.prediction_camera("a").name, psnr_entity("a"),
-             topics.prediction_camera("b").name, psnr_entity("b")}
-    root = blueprint({"": names}).root_container
-    pairs = []
+    streams = ["vptwin", "iws", "copy-last", "sim-seed0", "vptwin-s1", "iws-s1", "vptwin-k0", "vptwin-fail-k1"]
+    names = {topics.CAMERA.name, topics.ACTION.name, *(topics.prediction_camera(p).name for p in streams),
+             *(psnr_entity(p) for p in streams), *(topics.prediction_info(p).name for p in streams)}
+    bp = blueprint({"": names})
+    grids = {c.name: [v.origin for v in c.contents] for c in _containers(bp) if isinstance(c, rrb.Grid)}
+    camera = topics.CAMERA.name
+    assert grids["main models"] == [camera] + [topics.prediction_camera(p).name
+                                               for p in ("vptwin", "iws", "copy-last", "sim-seed0")]
+    assert grids["training seeds and ablations"] == [camera] + [
+        topics.prediction_camera(p).name for p in sorted(["vptwin-s1", "iws-s1", "vptwin-k0", "vptwin-fail-k1"])]
+    assert any(isinstance(c, rrb.Tabs) for c in _containers(bp))
+    plots = [v for c in _containers(bp) for v in c.contents if isinstance(v, rrb.TimeSeriesView)]
+    psnr_plots = [v for v in plots if v.origin != topics.ACTION.name]
+    assert len(psnr_plots) == 1 and sorted(psnr_plots[0].contents) == sorted(f"+ {psnr_entity(p)}" for p in streams)
+    origins = {origin for _, origin in _views(bp)}
+    assert topics.JOINT_STATE.name not in origins and topics.VERDICT.name not in origins  # not in this recording
 
-    def walk(node):
-        if isinstance(node, rrb.Horizontal) and all(hasattr(c, "origin") for c in node.contents):
-            pairs.append([c.origin for c in node.contents])
-        for child in getattr(node, "contents", []):
-            walk(child)
 
-    walk(root)
-    for p in ("a", "b"):
-        assert [topics.CAMERA.name, topics.prediction_camera(p).name] in pairs, pairs
-        assert ("TimeSeriesView", psnr_entity(p)) in _views(root)
+def test_streams_that_are_not_the_benchs_share_one_grid_and_episodes_keep_their_prefix():
+    from vptwin_rt.view.rerun_view import psnr_entity
+
+    prefix = "/ep_a"
+    names = {topics.CAMERA.name, topics.prediction_camera("b").name, topics.prediction_camera("a").name,
+             psnr_entity("a")}
+    bp = blueprint({prefix: names, "/ep_b": {topics.CAMERA.name}})
+    grids = [c for c in _containers(bp) if isinstance(c, rrb.Grid)]
+    assert [[v.origin for v in g.contents] for g in grids] == [
+        [prefix + topics.CAMERA.name, prefix + topics.prediction_camera("a").name,
+         prefix + topics.prediction_camera("b").name]]
+    [plot] = [v for c in _containers(bp) for v in c.contents if isinstance(v, rrb.TimeSeriesView)]
+    assert plot.origin == prefix and plot.contents == [f"+ {prefix}{psnr_entity('a')}"]  # b has no PSNR series
+
+
+def test_a_prediction_shown_with_a_source_without_joint_states_gets_no_joint_state_plot(tmp_path):
+    """The bench replays rollout banks, which hold no joint states: the recording of their predictions must not
+    offer an (empty) joint-state plot, and still the source's camera and actions (catches the source's channels
+    assumed rather than read)."""
+    import numpy as np
+
+    from recorder import EpisodeWriter
+    from replay.log import open_log
+    from replay.runner import ReplayConfig, replay_logs
+    from schemas.records import EpisodeMeta
+    from tests.conftest import frame_time
+    from vptwin_rt.view.rerun_view import _prediction_sources, recording_topics
+
+    bank = tmp_path / "bank.mcap"
+    with EpisodeWriter(bank, EpisodeMeta("bank", "grasp_cup", placement="centre", split="test")) as w:
+        for i in range(6):
+            w.add_frame(frame_time(i), synthetic_frame(i, 16))
+            w.add_action(frame_time(i), np.full(14, i * 0.01))
+    [result] = replay_logs(ReplayConfig(logs=(bank,), predictor="copy-last", name="copy", out=tmp_path / "pred"),
+                           progress=False)
+    with open_log(result.out) as log:
+        found = _prediction_sources([log], [])
+        [names] = recording_topics([log], [""], found).values()
+    assert found == {result.out: bank}
+    assert topics.CAMERA.name in names and topics.ACTION.name in names and topics.JOINT_STATE.name not in names
+    assert topics.JOINT_STATE.name not in {origin for _, origin in _views(blueprint({"": names}))}

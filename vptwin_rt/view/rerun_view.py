@@ -7,13 +7,14 @@ topics, 14 scalars on `/robot/action` and `/robot/joint_state`, judge verdicts a
 `/<episode id>/...` (derived logs join their source episode's subtree), so episodes never overlay.
 Timelines: `frame` (index in the episode) and `log_time` (the log's nanosecond timestamps).
 
-The blueprint is built from the topics actually present (or, live, seen so far): the real camera, the seed
-clips as a grid, one view per prediction stream, the two 14-series plots and the verdict log.
+The blueprint is built from the topics actually present (or, live, seen so far), and shows nothing else: the real
+camera, the seed clips as a grid, the main models' predictions beside the ground truth with the other streams in a
+tab of their own, one PSNR plot of every stream, the two 14-series plots and the verdict log.
 
 A prediction log shown with its source episode (`source=`) gets the source's real frames, actions and joint
 states in the same subtree, on the source's frame indexes, and each prediction stream its per-frame PSNR
-against the real frame at the same timestamp (`<prediction image entity>/psnr`, the evaluator's convention);
-the blueprint then puts each prediction beside its ground truth with the PSNR series under them.
+against the real frame at the same timestamp (`<prediction image entity>/psnr`, the evaluator's convention),
+all of them in the one PSNR plot.
 
 `view` is `vptwin view`: logs (or the live bus) into one recording, saved as .rrd, in a spawned viewer or
 streamed to a running one.
@@ -38,6 +39,8 @@ from schemas import messages as m
 from schemas import topics
 from schemas.artifacts import is_derived
 from schemas.codec import decode, image_array, joint_vector
+from schemas.records import PredictionProvenance
+from vptwin_rt.bench.plan import MAIN_MODELS
 from vptwin_rt.bus.session import KEY_ROOT, Inbox, Stamp, open_session, topic_of
 from vptwin_rt.errors import SchemaError, VPTwinError
 
@@ -67,30 +70,47 @@ def episode_prefix(episode_id: str) -> str:
 
 
 def episode_views(topic_names: Iterable[str], prefix: str = "", name: str = "") -> rrb.Container:
-    """The views of one episode from the topics it has: real camera, seed grid, predictions | series, verdicts."""
+    """The views of one episode from the topics it has, and only those (no empty panel).
+
+    Predictions: the bench's main models (`MAIN_MODELS`, or every stream when none of them is there) in one grid
+    beside the ground truth, every other stream (training seeds, ablations) in a tab of its own, and one PSNR
+    plot under them with every stream's series. Rollout seeds: a grid beside the real camera (a tab of their
+    own when predictions are shown too). At the side: the action and joint-state plots and the verdict log."""
     names = set(topic_names)
-    cameras: list = []
-    if topics.CAMERA.name in names:
-        cameras.append(rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="real camera"))
+    truth = rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="ground truth")
+    real = [truth] if topics.CAMERA.name in names else []
     seeds = sorted({k for n in names if (k := topics.seed_of(n)) is not None and n == topics.seed_camera(k).name})
-    if seeds:
-        cameras.append(rrb.Grid(*(rrb.Spatial2DView(origin=prefix + topics.seed_camera(k).name, name=f"seed {k}")
-                                  for k in seeds), name="simulation seeds"))
+    seed_grid = rrb.Grid(*real, *(rrb.Spatial2DView(origin=prefix + topics.seed_camera(k).name, name=f"seed {k}")
+                                  for k in seeds), name="simulation seeds")
     predictions = sorted({p for n in names if (p := _prediction_name(n)) and n == topics.prediction_camera(p).name})
-    for p in predictions:
-        view = rrb.Spatial2DView(origin=prefix + topics.prediction_camera(p).name, name=f"prediction {p}")
-        if topics.CAMERA.name in names and psnr_entity(p) in names:
-            truth = rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="ground truth")
-            view = rrb.Vertical(rrb.Horizontal(truth, view), rrb.TimeSeriesView(origin=prefix + psnr_entity(p),
-                                                                                name=f"PSNR {p} (dB)"),
-                                row_shares=[3, 1], name=f"{p} vs ground truth")
-        cameras.append(view)
-    if not cameras:
-        cameras.append(rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="real camera"))
-    side = rrb.Vertical(rrb.TimeSeriesView(origin=prefix + topics.ACTION.name, name="action"),
-                        rrb.TimeSeriesView(origin=prefix + topics.JOINT_STATE.name, name="joint state"),
-                        rrb.TextLogView(origin=prefix + topics.VERDICT.name, name="verdicts"))
-    return rrb.Horizontal(rrb.Grid(*cameras, name="cameras"), side, column_shares=[3, 2], name=name or None)
+    main = [p for p in MAIN_MODELS if p in predictions] or predictions
+    others = [p for p in predictions if p not in main]
+
+    def grid(streams: list[str], label: str) -> rrb.Grid:
+        return rrb.Grid(*real, *(rrb.Spatial2DView(origin=prefix + topics.prediction_camera(p).name, name=p)
+                                 for p in streams), name=label)
+
+    if predictions:
+        tabs = [grid(main, "main models")] + ([grid(others, "training seeds and ablations")] if others else []) \
+            + ([seed_grid] if seeds else [])
+        cameras = tabs[0] if len(tabs) == 1 else rrb.Tabs(*tabs)
+        series = [f"+ {prefix}{psnr_entity(p)}" for p in predictions if psnr_entity(p) in names]
+        if series:
+            cameras = rrb.Vertical(cameras, rrb.TimeSeriesView(origin=prefix or "/", contents=series,
+                                                               name="PSNR against the ground truth (dB)"),
+                                   row_shares=[3, 1])
+    elif seeds:
+        cameras = seed_grid
+    else:
+        cameras = rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="real camera")
+    side = [view for topic, view in (
+        (topics.ACTION.name, rrb.TimeSeriesView(origin=prefix + topics.ACTION.name, name="action")),
+        (topics.JOINT_STATE.name, rrb.TimeSeriesView(origin=prefix + topics.JOINT_STATE.name, name="joint state")),
+        (topics.VERDICT.name, rrb.TextLogView(origin=prefix + topics.VERDICT.name, name="verdicts")))
+        if topic in names]
+    if not side:
+        return rrb.Horizontal(cameras, name=name or None)
+    return rrb.Horizontal(cameras, rrb.Vertical(*side), column_shares=[3, 2], name=name or None)
 
 
 def psnr_entity(prediction: str) -> str:
@@ -264,14 +284,7 @@ def view(paths: Sequence[Path], *, save: Path | None = None, spawn: bool = False
     # (derived logs join the subtree of the episode they come from), so episodes never overlay.
     prefixes = [episode_prefix(log.meta.source_episode or log.meta.episode_id) if len(logs) > 1 else ""
                 for log in logs]
-    episodes: dict[str, set[str]] = {}
-    for log, prefix in zip(logs, prefixes):
-        names = episodes.setdefault(prefix, set())
-        names.update(log.topic_names)
-        if log.path in found:  # the source's real frames and series join it, with a PSNR series per stream
-            names.update((topics.CAMERA.name, topics.ACTION.name, topics.JOINT_STATE.name))
-            names.update(psnr_entity(p) for p in log.prediction_names())
-    bp = blueprint(episodes) if logs else None
+    bp = blueprint(recording_topics(logs, prefixes, found)) if logs else None
     if save:
         save.parent.mkdir(parents=True, exist_ok=True)
         rec.save(save, default_blueprint=bp)
@@ -300,6 +313,22 @@ def view(paths: Sequence[Path], *, save: Path | None = None, spawn: bool = False
     rec.disconnect()
 
 
+def recording_topics(logs: Sequence[EpisodeLog], prefixes: Sequence[str], found: dict[Path, Path]
+                     ) -> dict[str, set[str]]:
+    """prefix -> the topic names (and PSNR entities) the recording will hold under it: what the blueprint shows.
+    A prediction log shown with its source gets the source's camera and series only where the source has them
+    (a rollout bank has no joint states: no joint-state plot)."""
+    episodes: dict[str, set[str]] = {}
+    for log, prefix in zip(logs, prefixes):
+        names = episodes.setdefault(prefix, set())
+        names.update(log.topic_names)
+        if log.path in found:
+            with open_log(found[log.path]) as source:
+                names.update(n for n in (topics.CAMERA.name, *SERIES_TOPICS) if n in source.channels)
+            names.update(psnr_entity(p) for p in log.prediction_names())
+    return episodes
+
+
 def _prediction_sources(logs, source_dirs: list[Path]) -> dict[Path, Path]:
     """prediction log path -> its source episode log (the recorded path when unchanged, else one given on the
     command line or found under --sources by episode id), for every prediction log without real frames."""
@@ -319,8 +348,8 @@ def _prediction_sources(logs, source_dirs: list[Path]) -> dict[Path, Path]:
         with open_log(path) as episode:
             episodes.setdefault(episode.meta.episode_id, path)
     hint = "pass --sources DIR with the folder that holds it now"
-    return {log.path: find_source(log.path, log.meta.provenance, log.prediction_info(log.prediction_names()[0]),
-                                  episodes, hint) for log in wanted}
+    return {log.path: find_source(log.path, PredictionProvenance.from_provenance(log.meta.provenance),
+                                  log.prediction_info(log.prediction_names()[0]), episodes, hint) for log in wanted}
 
 
 def _view_bus(rec: rr.RecordingStream, endpoint: str, session_name: str, duration: float | None) -> None:
