@@ -23,9 +23,10 @@ score is None ("na") and only the success rate is defined.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from evaluator import schema as D
+from schemas.tables import CRITIC_SCORES
 from vptwin_rt.errors import VPTwinError
 
 
@@ -143,6 +144,5 @@ def refresh_critic_scores(con) -> None:
     rows = []
     for planner, family, setting, accepted, success in groups:
         s = critic_scores(list(zip(accepted, success)))
-        rows.append((planner, family, setting, s.n_trials, s.tp, s.fp, s.tn, s.fn, s.precision, s.recall, s.f1,
-                     s.acceptance_rate, s.success_rate, s.n_decided))
-    D.insert(con, "critic_scores", D.CRITIC_COLUMNS, rows)
+        rows.append({"planner": planner, "family": family, "setting": setting, **asdict(s)})
+    D.insert_rows(con, CRITIC_SCORES, rows)

@@ -35,6 +35,7 @@ from evaluator.critic import refresh_critic_scores
 from evaluator.metrics import FeatureCache, I3DFeatures, InceptionFeatures, LpipsScorer, WeightsConfig, plan_metrics
 from evaluator.metrics.availability import PIXEL_METRICS
 from evaluator.sql import connect
+from schemas.tables import CRITIC_TRIALS, EPISODE_METRICS, EVAL_RUNS, FRAME_METRICS, POOLED_METRICS, PREDICTIONS
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.progress import progress_bar
 from vptwin_rt.scaleout import run_jobs
@@ -153,7 +154,7 @@ def evaluate(paths: Iterable[str | os.PathLike], config: EvalConfig) -> EvalRepo
 
 
 def _write_run(con, paths: list, started: dt.datetime, to_score: list[S.Stream],
-               streams: dict[tuple[str, str], S.Stream], frame_rows: list[tuple], episode_rows: list[tuple],
+               streams: dict[tuple[str, str], S.Stream], frame_rows: list[dict], episode_rows: list[dict],
                trial_logs: list[Path], skipped: dict[str, str], plan, config: EvalConfig, report: EvalReport) -> None:
     """Every write of one run (the caller holds the transaction)."""
     where = D.GROUP_WHERE
@@ -165,10 +166,9 @@ def _write_run(con, paths: list, started: dt.datetime, to_score: list[S.Stream],
                                        "WHERE pred_path = ? AND name = ?", key).fetchall())
         for table in ("predictions", "frame_metrics", "episode_metrics"):
             con.execute(f"DELETE FROM {table} WHERE pred_path = ? AND name = ?", key)
-    D.insert(con, "predictions", D.PREDICTION_COLUMNS,
-            [tuple(s.row[c] for c in D.PREDICTION_COLUMNS) for s in to_score])
-    D.insert(con, "frame_metrics", D.FRAME_COLUMNS, frame_rows)
-    D.insert(con, "episode_metrics", D.EPISODE_COLUMNS, episode_rows)
+    D.insert_rows(con, PREDICTIONS, [s.row for s in to_score])
+    D.insert_rows(con, FRAME_METRICS, frame_rows)
+    D.insert_rows(con, EPISODE_METRICS, episode_rows)
 
     # Any group of the given streams whose members differ from the ones its pooled rows were computed from.
     for key in {D.group_key(s.row) for s in streams.values()}:
@@ -178,18 +178,19 @@ def _write_run(con, paths: list, started: dt.datetime, to_score: list[S.Stream],
     pooled_rows = _pool(con, sorted(pooled_keys, key=str), streams, skipped, plan, config, report)
     for key in pooled_keys:
         con.execute(f"DELETE FROM pooled_metrics WHERE {where}", list(key))
-    D.insert(con, "pooled_metrics", D.POOLED_COLUMNS, pooled_rows)
+    D.insert_rows(con, POOLED_METRICS, pooled_rows)
 
     for path in trial_logs:
         con.execute("DELETE FROM critic_trials WHERE trial_path = ?", [str(path.resolve())])
-        D.insert(con, "critic_trials", D.TRIAL_COLUMNS, S.trial_rows(path))
+        D.insert_rows(con, CRITIC_TRIALS, S.trial_rows(path))
         report.trial_logs.append(str(path))
     refresh_critic_scores(con)
     finished = dt.datetime.now(dt.UTC).replace(tzinfo=None)
-    D.insert(con, "eval_runs", D.RUN_COLUMNS, [(
-        report.run_id, started, finished, [str(p) for p in paths], list(plan.run) if plan else [],
-        json.dumps(skipped, sort_keys=True), config.size, len(report.scored), len(report.unchanged),
-        len(trial_logs), report.pooled_groups, report.warnings)])
+    D.insert_rows(con, EVAL_RUNS, [{
+        "run_id": report.run_id, "started_at": started, "finished_at": finished, "inputs": [str(p) for p in paths],
+        "metrics_run": list(plan.run) if plan else [], "metrics_skipped": json.dumps(skipped, sort_keys=True),
+        "eval_size": config.size, "n_scored": len(report.scored), "n_unchanged": len(report.unchanged),
+        "n_trial_logs": len(trial_logs), "n_pooled_groups": report.pooled_groups, "warnings": report.warnings}])
 
 
 def _group_inputs(con, key: tuple) -> str:
@@ -201,7 +202,7 @@ def _group_inputs(con, key: tuple) -> str:
 
 
 def _pool(con, keys: list[tuple], streams: dict[tuple[str, str], S.Stream], skipped: dict[str, str], plan,
-          config: EvalConfig, report: EvalReport) -> list[tuple]:
+          config: EvalConfig, report: EvalReport) -> list[dict]:
     if not keys:
         return []
     extractors: dict[str, Any] = {}
@@ -218,8 +219,9 @@ def _pool(con, keys: list[tuple], streams: dict[tuple[str, str], S.Stream], skip
                                       "name", list(key)).fetchall():
             stream = streams.get((path, name))
             if stream is None:  # scored in an earlier run: its row tells where its frames are
-                row = dict(zip(D.columns(con, "predictions"), con.execute(
-                    "SELECT * FROM predictions WHERE pred_path = ? AND name = ?", [path, name]).fetchone()))
+                row = dict(zip(PREDICTIONS.names, con.execute(
+                    f"SELECT {', '.join(PREDICTIONS.names)} FROM predictions WHERE pred_path = ? AND name = ?",
+                    [path, name]).fetchone()))
                 stream = S.Stream(Path(path), name, row)
             if extractors:
                 S.load_frames(stream, config.size)
@@ -227,6 +229,6 @@ def _pool(con, keys: list[tuple], streams: dict[tuple[str, str], S.Stream], skip
         if members:  # a group without members keeps no pooled rows
             inputs = _group_inputs(con, key)
             pooled = scoring.pooled_rows(key, members, extractors, skipped, cache, report.warnings)
-            rows += [(*r, inputs) for r in pooled]
+            rows += [{**r, "inputs_sha256": inputs} for r in pooled]
             report.pooled_groups += 1
     return rows

@@ -7,7 +7,7 @@ only), which give each channel's exact first/last log time without decompressing
 Refresh is incremental: a file whose size, mtime and fingerprint match its `files` row is skipped; a changed
 one has all its rows replaced; rows of files that vanished from under an indexed directory are dropped.
 All changes of one run are applied in one transaction, so a reader never sees half an index.
-Tables and columns are described in docs/data.md.
+Tables and columns are defined in `schemas/tables.py` and described in docs/data.md.
 """
 
 from __future__ import annotations
@@ -33,37 +33,14 @@ from replay.log import EpisodeLog, expand_logs, open_log
 from replay.mcapio import READ_ERRORS, describe
 from schemas import topics
 from schemas.records import EpisodeMeta
+from schemas.tables import CHANNELS, EPISODES, FILES, INDEX_TABLES, Table
 from vptwin_rt.errors import LogFormatError, VPTwinError
 from vptwin_rt.progress import progress_bar
 
 FINGERPRINT_SPAN = 64 * 1024  # bytes hashed at each end of a file (the tail holds the MCAP summary)
 
-SCHEMA_SQL = """
-CREATE TABLE IF NOT EXISTS files (
-    path VARCHAR PRIMARY KEY, size BIGINT, mtime_ns BIGINT, fingerprint VARCHAR, indexed_at TIMESTAMP,
-    library VARCHAR, profile VARCHAR, message_count BIGINT, channel_count INTEGER, chunk_count INTEGER,
-    start_ns BIGINT, end_ns BIGINT, is_vptwin BOOLEAN);
-CREATE TABLE IF NOT EXISTS episodes (
-    path VARCHAR PRIMARY KEY, episode_id VARCHAR, family VARCHAR, variant VARCHAR, placement VARCHAR,
-    split VARCHAR, setting VARCHAR, outcome VARCHAR, failure_mode VARCHAR, fps DOUBLE, width INTEGER,
-    height INTEGER, seed BIGINT, source_episode VARCHAR, provenance JSON, kind VARCHAR, n_frames BIGINT,
-    n_seeds INTEGER, seed_ids INTEGER[], predictions VARCHAR[], duration_s DOUBLE);
-CREATE TABLE IF NOT EXISTS channels (
-    path VARCHAR, topic VARCHAR, schema VARCHAR, schema_encoding VARCHAR, message_encoding VARCHAR,
-    message_count BIGINT, first_ns BIGINT, last_ns BIGINT, metadata JSON, registry_kind VARCHAR,
-    seed INTEGER, prediction VARCHAR, PRIMARY KEY (path, topic));
-"""
-TABLES: tuple[str, ...] = ("files", "episodes", "channels")
-# The order of the values in each row tuple built below (inserts name these columns, see _append).
-COLUMNS: dict[str, tuple[str, ...]] = {
-    "files": ("path", "size", "mtime_ns", "fingerprint", "indexed_at", "library", "profile", "message_count",
-              "channel_count", "chunk_count", "start_ns", "end_ns", "is_vptwin"),
-    "episodes": ("path", "episode_id", "family", "variant", "placement", "split", "setting", "outcome",
-                 "failure_mode", "fps", "width", "height", "seed", "source_episode", "provenance", "kind", "n_frames",
-                 "n_seeds", "seed_ids", "predictions", "duration_s"),
-    "channels": ("path", "topic", "schema", "schema_encoding", "message_encoding", "message_count", "first_ns",
-                 "last_ns", "metadata", "registry_kind", "seed", "prediction"),
-}
+TABLES: tuple[str, ...] = tuple(t.name for t in INDEX_TABLES)  # their columns: schemas.tables
+
 
 def registry_kind(topic: str) -> str:
     """Which registry entry a topic string is (`foreign` when the registry does not know it)."""
@@ -94,11 +71,11 @@ def fingerprint(path: Path, size: int) -> str:
 
 @dataclass
 class FileRows:
-    """Everything one file contributes to the index."""
+    """Everything one file contributes to the index, {column: value} per row."""
 
-    file: tuple
-    episode: tuple | None
-    channels: list[tuple]
+    file: dict[str, Any]
+    episode: dict[str, Any] | None
+    channels: list[dict[str, Any]]
     note: str = ""  # e.g. "not a VPTwin log", printed but not an error
 
 
@@ -191,43 +168,27 @@ def read_file_rows(path: Path, size: int, mtime_ns: int, print_: str, indexed_at
             else:
                 count = times.get(channel.id, (0, 0, 0))[0]
             first, last = times[channel.id][1:] if channel.id in times else bounds.get(channel.id, (None, None))
-            channel_rows.append(
-                (
-                    str(path),
-                    channel.topic,
-                    schema.name if schema else "",
-                    schema.encoding if schema else "",
-                    channel.message_encoding,
-                    count,
-                    first,
-                    last,
-                    json.dumps(dict(channel.metadata), sort_keys=True),
-                    registry_kind(channel.topic),
-                    topics.seed_of(channel.topic),
-                    topics.prediction_name_of(channel.topic),
-                )
-            )
-        message_count = int(stats.message_count) if stats is not None else sum(r[5] for r in channel_rows)
-        starts = [r[6] for r in channel_rows if r[6] is not None]
-        ends = [r[7] for r in channel_rows if r[7] is not None]
+            channel_rows.append({
+                "path": str(path), "topic": channel.topic, "schema": schema.name if schema else "",
+                "schema_encoding": schema.encoding if schema else "", "message_encoding": channel.message_encoding,
+                "message_count": count, "first_ns": first, "last_ns": last,
+                "metadata": json.dumps(dict(channel.metadata), sort_keys=True),
+                "registry_kind": registry_kind(channel.topic), "seed": topics.seed_of(channel.topic),
+                "prediction": topics.prediction_name_of(channel.topic),
+            })
+        message_count = int(stats.message_count) if stats is not None else sum(r["message_count"]
+                                                                               for r in channel_rows)
+        starts = [r["first_ns"] for r in channel_rows if r["first_ns"] is not None]
+        ends = [r["last_ns"] for r in channel_rows if r["last_ns"] is not None]
         start_ns = int(stats.message_start_time) if stats is not None and message_count else min(starts, default=None)
         end_ns = int(stats.message_end_time) if stats is not None and message_count else max(ends, default=None)
         is_vptwin = log.meta_record is not None
-        file_row = (
-            str(path),
-            size,
-            mtime_ns,
-            print_,
-            indexed_at,
-            header[0],
-            header[1],
-            message_count,
-            len(channel_rows),
-            len(chunk_indexes),
-            start_ns,
-            end_ns,
-            is_vptwin,
-        )
+        file_row = {
+            "path": str(path), "size": size, "mtime_ns": mtime_ns, "fingerprint": print_, "indexed_at": indexed_at,
+            "library": header[0], "profile": header[1], "message_count": message_count,
+            "channel_count": len(channel_rows), "chunk_count": len(chunk_indexes), "start_ns": start_ns,
+            "end_ns": end_ns, "is_vptwin": is_vptwin,
+        }
         if not is_vptwin:
             return FileRows(
                 file_row,
@@ -238,45 +199,27 @@ def read_file_rows(path: Path, size: int, mtime_ns: int, print_: str, indexed_at
         return FileRows(file_row, _episode_row(log, path, channel_rows), channel_rows)
 
 
-def _episode_row(log: EpisodeLog, path: Path, channel_rows: list[tuple]) -> tuple:
+def _episode_row(log: EpisodeLog, path: Path, channel_rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The metadata's wire fields (a prediction log's `seed` is its evaluation seed) and what the summary tells."""
     meta = log.meta  # raises LogFormatError on malformed metadata
-    by_topic = {r[1]: r for r in channel_rows}
     seed_ids = log.seed_ids()
     predictions = log.prediction_names()
-    camera = by_topic.get(topics.CAMERA.name)
-    n_frames = camera[5] if camera else 0
-    if camera and n_frames and camera[6] is not None:
+    camera = {r["topic"]: r for r in channel_rows}.get(topics.CAMERA.name)
+    n_frames = camera["message_count"] if camera else 0
+    if camera and n_frames and camera["first_ns"] is not None:
         # first to last frame plus one frame period: n_frames / fps for a regular log
-        duration_s = (camera[7] - camera[6]) / 1e9 + (1.0 / meta.fps if meta.fps > 0 else 0.0)
+        duration_s = (camera["last_ns"] - camera["first_ns"]) / 1e9 + (1.0 / meta.fps if meta.fps > 0 else 0.0)
     else:
         duration_s = 0.0
-    return (
-        str(path),
-        meta.episode_id,
-        meta.family,
-        meta.variant,
-        meta.placement,
-        meta.split,
-        meta.setting,
-        meta.outcome,
-        meta.failure_mode,
-        meta.fps,
-        meta.width,
-        meta.height,
-        meta.seed,
-        meta.source_episode,
-        json.dumps(meta.provenance, sort_keys=True),
-        log_kind(meta, seed_ids, predictions),
-        n_frames,
-        len(seed_ids),
-        seed_ids,
-        predictions,
-        duration_s,
-    )
+    wire = meta.to_wire()
+    return {"path": str(path), **wire, "provenance": json.dumps(wire["provenance"], sort_keys=True),
+            "kind": log_kind(meta, seed_ids, predictions), "n_frames": n_frames, "n_seeds": len(seed_ids),
+            "seed_ids": seed_ids, "predictions": predictions, "duration_s": duration_s}
 
 
 def _ensure_tables(con: duckdb.DuckDBPyConnection) -> None:
-    con.execute(SCHEMA_SQL)
+    for table in INDEX_TABLES:
+        con.execute(table.ddl())
 
 
 def _delete(con: duckdb.DuckDBPyConnection, paths: Iterable[str]) -> None:
@@ -287,11 +230,11 @@ def _delete(con: duckdb.DuckDBPyConnection, paths: Iterable[str]) -> None:
         con.execute(f"DELETE FROM {table} WHERE list_contains(?, path)", [paths])
 
 
-def _append(con: duckdb.DuckDBPyConnection, table: str, rows: list[tuple]) -> None:
+def _append(con: duckdb.DuckDBPyConnection, table: Table, rows: list[dict[str, Any]]) -> None:
     if not rows:
         return
-    appender = con.appender(table, columns=list(COLUMNS[table]))
-    appender.append_rows(rows)
+    appender = con.appender(table.name, columns=list(table.names))
+    appender.append_rows([table.row(r) for r in rows])
     appender.flush()
 
 
@@ -341,9 +284,9 @@ def index_logs(inputs: Iterable[str | os.PathLike], db: str | os.PathLike, *, pr
         con.execute("BEGIN TRANSACTION")
         try:
             _delete(con, stale)
-            _append(con, "files", [r.file for r in fresh])
-            _append(con, "episodes", [r.episode for r in fresh if r.episode is not None])
-            _append(con, "channels", [c for r in fresh for c in r.channels])
+            _append(con, FILES, [r.file for r in fresh])
+            _append(con, EPISODES, [r.episode for r in fresh if r.episode is not None])
+            _append(con, CHANNELS, [c for r in fresh for c in r.channels])
             con.execute("COMMIT")
         except duckdb.Error as exc:
             con.execute("ROLLBACK")

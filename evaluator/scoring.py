@@ -19,14 +19,15 @@ from evaluator.metrics import (
 )
 from evaluator.metrics.frechet import PooledScore
 from evaluator.streams import Stream, load_frames
+from schemas.tables import GROUP_COLUMNS
 from vptwin_rt.errors import VPTwinError
 
 PREFIX_FRAMES = 30  # the failure ablation's "30 frames" horizon
 HORIZONS = ("full", f"prefix{PREFIX_FRAMES}")
 
 
-def score_stream(stream: Stream, lpips: LpipsScorer | None, lpips_skip: str) -> tuple[list[tuple], list[tuple]]:
-    """(frame_metrics rows, episode_metrics rows) of one stream."""
+def score_stream(stream: Stream, lpips: LpipsScorer | None, lpips_skip: str) -> tuple[list[dict], list[dict]]:
+    """(frame_metrics rows, episode_metrics rows) of one stream, {column: value}."""
     row = stream.row
     scores = frame_scores(stream.pred, stream.real)
     lpips_values = lpips(stream.pred, stream.real) if lpips is not None else None
@@ -34,26 +35,29 @@ def score_stream(stream: Stream, lpips: LpipsScorer | None, lpips_skip: str) -> 
     n_total = max(row["n_source_frames"] - 1, 1)
     frames = []
     for i, frame_index in enumerate(stream.times):
-        frames.append((row["pred_path"], row["name"], int(frame_index), i + 1,
-                       int(stream.t_ns[i]), float(frame_index) / n_total, float(scores.mse[i]), float(scores.psnr[i]),
-                       float(scores.ssim[i]), float(scores.uiqi[i]),
-                       None if lpips_values is None else float(lpips_values[i])))
+        frames.append({"pred_path": row["pred_path"], "name": row["name"], "frame_index": int(frame_index),
+                       "step": i + 1, "t_ns": int(stream.t_ns[i]), "progress": float(frame_index) / n_total,
+                       "mse": float(scores.mse[i]), "psnr": float(scores.psnr[i]), "ssim": float(scores.ssim[i]),
+                       "uiqi": float(scores.uiqi[i]),
+                       "lpips": None if lpips_values is None else float(lpips_values[i])})
     episodes = []
     for horizon in HORIZONS:
         count = len(scores) if horizon == "full" else min(PREFIX_FRAMES, len(scores))
         part = type(scores)(scores.mse[:count], scores.psnr[:count], scores.ssim[:count], scores.uiqi[:count])
         summary = episode_scores(part, 0)
-        episodes.append((
-            row["pred_path"], row["name"], horizon, row["episode_id"], row["family"], row["setting"], row["model"],
-            row["context_k"], row["start_mode"], row["eval_seed"], row["context_label"], summary.n_frames,
-            row["n_context"], summary.mse, summary.psnr, summary.ssim, summary.uiqi,
-            None if lpips_values is None else float(np.mean(lpips_values[:count])), summary.n_psnr_capped,
-        ))
+        episodes.append({
+            **{c: row[c] for c in ("pred_path", "name", "episode_id", "family", "setting", "model", "context_k",
+                                   "start_mode", "eval_seed", "context_label")},
+            "horizon": horizon, "n_frames": summary.n_frames, "n_conditioning": row["n_context"],
+            "mse": summary.mse, "psnr": summary.psnr, "ssim": summary.ssim, "uiqi": summary.uiqi,
+            "lpips": None if lpips_values is None else float(np.mean(lpips_values[:count])),
+            "n_psnr_capped": summary.n_psnr_capped,
+        })
     return frames, episodes
 
 
 def score_stream_job(stream: Stream, size: int, lpips_weights: WeightsConfig | None, lpips_skip: str
-                     ) -> tuple[dict[str, Any], list[tuple], list[tuple]]:
+                     ) -> tuple[dict[str, Any], list[dict], list[dict]]:
     """Load and score one stream in a worker (a Ray task): (its updated row, frame rows, episode rows)."""
     load_frames(stream, size)
     lpips = LpipsScorer(lpips_weights) if lpips_weights is not None else None
@@ -62,8 +66,9 @@ def score_stream_job(stream: Stream, size: int, lpips_weights: WeightsConfig | N
 
 
 def pooled_rows(key: tuple, streams: list[Stream], extractors: dict[str, Any], skipped: dict[str, str],
-                 cache: FeatureCache, warnings_out: list[str]) -> list[tuple]:
-    """FID and FVD rows of one pooled group (skipped rows say why); small-sample warnings go to warnings_out."""
+                 cache: FeatureCache, warnings_out: list[str]) -> list[dict]:
+    """FID and FVD rows of one pooled group, {column: value} but the group's inputs hash (skipped rows say why);
+    small-sample warnings go to warnings_out."""
     rows = []
     real = [s.real for s in streams]
     fake = [s.pred for s in streams]
@@ -82,6 +87,8 @@ def pooled_rows(key: tuple, streams: list[Stream], extractors: dict[str, Any], s
                 if issubclass(w.category, SmallSampleWarning):
                     group = "/".join(str(v) for v in key[:4])
                     warnings_out.append(f"{group}: {w.message}")
-        rows.append((*key, metric, score.status, score.value, score.n_real, score.n_fake, score.unit,
-                     score.feature_dim, len(streams), list(score.notes), score.protocol))
+        rows.append({**dict(zip(GROUP_COLUMNS, key)), "metric": metric, "status": score.status, "value": score.value,
+                     "n_real": score.n_real, "n_fake": score.n_fake, "unit": score.unit,
+                     "feature_dim": score.feature_dim, "n_episodes": len(streams), "notes": list(score.notes),
+                     "protocol": score.protocol})
     return rows

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import os
-import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,7 +13,8 @@ import numpy as np
 
 from replay.log import expand_logs, open_log
 from schemas import topics
-from vptwin_rt.errors import VPTwinError
+from schemas.records import PredictionOptions, PredictionProvenance, format_seed_list
+from vptwin_rt.errors import SchemaError, VPTwinError
 from vptwin_rt.files import file_sha256
 
 
@@ -60,46 +60,41 @@ def classify_inputs(paths: Iterable[str | os.PathLike]) -> tuple[list[tuple[Path
 
 
 def stream_row(path: Path, name: str, episodes: dict[str, Path], size: int) -> dict[str, Any]:
+    """The stream's `predictions` row, from its log's metadata and info record (its options and provenance
+    typed: `schemas.records`, which maps what older logs hold)."""
     with open_log(path) as log:
         meta, info = log.meta, log.prediction_info(name)
         n_predicted = log.message_count(topics.prediction_camera(name).name)
-    options = dict(info.options)
-    source = find_source(path, meta.provenance, info, episodes)
+    try:
+        options = PredictionOptions.from_info(info)
+        made_from = PredictionProvenance.from_provenance(meta.provenance)
+    except SchemaError as exc:
+        raise SchemaError(f"{path}: prediction {name!r}: {exc}") from None
+    source = find_source(path, made_from, info, episodes)
     with open_log(source) as src:
         n_source = src.message_count(topics.CAMERA.name)
     return {
         "pred_path": str(path.resolve()), "name": name, "pred_sha256": file_sha256(path),
-        "model": options.get("model_group") or name, "model_id": info.model_id,
+        "model": options.model_group or name, "model_id": info.model_id,
         "checkpoint_hash": info.checkpoint_hash, "predictor_spec": info.predictor_spec,
         "episode_id": info.source_episode or meta.source_episode, "family": meta.family,
-        "setting": options.get("setting", meta.setting) or meta.setting, "split": meta.split,
-        "outcome": meta.outcome, "failure_mode": meta.failure_mode, "start_mode": options.get("start", "first"),
-        "start_frame": int(info.start_frame), "n_context": int(options.get("n_context", 1)),
-        "context_k": int(info.context_k), "context_seeds": options.get("context_seeds", ""),
-        "context_label": options.get("context_label", ""), "eval_seed": int(options.get("eval_seed", 0)),
-        "uses_seeds": options.get("uses_seeds", "false") == "true", "source_path": str(source.resolve()),
-        "source_sha256": info.source_sha256, "rollouts_path": meta.provenance.get("rollouts.path", ""),
+        "setting": options.setting or meta.setting, "split": meta.split,
+        "outcome": meta.outcome, "failure_mode": meta.failure_mode, "start_mode": options.start_mode,
+        "start_frame": int(info.start_frame), "n_context": options.observed_frames,
+        "context_k": int(info.context_k), "context_seeds": format_seed_list(options.context_seeds),
+        "context_label": options.context_label, "eval_seed": options.eval_seed,
+        "uses_seeds": options.uses_seeds, "source_path": str(source.resolve()),
+        "source_sha256": info.source_sha256, "rollouts_path": made_from.rollouts_path,
         "n_source_frames": n_source, "n_predicted": n_predicted, "eval_size": size,
-        "lpips_status": "", "lpips_reason": "", **training_seeds(options, info.model_id),
+        "lpips_status": "", "lpips_reason": "", "train_seed": options.train_seed, "stage1_seed": options.stage1_seed,
     }
 
 
-def training_seeds(options: dict[str, str], model_id: str) -> dict[str, int | None]:
-    """The prediction's training seeds (stage 2's is `train_seed`): from the replay's options, or for logs
-    replayed before they were recorded, from the bench's run name (`...:vptwin-s1`); None for untrained
-    predictors."""
-    stage2, stage1 = options.get("stage2_seed"), options.get("stage1_seed")
-    if stage2 is None:
-        named = re.search(r":[^:]*-s(\d+)$", model_id or "")
-        return {"train_seed": int(named.group(1)) if named else None, "stage1_seed": None}
-    return {"train_seed": int(stage2), "stage1_seed": None if stage1 is None else int(stage1)}
-
-
-def find_source(path: Path, provenance: dict[str, str], info, episodes: dict[str, Path],
+def find_source(path: Path, made_from: PredictionProvenance, info, episodes: dict[str, Path],
                 hint: str = "pass its log to `vptwin eval` too") -> Path:
     """The log holding the real frames: the recorded path if its content is unchanged, else a given log
     (`episodes`: episode_id -> log); `hint` says how the user can give one (eval and view differ)."""
-    recorded = provenance.get("source.path", "")
+    recorded = made_from.source_path
     candidates = ([Path(recorded)] if recorded else []) + (
         [episodes[info.source_episode]] if info.source_episode in episodes else [])
     for candidate in candidates:
@@ -126,12 +121,14 @@ def load_frames(stream: Stream, size: int) -> None:
     stream.pred, stream.real = resize_frames(pred, size), resize_frames(real[index], size)
 
 
-def trial_rows(path: Path) -> list[tuple]:
+def trial_rows(path: Path) -> list[dict[str, Any]]:
+    """The log's `critic_trials` rows."""
     sha = file_sha256(path)
     with open_log(path) as log:
         meta = log.meta
         outcomes = log.trial_outcomes()
-    return [(str(path.resolve()), msg.trial_id, msg.planner, meta.family, meta.setting,
-             meta.source_episode or meta.episode_id, None if msg.no_decision else bool(msg.accepted),
-             bool(msg.executed_success),
-             int(msg.rounds), msg.failure_mode, int(t_ns), sha) for t_ns, msg in outcomes]
+    return [{"trial_path": str(path.resolve()), "trial_id": msg.trial_id, "planner": msg.planner,
+             "family": meta.family, "setting": meta.setting, "episode_id": meta.source_episode or meta.episode_id,
+             "accepted": None if msg.no_decision else bool(msg.accepted),
+             "executed_success": bool(msg.executed_success), "rounds": int(msg.rounds),
+             "failure_mode": msg.failure_mode, "t_ns": int(t_ns), "trial_sha256": sha} for t_ns, msg in outcomes]

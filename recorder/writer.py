@@ -27,7 +27,7 @@ from schemas import messages as m
 from schemas.artifacts import PARTIAL_SUFFIX, partial_path  # noqa: F401  (re-exported: recorder.partial_path)
 from schemas.codec import encode_joint_states  # noqa: F401  (re-exported: recorder.writer.encode_joint_states)
 from schemas.errors import SchemaError, VPTwinError
-from schemas.records import METADATA_RECORD, START_METADATA_RECORD, EpisodeMeta, SeedParams
+from schemas.records import INTERRUPTED_KEY, METADATA_RECORD, START_METADATA_RECORD, EpisodeMeta, SeedParams
 
 CHUNK_SIZE = 128 * 1024
 LIBRARY = "vptwin-rt/0.1"
@@ -141,7 +141,7 @@ class EpisodeWriter:
         if self._frame_shape is not None and not (self.meta.width and self.meta.height):
             self.meta.height, self.meta.width = self._frame_shape
         if interrupted:
-            self.meta.provenance["interrupted"] = interrupted
+            self.meta.provenance[INTERRUPTED_KEY] = interrupted
         t_meta = self._first_time or 0
         with critical():
             self._write(topics.EPISODE_META, t_meta, self.meta.to_proto(t_meta), check_order=False)

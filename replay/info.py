@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +38,7 @@ def log_info(path: str | Path) -> dict[str, Any]:
             "start_ns": start,
             "end_ns": end,
             "duration_s": (end - start) / 1e9 if stats and stats.message_count else 0.0,
-            "metadata": asdict(log.meta) if log.meta_record is not None else None,
+            "metadata": log.meta.to_wire() if log.meta_record is not None else None,  # as the log spells it
             "seeds": log.seed_ids(),
             "predictions": log.prediction_names(),
             "attachments": [a.name for a in log.summary.attachment_indexes],

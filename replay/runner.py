@@ -3,14 +3,15 @@
 For every episode the runner gathers what a `PredictionRequest` needs — the observed frame(s) at the start
 index, the episode's 14-D actions from there on, and the conditioning rollout clips (from the episode's own
 seed channels, or from its rollout bank `<episode>.rollouts-<setting>.mcap` found next to it or under
-`rollouts_dir`) — calls `predictor.predict`, and writes `<out>/<episode_id>.pred-<name>.mcap`:
+`rollouts_dir`; the runner alone chooses which, and the predictor is shown exactly the rollouts the request
+carries) — calls `predictor.predict`, and writes `<out>/<episode_id>.pred-<name>.mcap`:
 
 * the predicted frames on `/prediction/<name>/image`, at exactly the source frames' timestamps (frames
   `start + n_context .. T-1`; the conditioning frames are the predictor's input and are not written);
 * one `PredictionInfo` (model id, checkpoint hash, context k, start frame, source episode and its sha256,
-  the predictor spec, and the replay options) on `/prediction/<name>/info`;
-* the source episode's metadata with `source_episode` = its episode id and provenance naming the source file,
-  the rollout file and the model by path and hash.
+  the predictor spec, and the replay's `PredictionOptions`) on `/prediction/<name>/info`;
+* the source episode's metadata with `source_episode` = its episode id, the evaluation seed and provenance
+  (`PredictionProvenance`) naming the source file, the rollout file and the model by path and hash.
 
 Source logs are never written to. A run is resumable: an existing prediction log whose `replay_key` (a hash of
 model and options) matches is skipped; one with a different key is an error unless `overwrite`.
@@ -22,7 +23,6 @@ provenance key `failure.onset` written by `vptwin failures`.
 
 from __future__ import annotations
 
-import json
 import random
 import time
 from dataclasses import dataclass, replace
@@ -36,15 +36,22 @@ from replay.log import EpisodeLog, expand_logs, open_log
 from schemas import messages as m
 from schemas import topics
 from schemas.artifacts import PREDICTION_MARK, bank_path, bank_source, classify_path, prediction_path
-from schemas.records import SETTINGS, EpisodeMeta, failed_seeds
+from schemas.records import (
+    INTERRUPTED_KEY,
+    ONSET_KEY,
+    SETTINGS,
+    EpisodeMeta,
+    PredictionOptions,
+    PredictionProvenance,
+    failed_seeds,
+    failure_onset,
+)
 from vptwin_rt.config.evaluate import FAILED_POOL, START_MODES, ReplayConfig
-from vptwin_rt.errors import VPTwinError
+from vptwin_rt.errors import SchemaError, VPTwinError
 from vptwin_rt.files import content_key, file_sha256
 from vptwin_rt.predictor.context import choose_context, conditioning_seeds
 from vptwin_rt.predictor.interface import PredictionRequest, load_predictor
 from vptwin_rt.scaleout import run_jobs
-
-ONSET_KEY = "failure.onset"  # provenance key of the perturbation onset frame (vptwin_rt/twin/failures.py)
 
 
 @dataclass
@@ -147,14 +154,14 @@ def gather_sources(config: ReplayConfig) -> tuple[list[EpisodeSource], list[Repl
 
 
 def onset_frame(meta: EpisodeMeta, path: Path) -> int:
-    raw = meta.provenance.get(ONSET_KEY)
-    if raw is None:
+    try:
+        onset = failure_onset(meta.provenance)
+    except SchemaError as exc:
+        raise VPTwinError(f"{path}: {exc}") from None
+    if onset is None:
         raise VPTwinError(f"{path}: --start perturbed needs the perturbation onset in provenance[{ONSET_KEY!r}]"
                           " (written by `vptwin failures`); this log has none")
-    try:
-        return int(raw)
-    except ValueError:
-        raise VPTwinError(f"{path}: provenance[{ONSET_KEY!r}] = {raw!r} is not a frame index") from None
+    return onset
 
 
 class Replayer:
@@ -167,11 +174,8 @@ class Replayer:
             raise VPTwinError(f"--context-frames must be at least 1, got {config.context_frames}")
         topics.check_name(config.name)
         self.config = config
-        self.is_checkpoint = Path(config.predictor).is_dir()
-        if self.is_checkpoint:  # the learned predictor selects and cycles the context itself, with the same rule
-            options = {"context_k": config.context_k, "context_seed": config.seed,
-                       "context_ids": None if config.failed_pool else config.seed_pool,
-                       "noise_seed": config.seed, "latent_cache": config.latent_cache_dir,
+        if Path(config.predictor).is_dir():  # the context is the runner's choice (`_context`), as for any predictor
+            options = {"noise_seed": config.seed, "latent_cache": config.latent_cache_dir,
                        **config.predictor_options}  # e.g. decoder_steps
         elif ":" in config.predictor:
             options = dict(config.predictor_options)
@@ -221,9 +225,7 @@ class Replayer:
         if only is not None and c.failed_pool and len(only) < max(c.context_k or 1, 1):
             return ReplayResult(source.given, None, "excluded", f"{len(only)} failed rollout(s) in its bank, "
                                 f"k={c.context_k or 1} asked for")
-        if self.is_checkpoint and c.failed_pool:
-            self.predictor.context_ids = only  # the learned predictor picks the k lowest-index of these itself
-        seed_ids, seed_frames, rollouts_sha = self._context(source, t_ns, start, only)
+        seed_ids, seed_frames, rollouts_sha = self._context(source, t_ns, start, frames.shape[1:], only)
         self._seed_rngs()
 
         request = PredictionRequest(context_frames=frames[start:start + n_context], actions=actions[start:],
@@ -234,7 +236,7 @@ class Replayer:
         if predicted.shape != expected or predicted.dtype != np.uint8:
             raise VPTwinError(f"predictor {c.predictor!r} returned {predicted.dtype} {predicted.shape} for "
                               f"{source.episode_id}, expected uint8 {expected}")
-        chosen = self._chosen_seeds(seed_ids, only)
+        chosen = seed_ids or []
         info = m.PredictionInfo(
             name=c.name, model_id=self.predictor.model_id, checkpoint_hash=self.predictor.checkpoint_hash,
             context_k=len(chosen), start_frame=start, source_episode=source.episode_id,
@@ -263,9 +265,11 @@ class Replayer:
                               "`vptwin rollouts --overwrite`")
         return failed
 
-    def _context(self, source: EpisodeSource, t_ns: np.ndarray, start: int, only: list[int] | None = None
-                 ) -> tuple[list[int] | None, np.ndarray | None, str]:
-        """(seed ids, (K, T-start, H, W, 3) clips, rollout file sha256) the request carries."""
+    def _context(self, source: EpisodeSource, t_ns: np.ndarray, start: int, frame_shape: tuple[int, ...],
+                 only: list[int] | None = None) -> tuple[list[int] | None, np.ndarray | None, str]:
+        """(the seeds shown, their (K, T-start, H, W, 3) clips, the rollout file's sha256) the request carries: the
+        one choice of context (`choose_context` over the episode's conditioning pool; the predictor is shown
+        exactly these). None, None, "" for a predictor that takes no rollouts."""
         if not self.predictor.uses_seeds:
             return None, None, ""
         if source.rollouts_path is None:
@@ -273,12 +277,10 @@ class Replayer:
                               "and no rollout bank was found (run `vptwin rollouts`, or pass --rollouts DIR)")
         with open_log(source.rollouts_path) as bank:
             pool = conditioning_seeds(bank.seed_ids(), source.is_failure)
-            wanted = pool if self.is_checkpoint else choose_context(pool, self.config.context_k, self.config.seed,
-                                                                    only)
-            if not wanted:
-                return [], None, file_sha256(source.rollouts_path)
-            clips = [self._aligned_seed(bank, k, t_ns) for k in wanted]
-        return list(wanted), np.stack(clips)[:, start:], file_sha256(source.rollouts_path)
+            wanted = choose_context(pool, self.config.context_k, self.config.seed, only)
+            clips = [self._aligned_seed(bank, k, t_ns)[start:] for k in wanted]
+        shown = np.stack(clips) if clips else np.zeros((0, len(t_ns) - start, *frame_shape), np.uint8)  # k = 0
+        return wanted, shown, file_sha256(source.rollouts_path)
 
     @staticmethod
     def _aligned_seed(bank: EpisodeLog, k: int, t_ns: np.ndarray) -> np.ndarray:
@@ -287,44 +289,30 @@ class Replayer:
             raise VPTwinError(f"{bank.path}: seed {k} frames are not at the episode's {len(t_ns)} frame times")
         return clip
 
-    def _chosen_seeds(self, seed_ids: list[int] | None, only: list[int] | None = None) -> list[int]:
-        """The distinct rollouts the predictor was shown (what `context_k` in the log means)."""
-        if not seed_ids:
-            return []
-        if self.is_checkpoint:
-            return choose_context(seed_ids, self.config.context_k, self.config.seed, only)
-        return list(seed_ids)
-
     def _options(self, n_context: int, chosen: list[int], key: str, rollouts_sha: str,
                  source: EpisodeSource) -> dict[str, str]:
         c = self.config
-        return {
-            "n_context": str(n_context), "start": c.start, "eval_seed": str(c.seed),
-            "context_seeds": ",".join(map(str, chosen)), "context_label": c.context_label,
-            "model_group": c.model_group, "uses_seeds": str(bool(self.predictor.uses_seeds)).lower(),
-            "setting": source.meta.setting, "rollouts_sha256": rollouts_sha, "replay_key": key,
-            "predictor_options": json.dumps(c.predictor_options, sort_keys=True, default=str),
-            # the learned model's training seeds (stage 2's is the run's; absent for untrained predictors)
-            **{f"stage{stage}_seed": str(seed) for stage, seed in
-               sorted(getattr(self.predictor, "training_seeds", {}).items())},
-        }
+        seeds = getattr(self.predictor, "training_seeds", {})  # a checkpoint's, stage -> seed (2: the run's)
+        return PredictionOptions(
+            observed_frames=n_context, start_mode=c.start, eval_seed=c.seed, context_seeds=tuple(chosen),
+            context_label=c.context_label, model_group=c.model_group, uses_seeds=bool(self.predictor.uses_seeds),
+            setting=source.meta.setting, rollouts_sha256=rollouts_sha, replay_key=key,
+            predictor_options=c.predictor_options, stage1_seed=seeds.get(1), train_seed=seeds.get(2),
+        ).to_options()
 
     def _meta(self, source: EpisodeSource, source_sha: str, rollouts_sha: str) -> EpisodeMeta:
         c, base = self.config, source.meta
-        provenance = {
-            "source.path": str(source.target_path.resolve()), "source.sha256": source_sha,
-            "source.topic": topics.CAMERA.name,
-            "rollouts.path": str(source.rollouts_path.resolve()) if source.rollouts_path else "",
-            "rollouts.sha256": rollouts_sha, "predictor.spec": c.predictor, "model.id": self.predictor.model_id,
-            "model.checkpoint_hash": self.predictor.checkpoint_hash, "replay.name": c.name,
-        }
-        if ONSET_KEY in base.provenance:
-            provenance[ONSET_KEY] = base.provenance[ONSET_KEY]
+        made_from = PredictionProvenance(
+            source_path=str(source.target_path.resolve()), source_sha256=source_sha, source_topic=topics.CAMERA.name,
+            rollouts_path=str(source.rollouts_path.resolve()) if source.rollouts_path else "",
+            rollouts_sha256=rollouts_sha, predictor_spec=c.predictor, model_id=self.predictor.model_id,
+            checkpoint_hash=self.predictor.checkpoint_hash, replay_name=c.name,
+            failure_onset=failure_onset(base.provenance))
         return EpisodeMeta(
             episode_id=f"{source.episode_id}{PREDICTION_MARK}{c.name}", family=base.family, variant=base.variant,
             placement=base.placement, split=base.split, setting=base.setting, outcome=base.outcome,
-            failure_mode=base.failure_mode, fps=base.fps, seed=c.seed, source_episode=source.episode_id,
-            provenance=provenance,
+            failure_mode=base.failure_mode, fps=base.fps, eval_seed=c.seed, source_episode=source.episode_id,
+            provenance=made_from.to_provenance(),
         )
 
     def _seed_rngs(self) -> None:
@@ -343,9 +331,9 @@ def _existing(path: Path, name: str) -> tuple[str | None, int, bool]:
         with open_log(path) as log:
             if name not in log.prediction_names():
                 return None, 0, True
-            key = dict(log.prediction_info(name).options).get("replay_key")
+            key = PredictionOptions.from_info(log.prediction_info(name)).replay_key or None
             n_frames = log.message_count(topics.prediction_camera(name).name)
-            return key, n_frames, "interrupted" in log.meta.provenance
+            return key, n_frames, INTERRUPTED_KEY in log.meta.provenance
     except VPTwinError:
         return None, 0, True
 

@@ -26,7 +26,7 @@ PACKAGES = ("schemas", "recorder", "replay", "evaluator", "vptwin_rt")
 # layers below, never above; and parts form no cycle, nor do modules. docs/layers.md draws this.
 LAYERS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("format", ("schemas",),
-     "the log format: messages, topics, records, file names, the codec, MCAP framing, the log's errors"),
+     "the log format: messages, topics, records, tables, file names, the codec, MCAP framing, the log's errors"),
     ("base", ("vptwin_rt", "vptwin_rt.errors", "vptwin_rt.files", "vptwin_rt.progress", "vptwin_rt.provenance",
               "vptwin_rt.schema_check", "vptwin_rt.scaleout", "vptwin_rt.weights_io"),
      "helpers every part shares: errors, content hashes and atomic files, progress, provenance, job fan-out"),

@@ -202,7 +202,10 @@ def test_cycle_slots_and_context_choice():
         choose_context([0, 1], only=[5])
 
 
-def test_predictor_feeds_k_cycled_seed_clips_and_zeros_for_k0(monkeypatch):
+def test_predictor_shows_exactly_the_seed_clips_it_is_given_cycled_and_zeros_for_none(monkeypatch):
+    """The runner chooses the context; the predictor cycles the clips it is handed over its slots, in their order
+    (catches a predictor that draws its own subset, reorders the clips or fills empty context with anything but
+    zeros)."""
     config = micro_config(horizon=4, context_slots=10)
     model = VPTwinCore(config).eval()
     seen = {}
@@ -216,10 +219,10 @@ def test_predictor_feeds_k_cycled_seed_clips_and_zeros_for_k0(monkeypatch):
     total = 6
     seed_frames = np.stack([np.full((total, 32, 32, 3), 20 * k, np.uint8) for k in range(5)])
     seed_frames += rng.integers(0, 5, seed_frames.shape, dtype=np.uint8)
-    request = PredictionRequest(seed_frames[0, :1].copy(), np.zeros((total, 14), np.float32), seed_frames,
-                                [0, 1, 2, 3, 4], 15.0)
-    predictor = LearnedPredictor(model, "m", "h", context_k=2, context_seed=3)
-    chosen = choose_context([0, 1, 2, 3, 4], 2, 3)
+    chosen = choose_context([0, 1, 2, 3, 4], 2, 3)  # what the runner would hand over for k = 2, seed 3
+    request = PredictionRequest(seed_frames[0, :1].copy(), np.zeros((total, 14), np.float32), seed_frames[chosen],
+                                chosen, 15.0)
+    predictor = LearnedPredictor(model, "m", "h")
     frames = predictor.predict(request)
     assert frames.shape == (total - 1, 32, 32, 3) and frames.dtype == np.uint8
     ctx = seen["context"][0]
@@ -228,11 +231,11 @@ def test_predictor_feeds_k_cycled_seed_clips_and_zeros_for_k0(monkeypatch):
         seed = chosen[slot % 2]
         expected = model.encode(torch.from_numpy(seed_frames[seed]).permute(0, 3, 1, 2).float() / 127.5 - 1)
         torch.testing.assert_close(ctx[slot], expected)
-    LearnedPredictor(model, "m", "h", context_k=0).predict(request)
+    empty = PredictionRequest(request.context_frames, request.actions, seed_frames[:0], [], 15.0)
+    predictor.predict(empty)
     assert torch.count_nonzero(seen["context"]) == 0
     with pytest.raises(VPTwinError, match="seed_frames"):
-        LearnedPredictor(model, "m", "h").predict(PredictionRequest(request.context_frames, request.actions,
-                                                                    None, None, 15.0))
+        predictor.predict(PredictionRequest(request.context_frames, request.actions, None, None, 15.0))
 
 
 def test_pixel_residual_shows_what_the_model_keeps_still_exactly_as_last_observed(monkeypatch):

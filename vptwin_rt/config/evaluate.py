@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from schemas.records import SETTINGS
+from schemas.records import SETTINGS, parse_seed_list
 from vptwin_rt.config import opt
 from vptwin_rt.config.common import latent_cache, predictor_options, ray
 from vptwin_rt.errors import VPTwinError
@@ -86,7 +86,7 @@ class ReplayConfig:
         if text.strip() == FAILED_POOL:
             return FAILED_POOL
         try:
-            return [int(v) for v in text.split(",") if v.strip()]
+            return parse_seed_list(text)
         except ValueError:
             raise VPTwinError(f"--context-seeds: expected a comma list of seed numbers or 'failed', got {text!r}"
                               ) from None

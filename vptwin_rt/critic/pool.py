@@ -240,7 +240,7 @@ def write_undecided(path: Path, trial: Trial, reason: str, calls: list, provenan
     finally:
         world.close()
     meta = EpisodeMeta(episode_id=path.stem, family=trial.family, variant=trial.variant, placement=trial.placement,
-                       split=trial.split, fps=topics.FPS, seed=trial.seed, provenance=dict(provenance))
+                       split=trial.split, fps=topics.FPS, world_seed=trial.seed, provenance=dict(provenance))
     write_stopped(path, meta, obs, calls, reason, overwrite=True)
 
 
@@ -261,7 +261,7 @@ def run_real(setup: TrialSetup, cand: Candidate, size: int, gap: float, path: Pa
             return execute(world, obs, cand.actions, None, trial.family, trial.variant)
         decision = cand.decisions()["vptwin"][0]
         meta = EpisodeMeta(episode_id=path.stem, family=trial.family, variant=trial.variant,
-                           placement=trial.placement, split=trial.split, fps=topics.FPS, seed=trial.seed,
+                           placement=trial.placement, split=trial.split, fps=topics.FPS, world_seed=trial.seed,
                            provenance={**provenance, "candidate": str(cand.index), "reconstructed_slot": setup.slot,
                                        "undecided": cand.undecided})
         with EpisodeWriter(path, meta, overwrite=True) as writer:

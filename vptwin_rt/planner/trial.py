@@ -145,7 +145,7 @@ def run_trial(index: int, family: str, placement: str, variant: str, out: Path, 
             # the VLM gave up on this trial: what it was asked and answered is kept, in a log that says planning
             # stopped; the trial is undecided and the batch goes on
             meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement,
-                               fps=topics.FPS, seed=seed * 1000 + index,
+                               fps=topics.FPS, world_seed=seed * 1000 + index,
                                provenance={"planner": planner, "backend": backend.backend_id})
             write_stopped(path, meta, obs, calls, str(exc), overwrite)
             return TrialSummary(trial_id, path, placement, "", False, False, False, 0, "undecided", "",
@@ -156,7 +156,7 @@ def run_trial(index: int, family: str, placement: str, variant: str, out: Path, 
                       "reconstructed_slot": result.slot, "seeds": str(seeds), "accepted": str(result.accepted).lower(),
                       "rejection": result.rejection}
         meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement,
-                           fps=topics.FPS, seed=seed * 1000 + index, provenance=provenance)
+                           fps=topics.FPS, world_seed=seed * 1000 + index, provenance=provenance)
         with EpisodeWriter(path, meta, overwrite=overwrite) as writer:
             t0 = obs.time_ns
             _write_planning(writer, trial_id, result, t0, backend.backend_id, calls)

@@ -91,7 +91,7 @@ def run_policy_trial(index: int, family: str, placement: str, variant: str, out:
         provenance = {"planner": PLANNER, "policy": policy, "execution": execution, "steps": str(steps),
                       "accepted": "no decision"}
         meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement,
-                           fps=topics.FPS, seed=seed * 1000 + index, provenance=provenance)
+                           fps=topics.FPS, world_seed=seed * 1000 + index, provenance=provenance)
         with EpisodeWriter(path, meta, overwrite=overwrite) as writer:
             t0 = obs.time_ns
             outcome = execute_closed_loop(world, obs, PolicyController(model, execution), steps, writer, family,

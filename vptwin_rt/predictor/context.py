@@ -2,18 +2,17 @@
 
 The rule everywhere: given an ordered list of rollout seeds, slot j gets seeds[j mod len(seeds)], so k
 distinct rollouts are repeated cyclically across the slots; an empty list means all-zero context (k = 0).
-Training uses the episode's conditioning set (success: seeds 0..9, failure: seeds 1..10); with fewer seeds
-on disk the available ones are cycled the same way.
+Training uses the episode's conditioning set (its pool, `schemas.records`: success seeds 0..9, failure seeds
+1..10); with fewer seeds on disk the available ones are cycled the same way. Which of them a replay shows is the
+replay runner's choice (`choose_context`); the predictor is shown exactly those.
 """
 
 from __future__ import annotations
 
 import random
 
+from schemas.records import FAILURE_CONTEXT_SEEDS, SUCCESS_CONTEXT_SEEDS
 from vptwin_rt.errors import VPTwinError
-
-SUCCESS_CONTEXT_SEEDS = tuple(range(0, 10))
-FAILURE_CONTEXT_SEEDS = tuple(range(1, 11))  # seed 0 is the failure episode's observation and target
 
 
 def cycle_slots(seeds: list[int], slots: int) -> list[int | None]:
@@ -28,7 +27,7 @@ def conditioning_seeds(available: list[int], is_failure: bool) -> list[int]:
     wanted = FAILURE_CONTEXT_SEEDS if is_failure else SUCCESS_CONTEXT_SEEDS
     present = [k for k in wanted if k in set(available)]
     if not present:
-        kind = "failure (seeds 1-10)" if is_failure else "success (seeds 0-9)"
+        kind = f"{'failure' if is_failure else 'success'} (seeds {wanted[0]}-{wanted[-1]})"
         raise VPTwinError(f"no conditioning rollouts for a {kind} episode: seeds on disk {sorted(available)}")
     return present
 

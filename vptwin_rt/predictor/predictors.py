@@ -11,7 +11,7 @@ import torch.nn.functional as F
 
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.predictor import checkpoint as ckpt
-from vptwin_rt.predictor.context import choose_context, cycle_slots
+from vptwin_rt.predictor.context import cycle_slots
 from vptwin_rt.predictor.encoder import to_uint8_frames
 from vptwin_rt.predictor.inference import decode_change, decode_latents, rollout_latents
 from vptwin_rt.predictor.latents import LatentCache, encode_video, encoder_for
@@ -48,8 +48,9 @@ class SimSeed0Predictor:
 class LearnedPredictor:
     """VPTwin-Core (context_slots > 0) or the action-only IWS baseline (context_slots = 0).
 
-    Options: context_k / context_seed / context_ids choose the rollouts shown (see `context.choose_context`;
-    the chosen seeds are cycled over the slots, k = 0 is all-zero context); noise_seed fixes the Gaussian
+    The rollouts a request carries are cycled over the slots in their order (none: all-zero context): which
+    rollouts those are is the caller's choice (the replay runner's, `context.choose_context`), never the
+    predictor's. Options: noise_seed fixes the Gaussian
     latents, so the same request always gives the same frames; decoder_steps overrides the number of
     consistency-decoder jumps of the checkpoint's config (3 = the paper's 999 -> 666 -> 333 -> 0, the default);
     stabilization_level overrides the noise index history slots are tagged with (the config's by default);
@@ -59,8 +60,7 @@ class LearnedPredictor:
     than as the decoder redraws it (off: the decoded frames themselves, as the paper; docs/predictor.md).
     """
 
-    def __init__(self, model: VPTwinCore, model_id: str, checkpoint_hash: str, context_k: int | None = None,
-                 context_seed: int = 0, context_ids: list[int] | None = None, noise_seed: int = 0,
+    def __init__(self, model: VPTwinCore, model_id: str, checkpoint_hash: str, noise_seed: int = 0,
                  decoder_steps: int | None = None, stabilization_level: int | None = None,
                  latent_cache: str | Path | None = None, pixel_residual: bool = True):
         if decoder_steps is not None and not 1 <= int(decoder_steps) <= model.config.timesteps - 1:
@@ -74,7 +74,6 @@ class LearnedPredictor:
         self.training_seeds: dict[int, int] = {}  # stage -> training seed (from the checkpoint)
         self.checkpoint_hash = checkpoint_hash
         self.uses_seeds = model.config.context_slots > 0
-        self.context_k, self.context_seed, self.context_ids = context_k, context_seed, context_ids
         self.noise_seed = noise_seed
         self.decoder_steps = None if decoder_steps is None else int(decoder_steps)
         self.stabilization_level = None if stabilization_level is None else int(stabilization_level)
@@ -94,10 +93,6 @@ class LearnedPredictor:
                                     if isinstance(record, dict) and isinstance(record.get("seed"), int)}
         return predictor
 
-    def slot_seeds(self, request: PredictionRequest) -> list[int | None]:
-        chosen = choose_context(list(request.seed_ids), self.context_k, self.context_seed, self.context_ids)
-        return cycle_slots(chosen, self.model.config.context_slots)
-
     @torch.no_grad()
     def predict(self, request: PredictionRequest) -> np.ndarray:
         request.validate(needs_seeds=self.uses_seeds)
@@ -108,7 +103,7 @@ class LearnedPredictor:
         actions = torch.from_numpy(np.asarray(request.actions, np.float32))[None]
         context = None
         if self.uses_seeds:
-            slots = self.slot_seeds(request)
+            slots = cycle_slots(list(request.seed_ids or []), model.config.context_slots)
             encoded = {k: self.encode_clip(request.seed_frames[request.seed_ids.index(k)])
                        for k in dict.fromkeys(s for s in slots if s is not None)}
             zeros = torch.zeros_like(observed[0, :1]).expand(request.n_frames, *observed.shape[2:])

@@ -16,7 +16,9 @@ from vptwin_rt.errors import VPTwinError
 class PredictionRequest:
     context_frames: np.ndarray  # (n, H, W, 3) uint8, n >= 1: observed frames 0..n-1
     actions: np.ndarray  # (T, 14) float32: the episode's action at every frame 0..T-1
-    seed_frames: np.ndarray | None  # (K, T, H, W, 3) uint8 rollout clips at the same T timestamps, or None
+    # (K, T, H, W, 3) uint8 rollout clips at the same T timestamps (K = 0: none shown), or None. The caller chose
+    # them (the replay runner: `context.choose_context`); a predictor shows its model these, in this order.
+    seed_frames: np.ndarray | None
     seed_ids: list[int] | None  # which rollout seed each of the K clips is
     fps: float
     # (H, W, 3) uint8: the episode's first frame, the scene before anything moved. A model anchored on the first

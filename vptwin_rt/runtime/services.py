@@ -13,6 +13,7 @@ import numpy as np
 from schemas import messages as m
 from schemas import topics
 from schemas.codec import image_array
+from schemas.records import PredictionOptions
 from vptwin_rt.errors import SchemaError, VPTwinError
 from vptwin_rt.predictor.interface import PredictionRequest, Predictor
 from vptwin_rt.runtime import wire
@@ -62,14 +63,17 @@ def serve_predict(predictor: Predictor, data: bytes, spec: str = "") -> bytes:
     for t, msg in items:
         if (k := topics.seed_of(t.name)) is not None and t.schema is m.RawImage:
             seeds.setdefault(k, []).append(image_array(msg, t.name))
-    ids = sorted(seeds)
+    ids = list(seeds)  # in the order the request carried them: the slot order the caller chose
     request = PredictionRequest(np.stack(context), _rows(chunks[0].values, "predict request"),
                                 np.stack([np.stack(seeds[k]) for k in ids]) if ids else None, ids or None, head.fps,
                                 anchor)
     request.validate(predictor.uses_seeds)
     frames = predictor.predict(request)
+    shown = tuple(ids) if predictor.uses_seeds else ()  # the distinct rollouts shown, what context_k counts
+    options = PredictionOptions(observed_frames=request.n_context, context_seeds=shown,
+                                uses_seeds=bool(predictor.uses_seeds))
     info = m.PredictionInfo(name=name, model_id=predictor.model_id, checkpoint_hash=predictor.checkpoint_hash,
-                            context_k=request.n_context, predictor_spec=spec)
+                            context_k=len(shown), predictor_spec=spec, options=options.to_options())
     return wire.encode([(topics.prediction_info(name), info),
                         *((topics.prediction_camera(name), m.raw_image(f)) for f in frames)])
 

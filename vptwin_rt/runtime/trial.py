@@ -68,7 +68,7 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
     trial_id, trial_seed = trial_name(planner, family, seed, index), seed * 1000 + index
     path = out / f"{trial_id}.mcap"
     meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement, fps=topics.FPS,
-                       seed=trial_seed, provenance={"planner": planner, "backend": backend.backend_id,
+                       world_seed=trial_seed, provenance={"planner": planner, "backend": backend.backend_id,
                                                     "critic_mode": str(critic).lower(), "seeds": str(seeds),
                                                     "runtime": "bus"})
     meta_topic = topics.EPISODE_META

@@ -23,7 +23,9 @@ from replay import open_log
 from schemas import topics
 from schemas.artifacts import BANK_MARK, bank_path, is_derived  # noqa: F401  (bank_path, is_derived: re-exported)
 from schemas.records import (
-    FAILED_SEEDS_KEY,
+    FAILED_SEEDS_KEY,  # noqa: F401  (re-exported: what a bank's provenance names its failed seeds by)
+    INTERRUPTED_KEY,
+    BankProvenance,
     EpisodeMeta,
     SeedParams,
     failed_seeds,  # noqa: F401  (re-exported: the bench reads it here)
@@ -49,7 +51,7 @@ def derived_incomplete(path: Path, source: Path, seed_ids: list[int]) -> str:
         with open_log(source) as src:
             n_frames = src.message_count(topics.CAMERA.name)
         with open_log(path) as log:
-            if "interrupted" in log.meta.provenance:
+            if INTERRUPTED_KEY in log.meta.provenance:
                 return "its writer was interrupted"
             if log.seed_ids() != seed_ids:
                 return f"seeds {log.seed_ids()}, expected {seed_ids[0]}..{seed_ids[-1]}"
@@ -158,13 +160,13 @@ def write_bank(ep: Episode, plan: A.TwinPlan, samples: dict[int, tuple[SeedSampl
         episode_id=f"{ep.meta.episode_id}{BANK_MARK}{plan.setting}", family=ep.meta.family, variant=ep.meta.variant,
         placement=ep.meta.placement, split=ep.meta.split if (accepted or plan.setting == "measured-catalog") else "",
         setting=plan.setting, outcome=ep.meta.outcome, failure_mode=ep.meta.failure_mode, fps=ep.meta.fps,
-        seed=0, source_episode=ep.meta.episode_id,
-        provenance={**verdict.record(), "twin.usd_seed0": samples[0][2], "bank.seeds": str(len(rollouts)),
-                    "twin.dir": "twins",
-                    FAILED_SEEDS_KEY: ",".join(map(str, _failed(ep.meta.family, ep.meta.variant, rollouts)))},
+        source_episode=ep.meta.episode_id,
+        provenance=BankProvenance(
+            verdict=verdict.record(), usd_seed0=samples[0][2], seeds=len(rollouts),
+            failed_seeds=tuple(_failed(ep.meta.family, ep.meta.variant, rollouts)),
+            scene_slots=None if plan.parse is None else ",".join(
+                f"{k}={v}" for k, v in plan.parse["vptwin"]["slots"].items())).to_provenance(),
     )
-    if plan.parse is not None:
-        meta.provenance["twin.scene_slots"] = ",".join(f"{k}={v}" for k, v in plan.parse["vptwin"]["slots"].items())
     with EpisodeWriter(out, meta, overwrite=overwrite, derived=True) as w:  # an interrupt leaves it .partial
         for k, (_, path, sha) in sorted(samples.items()):
             w.attach(f"twin/seed{k}-{sha[:12]}.usda", "model/vnd.usda", path.read_bytes())

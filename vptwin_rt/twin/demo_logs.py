@@ -18,7 +18,7 @@ def record_demo(path: Path, family: str, placement: str, variant: str | None = N
     ep = run_demo(family, placement, variant, seed=seed, size=size)
     meta = EpisodeMeta(episode_id=Path(path).name.removesuffix(".mcap"), family=family, variant=ep.variant,
                        placement=placement, split="train", outcome="success" if ep.outcome.success else "failure",
-                       failure_mode=ep.outcome.failure_mode, seed=seed,
+                       failure_mode=ep.outcome.failure_mode, world_seed=seed,
                        provenance={"source": "proxy-real scripted demo", "outcome.reason": ep.outcome.reason})
     return write_episode(Path(path), ep, meta)
 
@@ -35,7 +35,7 @@ def record_still(path: Path, family: str, placement: str, variant: str | None = 
     try:
         obs = world.reset(make_layout(family, placement, variant), seed=seed)
         meta = EpisodeMeta(episode_id=Path(path).name.removesuffix(".mcap"), family=family, variant=variant,
-                           placement=placement, split=split, seed=seed,
+                           placement=placement, split=split, world_seed=seed,
                            provenance={"source": "proxy-real, arms at home"})
         with EpisodeWriter(path, meta, overwrite=True) as w:
             for _ in range(frames):

@@ -18,7 +18,7 @@ import numpy as np
 
 from recorder import EpisodeWriter
 from schemas.artifacts import failure_path
-from schemas.records import EpisodeMeta
+from schemas.records import FAILURE_CONTEXT_SEEDS, EpisodeMeta, FailureProvenance
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.progress import progress_bar
 from vptwin_rt.scaleout import run_jobs
@@ -31,7 +31,6 @@ from vptwin_rt.twin.success import outcome_of
 from vptwin_rt.world import rig
 
 FAMILY_MODES = {"grasp_cup": ("grasp",), "open_close_drawer": ("never_open", "fail_close")}
-CONDITIONING_SEEDS = tuple(range(1, 11))
 
 
 def label_of(family: str, success: bool, failure_mode: str) -> str | None:
@@ -93,7 +92,7 @@ def synthesize(logs: list[Path], out_dir: Path, setting: str = "vlm-authored", m
         for mode in wanted:
             out = failure_path(out_dir, path, mode)
             if out.exists() and not overwrite:
-                missing = B.derived_incomplete(out, path, list(CONDITIONING_SEEDS))
+                missing = B.derived_incomplete(out, path, list(FAILURE_CONTEXT_SEEDS))
                 if not missing:
                     results.append(FailureResult(path, mode, out, 0, "exists"))
                     continue
@@ -122,8 +121,8 @@ def _one(ep: B.Episode, plan: A.TwinPlan, mode: str, stage0: Path, sha0: str, ki
         if not Fm.shows_motion(seed0.frames, fplan.onset):
             last_reason = "the perturbed arm stays out of the camera's view"
             continue
-        samples = {k: A.author_seed(plan, k, twin_dir) for k in CONDITIONING_SEEDS}
-        jobs = [(str(samples[k][1]), k, actions, ep.q0, size) for k in CONDITIONING_SEEDS]
+        samples = {k: A.author_seed(plan, k, twin_dir) for k in FAILURE_CONTEXT_SEEDS}
+        jobs = [(str(samples[k][1]), k, actions, ep.q0, size) for k in FAILURE_CONTEXT_SEEDS]
         rolls = list(run_jobs(B.run_seed, jobs, workers=workers))
         _write(ep, plan, mode, fplan, outcome, attempt, actions, seed0, sha0, stage0, samples, rolls, out)
         return FailureResult(ep.path, mode, out, attempt + 1, outcome.reason)
@@ -134,11 +133,9 @@ def _write(ep, plan, mode, fplan, outcome, attempt, actions, seed0, sha0, stage0
     meta = EpisodeMeta(
         episode_id=out.name.removesuffix(".mcap"), family=ep.meta.family, variant=ep.meta.variant,
         placement=ep.meta.placement, split=ep.meta.split, setting=plan.setting, outcome="failure",
-        failure_mode=mode, fps=ep.meta.fps, seed=0, source_episode=ep.meta.episode_id,
-        provenance={**fplan.record(), "failure.outcome_mode": outcome.failure_mode,
-                    "failure.outcome_reason": outcome.reason, "failure.attempt": str(attempt),
-                    "twin.usd_seed0": sha0, "observation": "twin seed 0 (perturbed actions)",
-                    "conditioning_seeds": "1-10"},
+        failure_mode=mode, fps=ep.meta.fps, source_episode=ep.meta.episode_id,
+        provenance=FailureProvenance(plan=fplan.record(), outcome_mode=outcome.failure_mode,
+                                     outcome_reason=outcome.reason, attempt=attempt, usd_seed0=sha0).to_provenance(),
     )
     with EpisodeWriter(out, meta, overwrite=True, derived=True) as w:  # an interrupt leaves it .partial
         w.attach(f"twin/seed0-{sha0[:12]}.usda", "model/vnd.usda", stage0.read_bytes())
