@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Iterable, Mapping
-from dataclasses import InitVar, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -77,15 +77,6 @@ class EpisodeMeta:
     source_episode: str = ""  # for derived logs (rollouts, failures, predictions): the episode they come from
     provenance: dict[str, str] = field(default_factory=dict)
     eval_seed: int = 0  # a prediction log's evaluation seed (`vptwin replay --seed`); 0 in every other log
-    # The wire's name for world_seed, as recorders written against v1 pass it (an init argument only: `meta.seed`
-    # reads None, the default `dataclasses.replace` passes back)
-    seed: InitVar[int | None] = None
-
-    def __post_init__(self, seed: int | None) -> None:
-        if seed is not None:
-            if self.world_seed:
-                raise TypeError("EpisodeMeta: give world_seed or its wire name seed, not both")
-            self.world_seed = seed
 
     @property
     def is_prediction(self) -> bool:

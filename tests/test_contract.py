@@ -63,10 +63,7 @@ def test_the_wire_seed_reads_as_the_world_seed_or_a_prediction_logs_evaluation_s
     assert (meta.world_seed, meta.eval_seed, meta.is_prediction) == (0, 3, True)
     assert meta.to_strings() == prediction
     assert EpisodeMeta.from_proto(meta.to_proto(5)) == meta
-    # the wire's name still builds one (recorders written against v1), and a seed the wire cannot hold is refused
-    assert EpisodeMeta("ep", "grasp_cup", seed=7) == EpisodeMeta("ep", "grasp_cup", world_seed=7)
-    with pytest.raises(TypeError):
-        EpisodeMeta("ep", "grasp_cup", seed=7, world_seed=8)
+    # a seed the wire cannot hold is refused
     with pytest.raises(SchemaError, match="world_seed 2"):
         replace(meta, world_seed=2).to_strings()
     with pytest.raises(SchemaError, match="eval_seed 4"):

@@ -16,7 +16,7 @@ from vptwin_rt.errors import SchemaError, VPTwinError
 
 def test_every_schema_round_trips(tmp_path):
     meta = EpisodeMeta("ep7", "open_close_drawer", variant="v1", placement="centre", split="test",
-                       setting="measured-catalog", seed=7, source_episode="src", provenance={"source": "test"})
+                       setting="measured-catalog", world_seed=7, source_episode="src", provenance={"source": "test"})
     path = tmp_path / "all.mcap"
     plan = m.SymbolicPlan(trial_id="t1", substage=1, round=2, steps=["reach handle", "pull"], rationale="r")
     chunk = m.ActionChunk(trial_id="t1", substage=1, round=2, joint_names=list(topics.JOINT_NAMES),

@@ -97,7 +97,7 @@ def record(families: list[str], episodes: int, out_dir: str | Path, placement: s
             episode_id = f"{family}-{pl}-{var}-{seed}-{i:04d}"
             meta = EpisodeMeta(
                 episode_id=episode_id, family=family, variant=var, placement=pl, split=split, setting="",
-                outcome="", failure_mode="", fps=15.0, width=size, height=size, seed=ep_seed,
+                outcome="", failure_mode="", fps=15.0, width=size, height=size, world_seed=ep_seed,
                 provenance={"source": SOURCE, "controller": "scripted DLS-IK demonstration",
                             "recording_seed": str(seed), "attempt": str(i),
                             **({} if gap == 1.0 else {"reality_gap": f"{gap:g}"})})
