@@ -4,8 +4,12 @@ For each bank (an episode's real frames with its rollout seeds at the same times
 episode: the PSNR of seed 0 (the nominal twin) and of the mean and best randomized seed against the real frames,
 the PSNR of each seed against the others (how much the seeds differ: zero information if they all agree, and
 none either if they are all far from the real frames), and the share of the real frames' change since the first
-frame that the seeds' mean change explains (1: the bank shows the motion, 0: it shows none of it). Printed as
-one table per family; only val banks are read unless --split says otherwise (choices are made on val).
+frame that the seeds' mean change explains (1: the bank shows the motion, 0: it shows none of it). A second table
+per family compares the simulated objects with the real ones (what the twin gets wrong, apart from its look): the
+mean distance in cm of each object's reported points (centroid, and the deformables' sampled vertices) between
+seed 0 and the real episode, between a randomized seed and the real episode, between randomized seeds, and how far
+the real points moved since the first frame (the size of the motion the bank is there to show). Printed per
+family; only val banks are read unless --split says otherwise (choices are made on val).
 
     .venv/bin/python scripts/bank_signal.py DIR_OR_BANKS... [--split val] [--setting measured-catalog]
 """
@@ -20,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from replay import expand_logs, open_log
-from schemas.artifacts import classify_path
+from schemas.artifacts import bank_source, classify_path
 from vptwin_rt.errors import VPTwinError
 
 FIFTHS = 5
@@ -65,6 +69,42 @@ def bank_rows(path: Path) -> tuple[str, list[dict]]:
     return family, rows
 
 
+def geometry_rows(path: Path) -> list[dict]:
+    """One row per fifth and object group (`cloth`, `cloth/verts`...): mean point distances in cm (see the top)."""
+    source = bank_source(path)
+    with open_log(source) as log:
+        t_real, names, real, _ = log.object_poses()
+    with open_log(path) as log:
+        seeds = {}
+        for k in log.seed_ids():
+            t_seed, seed_names, pos, _ = log.object_poses(k)
+            if seed_names != names or not np.array_equal(t_seed, t_real):
+                raise VPTwinError(f"{path}: seed {k}'s object poses do not match {source.name}'s objects and times")
+            seeds[k] = pos
+    groups: dict[str, list[int]] = defaultdict(list)
+    for j, name in enumerate(names):
+        groups[name.split("/")[0] + ("/verts" if "/" in name else "")].append(j)
+    randomized = [k for k in sorted(seeds) if k != 0]
+    bounds = np.linspace(0, len(t_real), FIFTHS + 1).round().astype(int)
+
+    def dist(a: np.ndarray, b: np.ndarray, idx: list[int]) -> float:
+        return 100.0 * float(np.linalg.norm(a[:, idx] - b[:, idx], axis=-1).mean())
+
+    rows = []
+    for i in range(FIFTHS):
+        part = slice(bounds[i], bounds[i + 1])
+        r = real[part]
+        for group, idx in groups.items():
+            rows.append({"fifth": i + 1, "object": group,
+                         "seed0_real": dist(seeds[0][part], r, idx),
+                         "randomized_real": float(np.mean([dist(seeds[k][part], r, idx) for k in randomized])),
+                         "between_seeds": float(np.mean([dist(seeds[a][part], seeds[b][part], idx)
+                                                         for j, a in enumerate(randomized)
+                                                         for b in randomized[j + 1:]])),
+                         "real_moved": dist(r, np.broadcast_to(real[:1], r.shape), idx)})
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("paths", nargs="+", help="rollout banks, or folders searched for them")
@@ -75,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         banks = [p for p in expand_logs(args.paths) if classify_path(p) == "rollouts"]
         per_family: dict[str, list[list[dict]]] = defaultdict(list)
+        geometry: dict[str, list[list[dict]]] = defaultdict(list)
         for path in banks:
             with open_log(path) as log:
                 if args.split != "any" and log.meta.split != args.split:
@@ -83,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
                     continue
             family, rows = bank_rows(path)
             per_family[family].append(rows)
+            geometry[family].append(geometry_rows(path))
         if not per_family:
             raise VPTwinError(f"no {args.split} rollout banks under {', '.join(args.paths)}")
     except VPTwinError as exc:
@@ -97,6 +139,16 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(FIFTHS):
             values = [np.nanmean([rows[i][c] for rows in banks_rows]) for c in columns]
             print(f"{i + 1:>5}  " + "  ".join(f"{v:13.2f}" for v in values))
+        geo = ("seed0_real", "randomized_real", "between_seeds", "real_moved")
+        print(f"\n{family}: object points, mean distance in cm (seed 0 / a randomized seed against the real "
+              "objects, between randomized seeds, and the real objects' motion since the first frame)")
+        print("fifth  object         " + "  ".join(f"{c:>15}" for c in geo))
+        objects = list(dict.fromkeys(row["object"] for row in geometry[family][0]))
+        for i in range(FIFTHS):
+            for group in objects:
+                cells = [[row[c] for rows in geometry[family] for row in rows
+                          if row["fifth"] == i + 1 and row["object"] == group] for c in geo]
+                print(f"{i + 1:>5}  {group:<13}  " + "  ".join(f"{np.mean(v):15.1f}" for v in cells))
     return 0
 
 
