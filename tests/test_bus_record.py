@@ -230,3 +230,118 @@ def test_sigkilled_bus_record_loses_at_most_the_open_chunk(tmp_path):
     assert len(frames) == len(actions) >= steps - per_chunk - 1
     for i in (0, len(frames) // 2, len(frames) - 1):  # an exact, in-order prefix of what was sent
         assert np.array_equal(frames[i], synthetic_frame(i, size)) and actions[i][0] == i
+
+
+# -- restarts cost no data ------------------------------------------------------------------------------------
+def test_an_episode_started_again_is_a_new_attempt_beside_the_first(tmp_path):
+    """Fails if a restarted episode is refused ("already exists"), overwrites the first run, counts as an
+    ended episode, or is written over a file already there."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "ep.attempt3.mcap").write_bytes(b"left by an earlier run")
+    rec = BusRecorder(SESSION, out, overwrite=True)  # --overwrite replaces the first log only, never an attempt
+    meta = topics.EPISODE_META
+
+    def run(epoch: int, frames, end: bool) -> None:
+        rec.handle(_sample(meta.name, _meta("ep"), Stamp(frame_time(0), 0, "robotA", epoch, "start")))
+        for seq, i in enumerate(frames, 1):
+            rec.handle(_sample(topics.CAMERA.name, _frame(i), Stamp(frame_time(i), seq - 1, "robotA", epoch)))
+        if end:
+            rec.handle(_sample(meta.name, _meta("ep"), Stamp(frame_time(frames[-1]), 1, "robotA", epoch, "end")))
+
+    run(1, range(4), end=False)  # killed after 4 frames
+    run(2, range(10), end=True)  # restarted: the whole episode again
+    assert rec.result.episodes == 1 and rec.result.written == [out / "ep.mcap", out / "ep.attempt2.mcap"]
+    run(3, range(6), end=True)  # the same episode once more: attempt 3's name is taken, so attempt 4
+    rec.close()
+    assert rec.result.written[-1] == out / "ep.attempt4.mcap" and rec.result.episodes == 2
+    assert (out / "ep.attempt3.mcap").read_bytes() == b"left by an earlier run"
+    with open_log(out / "ep.mcap") as log:
+        assert len(log.frames()[0]) == 4
+        assert log.meta.provenance["interrupted"] == ("publisher 'robotA' restarted before its end; the new run is "
+                                                      "ep.attempt2.mcap")
+    for name, n, attempt, follows in (("ep.attempt2.mcap", 10, "2", "ep.mcap"),
+                                      ("ep.attempt4.mcap", 6, "4", "ep.attempt2.mcap")):
+        with open_log(out / name) as log:
+            _, frames = log.frames()
+            assert len(frames) == n and np.array_equal(frames[-1], synthetic_frame(n - 1, 16))
+            assert "interrupted" not in log.meta.provenance and log.records(topics.BUS_GAP) == []
+            provenance = log.meta.provenance
+            assert (provenance["bus_attempt"], provenance["bus_attempt_follows"]) == (attempt, follows)
+
+
+def test_bus_play_killed_and_restarted_during_bus_record_loses_nothing(tmp_path):
+    """The lab's case: `bus record --episodes 1` running, `bus play --rate 1 --publisher-id robotA` SIGKILLed
+    mid-episode and started again. Every message that crossed the hub (a witness subscribed there sees them) is
+    on disk: the first run's in the interrupted `ep.mcap`, the restarted run's, the whole episode, in
+    `ep.attempt2.mcap`; and the recorder ends cleanly after the restarted run's end."""
+    import zenoh
+
+    source = write_episode(tmp_path / "src" / "ep.mcap", n=60, size=16)  # 4 s at 15 Hz
+    endpoint = f"unixsock-stream/{tmp_path}/hub.sock"
+    out = tmp_path / "rec"
+    seen: list[tuple[str, int, int]] = []  # (topic, epoch, log time) of every sample through the hub
+
+    def witness(sample) -> None:
+        stamp = Stamp.from_sample(sample)
+        seen.append((str(sample.key_expr).removeprefix(f"vptwin/{SESSION}"), stamp.epoch_ns, stamp.t_ns))
+
+    def camera_epochs() -> list[int]:
+        return [epoch for topic, epoch, _ in seen if topic == topics.CAMERA.name]
+
+    def play() -> subprocess.Popen:
+        return subprocess.Popen([*vptwin_exe(), "bus", "play", source, "--connect", endpoint, "--session", SESSION,
+                                 "--publisher-id", "robotA", "--rate", "1", "--wait", "240"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    with open_session(listen=[endpoint], mode="router") as hub:
+        sub = hub.declare_subscriber(f"vptwin/{SESSION}/**", witness)
+        recorder = subprocess.Popen([*vptwin_exe(), "bus", "record", "--connect", endpoint, "--session", SESSION,
+                                     "--out", out, "--episodes", "1", "--idle-timeout", "240"],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs = [recorder]
+        try:
+            # bus play waits for any subscriber, the witness included: start it once the recorder listens
+            probe = hub.declare_publisher(key_for(SESSION, topics.EPISODE_META.name),
+                                          allowed_destination=zenoh.Locality.REMOTE)
+            deadline = time.monotonic() + 240
+            while not probe.matching_status.matching:
+                assert recorder.poll() is None and time.monotonic() < deadline, recorder.communicate()
+                time.sleep(0.05)
+            first = play()
+            procs.append(first)
+            while len(camera_epochs()) < 15:  # a second of the episode is through: kill it mid-episode
+                assert first.poll() is None and time.monotonic() < deadline, first.communicate()
+                time.sleep(0.02)
+            first.send_signal(signal.SIGKILL)
+            first.wait(timeout=30)
+            second = play()
+            procs.append(second)
+            assert second.wait(timeout=240) == 0, second.communicate()
+            stdout, stderr = recorder.communicate(timeout=240)
+            assert recorder.returncode == 0, stderr
+        finally:
+            for proc in procs:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+            sub.undeclare()
+    epochs = sorted(set(camera_epochs()))
+    assert len(epochs) == 2 and stdout.startswith("1 episode(s)") and "1 log(s) cut short" in stdout
+    with open_log(source) as log:
+        source_times = {t: [ts for _, ts, _ in log.messages([t])] for t in (topics.CAMERA.name, topics.ACTION.name,
+                                                                           topics.JOINT_STATE.name)}
+    for path, epoch in ((out / "ep.mcap", epochs[0]), (out / "ep.attempt2.mcap", epochs[1])):
+        with open_log(path) as log:
+            for topic, times in source_times.items():
+                crossed = [t for name, e, t in seen if name == topic and e == epoch]
+                assert [ts for _, ts, _ in log.messages([topic])] == crossed, (path, topic)
+                assert crossed == times[:len(crossed)]  # an in-order prefix of the episode (the whole: the restart)
+            t, frames = log.frames()
+            assert all(np.array_equal(f, synthetic_frame(i, 16)) for i, f in enumerate(frames))
+            interrupted = log.meta.provenance.get("interrupted", "")
+        if epoch == epochs[0]:
+            assert 15 <= len(frames) < 60 and "publisher 'robotA' restarted" in interrupted
+        else:
+            assert len(frames) == 60 and not interrupted
+    assert sorted(p.name for p in out.iterdir()) == ["ep.attempt2.mcap", "ep.mcap"]

@@ -53,10 +53,14 @@ class BusRecordConfig:
     """Episodes published on the Zenoh bus recorded into typed logs."""
 
     out: Path = opt("--out", type=Path, help="directory for the recorded episode logs")
-    episodes: int | None = opt("--episodes", type=int, default=None, help="stop after this many episodes")
+    episodes: int | None = opt("--episodes", type=int, default=None,
+                               help="stop after this many episodes have ended (a run cut short by a restarted "
+                                    "publisher is kept but not counted)")
     idle_timeout: float = opt("--idle-timeout", type=float, default=30.0, help="stop after this many idle seconds")
     overwrite: bool = opt("--overwrite", default=False, action="store_true",
-                          help="replace existing logs of the same episode id")
+                          help="replace logs of the same episode id that were there before this run (an "
+                               "episode that starts again during the run is always a new attempt, "
+                               "<episode>.attempt2.mcap ...)")
     listen: tuple[str, ...] | None = _endpoint("listen", default=False)
     connect: tuple[str, ...] | None = _endpoint("connect", default=True)
     session: str = _session()
@@ -66,6 +70,22 @@ class BusRecordConfig:
             raise VPTwinError("--episodes must be at least 1")
         if self.idle_timeout <= 0:
             raise VPTwinError("--idle-timeout must be positive")
+
+    @property
+    def endpoints(self) -> tuple[list[str], list[str]]:
+        """(listen, connect): as given, else connecting to the default endpoint."""
+        return _endpoints(self.listen, self.connect, "connect")
+
+
+@dataclass(frozen=True, kw_only=True)
+class BusEstopConfig:
+    """An emergency stop sent to the robot nodes on the bus."""
+
+    reason: str = opt("--reason", default="", help="why (shown in the robot's log lines and its error replies)")
+    wait: float = opt("--wait", type=float, default=5.0, help="seconds to wait for a robot node to hear it")
+    listen: tuple[str, ...] | None = _endpoint("listen", default=False)
+    connect: tuple[str, ...] | None = _endpoint("connect", default=True)
+    session: str = _session()
 
     @property
     def endpoints(self) -> tuple[list[str], list[str]]:

@@ -8,8 +8,34 @@ from schemas import topics
 from vptwin_rt.bus.session import DEFAULT_ENDPOINT, check_endpoint, check_wire_name
 from vptwin_rt.config import group, opt
 from vptwin_rt.config.common import BackendOptions
+from vptwin_rt.errors import VPTwinError
+from vptwin_rt.world import safety
 
-KINDS = ("predictor", "sim", "robot", "judge")
+KINDS = ("predictor", "sim", "robot", "judge", "camera")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SafetyOptions:
+    """The robot node's safety layer (`vptwin_rt/world/safety.py`, docs/rig.md); joint limits and the
+    workspace box come from the rig's model."""
+
+    max_joint_speed: float = opt("--max-joint-speed", type=float, default=safety.MAX_JOINT_SPEED, metavar="RAD_S",
+                                 help="robot: fastest an arm joint's command may move, rad/s (default pi per 1/15 s "
+                                      "tick, wide enough for the scripted demos' wrist flips; a real Piper wants "
+                                      "about 3); a faster command is clipped")
+    max_joint_jump: float = opt("--max-joint-jump", type=float, default=safety.MAX_JOINT_JUMP, metavar="RAD",
+                                help="robot: farthest an arm joint's command may be from its measured position, rad "
+                                     "(default pi); a farther one is clipped")
+    watchdog: float = opt("--watchdog", type=float, default=safety.WATCHDOG_S, metavar="S",
+                          help="robot: hold the measured position when commands stop for this many seconds "
+                               "mid-chunk (0: no watchdog)")
+
+    def __post_init__(self) -> None:
+        if not (self.max_joint_speed > 0 and self.max_joint_jump > 0 and self.watchdog >= 0):
+            raise VPTwinError("--max-joint-speed and --max-joint-jump must be positive, --watchdog at least 0")
+
+    def limits(self) -> safety.SafetyLimits:
+        return safety.rig_limits(self.max_joint_speed, self.max_joint_jump, self.watchdog or None)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -17,8 +43,8 @@ class UpConfig:
     """Runtime nodes started on the bus around a hub, each node that dies reported by name."""
 
     nodes: str = opt("--nodes", default="robot,sim,predictor,judge",
-                     help="comma list of node kinds (robot, sim, predictor, judge), optionally name=kind (default: "
-                          "all four)")
+                     help="comma list of node kinds (robot, sim, predictor, judge, camera), optionally name=kind "
+                          "(default: the first four)")
     listen: tuple[str, ...] | None = opt("--listen", action="append", default=None, metavar="ENDPOINT",
                                          help=f"where the hub listens (default {DEFAULT_ENDPOINT}, loopback only; "
                                               "e.g. unixsock-stream/PATH, or tcp/0.0.0.0:7447 to accept other "
@@ -29,6 +55,9 @@ class UpConfig:
                               "module:factory")
     workers: int = opt("--workers", type=int, default=1, help="worker processes of each sim node")
     vlm: BackendOptions = group(BackendOptions, what="judge nodes' verdicts")
+    safety: SafetyOptions = group(SafetyOptions)
+    camera: str = opt("--camera", default="0",
+                      help="camera nodes' source: a device index, a video file or a stream URL (default 0)")
     duration: float | None = opt("--duration", type=float, default=None,
                                  help="stop after this many seconds (default: never)")
     ready_timeout: float = opt("--ready-timeout", type=float, default=300.0,
@@ -50,6 +79,8 @@ class NodeConfig:
     predictor: str = opt("--predictor", default="copy-last", help="predictor spec (predictor nodes)")
     workers: int = opt("--workers", type=int, default=1, help="worker processes (sim nodes)")
     vlm: BackendOptions = group(BackendOptions, what="the judge node's verdicts")
+    safety: SafetyOptions = group(SafetyOptions)
+    camera: str = opt("--camera", default="0", help="the source (camera nodes)")
 
     def __post_init__(self) -> None:
         topics.check_name(check_wire_name(self.name, "node name"))

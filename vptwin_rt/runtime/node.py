@@ -4,14 +4,19 @@ The node connects to the hub (`vptwin up`'s router) as a Zenoh client, declares 
 liveliness token (so "alive" means "ready to serve"), and serves until SIGTERM/SIGINT. Kinds:
   predictor  a queryable around any predictor plugin (`--predictor` spec: checkpoint dir, copy-last, ...)
   sim        the sim pool: a queryable in front of `--workers` worker processes (spawned, never forked)
-  robot      the proxy-real world (any RobotDriver) executing action chunks, publishing each step on the bus
+  robot      the proxy-real world (any RobotDriver) executing action chunks through the safety layer,
+             publishing each step on the bus; SIGINT / SIGTERM or a message on /safety/estop stop it (hold,
+             then disable)
   judge      a queryable around a planner backend's JUDGE (`--backend offline|openai ...`): stills and the
              seed-0 state of one candidate in, its verdict (and the VLM exchanges it took) out
+  camera     OpenCV capture (`--camera`: a device index, a video file, a stream URL) publishing the camera
+             channel at 15 Hz with capture times; frames the device drops are counted and recorded as gaps
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import traceback
 from collections.abc import Callable
@@ -20,7 +25,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from recorder.signals import graceful_termination
+from recorder.signals import critical, graceful_termination
 from schemas import topics
 from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.bus.session import Inbox, key_for, open_session
@@ -31,6 +36,9 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime.robot import RobotService
 from vptwin_rt.runtime.services import serve_judge, serve_predict
 from vptwin_rt.runtime.simpool import SimPool
+from vptwin_rt.world.safety import ESTOP_TOPIC, estop_reason
+
+IDLE_S = 0.1  # how often an idle robot node looks at its emergency stop and watchdog
 
 
 @dataclass
@@ -45,13 +53,18 @@ class Node:
         self.tokens.append(self.session.liveliness().declare_token(key_for(self.bus, topics.node_token(self.name))))
         print(f"node {self.name} ready", file=sys.stderr, flush=True)
 
-    def serve(self, service: topics.Topic, handle: Callable[[bytes], bytes], concurrency: int = 1) -> None:
-        """Answer queries until interrupted, `concurrency` at a time; a rejected request gets an error reply."""
+    def serve(self, service: topics.Topic, handle: Callable[[bytes], bytes], concurrency: int = 1,
+              idle: Callable[[], None] | None = None) -> None:
+        """Answer queries until interrupted, `concurrency` at a time; a rejected request gets an error reply.
+        `idle` is called on this thread every IDLE_S while no query comes."""
         with Inbox(self.session, key_for(self.bus, service.name), 64, kind="queryable") as inbox, \
                 ThreadPoolExecutor(max_workers=concurrency, thread_name_prefix=self.name) as pool:
             self.ready()
             while True:
-                query = inbox.get(timeout=None)  # a signal still interrupts this wait
+                query = inbox.get(timeout=None if idle is None else IDLE_S)  # a signal still interrupts this wait
+                if query is None:
+                    idle()
+                    continue
                 if concurrency == 1:
                     _answer(query, handle)
                 else:
@@ -93,11 +106,36 @@ def run_sim(node: Node, c: NodeConfig) -> None:
 
 def run_robot(node: Node, c: NodeConfig) -> None:
     publisher = BusPublisher(node.session, node.bus, node.name)
-    service = RobotService(publisher)
+    service = RobotService(publisher, limits=c.safety.limits())
+    # Zenoh's thread only trips the latch: the driver is commanded on this thread (its next poll or step).
+    estop = node.session.declare_subscriber(
+        key_for(node.bus, ESTOP_TOPIC), lambda sample: service.estop.trigger(estop_reason(sample.payload.to_bytes())))
     try:
-        node.serve(topics.ROBOT_SERVICE, service.handle)
+        node.serve(topics.ROBOT_SERVICE, service.handle, idle=service.poll)
+    except KeyboardInterrupt as exc:
+        with critical():  # a second signal waits until the robot is held and disabled
+            service.emergency_stop(f"the node was interrupted ({exc or 'SIGINT'})")
+        raise
     finally:
+        estop.undeclare()
         service.close()
+        publisher.close()
+
+
+def run_camera(node: Node, c: NodeConfig) -> None:
+    from vptwin_rt.runtime.camera import CameraNode, open_camera  # lazy: cv2
+
+    capture, from_file = open_camera(c.camera)
+    publisher = BusPublisher(node.session, node.bus, node.name)
+    camera = CameraNode(capture, publisher, from_file=from_file)
+    try:
+        node.ready()
+        camera.run()
+        print(f"node {node.name}: end of {c.camera}", file=sys.stderr, flush=True)
+        signal.pause()  # the end of a file is no failure: the node stays up until it is stopped
+    finally:
+        print(f"node {node.name}: {camera.stats.summary()}", file=sys.stderr, flush=True)
+        capture.release()
         publisher.close()
 
 
@@ -106,7 +144,8 @@ def run_judge(node: Node, c: NodeConfig) -> None:
     node.serve(topics.JUDGE_SERVICE, lambda data: serve_judge(backend, data))
 
 
-RUN = {"predictor": run_predictor, "sim": run_sim, "robot": run_robot, "judge": run_judge}
+RUN = {"predictor": run_predictor, "sim": run_sim, "robot": run_robot, "judge": run_judge,
+       "camera": run_camera}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,10 +1,12 @@
-"""The robot node's service: any `RobotDriver` (the proxy-real world by default) behind a queryable.
+"""The robot node's service: any `RobotDriver` (the proxy-real world by default) behind a queryable, every
+command through the safety layer (`world.safety.SafeDriver`: limits, workspace, watchdog, emergency stop).
 
 `reset` puts the driver in a layout and replies with the first observation; `execute` runs an action chunk,
-publishing each step on the bus as it happens (camera frame, action, joint state, object poses, stamped with
-the driver's own simulated clock) at 15 Hz of wall time at most (the proxy-real world may be slower on a busy
-machine), then acknowledges with the executed episode's outcome; `hold` publishes the current observation with
-a hold action (what a trial that executes nothing logs).
+publishing each step on the bus as it happens (camera frame, the action the driver got, joint state, object
+poses, stamped with the driver's own simulated clock) at 15 Hz of wall time at most (the proxy-real world may
+be slower on a busy machine), then acknowledges with the executed episode's outcome; `hold` publishes the
+current observation with a hold action (what a trial that executes nothing logs). Once the emergency stop has
+tripped, every request gets an error reply.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime import wire
 from vptwin_rt.runtime.services import _rows
+from vptwin_rt.world.safety import EmergencyStop, SafeDriver, SafetyLimits, rig_limits
 
 
 def frame_transforms(t_ns: int, poses) -> m.FrameTransforms:
@@ -44,15 +47,21 @@ def observation_items(obs, action: np.ndarray | None = None) -> list:
 
 
 class RobotService:
-    def __init__(self, publisher: BusPublisher, make_driver=None, rate_hz: float = topics.FPS) -> None:
+    def __init__(self, publisher: BusPublisher, make_driver=None, rate_hz: float = topics.FPS,
+                 limits: SafetyLimits | None = None) -> None:
+        """`limits`: the safety layer's (default: the rig's, `safety.rig_limits()`, built at the first reset)."""
         self.publisher, self.rate_hz = publisher, rate_hz
         self._make_driver = make_driver or _proxy_real
-        self.driver = None
+        self._limits = limits
+        self.estop = EmergencyStop()  # shared by every driver this node makes: a stop outlives the episode
+        self.driver: SafeDriver | None = None
         self.obs = None
         self._cmd: m.RobotCommand | None = None
         self._samples: list = []
 
     def handle(self, data: bytes) -> bytes:
+        self.poll()
+        self.estop.check()
         items = wire.decode_batch(data)
         if not items or items[0][0] is not topics.ROBOT_SERVICE:
             raise VPTwinError("robot: expected a RobotCommand first")
@@ -74,7 +83,9 @@ class RobotService:
         from vptwin_rt.world.families import make_layout  # lazy: mujoco
 
         self.close()
-        self.driver = self._make_driver((int(cmd.height) or 64, int(cmd.width) or 64))
+        self._limits = self._limits or rig_limits()
+        self.driver = SafeDriver(self._make_driver((int(cmd.height) or 64, int(cmd.width) or 64)), self._limits,
+                                 estop=self.estop)
         self.obs = self.driver.reset(make_layout(cmd.family, cmd.placement, cmd.variant or None), seed=int(cmd.seed))
         self._cmd, self._samples = cmd, []
         return wire.encode([(topics.ROBOT_ACK, m.RobotAck(trial_id=cmd.trial_id, op="reset", time_ns=self.obs.time_ns)),
@@ -86,13 +97,17 @@ class RobotService:
         period, next_tick = 1.0 / self.rate_hz, time.monotonic()
         steps = []
         for action in actions:  # frame i is observed before action i, as in the in-process trial
-            steps.append(self._publish(self.obs, action))
-            self._samples.append(self.obs.object_poses)
-            self.obs = self.driver.step(action)
+            if self.estop.reason is not None:  # tripped mid-chunk: hold (published), disable, refuse the rest
+                self.poll()
+                self.estop.check()
+            before, self.obs = self.obs, self.driver.step(action)
+            steps.append(self._publish(before, self.driver.sent))  # what the driver got, after the safety layer
+            self._samples.append(before.object_poses)
             next_tick += period
             delay = next_tick - time.monotonic()
             if delay > 0:
                 time.sleep(delay)  # pacing to the robot's 15 Hz, not waiting for anything
+        self.driver.idle()  # the chunk is done: no command now is no reason to hold
         outcome = check_outcome(self._cmd.family, self._cmd.variant,
                                 PoseTrajectory.from_samples([*self._samples, self.obs.object_poses]))
         return self._ack(cmd, steps, outcome)
@@ -111,6 +126,20 @@ class RobotService:
         if outcome is not None:
             ack.success, ack.failure_mode, ack.reason = outcome.success, outcome.failure_mode, outcome.reason
         return wire.encode([(topics.ROBOT_ACK, ack), *(item for step in steps for item in step)])
+
+    def poll(self) -> None:
+        """While no request is being served: a tripped emergency stop or a lapsed watchdog holds the robot (the
+        hold is published like any step)."""
+        held = self.driver.poll() if self.driver is not None else None
+        if held is not None:
+            command, before = held
+            self._publish(before, command)
+            self.obs = self.driver.obs
+
+    def emergency_stop(self, reason: str) -> None:
+        """Hold, then disable the driver; every later request is refused."""
+        self.estop.trigger(reason)
+        self.poll()
 
     def close(self) -> None:
         if self.driver is not None:

@@ -37,9 +37,10 @@ class NodeSpec:
     options: tuple[str, ...] = ()  # extra arguments of `vptwin_rt.runtime.node`
 
 
-def parse_nodes(text: str, predictor: str = "copy-last", workers: int = 1,
-                judge: tuple[str, ...] = ()) -> list[NodeSpec]:
-    """`predictor,sim` or `name=kind,...` into node specs; `judge`: the judge nodes' backend arguments."""
+def parse_nodes(text: str, predictor: str = "copy-last", workers: int = 1, judge: tuple[str, ...] = (),
+                robot: tuple[str, ...] = (), camera: str = "0") -> list[NodeSpec]:
+    """`predictor,sim` or `name=kind,...` into node specs; `judge`, `robot`: the judge nodes' backend arguments,
+    the robot nodes' safety arguments; `camera`: the camera nodes' source."""
     specs = []
     for item in filter(None, (s.strip() for s in text.split(","))):
         name, _, kind = item.partition("=")
@@ -47,7 +48,7 @@ def parse_nodes(text: str, predictor: str = "copy-last", workers: int = 1,
         if kind not in KINDS:
             raise VPTwinError(f"node kind {kind!r} is not one of {', '.join(KINDS)}")
         options = {"predictor": ("--predictor", predictor), "sim": ("--workers", str(workers)),
-                   "judge": tuple(judge)}.get(kind, ())
+                   "judge": tuple(judge), "robot": tuple(robot), "camera": ("--camera", camera)}[kind]
         specs.append(NodeSpec(topics.check_name(check_wire_name(name, "node name")), kind, options))
     if not specs or len({s.name for s in specs}) != len(specs):
         raise VPTwinError(f"--nodes {text!r}: give at least one node, each name once")

@@ -1,4 +1,4 @@
-"""`vptwin bus play|record`: put logged episodes on the Zenoh bus, and record episodes from it."""
+"""`vptwin bus play|record|estop`: put logged episodes on the Zenoh bus, record episodes from it, stop the robot."""
 
 from __future__ import annotations
 
@@ -6,9 +6,10 @@ import sys
 
 from recorder.signals import graceful_termination
 from replay.log import check_mcap_file, expand_logs
-from vptwin_rt.bus.session import open_session
+from vptwin_rt.bus.session import key_for, open_session, wait_until
 from vptwin_rt.cli import verb
-from vptwin_rt.config.bus import BusPlayConfig, BusRecordConfig
+from vptwin_rt.config.bus import BusEstopConfig, BusPlayConfig, BusRecordConfig
+from vptwin_rt.world.safety import ESTOP_TOPIC
 
 
 @verb("bus", "play", help="Publish logged episodes onto the Zenoh bus at their recorded pace", config=BusPlayConfig)
@@ -39,14 +40,41 @@ def record(c: BusRecordConfig) -> int:
     with graceful_termination(), open_session(listen, connect) as session:
         result = record_from_bus(session, c.session, c.out, episodes=c.episodes,
                                  idle_timeout_s=c.idle_timeout, overwrite=c.overwrite,
-                                 progress=lambda r: print(f"recorded {r.written[-1]}", file=sys.stderr),
+                                 progress=_recorded,
                                  on_gap=lambda g: print(f"gap: {g.describe()}", file=sys.stderr))
     for problem in result.problems:
         print(f"rejected: {problem}", file=sys.stderr)
     extras = [f"{n} {what}" for n, what in ((result.ignored, "sample(s) ignored"),
                                             (result.duplicates, "duplicate(s) dropped"),
                                             (result.rejected, "sample(s) rejected"),
-                                            (len(result.gaps), "gap(s) recorded")) if n]
-    print(f"{len(result.written)} episode(s), {result.messages} messages recorded into {c.out}"
+                                            (len(result.gaps), "gap(s) recorded"),
+                                            (len(result.interrupted), "log(s) cut short (kept, flagged "
+                                                                      "interrupted)")) if n]
+    print(f"{result.episodes} episode(s), {result.messages} messages recorded into {c.out}"
           + "".join(f", {e}" for e in extras))
+    return 0
+
+
+def _recorded(result) -> None:
+    path = result.written[-1]
+    why = result.interrupted.get(path)
+    print(f"recorded {path}" + (f" (interrupted: {why})" if why else ""), file=sys.stderr)
+
+
+@verb("bus", "estop", help="Emergency stop: every robot node on the bus holds, then disables its driver",
+      config=BusEstopConfig)
+def estop(c: BusEstopConfig) -> int:
+    import zenoh  # lazy: zenoh
+
+    listen, connect = c.endpoints
+    with open_session(listen, connect) as session:
+        key = key_for(c.session, ESTOP_TOPIC)
+        pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                        reliability=zenoh.Reliability.RELIABLE)
+        try:
+            wait_until(lambda: pub.matching_status.matching, c.wait, f"a robot node listening on {key}")
+            pub.put(c.reason.encode())
+        finally:
+            pub.undeclare()
+    print(f"emergency stop sent on {key}", file=sys.stderr)
     return 0

@@ -11,12 +11,17 @@ from vptwin_rt.config.up import UpConfig
 from vptwin_rt.errors import VPTwinError
 
 
-@verb("up", help="Start runtime nodes (robot, sim pool, predictor, judge) on the bus; report a node that dies",
+@verb("up", help="Start runtime nodes (robot, sim pool, predictor, judge, camera) on the bus; report a node that "
+                 "dies",
       config=UpConfig)
 def up(c: UpConfig) -> int:
     from vptwin_rt.runtime.supervisor import parse_nodes, runtime  # lazy: zenoh
 
-    specs = parse_nodes(c.nodes, c.predictor, c.workers, tuple(to_argv(c.vlm)))
+    specs = parse_nodes(c.nodes, c.predictor, c.workers, tuple(to_argv(c.vlm)), tuple(to_argv(c.safety)), c.camera)
+    if any(s.kind == "camera" for s in specs):
+        from vptwin_rt.runtime.camera import open_camera  # lazy: cv2
+
+        open_camera(c.camera)[0].release()  # a camera that does not open: one line before any node starts
     listen = c.listen_endpoints()
     with graceful_termination():
         try:
