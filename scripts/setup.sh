@@ -12,7 +12,8 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     .venv/bin/pip install -q --upgrade pip
     # torch and torchvision first, pinned: pip takes the wheels already on this machine's disk.
     .venv/bin/pip install -q torch==2.14.1 torchvision==0.29.1
-    # Everything else at the versions in constraints.txt (what the committed results were computed with)
-    .venv/bin/pip install -q -c constraints.txt -e ".[dev,ray]"
+    # Everything else at the versions in constraints.txt (what the committed results were computed with); the
+    # piper extra too, so the Piper driver's emulator tests run here and in CI rather than skip
+    .venv/bin/pip install -q -c constraints.txt -e ".[dev,ray,piper]"
     echo "$want" > "$stamp"
 fi

@@ -12,6 +12,36 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.world import safety
 
 KINDS = ("predictor", "sim", "robot", "judge", "camera")
+ROBOTS = ("proxy-real", "piper", "replay")  # the robot drivers, by name (`vptwin_rt/runtime/drivers.py`)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotOptions:
+    """Which driver the robot node runs (docs/rig.md) and what it needs."""
+
+    robot: str = opt("--robot", default="proxy-real", choices=ROBOTS,
+                     help="robot: the driver: proxy-real (the embedded simulated rig, default), piper (the two "
+                          "AgileX Piper arms over CAN; the camera node's frames), replay (a recorded episode "
+                          "played back, for dry runs)")
+    can_left: str = opt("--can-left", default="can0", metavar="IFACE", help="robot piper: the left arm's CAN interface")
+    can_right: str = opt("--can-right", default="can1", metavar="IFACE",
+                         help="robot piper: the right arm's CAN interface")
+    piper_speed: int = opt("--piper-speed", type=int, default=100, metavar="PCT",
+                           help="robot piper: the arms' own speed percentage for each command (1-100; the safety "
+                                "layer's --max-joint-speed paces the commands themselves)")
+    piper_old_zero: bool = opt("--piper-old-zero", action="store_true", default=False,
+                                help="robot piper: the arms' firmware counts joints 2 and 3 from the rig model's "
+                                     "zero (before S-V1.6-3; `python -m vptwin_rt.world.piper check` tells)")
+    replay_log: str | None = opt("--replay-log", default=None, metavar="LOG",
+                                 help="robot replay: the episode log to play back")
+
+    def __post_init__(self) -> None:
+        if self.robot == "replay" and not self.replay_log:
+            raise VPTwinError("--robot replay needs --replay-log LOG (the episode to play back)")
+        if not 1 <= self.piper_speed <= 100:
+            raise VPTwinError(f"--piper-speed is a percentage from 1 to 100, not {self.piper_speed}")
+        if self.robot == "piper" and self.can_left == self.can_right:
+            raise VPTwinError(f"--can-left and --can-right name two interfaces, not {self.can_left!r} twice")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -55,6 +85,7 @@ class UpConfig:
                               "module:factory")
     workers: int = opt("--workers", type=int, default=1, help="worker processes of each sim node")
     vlm: BackendOptions = group(BackendOptions, what="judge nodes' verdicts")
+    robot: RobotOptions = group(RobotOptions)
     safety: SafetyOptions = group(SafetyOptions)
     camera: str = opt("--camera", default="0",
                       help="camera nodes' source: a device index, a video file or a stream URL (default 0)")
@@ -79,6 +110,7 @@ class NodeConfig:
     predictor: str = opt("--predictor", default="copy-last", help="predictor spec (predictor nodes)")
     workers: int = opt("--workers", type=int, default=1, help="worker processes (sim nodes)")
     vlm: BackendOptions = group(BackendOptions, what="the judge node's verdicts")
+    robot: RobotOptions = group(RobotOptions)
     safety: SafetyOptions = group(SafetyOptions)
     camera: str = opt("--camera", default="0", help="the source (camera nodes)")
 

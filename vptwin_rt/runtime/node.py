@@ -4,9 +4,9 @@ The node connects to the hub (`vptwin up`'s router) as a Zenoh client, declares 
 liveliness token (so "alive" means "ready to serve"), and serves until SIGTERM/SIGINT. Kinds:
   predictor  a queryable around any predictor plugin (`--predictor` spec: checkpoint dir, copy-last, ...)
   sim        the sim pool: a queryable in front of `--workers` worker processes (spawned, never forked)
-  robot      the proxy-real world (any RobotDriver) executing action chunks through the safety layer,
-             publishing each step on the bus; SIGINT / SIGTERM or a message on /safety/estop stop it (hold,
-             then disable)
+  robot      a robot driver by name (`--robot proxy-real|piper|replay`, runtime/drivers.py) executing
+             action chunks through the safety layer, publishing each step on the bus; SIGINT / SIGTERM or a
+             message on /safety/estop stop it (hold, then disable)
   judge      a queryable around a planner backend's JUDGE (`--backend offline|openai ...`): stills and the
              seed-0 state of one candidate in, its verdict (and the VLM exchanges it took) out
   camera     OpenCV capture (`--camera`: a device index, a video file, a stream URL) publishing the camera
@@ -33,10 +33,10 @@ from vptwin_rt.config import add_arguments, from_namespace
 from vptwin_rt.config.up import KINDS as KINDS  # the node kinds, here where the supervisor has them from
 from vptwin_rt.config.up import NodeConfig
 from vptwin_rt.errors import VPTwinError
-from vptwin_rt.runtime.robot import RobotService
+from vptwin_rt.runtime.drivers import BusRig, robot_service
 from vptwin_rt.runtime.services import serve_judge, serve_predict
 from vptwin_rt.runtime.simpool import SimPool
-from vptwin_rt.world.safety import ESTOP_TOPIC, estop_reason
+from vptwin_rt.world.safety import ESTOP_TOPIC, EmergencyStop, estop_reason
 
 IDLE_S = 0.1  # how often an idle robot node looks at its emergency stop and watchdog
 
@@ -106,19 +106,26 @@ def run_sim(node: Node, c: NodeConfig) -> None:
 
 def run_robot(node: Node, c: NodeConfig) -> None:
     publisher = BusPublisher(node.session, node.bus, node.name)
-    service = RobotService(publisher, limits=c.safety.limits())
+    latch = EmergencyStop()
     # Zenoh's thread only trips the latch: the driver is commanded on this thread (its next poll or step).
     estop = node.session.declare_subscriber(
-        key_for(node.bus, ESTOP_TOPIC), lambda sample: service.estop.trigger(estop_reason(sample.payload.to_bytes())))
+        key_for(node.bus, ESTOP_TOPIC), lambda sample: latch.trigger(estop_reason(sample.payload.to_bytes())))
+    rig = BusRig(node.session, node.bus, latch)
+    service = None
     try:
+        service = robot_service(c.robot, publisher, c.safety.limits(), frames=rig.frames, confirm=rig.confirm,
+                                estop=latch)
         node.serve(topics.ROBOT_SERVICE, service.handle, idle=service.poll)
     except KeyboardInterrupt as exc:
-        with critical():  # a second signal waits until the robot is held and disabled
-            service.emergency_stop(f"the node was interrupted ({exc or 'SIGINT'})")
+        if service is not None:
+            with critical():  # a second signal waits until the robot is held and disabled
+                service.emergency_stop(f"the node was interrupted ({exc or 'SIGINT'})")
         raise
     finally:
         estop.undeclare()
-        service.close()
+        rig.close()
+        if service is not None:
+            service.close()
         publisher.close()
 
 

@@ -1,16 +1,25 @@
-"""The robot node's service: any `RobotDriver` (the proxy-real world by default) behind a queryable, every
-command through the safety layer (`world.safety.SafeDriver`: limits, workspace, watchdog, emergency stop).
+"""The robot node's service: any `RobotDriver` (the proxy-real world by default; by name:
+`runtime/drivers.py`) behind a queryable, every command through the safety layer (`world.safety.SafeDriver`:
+limits, workspace, watchdog, emergency stop).
 
 `reset` puts the driver in a layout and replies with the first observation; `execute` runs an action chunk,
 publishing each step on the bus as it happens (camera frame, the action the driver got, joint state, object
-poses, stamped with the driver's own simulated clock) at 15 Hz of wall time at most (the proxy-real world may
-be slower on a busy machine), then acknowledges with the executed episode's outcome; `hold` publishes the
-current observation with a hold action (what a trial that executes nothing logs). Once the emergency stop has
-tripped, every request gets an error reply.
+poses, stamped with the driver's own clock) at 15 Hz of wall time at most (the proxy-real world may be slower
+on a busy machine), then acknowledges with the executed episode's outcome (none where the driver measures no
+object poses: a real rig's outcome is the operator's to label); `hold` publishes the current observation with
+a hold action (what a trial that executes nothing logs). Once the emergency stop has tripped, every request gets
+an error reply.
+
+A driver is made at every reset (`per_reset`: the proxy-real world renders at the size the reset asks for) or
+once for the node's life (a real rig: `open()` connects it as the node starts, a reset homes it). Frames of
+another size than the reset asks for (a camera's, a log's) are cropped to its aspect and scaled to it. A driver
+without its own camera (`own_camera=False`: its frames are the camera node's) has them in the replies but does
+not publish them again.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -23,6 +32,9 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime import wire
 from vptwin_rt.runtime.services import _rows
 from vptwin_rt.world.safety import EmergencyStop, SafeDriver, SafetyLimits, rig_limits
+
+DEFAULT_SIZE = 64  # a reset that names no image size
+NO_OUTCOME = "no object poses on this rig: the outcome is not measured (label it)"
 
 
 def frame_transforms(t_ns: int, poses) -> m.FrameTransforms:
@@ -48,14 +60,19 @@ def observation_items(obs, action: np.ndarray | None = None) -> list:
 
 class RobotService:
     def __init__(self, publisher: BusPublisher, make_driver=None, rate_hz: float = topics.FPS,
-                 limits: SafetyLimits | None = None) -> None:
-        """`limits`: the safety layer's (default: the rig's, `safety.rig_limits()`, built at the first reset)."""
+                 limits: SafetyLimits | None = None, *, per_reset: bool = True, own_camera: bool = True,
+                 estop: EmergencyStop | None = None) -> None:
+        """`make_driver(size)`; `limits`: the safety layer's (default: the rig's, `safety.rig_limits()`, built
+        when the first driver is)."""
         self.publisher, self.rate_hz = publisher, rate_hz
         self._make_driver = make_driver or _proxy_real
+        self._per_reset, self._own_camera = per_reset, own_camera
         self._limits = limits
-        self.estop = EmergencyStop()  # shared by every driver this node makes: a stop outlives the episode
+        # shared by every driver this node makes: a stop outlives the episode
+        self.estop = estop if estop is not None else EmergencyStop()
         self.driver: SafeDriver | None = None
         self.obs = None
+        self._size = (DEFAULT_SIZE, DEFAULT_SIZE)
         self._cmd: m.RobotCommand | None = None
         self._samples: list = []
 
@@ -79,17 +96,39 @@ class RobotService:
             return self._execute(cmd, _rows(chunks[0].values, "robot chunk"))
         raise VPTwinError(f"robot: unknown op {cmd.op!r} (reset, execute, hold)")
 
+    def open(self, size: tuple[int, int] | None = None) -> None:
+        """Make the driver now (a driver for the node's life: a real rig connects here)."""
+        self.close()
+        self._size = size or self._size
+        self._limits = self._limits or rig_limits()
+        self.driver = SafeDriver(self._make_driver(self._size), self._limits, estop=self.estop)
+
     def _reset(self, cmd: m.RobotCommand) -> bytes:
         from vptwin_rt.world.families import make_layout  # lazy: mujoco
 
-        self.close()
-        self._limits = self._limits or rig_limits()
-        self.driver = SafeDriver(self._make_driver((int(cmd.height) or 64, int(cmd.width) or 64)), self._limits,
-                                 estop=self.estop)
-        self.obs = self.driver.reset(make_layout(cmd.family, cmd.placement, cmd.variant or None), seed=int(cmd.seed))
+        size = (int(cmd.height) or DEFAULT_SIZE, int(cmd.width) or DEFAULT_SIZE)
+        if self._per_reset or self.driver is None:
+            self.open(size)
+        self._size = size
+        layout = make_layout(cmd.family, cmd.placement, cmd.variant or None)
+        self.obs = self._fit(self.driver.reset(layout, seed=int(cmd.seed)))
         self._cmd, self._samples = cmd, []
         return wire.encode([(topics.ROBOT_ACK, m.RobotAck(trial_id=cmd.trial_id, op="reset", time_ns=self.obs.time_ns)),
                             *observation_items(self.obs)])
+
+    def _fit(self, obs):
+        """`obs` with its frame at the reset's size: centre-cropped to its aspect, then scaled."""
+        h, w = self._size
+        frame = obs.frame
+        if frame.shape[:2] == (h, w):
+            return obs
+        import cv2  # lazy: cv2
+
+        fh, fw = frame.shape[:2]
+        ch, cw = min(fh, round(fw * h / w)), min(fw, round(fh * w / h))
+        top, left = (fh - ch) // 2, (fw - cw) // 2
+        crop = frame[top:top + ch, left:left + cw]
+        return dataclasses.replace(obs, frame=cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA))
 
     def _execute(self, cmd: m.RobotCommand, actions: np.ndarray) -> bytes:
         from vptwin_rt.world.outcomes import PoseTrajectory, check_outcome  # lazy: mujoco
@@ -100,7 +139,7 @@ class RobotService:
             if self.estop.reason is not None:  # tripped mid-chunk: hold (published), disable, refuse the rest
                 self.poll()
                 self.estop.check()
-            before, self.obs = self.obs, self.driver.step(action)
+            before, self.obs = self.obs, self._fit(self.driver.step(action))
             steps.append(self._publish(before, self.driver.sent))  # what the driver got, after the safety layer
             self._samples.append(before.object_poses)
             next_tick += period
@@ -108,21 +147,25 @@ class RobotService:
             if delay > 0:
                 time.sleep(delay)  # pacing to the robot's 15 Hz, not waiting for anything
         self.driver.idle()  # the chunk is done: no command now is no reason to hold
-        outcome = check_outcome(self._cmd.family, self._cmd.variant,
-                                PoseTrajectory.from_samples([*self._samples, self.obs.object_poses]))
+        samples = [*self._samples, self.obs.object_poses]
+        if any(poses is None for poses in samples):
+            return self._ack(cmd, steps, reason=NO_OUTCOME)
+        outcome = check_outcome(self._cmd.family, self._cmd.variant, PoseTrajectory.from_samples(samples))
         return self._ack(cmd, steps, outcome)
 
     def _publish(self, obs, action) -> list:
         """Put one step on the bus; returns its items (the acknowledgement carries them back too)."""
         items = observation_items(obs, np.asarray(action, float))
         for topic, msg in items:
+            if topic is topics.CAMERA and not self._own_camera:
+                continue  # the camera node published it, at its capture time
             payload = msg if isinstance(msg, bytes) else msg.SerializeToString(deterministic=True)
             self.publisher.put(topic.name, topic.schema_name, obs.time_ns, payload)
         return items
 
-    def _ack(self, cmd: m.RobotCommand, steps: list, outcome=None) -> bytes:
+    def _ack(self, cmd: m.RobotCommand, steps: list, outcome=None, reason: str = "") -> bytes:
         """The acknowledgement, followed by every executed step (what the caller's trial log records)."""
-        ack = m.RobotAck(trial_id=cmd.trial_id, op=cmd.op, steps=len(steps), time_ns=self.obs.time_ns)
+        ack = m.RobotAck(trial_id=cmd.trial_id, op=cmd.op, steps=len(steps), time_ns=self.obs.time_ns, reason=reason)
         if outcome is not None:
             ack.success, ack.failure_mode, ack.reason = outcome.success, outcome.failure_mode, outcome.reason
         return wire.encode([(topics.ROBOT_ACK, ack), *(item for step in steps for item in step)])
@@ -133,8 +176,8 @@ class RobotService:
         held = self.driver.poll() if self.driver is not None else None
         if held is not None:
             command, before = held
-            self._publish(before, command)
-            self.obs = self.driver.obs
+            self._publish(self._fit(before), command)
+            self.obs = self._fit(self.driver.obs)
 
     def emergency_stop(self, reason: str) -> None:
         """Hold, then disable the driver; every later request is refused."""

@@ -35,12 +35,14 @@ class NodeSpec:
     name: str
     kind: str
     options: tuple[str, ...] = ()  # extra arguments of `vptwin_rt.runtime.node`
+    stdin: bool = False  # the node reads this terminal (an operator's answers), else nothing
 
 
 def parse_nodes(text: str, predictor: str = "copy-last", workers: int = 1, judge: tuple[str, ...] = (),
-                robot: tuple[str, ...] = (), camera: str = "0") -> list[NodeSpec]:
+                robot: tuple[str, ...] = (), camera: str = "0", operator: bool = False) -> list[NodeSpec]:
     """`predictor,sim` or `name=kind,...` into node specs; `judge`, `robot`: the judge nodes' backend arguments,
-    the robot nodes' safety arguments; `camera`: the camera nodes' source."""
+    the robot nodes' driver and safety arguments; `camera`: the camera nodes' source; `operator`: the robot
+    nodes read the terminal (a real rig's operator confirms each layout there)."""
     specs = []
     for item in filter(None, (s.strip() for s in text.split(","))):
         name, _, kind = item.partition("=")
@@ -49,7 +51,8 @@ def parse_nodes(text: str, predictor: str = "copy-last", workers: int = 1, judge
             raise VPTwinError(f"node kind {kind!r} is not one of {', '.join(KINDS)}")
         options = {"predictor": ("--predictor", predictor), "sim": ("--workers", str(workers)),
                    "judge": tuple(judge), "robot": tuple(robot), "camera": ("--camera", camera)}[kind]
-        specs.append(NodeSpec(topics.check_name(check_wire_name(name, "node name")), kind, options))
+        specs.append(NodeSpec(topics.check_name(check_wire_name(name, "node name")), kind, options,
+                              stdin=operator and kind == "robot"))
     if not specs or len({s.name for s in specs}) != len(specs):
         raise VPTwinError(f"--nodes {text!r}: give at least one node, each name once")
     return specs
@@ -73,7 +76,7 @@ class Runtime:
         cmd = [sys.executable, "-m", "vptwin_rt.runtime.node", spec.kind, "--name", spec.name,
                "--connect", self.endpoint, "--session", self.bus, *spec.options]
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
-        proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL)
+        proc = subprocess.Popen(cmd, env=env, stdin=None if spec.stdin else subprocess.DEVNULL)
         self.procs[spec.name] = proc
         threading.Thread(target=lambda: self.events.put((spec.name, proc.wait())), daemon=True).start()
 

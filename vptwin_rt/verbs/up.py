@@ -15,9 +15,14 @@ from vptwin_rt.errors import VPTwinError
                  "dies",
       config=UpConfig)
 def up(c: UpConfig) -> int:
+    from vptwin_rt.runtime.drivers import DRIVERS, check  # lazy: zenoh
     from vptwin_rt.runtime.supervisor import parse_nodes, runtime  # lazy: zenoh
 
-    specs = parse_nodes(c.nodes, c.predictor, c.workers, tuple(to_argv(c.vlm)), tuple(to_argv(c.safety)), c.camera)
+    specs = parse_nodes(c.nodes, c.predictor, c.workers, tuple(to_argv(c.vlm)),
+                        tuple(to_argv(c.robot) + to_argv(c.safety)), c.camera,
+                        operator=DRIVERS[c.robot.robot].operator)
+    if any(s.kind == "robot" for s in specs):
+        check(c.robot)  # a driver that cannot start: one line before any node starts
     if any(s.kind == "camera" for s in specs):
         from vptwin_rt.runtime.camera import open_camera  # lazy: cv2
 
