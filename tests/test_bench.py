@@ -843,6 +843,25 @@ def test_the_six_single_family_shards_run_what_the_six_family_bench_runs(tmp_pat
                                         "train/wipe_table/vlm-authored/iws-s0"}
 
 
+def test_a_shard_without_a_planning_family_scores_no_trials_folder(tmp_path):
+    """`--planner-trials 30` on a family the planner does not run: no planning step, and the eval step must not
+    be handed a trials folder nothing writes (the wipe_table shard stopped there: 'vptwin eval: trials: no such
+    file'); a planning family's shard scores it."""
+    from vptwin_rt.bench.plan import get_scale
+    from vptwin_rt.bench.protocol import Bench
+
+    def steps(family):
+        bench = Bench(get_scale("small", (family,)), tmp_path / family, planner_trials=30, echo=lambda line: None)
+        return {s.id: s for s in bench.steps()}
+
+    def scores_trials(step) -> bool:
+        return any(a.endswith("trials") for a in step.argv(None))
+
+    wipe, grasp = steps("wipe_table"), steps("grasp_cup")
+    assert not any(i.startswith("plan/") for i in wipe) and not scores_trials(wipe["eval"])
+    assert any(i.startswith("plan/") for i in grasp) and scores_trials(grasp["eval"])
+
+
 def test_a_training_steps_checkpoint_to_resume_from_is_read_from_its_own_folder(tmp_path):
     """The small scale's training steps find an interrupted run's checkpoint in their own output folder (its
     step count toward the scale's steps), and a stage-2 step only on the stage 1 it started from."""

@@ -185,7 +185,7 @@ class Bench(Executor):
                 if family in s.ablation_families:
                     steps += self._ablation_replays(family, setting)
                 steps += self._fail_context_replays(family, setting)
-        if self.planner_trials:
+        if self.plans:
             steps += self._planning()
         steps.append(self._eval())
         steps.append(self._report())
@@ -427,6 +427,12 @@ class Bench(Executor):
                                               setting, failures, name, c, t, split="test", model=model, start=start))
         return steps
 
+    @property
+    def plans(self) -> bool:
+        """Whether the run has planning trials: --planner-trials and a planning family among its families (a shard
+        of another family has none, and no trials folder to score)."""
+        return bool(self.planner_trials) and any(f in PLANNING_FAMILIES for f in self.scale.families)
+
     def _planning(self) -> list[Step]:
         """Critic-mode trials (tab:real_critic) on each planning family of the scale: the staged VPTwin planner
         judging with the failure-aware model (failmix, where the scale trains one), the SIMPACT-style sim-only
@@ -497,7 +503,7 @@ class Bench(Executor):
                     paths += [self.layout.root / n for n in (stamp.outputs if stamp else {})]
             return paths
 
-        targets = [L.root / "predictions"] + ([L.trials] if self.planner_trials else [])
+        targets = [L.root / "predictions"] + ([L.trials] if self.plans else [])
         config = EvalConfig(logs=_paths(targets), db=_shown(L.db), skip_unavailable=True, size=s.eval_size,
                             no_fid_fvd=not s.fid_fvd)
         return Step("eval", "score every prediction (and planner critic) into DuckDB (LPIPS / FID / FVD skipped "
