@@ -8,6 +8,7 @@ import vptwin_rt  # noqa: F401  (first: it pins numpy's CPU kernels before numpy
 import shutil
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,25 @@ def synthetic_frame(i: int, size: int = 32, seed: int = 0) -> np.ndarray:
     """A deterministic, per-frame distinct image (so decode errors would show)."""
     rng = np.random.default_rng(seed * 100_003 + i)
     return rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
+
+
+@dataclass
+class FakeBytes:
+    """A Zenoh payload or attachment, as a sample hands it over."""
+
+    data: bytes
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+@dataclass
+class FakeSample:
+    """A Zenoh sample for a node's or the recorder's decisions without a network."""
+
+    key_expr: str
+    payload: FakeBytes
+    attachment: FakeBytes | None
 
 
 def write_episode(path: Path, *, n: int = 20, size: int = 32, seeds: int = 0, family: str = "grasp_cup",

@@ -7,7 +7,6 @@ import signal
 import subprocess
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -19,7 +18,7 @@ from replay.validate import validate
 from schemas import messages as m
 from schemas import topics
 from schemas.records import EpisodeMeta
-from tests.conftest import frame_time, run_cli, synthetic_frame, vptwin_exe, write_episode
+from tests.conftest import FakeBytes, FakeSample, frame_time, run_cli, synthetic_frame, vptwin_exe, write_episode
 from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.bus.record import BusRecorder, record_from_bus
 from vptwin_rt.bus.sequence import SequenceTracker
@@ -30,23 +29,8 @@ SESSION = "t"
 
 
 # -- a fake sample, for the recorder's decisions without a network -------------------------------------------
-@dataclass
-class _Bytes:
-    data: bytes
-
-    def to_bytes(self) -> bytes:
-        return self.data
-
-
-@dataclass
-class _Sample:
-    key_expr: str
-    payload: _Bytes
-    attachment: _Bytes | None
-
-
-def _sample(topic: str, payload: bytes, stamp: Stamp) -> _Sample:
-    return _Sample(key_for(SESSION, topic), _Bytes(payload), _Bytes(stamp.to_bytes()))
+def _sample(topic: str, payload: bytes, stamp: Stamp) -> FakeSample:
+    return FakeSample(key_for(SESSION, topic), FakeBytes(payload), FakeBytes(stamp.to_bytes()))
 
 
 def _meta(episode_id: str = "ep") -> bytes:
@@ -77,11 +61,11 @@ def test_tracker_gap_duplicate_restart():
 def test_stamp_round_trips_and_a_foreign_or_cut_attachment_is_refused():
     stamp = Stamp(-5, 2**40, "robot-1", 1_765_000_000_000_000_000, "end")
     assert Stamp.from_sample(_sample("/x", b"", stamp)) == stamp
-    assert Stamp.from_sample(_Sample("k", _Bytes(b""), None)) == Stamp(0, -1, "", 0)  # a pre-stamp publisher
+    assert Stamp.from_sample(FakeSample("k", FakeBytes(b""), None)) == Stamp(0, -1, "", 0)  # a pre-stamp publisher
     raw = stamp.to_bytes()
     for bad in (raw[:20], raw[:28], b"XXXX" + raw[4:]):  # cut in the numbers, before the publisher id, foreign
         with pytest.raises(ValueError):
-            Stamp.from_sample(_Sample("k", _Bytes(b""), _Bytes(bad)))
+            Stamp.from_sample(FakeSample("k", FakeBytes(b""), FakeBytes(bad)))
 
 
 # -- wire names and existing logs ----------------------------------------------------------------------------
@@ -89,7 +73,7 @@ def test_wire_names_are_checked(tmp_path):
     rec = BusRecorder(SESSION, tmp_path / "out")
     rec.handle(_sample(topics.EPISODE_META.name, _meta("../escape"), Stamp(0, 0, "p", 1, "start")))
     rec.handle(_sample("/prediction/bad name/image", _frame(0), Stamp(0, 0, "p", 1)))
-    rec.handle(_Sample(key_for(SESSION, topics.CAMERA.name), _Bytes(_frame(0)), _Bytes(b"not a stamp")))
+    rec.handle(FakeSample(key_for(SESSION, topics.CAMERA.name), FakeBytes(_frame(0)), FakeBytes(b"not a stamp")))
     rec.close()
     # a prediction topic with a name the registry does not allow is not one of ours: ignored, never a file
     assert rec.result.rejected == 2 and rec.result.ignored == 1 and rec.result.written == []

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -17,7 +16,7 @@ from schemas import messages as m
 from schemas import topics
 from schemas.codec import image_array
 from schemas.records import EpisodeMeta
-from tests.conftest import run_cli
+from tests.conftest import FakeBytes, FakeSample, run_cli
 from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.bus.record import record_from_bus
 from vptwin_rt.bus.session import Stamp, open_session
@@ -73,19 +72,6 @@ class Dropping:
         return getattr(self.capture, name)
 
 
-@dataclass
-class _Bytes:
-    data: bytes
-
-    def to_bytes(self) -> bytes:
-        return self.data
-
-
-@dataclass
-class _Sample:
-    attachment: _Bytes
-
-
 class FakeOut:
     """Stands in for a Zenoh publisher: keeps what the node puts."""
 
@@ -93,7 +79,7 @@ class FakeOut:
         self.samples: list[tuple[Stamp, np.ndarray]] = []
 
     def put(self, payload, attachment):
-        self.samples.append((Stamp.from_sample(_Sample(_Bytes(attachment))),
+        self.samples.append((Stamp.from_sample(FakeSample("", FakeBytes(b""), FakeBytes(attachment))),
                              image_array(m.RawImage.FromString(payload), topics.CAMERA.name)))
 
 
