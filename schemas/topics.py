@@ -109,9 +109,19 @@ ROBOT_SERVICE = Topic(
 JUDGE_SERVICE = Topic(
     "/service/judge/verdict", "judge_service", m.JudgeRequest, "judge: a candidate's stills and seed-0 state -> verdict"
 )
+POLICY_SERVICE = Topic(
+    "/service/policy/act", "policy_service", m.RobotAck,
+    "open-loop policy: the observation after `steps` steps (camera frame, joint state) -> its action chunk",
+)
 ROBOT_ACK = Topic("/robot/ack", "robot_ack", m.RobotAck, "robot acknowledgement of a command (and its outcome)")
 ROLLOUT_STATE = Topic(
     "/sim/rollout_state", "rollout_state", m.RolloutState, "seed-0 twin state along a rollout (what b_sim reads)"
+)
+# The live view of a running trial (`vptwin plan --bus`): each candidate's clips, frame by frame as the planner
+# gets them (frame_id: "substage S round R frame I/N"); never in a trial log the orchestrator writes.
+CANDIDATE_PREDICTION = Topic(
+    "/planner/candidate/prediction/image", "candidate_prediction", m.RawImage,
+    "a planning candidate's predicted frames, as the planner gets them", "rgb8",
 )
 
 STATIC_TOPICS: tuple[Topic, ...] = (
@@ -131,13 +141,16 @@ STATIC_TOPICS: tuple[Topic, ...] = (
     PREDICT_SERVICE,
     ROBOT_SERVICE,
     JUDGE_SERVICE,
+    POLICY_SERVICE,
     ROBOT_ACK,
     ROLLOUT_STATE,
+    CANDIDATE_PREDICTION,
 )
 
 _SEED_CAMERA = "/sim/seed/{k}/image"
 _SEED_INFO = "/sim/seed/{k}/rollout"
 _SEED_POSES = "/sim/seed/{k}/object_poses"
+_CANDIDATE_SEED = "/planner/candidate/seed/{k}/image"
 _PRED_CAMERA = "/prediction/{name}/image"
 _PRED_INFO = "/prediction/{name}/info"
 _NAME_BODY = r"[A-Za-z0-9][A-Za-z0-9_.\-]*"  # a prediction name: safe in a topic, a file name and SQL output
@@ -173,6 +186,16 @@ def seed_object_poses(k: int) -> Topic:
         f"object poses in rollout seed {k}",
         "m, unit quaternion",
         FPS,
+    )
+
+
+def candidate_seed_camera(k: int) -> Topic:
+    return Topic(
+        _CANDIDATE_SEED.format(k=int(k)),
+        "candidate_seed",
+        m.RawImage,
+        f"a planning candidate's simulation rollout in seed {k}, as the planner gets it",
+        "rgb8",
     )
 
 
@@ -232,6 +255,7 @@ _FAMILIES = (
     # Only valid names: a foreign "/prediction/a b/image" is not ours (classify returns None, never raises).
     (_pattern(_PRED_CAMERA, "name", _NAME_BODY), lambda g: prediction_camera(g["name"])),
     (_pattern(_PRED_INFO, "name", _NAME_BODY), lambda g: prediction_info(g["name"])),
+    (_pattern(_CANDIDATE_SEED, "k", r"\d+"), lambda g: candidate_seed_camera(int(g["k"]))),
 )
 
 
@@ -257,6 +281,12 @@ def seed_of(name: str) -> int | None:
         if match:
             return int(match["k"])
     return None
+
+
+def candidate_seed_of(name: str) -> int | None:
+    """The seed index k of a candidate's seed clip topic, else None."""
+    match = _FAMILIES[5][0].match(name)
+    return int(match["k"]) if match else None
 
 
 def prediction_name_of(name: str) -> str | None:

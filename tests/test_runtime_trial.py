@@ -68,7 +68,9 @@ def test_a_trial_through_the_nodes_equals_the_in_process_trial(tmp_path):
     nodes (recorded from the bus as it runs) gives the same log, message for message: same topics, counts and
     times; camera, seed, prediction, plan, verdict, pose and outcome payloads byte for byte. Two known
     differences: the metadata's provenance says `runtime: bus`, and planned joint angles agree to 1e-5 rad
-    (not bit for bit) from the third chunk on (docs/runtime.md, "Known limits")."""
+    (not bit for bit) from the third chunk on (docs/runtime.md, "Known limits"). The bus also carried the live
+    view of the planning: the candidates' clips, and the planner's records at their own times (`runtime/live.py`),
+    so the recording holds those too, the records equal but for their stamps."""
     import numpy as np
 
     from vptwin_rt.planner.trial import run_trials
@@ -99,12 +101,22 @@ def test_a_trial_through_the_nodes_equals_the_in_process_trial(tmp_path):
     (bus,) = (tmp_path / "bus").glob("*.mcap")
     (recorded,) = outcome["rec"].written
     expected = _messages(local)
+    planned = {"/planner/plan", "/planner/action_chunk", "/planner/verdict", "/planner/judge_still", "/planner/vlm"}
     for path in (bus, recorded):
         got = _messages(path)
+        live = path == recorded
+        if live:
+            assert {"/planner/candidate/prediction/image", "/planner/candidate/seed/1/image"} <= set(got)
+            got = {t: v for t, v in got.items() if not t.startswith("/planner/candidate/")}
         assert sorted(got) == sorted(expected), path
         for topic, messages in expected.items():
-            assert [t for t, _ in got[topic]] == [t for t, _ in messages], (path, topic)
+            restamped = live and topic in planned
+            if not restamped:
+                assert [t for t, _ in got[topic]] == [t for t, _ in messages], (path, topic)
             for (_, a), (_, b) in zip(messages, got[topic], strict=True):
+                if restamped:
+                    a.ClearField("timestamp")
+                    b.ClearField("timestamp")
                 if topic == "/planner/action_chunk":
                     np.testing.assert_allclose(b.values, a.values, atol=1e-5, rtol=0)
                 elif topic == "/episode/meta":

@@ -40,7 +40,8 @@ class PlanConfig:
                        help="vptwin: staged, b_sim and b_vp; sim-only: SIMPACT-style whole-skill, simulation judge "
                             "only; open-loop: the --policy executed without verification (no acceptance decision)")
     policy: str | None = opt("--policy", default=None, metavar="DIR",
-                             help="open-loop: a `vptwin train-policy` checkpoint directory")
+                             help="open-loop: a `vptwin train-policy` checkpoint directory (with --bus: the policy "
+                                  "node's)")
     execution: str = opt("--execution", default="ensemble", choices=EXECUTIONS,
                          help="open-loop: temporal ensembling of every step's chunk (default, as ACT) or chunk by "
                               "chunk")
@@ -62,7 +63,7 @@ class PlanConfig:
     bus: str | None = opt("--bus", default=None, metavar="ENDPOINT", nargs="?", const=DEFAULT_BUS,
                           help="run the trials through the runtime nodes of `vptwin up` at ENDPOINT (robot, sim, "
                                "judge and, for vptwin, predictor nodes; the predictor and the judge's backend are "
-                               "then the nodes')")
+                               "then the nodes'; open-loop: robot and policy nodes)")
     session: str = opt("--session", default="default", help="bus session name with --bus", how=True)
     node_timeout: float = opt("--node-timeout", default=120.0, type=float,
                               help="seconds to wait for the nodes with --bus", how=True)
@@ -71,11 +72,15 @@ class PlanConfig:
         if self.threads is not None and self.threads < 1:
             raise VPTwinError(f"--threads must be >= 1, got {self.threads}")
         if self.planner == "open-loop":
-            if self.policy is None:
-                raise VPTwinError("--planner open-loop needs --policy DIR (a `vptwin train-policy` checkpoint)")
-            if self.bus is not None or self.critic or self.vlm.backend != "offline":
-                raise VPTwinError("--planner open-loop takes no --bus, --critic or VLM backend: it makes no "
-                                  "decision to judge")
+            if self.policy is None and self.bus is None:
+                raise VPTwinError("--planner open-loop needs --policy DIR (a `vptwin train-policy` checkpoint), or "
+                                  "--bus with a policy node")
+            if self.critic or self.vlm.backend != "offline":
+                raise VPTwinError("--planner open-loop takes no --critic or VLM backend: it makes no decision to "
+                                  "judge")
+            if self.bus is not None and self.policy is not None:
+                raise VPTwinError("--planner open-loop --bus runs the policy node's policy (`vptwin up --nodes "
+                                  "robot,policy --policy DIR`): give no --policy")
             return
         if self.policy is not None:
             raise VPTwinError("--policy is only for --planner open-loop")

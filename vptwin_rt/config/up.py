@@ -11,7 +11,7 @@ from vptwin_rt.config.common import BackendOptions
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.world import safety
 
-KINDS = ("predictor", "sim", "robot", "judge", "camera")
+KINDS = ("predictor", "sim", "robot", "judge", "camera", "policy")
 ROBOTS = ("proxy-real", "piper", "replay")  # the robot drivers, by name (`vptwin_rt/runtime/drivers.py`)
 
 
@@ -73,8 +73,8 @@ class UpConfig:
     """Runtime nodes started on the bus around a hub, each node that dies reported by name."""
 
     nodes: str = opt("--nodes", default="robot,sim,predictor,judge",
-                     help="comma list of node kinds (robot, sim, predictor, judge, camera), optionally name=kind "
-                          "(default: the first four)")
+                     help="comma list of node kinds (robot, sim, predictor, judge, camera, policy), optionally "
+                          "name=kind (default: the first four)")
     listen: tuple[str, ...] | None = opt("--listen", action="append", default=None, metavar="ENDPOINT",
                                          help=f"where the hub listens (default {DEFAULT_ENDPOINT}, loopback only; "
                                               "e.g. unixsock-stream/PATH, or tcp/0.0.0.0:7447 to accept other "
@@ -89,6 +89,8 @@ class UpConfig:
     safety: SafetyOptions = group(SafetyOptions)
     camera: str = opt("--camera", default="0",
                       help="camera nodes' source: a device index, a video file or a stream URL (default 0)")
+    policy: str | None = opt("--policy", default=None, metavar="DIR",
+                             help="policy nodes' open-loop policy: a `vptwin train-policy` checkpoint directory")
     duration: float | None = opt("--duration", type=float, default=None,
                                  help="stop after this many seconds (default: never)")
     ready_timeout: float = opt("--ready-timeout", type=float, default=300.0,
@@ -113,6 +115,7 @@ class NodeConfig:
     robot: RobotOptions = group(RobotOptions)
     safety: SafetyOptions = group(SafetyOptions)
     camera: str = opt("--camera", default="0", help="the source (camera nodes)")
+    policy: str | None = opt("--policy", default=None, metavar="DIR", help="the checkpoint (policy nodes)")
 
     def __post_init__(self) -> None:
         topics.check_name(check_wire_name(self.name, "node name"))

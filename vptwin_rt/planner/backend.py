@@ -64,6 +64,9 @@ class Verdict:
     # verdict is the same verdict whether or not its parts' scores travelled with it
     sim_score: float | None = field(default=None, compare=False)
     vp_score: float | None = field(default=None, compare=False)
+    # the backend id of the judge that gave it when that is not the trial's backend (the judge node's, read off
+    # its reply); None: the trial's own backend judged
+    judged_by: str | None = field(default=None, compare=False)
 
     def judge_scores(self) -> tuple[float, float | None]:
         """(b_sim's score, b_vp's score or None when no video was judged), the booleans where none was given."""
@@ -82,10 +85,12 @@ NOT_JUDGED = " (b_vp not judged)"  # appended to the logged feedback when no pre
 
 def verdict_message(v: Verdict, trial_id: str, substage: int, round_: int, t_ns: int,
                     backend_id: str) -> m.JudgeVerdict:
-    """A verdict as the trial log (and the judge node's reply) carries it."""
+    """A verdict as the trial log (and the judge node's reply) carries it; `backend_id` is the trial's backend,
+    which a verdict judged elsewhere (`judged_by`) does not take."""
     return m.JudgeVerdict(timestamp=m.timestamp(t_ns), trial_id=trial_id, substage=substage, round=round_,
                           b_sim=v.b_sim, b_vp=bool(v.b_vp), accepted=v.passed,
-                          feedback=v.feedback + ("" if v.b_vp is not None else NOT_JUDGED), backend_id=backend_id,
+                          feedback=v.feedback + ("" if v.b_vp is not None else NOT_JUDGED),
+                          backend_id=v.judged_by or backend_id,
                           failure_code=v.code, score=float(v.score),
                           shortfall=[] if v.shortfall is None else [float(x) for x in v.shortfall],
                           vp_judged=v.b_vp is not None)
@@ -94,7 +99,7 @@ def verdict_message(v: Verdict, trial_id: str, substage: int, round_: int, t_ns:
 def verdict_from_message(msg: m.JudgeVerdict) -> Verdict:
     feedback = msg.feedback.removesuffix(NOT_JUDGED) if not msg.vp_judged else msg.feedback
     return Verdict(msg.b_sim, msg.b_vp if msg.vp_judged else None, msg.failure_code, feedback, msg.score,
-                   list(msg.shortfall) if len(msg.shortfall) else None)
+                   list(msg.shortfall) if len(msg.shortfall) else None, judged_by=msg.backend_id or None)
 
 
 @dataclass

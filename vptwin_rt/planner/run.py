@@ -64,14 +64,23 @@ def run_plan(c: PlanConfig, progress: bool = True) -> dict[str, Any]:
 
 
 def _open_loop(c: PlanConfig, progress: bool) -> dict[str, Any]:
-    """`--planner open-loop`: the policy runs each trial without verification; only a success rate is scored."""
-    import torch
+    """`--planner open-loop`: the policy runs each trial without verification (in process, or in the policy node
+    with --bus); only a success rate is scored."""
+    if c.bus is not None:
+        from vptwin_rt.runtime.policy_trial import run_bus_policy_trials  # lazy: zenoh
 
-    torch.set_num_threads(c.threads or 1)
-    trials = run_policy_trials(c.policy, c.family, c.trials, c.out_dir, c.seed, c.placement, size=c.size,
-                               execution=c.execution, overwrite=c.overwrite, progress=progress)
+        with graceful_termination():  # SIGTERM finishes the running trial's log, flagged, instead of killing it
+            trials = run_bus_policy_trials(c.bus, c.session, c.family, c.trials, c.out_dir, c.seed, c.placement,
+                                           size=c.size, execution=c.execution, overwrite=c.overwrite,
+                                           node_timeout_s=c.node_timeout)
+    else:
+        import torch
+
+        torch.set_num_threads(c.threads or 1)
+        trials = run_policy_trials(c.policy, c.family, c.trials, c.out_dir, c.seed, c.placement, size=c.size,
+                                   execution=c.execution, overwrite=c.overwrite, progress=progress)
     scores = critic_from_logs([t.path for t in trials])
-    return {"planner": c.planner, "policy": c.policy, "trials": len(trials), "accepted": None,
+    return {"planner": c.planner, "policy": c.policy or "bus", "trials": len(trials), "accepted": None,
             "executed": len(trials), "executed_successes": sum(t.executed_success for t in trials),
             "critic": asdict(scores), "logs": _logs(trials)}
 

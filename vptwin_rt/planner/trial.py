@@ -84,6 +84,13 @@ def vlm_records(backend: PlannerBackend, trial_id: str, t_ns: int) -> list[tuple
     return out
 
 
+def chunk_message(trial_id: str, substage: int, round_: int, actions: np.ndarray, t_ns: int) -> m.ActionChunk:
+    """A candidate's chunk as the trial log (and the live bus) carries it."""
+    return m.ActionChunk(timestamp=m.timestamp(t_ns), trial_id=trial_id, substage=substage, round=round_,
+                         joint_names=list(topics.JOINT_NAMES), values=actions.astype(np.float32).ravel().tolist(),
+                         frames=len(actions), fps=topics.FPS)
+
+
 def planning_records(trial_id: str, result: PlanResult, t_ns: int, backend_id: str,
                      calls: list[tuple[topics.Topic, object]] = ()) -> list[tuple[topics.Topic, object]]:
     """Every VLM exchange (`calls`, from `vlm_records`), plan, chunk and verdict of a planning result, each verdict
@@ -91,10 +98,7 @@ def planning_records(trial_id: str, result: PlanResult, t_ns: int, backend_id: s
     out: list[tuple[topics.Topic, object]] = list(calls)
     for a in result.attempts:
         out.append((topics.PLAN, a.plan.to_message(trial_id, t_ns)))
-        out.append((topics.ACTION_CHUNK, m.ActionChunk(
-            timestamp=m.timestamp(t_ns), trial_id=trial_id, substage=a.substage, round=a.round,
-            joint_names=list(topics.JOINT_NAMES), values=a.chunk.actions.astype(np.float32).ravel().tolist(),
-            frames=len(a.chunk.actions), fps=topics.FPS)))
+        out.append((topics.ACTION_CHUNK, chunk_message(trial_id, a.substage, a.round, a.chunk.actions, t_ns)))
         out.append((topics.VERDICT, verdict_message(a.verdict, trial_id, a.substage, a.round, t_ns, backend_id)))
         out += [(topics.JUDGE_STILL, m.raw_image(img, t_ns, label)) for label, img in a.stills]
     return out

@@ -15,7 +15,7 @@ from vptwin_rt.errors import NodeDied, VPTwinError
 from vptwin_rt.predictor.interface import VPTWIN_CORE, PredictionRequest
 from vptwin_rt.runtime import services, wire
 
-PREDICTOR, SIM, ROBOT, JUDGE = "predictor", "sim", "robot", "judge"  # the node names `vptwin up` gives by default
+PREDICTOR, SIM, ROBOT, JUDGE, POLICY = "predictor", "sim", "robot", "judge", "policy"  # `vptwin up`'s node names
 DEATH_GRACE_S = 1.0  # how long an unanswered call waits for the node's token to go before calling it silent
 
 
@@ -89,7 +89,7 @@ class RuntimeClient:
             raise VPTwinError(f"runtime node {node!r}: {result.err.payload.to_string()}")
         return result.ok.payload.to_bytes()
 
-    # -- the two services --------------------------------------------------------------------------------------
+    # -- the services ------------------------------------------------------------------------------------------
     def rollout(self, trial_id: str, family: str, placement: str, variant: str, seeds: list[int],
                 size: tuple[int, int], q0: np.ndarray, prefix: np.ndarray | None, candidate: np.ndarray,
                 render: bool = True, node: str = SIM):
@@ -110,6 +110,13 @@ class RuntimeClient:
     def judge(self, trial_id: str, request, node: str = JUDGE):
         """(Verdict, VLMCall records) of the judge node for a `planner.backend.JudgeRequest`."""
         return services.read_verdict(self.call(node, topics.JUDGE_SERVICE, services.judge_request(trial_id, request)))
+
+    def policy(self, trial_id: str, step: int | None = None, frame: np.ndarray | None = None,
+               joint_state: np.ndarray | None = None, node: str = POLICY):
+        """(the policy node's PredictionInfo, its chunk (K, 14) for the observation after `step` steps; None
+        without a step)."""
+        return services.read_policy(self.call(node, topics.POLICY_SERVICE,
+                                              services.policy_request(trial_id, step, frame, joint_state)))
 
     def close(self) -> None:
         self._watch.undeclare()
@@ -141,7 +148,8 @@ class RemotePredictor:
 
 class RemoteJudge:
     """A `PlannerBackend` whose JUDGE runs in the judge node; PROPOSE, REFINE and the scene parse stay with the
-    wrapped backend. The judge's VLM exchanges come back with each verdict and are merged, in time order, with
+    wrapped backend. Each verdict keeps the judge node's backend id (`Verdict.judged_by`), which the trial log
+    records with it. The judge's VLM exchanges come back with each verdict and are merged, in time order, with
     the wrapped backend's own (`take_calls`), so the trial log holds every exchange either way."""
 
     def __init__(self, client: RuntimeClient, backend, trial_id: str, node: str = JUDGE) -> None:

@@ -11,6 +11,8 @@ liveliness token (so "alive" means "ready to serve"), and serves until SIGTERM/S
              seed-0 state of one candidate in, its verdict (and the VLM exchanges it took) out
   camera     OpenCV capture (`--camera`: a device index, a video file, a stream URL) publishing the camera
              channel at 15 Hz with capture times; frames the device drops are counted and recorded as gaps
+  policy     a queryable around the open-loop policy (`--policy` checkpoint dir): an observation and its step
+             in, the policy's action chunk out (`vptwin plan --planner open-loop --bus` closes the loop)
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from vptwin_rt.config.up import KINDS as KINDS  # the node kinds, here where the
 from vptwin_rt.config.up import NodeConfig
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime.drivers import BusRig, robot_service
-from vptwin_rt.runtime.services import serve_judge, serve_predict
+from vptwin_rt.runtime.services import serve_judge, serve_policy, serve_predict
 from vptwin_rt.runtime.simpool import SimPool
 from vptwin_rt.world.safety import ESTOP_TOPIC, EmergencyStop, estop_reason
 
@@ -151,8 +153,19 @@ def run_judge(node: Node, c: NodeConfig) -> None:
     node.serve(topics.JUDGE_SERVICE, lambda data: serve_judge(backend, data))
 
 
+def run_policy(node: Node, c: NodeConfig) -> None:
+    import torch  # lazy: torch
+
+    from vptwin_rt.policy import checkpoint  # lazy: torch
+
+    torch.set_num_threads(1)  # as `vptwin plan --planner open-loop` runs it in process
+    model, manifest = checkpoint.load(c.policy)
+    policy_id = checkpoint.policy_id(c.policy)
+    node.serve(topics.POLICY_SERVICE, lambda data: serve_policy(model, manifest, policy_id, data))
+
+
 RUN = {"predictor": run_predictor, "sim": run_sim, "robot": run_robot, "judge": run_judge,
-       "camera": run_camera}
+       "camera": run_camera, "policy": run_policy}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -2,7 +2,8 @@
 `runtime/drivers.py`) behind a queryable, every command through the safety layer (`world.safety.SafeDriver`:
 limits, workspace, watchdog, emergency stop).
 
-`reset` puts the driver in a layout and replies with the first observation; `execute` runs an action chunk,
+`reset` puts the driver in a layout and replies with the first observation (`observe`: with the current one, for
+a closed-loop controller such as the open-loop policy); `execute` runs an action chunk,
 publishing each step on the bus as it happens (camera frame, the action the driver got, joint state, object
 poses, stamped with the driver's own clock) at 15 Hz of wall time at most (the proxy-real world may be slower
 on a busy machine), then acknowledges with the executed episode's outcome (none where the driver measures no
@@ -89,12 +90,14 @@ class RobotService:
             raise VPTwinError(f"robot: {cmd.op!r} before a reset")
         if cmd.op == "hold":
             return self._ack(cmd, [self._publish(self.obs, self.obs.joint_state)])
+        if cmd.op == "observe":  # a closed-loop controller's next input: nothing commanded, nothing published
+            return self._observation(cmd)
         if cmd.op == "execute":
             chunks = [msg for t, msg in items if t is topics.ACTION_CHUNK]
             if len(chunks) != 1:
                 raise VPTwinError("robot: execute needs one ActionChunk")
             return self._execute(cmd, _rows(chunks[0].values, "robot chunk"))
-        raise VPTwinError(f"robot: unknown op {cmd.op!r} (reset, execute, hold)")
+        raise VPTwinError(f"robot: unknown op {cmd.op!r} (reset, execute, hold, observe)")
 
     def open(self, size: tuple[int, int] | None = None) -> None:
         """Make the driver now (a driver for the node's life: a real rig connects here)."""
@@ -113,7 +116,11 @@ class RobotService:
         layout = make_layout(cmd.family, cmd.placement, cmd.variant or None)
         self.obs = self._fit(self.driver.reset(layout, seed=int(cmd.seed)))
         self._cmd, self._samples = cmd, []
-        return wire.encode([(topics.ROBOT_ACK, m.RobotAck(trial_id=cmd.trial_id, op="reset", time_ns=self.obs.time_ns)),
+        return self._observation(cmd)
+
+    def _observation(self, cmd: m.RobotCommand) -> bytes:
+        """The acknowledgement with the current observation."""
+        return wire.encode([(topics.ROBOT_ACK, m.RobotAck(trial_id=cmd.trial_id, op=cmd.op, time_ns=self.obs.time_ns)),
                             *observation_items(self.obs)])
 
     def _fit(self, obs):

@@ -12,7 +12,7 @@ import numpy as np
 
 from schemas import messages as m
 from schemas import topics
-from schemas.codec import image_array
+from schemas.codec import encode_joint_states, image_array, joint_vector
 from schemas.records import PredictionOptions
 from vptwin_rt.errors import SchemaError, VPTwinError
 from vptwin_rt.predictor.interface import PredictionRequest, Predictor
@@ -194,6 +194,57 @@ class RolloutService:
     def close(self) -> None:
         self.close_twin()
         shutil.rmtree(self._dir, ignore_errors=True)
+
+
+# -- the open-loop policy ------------------------------------------------------------------------------------
+POLICY_STREAM = "policy"  # the PredictionInfo a policy node's reply names its policy with
+
+
+def policy_request(trial_id: str, step: int | None = None, frame: np.ndarray | None = None,
+                   joint_state: np.ndarray | None = None) -> bytes:
+    """The chunk for the observation after `step` steps (its frame and joint state); no step: only which policy
+    the node serves."""
+    head = m.RobotAck(trial_id=trial_id, op="describe" if step is None else "act", steps=step or 0)
+    items: list = [(topics.POLICY_SERVICE, head)]
+    if step is not None:
+        items += [(topics.CAMERA, m.raw_image(frame)),
+                  (topics.JOINT_STATE, encode_joint_states(0, joint_state, topics.JOINT_STATE.name))]
+    return wire.encode(items)
+
+
+def serve_policy(model, manifest: dict, policy_id: str, data: bytes) -> bytes:
+    """The policy node's answer: which policy it is (id, family, config), and for `act` the chunk the model
+    predicts for the observation (float32, the model's own precision)."""
+    import torch  # lazy: torch
+
+    items = wire.decode_batch(data)
+    head = _head(items, topics.POLICY_SERVICE)
+    info = m.PredictionInfo(name=POLICY_STREAM, model_id=policy_id, options={
+        "family": str(manifest.get("family")), "config": json.dumps(model.config.to_dict(), sort_keys=True)})
+    out: list = [(topics.prediction_info(POLICY_STREAM), info)]
+    if head.op == "act":
+        frames = [image_array(msg, t.name) for t, msg in items if t is topics.CAMERA]
+        states = [joint_vector(msg, t.name, np.float32) for t, msg in items if t is topics.JOINT_STATE]
+        if len(frames) != 1 or len(states) != 1:
+            raise SchemaError("policy request: expected one camera frame and one joint state")
+        chunk = model.predict(torch.from_numpy(np.array(frames[0]))[None], torch.from_numpy(states[0])[None],
+                              torch.tensor([int(head.steps)]))[0].numpy()
+        out.append((topics.ACTION_CHUNK, m.ActionChunk(trial_id=head.trial_id, joint_names=list(topics.JOINT_NAMES),
+                                                       values=chunk.ravel().tolist(), frames=len(chunk),
+                                                       fps=topics.FPS)))
+    elif head.op != "describe":
+        raise VPTwinError(f"policy: unknown op {head.op!r} (act, describe)")
+    return wire.encode(out)
+
+
+def read_policy(data: bytes) -> tuple[m.PredictionInfo, np.ndarray | None]:
+    """(which policy, the chunk (K, 14) or None for `describe`) of a policy node's reply."""
+    items = wire.decode_batch(data)
+    infos = [msg for t, msg in items if t.name == topics.prediction_info(POLICY_STREAM).name]
+    chunks = [msg for t, msg in items if t is topics.ACTION_CHUNK]
+    if len(infos) != 1 or len(chunks) > 1:
+        raise SchemaError("policy reply: expected the policy's info and at most one chunk")
+    return infos[0], _rows(chunks[0].values, "policy reply") if chunks else None
 
 
 # -- judging -------------------------------------------------------------------------------------------------

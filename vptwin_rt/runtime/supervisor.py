@@ -39,18 +39,23 @@ class NodeSpec:
 
 
 def parse_nodes(text: str, predictor: str = "copy-last", workers: int = 1, judge: tuple[str, ...] = (),
-                robot: tuple[str, ...] = (), camera: str = "0", operator: bool = False) -> list[NodeSpec]:
+                robot: tuple[str, ...] = (), camera: str = "0", operator: bool = False,
+                policy: str | None = None) -> list[NodeSpec]:
     """`predictor,sim` or `name=kind,...` into node specs; `judge`, `robot`: the judge nodes' backend arguments,
     the robot nodes' driver and safety arguments; `camera`: the camera nodes' source; `operator`: the robot
-    nodes read the terminal (a real rig's operator confirms each layout there)."""
+    nodes read the terminal (a real rig's operator confirms each layout there); `policy`: the policy nodes'
+    checkpoint."""
     specs = []
     for item in filter(None, (s.strip() for s in text.split(","))):
         name, _, kind = item.partition("=")
         kind = kind or name
         if kind not in KINDS:
             raise VPTwinError(f"node kind {kind!r} is not one of {', '.join(KINDS)}")
+        if kind == "policy" and not policy:
+            raise VPTwinError("a policy node needs --policy DIR (a `vptwin train-policy` checkpoint)")
         options = {"predictor": ("--predictor", predictor), "sim": ("--workers", str(workers)),
-                   "judge": tuple(judge), "robot": tuple(robot), "camera": ("--camera", camera)}[kind]
+                   "judge": tuple(judge), "robot": tuple(robot), "camera": ("--camera", camera),
+                   "policy": ("--policy", str(policy))}[kind]
         specs.append(NodeSpec(topics.check_name(check_wire_name(name, "node name")), kind, options,
                               stdin=operator and kind == "robot"))
     if not specs or len({s.name for s in specs}) != len(specs):

@@ -4,9 +4,10 @@ The same staged planner as `vptwin plan` (propose -> IK -> rollouts -> predict -
 rollouts computed by the sim pool (`RemoteTwin`), the predictions by the predictor node (`RemotePredictor`),
 every verdict by the judge node (`RemoteJudge`) and the trajectory executed by the robot node; PROPOSE and
 REFINE (the planner backend) run here. The trial log is opened when the trial starts, so a node that dies
-mid-trial leaves a finished log whose metadata says which node died and when (`provenance.stopped`); the
-planning records and the episode framing also go onto the bus, so `vptwin bus record` captures a running trial
-and `vptwin view --bus` shows it.
+mid-trial leaves a finished log whose metadata says which node died and when (`provenance.stopped`). The episode
+framing and the trial outcome go onto the bus, and so, as the planner makes them, do its plans, chunks, seed
+clips, predicted frames and verdicts (`runtime/live.py`), so `vptwin bus record` captures a running trial and
+`vptwin view --bus` shows it.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from vptwin_rt.planner.backend import PlannerBackend
 from vptwin_rt.planner.loop import plan_staged
 from vptwin_rt.planner.trial import NOT_EXECUTED, TrialSummary, planning_records, trial_name, trial_setup, vlm_records
 from vptwin_rt.runtime.client import RemoteJudge, RemotePredictor, RuntimeClient
+from vptwin_rt.runtime.live import LivePlanning
 from vptwin_rt.runtime.remote_twin import RemoteTwin
 
 
@@ -79,19 +81,21 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
                                                 variant=variant, seed=trial_seed, width=size, height=size))
             ((t0, i0, _, q0, _),) = _steps(reply)
             publisher.put(meta_topic.name, meta_topic.schema_name, t0, meta.to_proto(t0).SerializeToString(), "start")
-            predictor = RemotePredictor(client, require_family=family if require_core else None) \
+            live = LivePlanning(publisher, trial_id, t0, backend.backend_id)
+            predictor = live.predictor(RemotePredictor(client, require_family=family if require_core else None)) \
                 if planner == "vptwin" else None
             backend = RemoteJudge(client, backend, trial_id)
-            result = plan_staged(backend, predictor, family, variant, i0, q0, trial_id, trial_seed, out / "twins",
-                                 planner, critic, seeds, (size, size), kin, twin_factory=partial(RemoteTwin, client),
-                                 note=note, strips=strips)
+            result = plan_staged(live.backend(backend), predictor, family, variant, i0, q0, trial_id, trial_seed,
+                                 out / "twins", planner, critic, seeds, (size, size), kin,
+                                 twin_factory=live.twin_factory(partial(RemoteTwin, client)), note=note, strips=strips)
             writer.meta.provenance.update({"predictor": predictor.model_id if predictor else "",
                                            "reconstructed_slot": result.slot,
                                            "accepted": str(result.accepted).lower(), "rejection": result.rejection})
             calls = vlm_records(backend, trial_id, t0)
-            for topic, msg in planning_records(trial_id, result, t0, backend.backend_id, calls):
+            records = planning_records(trial_id, result, t0, backend.backend_id, calls)
+            for topic, msg in records:
                 writer.add_message(topic, t0, msg)
-                publisher.put(topic.name, topic.schema_name, t0, msg.SerializeToString(deterministic=True))
+            live.records((t, msg) for t, msg in records if t in (topics.VLM_CALL, topics.JUDGE_STILL))  # the rest: live
             executed = result.actions is not None
             if executed:
                 chunk = m.ActionChunk(trial_id=trial_id, joint_names=list(topics.JOINT_NAMES), fps=topics.FPS,

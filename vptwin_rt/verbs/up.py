@@ -9,10 +9,11 @@ from vptwin_rt.cli import verb
 from vptwin_rt.config import to_argv
 from vptwin_rt.config.up import UpConfig
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.policy.checkpoint import read_manifest
 
 
-@verb("up", help="Start runtime nodes (robot, sim pool, predictor, judge, camera) on the bus; report a node that "
-                 "dies",
+@verb("up", help="Start runtime nodes (robot, sim pool, predictor, judge, camera, policy) on the bus; report a "
+                 "node that dies",
       config=UpConfig)
 def up(c: UpConfig) -> int:
     from vptwin_rt.runtime.drivers import DRIVERS, check  # lazy: zenoh
@@ -20,13 +21,15 @@ def up(c: UpConfig) -> int:
 
     specs = parse_nodes(c.nodes, c.predictor, c.workers, tuple(to_argv(c.vlm)),
                         tuple(to_argv(c.robot) + to_argv(c.safety)), c.camera,
-                        operator=DRIVERS[c.robot.robot].operator)
+                        operator=DRIVERS[c.robot.robot].operator, policy=c.policy)
     if any(s.kind == "robot" for s in specs):
         check(c.robot)  # a driver that cannot start: one line before any node starts
     if any(s.kind == "camera" for s in specs):
         from vptwin_rt.runtime.camera import open_camera  # lazy: cv2
 
         open_camera(c.camera)[0].release()  # a camera that does not open: one line before any node starts
+    if any(s.kind == "policy" for s in specs):
+        read_manifest(c.policy)  # not a policy checkpoint: one line before any node starts
     listen = c.listen_endpoints()
     with graceful_termination():
         try:

@@ -2,14 +2,17 @@
 
 Entity paths are the topic names, as Rerun's own MCAP import names them (`rerun episode.mcap` and
 `vptwin view episode.mcap` put the camera at the same `/camera/third_view/image`): images on their image
-topics, 14 scalars on `/robot/action` and `/robot/joint_state`, judge verdicts as a text log on
-`/planner/verdict`, metadata as markdown on `/episode/meta`. With several episodes, each gets its own subtree
-`/<episode id>/...` (derived logs join their source episode's subtree), so episodes never overlay.
+topics, 14 scalars on `/robot/action` and `/robot/joint_state`, plans, chunks and judge verdicts as text logs on
+`/planner/plan`, `/planner/action_chunk` and `/planner/verdict`, metadata as markdown on `/episode/meta`. With
+several episodes, each gets its own subtree `/<episode id>/...` (derived logs join their source episode's
+subtree), so episodes never overlay.
 Timelines: `frame` (index in the episode) and `log_time` (the log's nanosecond timestamps).
 
 The blueprint is built from the topics actually present (or, live, seen so far), and shows nothing else: the real
 camera, the seed clips as a grid, the main models' predictions beside the ground truth with the other streams in a
-tab of their own, one PSNR plot of every stream, the two 14-series plots and the verdict log.
+tab of their own, one PSNR plot of every stream, a running trial's candidates (predicted frames and seed clips,
+`/planner/candidate/...`) in a grid beside the real camera, the two 14-series plots, the plan log and the verdict
+log.
 
 A prediction log shown with its source episode (`source=`) gets the source's real frames, actions and joint
 states in the same subtree, on the source's frame indexes, and each prediction stream its per-frame PSNR
@@ -46,13 +49,13 @@ from vptwin_rt.errors import SchemaError, VPTwinError
 
 APP_ID = "vptwin"
 SERIES_TOPICS = (topics.ACTION.name, topics.JOINT_STATE.name)
+TEXT_TOPICS = (topics.PLAN, topics.ACTION_CHUNK, topics.VERDICT)  # shown as text logs
 
 
 def entity_for(topic_name: str, prefix: str = "") -> str | None:
     """The Rerun entity path of a viewable registry topic (None: not shown)."""
     topic = _classify(topic_name)
-    if topic is None or not (topic.schema is m.RawImage or topic_name in SERIES_TOPICS
-                             or topic is topics.VERDICT):
+    if topic is None or not (topic.schema is m.RawImage or topic_name in SERIES_TOPICS or topic in TEXT_TOPICS):
         return None
     return prefix + topic_name
 
@@ -82,6 +85,7 @@ def episode_views(topic_names: Iterable[str], prefix: str = "", name: str = "") 
     seeds = sorted({k for n in names if (k := topics.seed_of(n)) is not None and n == topics.seed_camera(k).name})
     seed_grid = rrb.Grid(*real, *(rrb.Spatial2DView(origin=prefix + topics.seed_camera(k).name, name=f"seed {k}")
                                   for k in seeds), name="simulation seeds")
+    candidates = _candidate_grid(names, prefix, real)
     predictions = sorted({p for n in names if (p := _prediction_name(n)) and n == topics.prediction_camera(p).name})
     main = [p for p in MAIN_MODELS if p in predictions] or predictions
     others = [p for p in predictions if p not in main]
@@ -92,25 +96,43 @@ def episode_views(topic_names: Iterable[str], prefix: str = "", name: str = "") 
 
     if predictions:
         tabs = [grid(main, "main models")] + ([grid(others, "training seeds and ablations")] if others else []) \
-            + ([seed_grid] if seeds else [])
+            + ([seed_grid] if seeds else []) + ([candidates] if candidates else [])
         cameras = tabs[0] if len(tabs) == 1 else rrb.Tabs(*tabs)
         series = [f"+ {prefix}{psnr_entity(p)}" for p in predictions if psnr_entity(p) in names]
         if series:
             cameras = rrb.Vertical(cameras, rrb.TimeSeriesView(origin=prefix or "/", contents=series,
                                                                name="PSNR against the ground truth (dB)"),
                                    row_shares=[3, 1])
-    elif seeds:
-        cameras = seed_grid
+    elif seeds and candidates:
+        cameras = rrb.Tabs(seed_grid, candidates)
+    elif seeds or candidates:
+        cameras = seed_grid if seeds else candidates
     else:
         cameras = rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="real camera")
-    side = [view for topic, view in (
-        (topics.ACTION.name, rrb.TimeSeriesView(origin=prefix + topics.ACTION.name, name="action")),
-        (topics.JOINT_STATE.name, rrb.TimeSeriesView(origin=prefix + topics.JOINT_STATE.name, name="joint state")),
-        (topics.VERDICT.name, rrb.TextLogView(origin=prefix + topics.VERDICT.name, name="verdicts")))
-        if topic in names]
+    plans = [f"+ {prefix}{t.name}" for t in (topics.PLAN, topics.ACTION_CHUNK) if t.name in names]
+    side = [view for shown, view in (
+        (topics.ACTION.name in names, rrb.TimeSeriesView(origin=prefix + topics.ACTION.name, name="action")),
+        (topics.JOINT_STATE.name in names,
+         rrb.TimeSeriesView(origin=prefix + topics.JOINT_STATE.name, name="joint state")),
+        (bool(plans), rrb.TextLogView(origin=prefix or "/", contents=plans, name="plans and chunks")),
+        (topics.VERDICT.name in names, rrb.TextLogView(origin=prefix + topics.VERDICT.name, name="verdicts")))
+        if shown]
     if not side:
         return rrb.Horizontal(cameras, name=name or None)
     return rrb.Horizontal(cameras, rrb.Vertical(*side), column_shares=[3, 2], name=name or None)
+
+
+def _candidate_grid(names: set[str], prefix: str, real: list) -> rrb.Grid | None:
+    """A running trial's candidates (`vptwin plan --bus`): the real camera, the predicted frames and the seed
+    clips of the candidate being tried, in one grid; None when the topics hold none of them."""
+    seeds = sorted({k for n in names if (k := topics.candidate_seed_of(n)) is not None})
+    predicted = [rrb.Spatial2DView(origin=prefix + topics.CANDIDATE_PREDICTION.name, name="candidate predicted")
+                 ] if topics.CANDIDATE_PREDICTION.name in names else []
+    if not (seeds or predicted):
+        return None
+    return rrb.Grid(*real, *predicted, *(rrb.Spatial2DView(origin=prefix + topics.candidate_seed_camera(k).name,
+                                                           name=f"candidate seed {k}") for k in seeds),
+                    name="planning candidates")
 
 
 def psnr_entity(prediction: str) -> str:
@@ -197,11 +219,11 @@ def _log_topic(rec: rr.RecordingStream, log: EpisodeLog, name: str, prefix: str,
     elif schema is m.JointStates:
         values = np.stack([joint_vector(r, name) for r in rows]).astype(np.float64)
         rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
-    elif schema is m.JudgeVerdict:
+    else:  # the planner's records, as text
         for t, fi, r in zip(t_arr, frame_idx, rows):
             rec.set_time("frame", sequence=int(fi))
             rec.set_time("log_time", timestamp=np.datetime64(int(t), "ns"))
-            rec.log(entity, _verdict_log(r))
+            rec.log(entity, _text_log(r))
     counts[entity] = len(rows)
 
 
@@ -221,18 +243,27 @@ def _log_psnr(rec: rr.RecordingStream, log: EpisodeLog, source: EpisodeLog, name
     return len(times)
 
 
-def _verdict_log(r: m.JudgeVerdict) -> rr.TextLog:
+def _text_log(r) -> rr.TextLog:
+    """A plan, chunk or verdict as one line of its text log."""
+    where = f"substage {r.substage} round {r.round}"
+    if isinstance(r, m.SymbolicPlan):
+        return rr.TextLog(f"{where}: {' | '.join(r.steps)}" + (f" — {r.rationale}" if r.rationale else ""))
+    if isinstance(r, m.ActionChunk):
+        return rr.TextLog(f"{where}: chunk of {r.frames} actions ({r.frames / (r.fps or topics.FPS):.2f} s)")
     level = rr.TextLogLevel.INFO if r.accepted else rr.TextLogLevel.WARN
-    return rr.TextLog(f"substage {r.substage} round {r.round}: b_sim={r.b_sim} b_vp={r.b_vp} accepted={r.accepted}"
-                      f" — {r.feedback}", level=level)
+    return rr.TextLog(f"{where}: b_sim={r.b_sim} b_vp={r.b_vp} accepted={r.accepted} [{r.backend_id}] — "
+                      f"{r.feedback}", level=level)
 
 
 class LiveView:
     """Logs bus samples into Rerun as they arrive (`vptwin view --bus`); the blueprint follows the topics seen,
-    so seed and prediction views appear when their first frame does."""
+    so seed, prediction and candidate views appear when their first frame does. Timelines: `log_time` (each
+    sample's stamp, its publisher's clock), `frame` (the sample's index on its topic) and `received` (the viewer's
+    wall clock on arrival: the order the bus carried them, whatever clock each publisher keeps)."""
 
     def __init__(self, rec: rr.RecordingStream, send_blueprint: Callable[[rrb.Blueprint], None] | None = None) -> None:
         self.rec = rec
+        rec.set_log_time_enabled(False)  # `log_time` is each sample's stamp, not the viewer's clock
         self.frame_of: dict[str, int] = {}
         self.seen: set[str] = {topics.CAMERA.name}
         self._send_blueprint = send_blueprint or rec.send_blueprint
@@ -258,12 +289,26 @@ class LiveView:
         self.frame_of[topic_name] = index + 1
         self.rec.set_time("frame", sequence=index)
         self.rec.set_time("log_time", timestamp=np.datetime64(int(t_ns), "ns"))
+        self.rec.set_time("received", timestamp=np.datetime64(time.time_ns(), "ns"))
         if isinstance(msg, m.RawImage):
             self.rec.log(entity, rr.Image(image_array(msg, topic_name)))
         elif isinstance(msg, m.JointStates):
             self.rec.log(entity, rr.Scalars(joint_vector(msg, topic_name).astype(np.float64)))
-        elif isinstance(msg, m.JudgeVerdict):
-            self.rec.log(entity, _verdict_log(msg))
+        else:
+            self.rec.log(entity, _text_log(msg))
+
+
+    def show(self, session_name: str, sample) -> None:
+        """One bus sample of session `session_name`, at its stamp's time."""
+        name = topic_of(session_name, str(sample.key_expr))
+        try:
+            topic = topics.classify(name)
+            if topic is None:
+                return
+            msg = decode(topic.schema_name, sample.payload.to_bytes(), name)
+            self.on_sample(name, Stamp.from_sample(sample).t_ns, msg)
+        except (ValueError, SchemaError) as exc:  # one bad sample must not end a live view
+            print(f"skipped {name}: {exc}", file=sys.stderr)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -278,6 +323,7 @@ def view(paths: Sequence[Path], *, save: Path | None = None, spawn: bool = False
     (given too, at its recorded path, or found under the `sources` folders); `on_log(path, rows per entity)`
     after each log."""
     rec = rr.RecordingStream(APP_ID, recording_id=save.stem if save else None)
+    rec.set_log_time_enabled(False)  # `log_time` is the logs' own time, not the wall clock's at logging
     logs = [open_log(p) for p in paths]
     found = _prediction_sources(logs, list(sources))
     # One log: entity paths exactly as Rerun's MCAP import names them. Several: one subtree per episode
@@ -365,18 +411,6 @@ def _view_bus(rec: rr.RecordingStream, endpoint: str, session_name: str, duratio
                         break
                     sample = inbox.get(timeout=left)
                     if sample is not None:
-                        _show(live, session_name, sample)
+                        live.show(session_name, sample)
             except KeyboardInterrupt:
                 pass
-
-
-def _show(live: LiveView, session_name: str, sample) -> None:
-    name = topic_of(session_name, str(sample.key_expr))
-    try:
-        topic = topics.classify(name)
-        if topic is None:
-            return
-        live.on_sample(name, Stamp.from_sample(sample).t_ns, decode(topic.schema_name, sample.payload.to_bytes(),
-                                                                     name))
-    except (ValueError, SchemaError) as exc:  # one bad sample must not end a live view
-        print(f"skipped {name}: {exc}", file=sys.stderr)
