@@ -61,7 +61,7 @@ def recover(src: str | os.PathLike, dst: str | os.PathLike, *, overwrite: bool =
         raise VPTwinError(f"{dst}: output must differ from the input")
 
     report = RecoveryReport()
-    records, damaged_at = _readable_records(data)
+    records, damaged_at = readable_records(data)
     if damaged_at is not None:
         _count_damaged_tail(data, damaged_at, report)
     cutoff = _last_complete_step(records)
@@ -122,7 +122,7 @@ def _write_recovered(tmp: Path, records: list, cutoff: int | None, report: Recov
         os.fsync(out.fileno())
 
 
-def _readable_records(data: bytes) -> tuple[list, int | None]:
+def readable_records(data: bytes) -> tuple[list, int | None]:
     """Every record up to the first damage, and the byte offset of that damage (None if the file is whole)."""
     stream = io.BytesIO(data)
     records: list = []

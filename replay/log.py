@@ -22,7 +22,7 @@ from schemas import codec, topics
 from schemas import messages as m
 from schemas.codec import decode, image_array, joint_vector  # noqa: F401  (re-exported: replay.log's readers)
 from schemas.errors import LogFormatError, SchemaError
-from schemas.records import METADATA_RECORD, EpisodeMeta, SeedParams
+from schemas.records import METADATA_RECORD, UNLABELLED, EpisodeMeta, OutcomeLabel, SeedParams, label_for
 
 
 def check_mcap_file(path: Path) -> None:
@@ -261,10 +261,19 @@ class EpisodeLog:
         """All typed records of a (non-image) topic: plans, verdicts, trial outcomes..."""
         return [(t, msg) for _, t, msg in self.messages([topic.name])]
 
+    def labels(self) -> list[OutcomeLabel]:
+        """The outcome labels of the log (`/episode/label`), in the order they were made."""
+        if topics.OUTCOME_LABEL.name not in self.channels:
+            return []
+        return [OutcomeLabel.from_proto(msg) for _, msg in self.records(topics.OUTCOME_LABEL)]
+
     def trial_outcomes(self) -> list[tuple[int, m.TrialOutcome]]:
         """(t_ns, outcome) of every planning trial in the log, or SchemaError: at least one, each with its own
-        non-empty trial_id. The one reader of trial outcomes (eval's critic tables, `vptwin plan --critic`)."""
-        records = self.records(topics.TRIAL_OUTCOME)
+        non-empty trial_id. The one reader of trial outcomes (eval's critic tables, `vptwin plan --critic`). An
+        outcome nobody measured (failure mode `unlabelled`: a real rig) reads as its label says, where it has
+        one; without one it stays `unlabelled`, for the caller to leave out of any score."""
+        labels = self.labels()
+        records = [(t, _labelled(msg, labels)) for t, msg in self.records(topics.TRIAL_OUTCOME)]
         if not records:
             raise SchemaError(f"{self.path}: no {topics.TRIAL_OUTCOME.name} record (not a finished planning trial)")
         seen: set[str] = set()
@@ -321,6 +330,11 @@ class EpisodeLog:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _labelled(outcome: m.TrialOutcome, labels: list[OutcomeLabel]) -> m.TrialOutcome:
+    label = label_for(labels, outcome.trial_id) if outcome.failure_mode == UNLABELLED else None
+    return outcome if label is None else label.apply(outcome)
 
 
 def open_log(path: str | os.PathLike, *, require_meta: bool = True) -> EpisodeLog:

@@ -231,14 +231,43 @@ _V1_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
 PACKAGE = "vptwin.v1"
 
 
-def _build_v1_file() -> descriptor_pb2.FileDescriptorProto:
+# Messages added after recordings' bytes were pinned live in a file of their own: every log stores the whole file
+# of each schema it uses, so a message added to `_V1_MESSAGES` would change every recording (and its hash).
+_RIG_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
+    # Who or what decided an episode's (or a trial's) outcome where no object poses measure it (a real rig):
+    # `by` is operator or vlm; `labeller` names them (the operator's name, the backend's id).
+    "OutcomeLabel": [
+        ("timestamp", "timestamp", False),
+        ("trial_id", "string", False),  # "" for a recording
+        ("success", "bool", False),
+        ("failure_mode", "string", False),
+        ("by", "string", False),
+        ("labeller", "string", False),
+        ("reason", "string", False),
+        ("wall_time_ns", "int64", False),  # unix time the label was made
+    ],
+    # Control messages on the bus (`vptwin bus estop`, the operator's go): any sample on their keys acts, so a
+    # payload that does not decode still stops the robot or confirms the layout.
+    "EmergencyStop": [
+        ("timestamp", "timestamp", False),
+        ("reason", "string", False),
+    ],
+    "LayoutReady": [
+        ("timestamp", "timestamp", False),
+        ("operator", "string", False),
+    ],
+}
+_FILES = {"vptwin/v1/records.proto": _V1_MESSAGES, "vptwin/v1/rig.proto": _RIG_MESSAGES}
+
+
+def _build_file(file_name: str, messages: dict) -> descriptor_pb2.FileDescriptorProto:
     fdp = descriptor_pb2.FileDescriptorProto(
-        name="vptwin/v1/records.proto",
+        name=file_name,
         package=PACKAGE,
         syntax="proto3",
         dependency=["google/protobuf/timestamp.proto"],
     )
-    for message_name, fields in _V1_MESSAGES.items():
+    for message_name, fields in messages.items():
         msg = fdp.message_type.add(name=message_name)
         for number, (field, kind, repeated) in enumerate(fields, start=1):
             label = _F.LABEL_REPEATED if repeated else _F.LABEL_OPTIONAL
@@ -260,11 +289,13 @@ def _build_v1_file() -> descriptor_pb2.FileDescriptorProto:
 
 def _register_v1() -> dict[str, type[Message]]:
     pool = descriptor_pool.Default()
-    try:
-        pool.FindFileByName("vptwin/v1/records.proto")
-    except KeyError:
-        pool.Add(_build_v1_file())
-    return {name: GetMessageClass(pool.FindMessageTypeByName(f"{PACKAGE}.{name}")) for name in _V1_MESSAGES}
+    for file_name, messages in _FILES.items():
+        try:
+            pool.FindFileByName(file_name)
+        except KeyError:
+            pool.Add(_build_file(file_name, messages))
+    return {name: GetMessageClass(pool.FindMessageTypeByName(f"{PACKAGE}.{name}"))
+            for messages in _FILES.values() for name in messages}
 
 
 _V1 = _register_v1()
@@ -283,6 +314,9 @@ JudgeRequest = _V1["JudgeRequest"]
 RobotCommand = _V1["RobotCommand"]
 RobotAck = _V1["RobotAck"]
 VLMCall = _V1["VLMCall"]
+OutcomeLabel = _V1["OutcomeLabel"]
+EmergencyStop = _V1["EmergencyStop"]
+LayoutReady = _V1["LayoutReady"]
 
 # Every message class a channel may carry, by its full schema name.
 BY_SCHEMA_NAME: dict[str, type[Message]] = {
@@ -327,12 +361,15 @@ __all__ = [
     "BY_SCHEMA_NAME",
     "ActionChunk",
     "BusGap",
+    "EmergencyStop",
     "EpisodeMetaMsg",
     "FrameTransform",
     "FrameTransforms",
     "JointState",
     "JointStates",
     "JudgeVerdict",
+    "LayoutReady",
+    "OutcomeLabel",
     "PredictRequest",
     "PredictionInfo",
     "Quaternion",

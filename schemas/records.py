@@ -350,3 +350,61 @@ class PredictionOptions:
             kwargs["train_seed"] = int(named.group(1)) if named else None
             kwargs.pop("stage1_seed", None)
         return cls(**kwargs)
+
+
+# -- outcome labels: where no object poses measure an outcome (a real rig), someone says it ------------------
+UNLABELLED = "unlabelled"  # a TrialOutcome's failure_mode (and a recording's) while nobody has said the outcome
+LABELLERS: tuple[str, ...] = ("operator", "vlm")
+
+
+@dataclass(frozen=True)
+class OutcomeLabel:
+    """An outcome someone decided (`/episode/label`): success or failure, by whom (`by`: operator or vlm) and
+    their name (`labeller`: the operator's, or the VLM backend's id), of one trial (`trial_id`) or, with "",
+    of the episode the log holds. Written at the end of a trial or recording, or afterwards by `vptwin label`;
+    `EpisodeLog.trial_outcomes` and the metadata's outcome read it in place of an outcome nobody measured."""
+
+    success: bool
+    by: str
+    labeller: str = ""
+    failure_mode: str = ""  # a failure's kind, where the labeller names one
+    reason: str = ""
+    trial_id: str = ""
+    wall_time_ns: int = 0
+
+    def __post_init__(self) -> None:
+        if self.by not in LABELLERS:
+            raise SchemaError(f"an outcome label is made by {' or '.join(LABELLERS)}, not {self.by!r}")
+        if self.success and self.failure_mode:
+            raise SchemaError(f"a success has no failure mode (got {self.failure_mode!r})")
+
+    @property
+    def outcome(self) -> str:
+        """The metadata's outcome this label gives."""
+        return "success" if self.success else "failure"
+
+    def to_proto(self, t_ns: int = 0) -> m.OutcomeLabel:
+        return m.OutcomeLabel(timestamp=m.timestamp(t_ns), trial_id=self.trial_id, success=self.success,
+                              failure_mode=self.failure_mode, by=self.by, labeller=self.labeller, reason=self.reason,
+                              wall_time_ns=self.wall_time_ns)
+
+    @classmethod
+    def from_proto(cls, msg: m.OutcomeLabel) -> OutcomeLabel:
+        return cls(success=msg.success, by=msg.by, labeller=msg.labeller, failure_mode=msg.failure_mode,
+                   reason=msg.reason, trial_id=msg.trial_id, wall_time_ns=msg.wall_time_ns)
+
+    def apply(self, outcome: m.TrialOutcome) -> m.TrialOutcome:
+        """`outcome` (an unlabelled trial's) with this label's success and failure mode."""
+        out = type(outcome)()
+        out.CopyFrom(outcome)
+        out.executed_success, out.failure_mode = self.success, self.failure_mode
+        return out
+
+
+def label_for(labels: Iterable[OutcomeLabel], trial_id: str) -> OutcomeLabel | None:
+    """The latest label of `trial_id` (a label with no trial id labels every trial of its log)."""
+    found = None
+    for label in labels:
+        if label.trial_id in (trial_id, ""):
+            found = label
+    return found

@@ -93,6 +93,10 @@ JUDGE_STILL = Topic(
 VLM_CALL = Topic(
     "/planner/vlm", "vlm_call", m.VLMCall, "VLM request / reply exchanges (call, model, prompt, reply, latency, error)"
 )
+OUTCOME_LABEL = Topic(
+    "/episode/label", "outcome_label", m.OutcomeLabel,
+    "the outcome where no object poses measure it (a real rig): success or failure, labelled by the operator or a VLM",
+)
 BUS_GAP = Topic(
     "/bus/gap", "bus_gap", m.BusGap, "messages the bus recorder did not receive (sequence gap, publisher restart)"
 )
@@ -113,6 +117,13 @@ ROBOT_ACK = Topic("/robot/ack", "robot_ack", m.RobotAck, "robot acknowledgement 
 ROLLOUT_STATE = Topic(
     "/sim/rollout_state", "rollout_state", m.RolloutState, "seed-0 twin state along a rollout (what b_sim reads)"
 )
+# Control messages to the robot node: any sample on their keys acts (`vptwin bus estop`, the operator's go).
+ESTOP = Topic(
+    "/safety/estop", "estop", m.EmergencyStop, "emergency stop: every robot node holds, then disables its driver"
+)
+LAYOUT_READY = Topic(
+    "/operator/layout_ready", "layout_ready", m.LayoutReady, "the operator has set out the layout a reset asked for"
+)
 
 STATIC_TOPICS: tuple[Topic, ...] = (
     CAMERA,
@@ -126,6 +137,7 @@ STATIC_TOPICS: tuple[Topic, ...] = (
     TRIAL_OUTCOME,
     JUDGE_STILL,
     VLM_CALL,
+    OUTCOME_LABEL,
     BUS_GAP,
     ROLLOUT_SERVICE,
     PREDICT_SERVICE,
@@ -133,6 +145,8 @@ STATIC_TOPICS: tuple[Topic, ...] = (
     JUDGE_SERVICE,
     ROBOT_ACK,
     ROLLOUT_STATE,
+    ESTOP,
+    LAYOUT_READY,
 )
 
 _SEED_CAMERA = "/sim/seed/{k}/image"

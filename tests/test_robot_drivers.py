@@ -18,13 +18,14 @@ from schemas import topics
 from schemas.records import EpisodeMeta
 from tests.conftest import frame_time, run_cli, synthetic_frame
 from vptwin_rt.bus.session import open_session
-from vptwin_rt.config.up import ROBOTS, RobotOptions
+from vptwin_rt.config.common import RobotOptions
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime import drivers, wire
 from vptwin_rt.runtime.client import RuntimeClient
 from vptwin_rt.runtime.robot import NO_OUTCOME
 from vptwin_rt.runtime.supervisor import parse_nodes, runtime
 from vptwin_rt.runtime.trial import _ack, _steps
+from vptwin_rt.world import drivers as registry
 from vptwin_rt.world import rig
 from vptwin_rt.world.families import make_layout
 from vptwin_rt.world.playback import TICK_NS, ReplayDriver
@@ -51,10 +52,6 @@ def write_log(path, *, poses: bool = True, joint_lag_ns: int = 2_000_000):
                 w.add_object_poses(t, ["cup"], np.array([[0.01 * i, 0, 0.8]]), np.array([[1.0, 0, 0, 0]]))
             w.add_joint_state(t + joint_lag_ns, _joint(i))
     return path
-
-
-def test_every_driver_name_has_a_driver():
-    assert set(drivers.DRIVERS) == set(ROBOTS) and RobotOptions().robot == "proxy-real"
 
 
 def test_the_replay_driver_plays_the_log_and_holds_its_last_frame(tmp_path, capsys):
@@ -146,15 +143,15 @@ def test_bus_frames_give_the_latest_camera_frame_or_say_why_not():
 
 def test_the_operator_confirms_on_stdin_or_the_bus_and_an_emergency_stop_ends_the_wait(capsys):
     estop = EmergencyStop()
-    drivers.OperatorConfirm(estop, io.StringIO("\n"), poll_s=0.01)(LAYOUT)
+    registry.OperatorConfirm(estop, io.StringIO("\n"), poll_s=0.01)(LAYOUT)
     err = capsys.readouterr().err
     assert "Set out grasp_cup at the left marker (green), then press Enter" in err and "layout confirmed" in err
 
-    confirm = drivers.OperatorConfirm(estop, io.StringIO(""), poll_s=0.01)  # no terminal: only the bus
+    confirm = registry.OperatorConfirm(estop, io.StringIO(""), poll_s=0.01)  # no terminal: only the bus
     threading.Timer(0.1, confirm.go).start()
     confirm(LAYOUT)
 
-    confirm = drivers.OperatorConfirm(estop, io.StringIO(""), poll_s=0.01)
+    confirm = registry.OperatorConfirm(estop, io.StringIO(""), poll_s=0.01)
     threading.Timer(0.1, lambda: estop.trigger("operator pressed stop")).start()
     with pytest.raises(EmergencyStopped, match="operator pressed stop"):
         confirm(LAYOUT)

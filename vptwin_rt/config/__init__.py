@@ -10,7 +10,9 @@ set of options, e.g. the VLM backend's, laid out inline). From the class:
 * `to_argv(config)` spells it as arguments again, fields at their default left out (what `vptwin bench` runs
   and prints, and what a node process gets); `from_namespace(parse(to_argv(c))) == c`;
 * `key_of(config)` is what it computes, as plain JSON: every field but those marked `how=True` (threads, a
-  latent cache: how it runs, not what it makes), which the bench's cache keys on.
+  latent cache: how it runs, not what it makes), which the bench's cache keys on; a group whose class sets
+  `KEYED_WHEN_SET` (options added after the bench's keys were stamped, e.g. the robot's) only when it is not
+  at its defaults.
 
 The classes live beside this module, one module per verb module (`vptwin_rt/verbs/<area>.py` ->
 `vptwin_rt/config/<area>.py`); `common` holds the shared groups and options.
@@ -143,6 +145,8 @@ def key_of(config) -> dict[str, Any]:
     for f in _cli_fields(type(config)):
         value = getattr(config, f.name)
         if "group" in f.metadata:
+            if getattr(value, "KEYED_WHEN_SET", False) and value == type(value)():
+                continue  # options added after keys were stamped: at their defaults they change no key
             out[f.name] = key_of(value)
         elif not f.metadata["how"]:
             out[f.name] = _plain(value)

@@ -1,4 +1,5 @@
-"""Options several verbs share: the VLM backend's, the bench's jobs and threads, the latent cache, Ray."""
+"""Options several verbs share: the VLM backend's, the bench's jobs and threads, the latent cache, Ray, the robot
+and who labels its outcomes."""
 
 from __future__ import annotations
 
@@ -8,10 +9,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from replay.log import expand_logs
-from vptwin_rt.config import opt
+from vptwin_rt.config import group, opt
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.chat import API_KEY_ENV, BACKENDS, ChatConfig
 from vptwin_rt.scaleout import LOCAL_RAY
+from vptwin_rt.world import drivers, label, safety
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -119,3 +121,88 @@ def named_files(names: tuple[str, ...], pattern: str = "*.mcap") -> list[Path]:
     if names and not files:
         raise VPTwinError(f"no {pattern.lstrip('*')} files in {' '.join(names)}")
     return files
+
+
+# -- the robot: `vptwin up`, `record` and `plan` run any driver by name (docs/rig.md) ------------------------
+@dataclass(frozen=True, kw_only=True)
+class SafetyOptions:
+    """The safety layer every robot driver runs behind (`vptwin_rt/world/safety.py`, docs/rig.md); joint limits
+    and the workspace box come from the rig's model."""
+
+    max_joint_speed: float = opt("--max-joint-speed", type=float, default=safety.MAX_JOINT_SPEED, metavar="RAD_S",
+                                 help="robot: fastest an arm joint's command may move, rad/s (default pi per 1/15 s "
+                                      "tick, wide enough for the scripted demos' wrist flips; a real Piper wants "
+                                      "about 3); a faster command is clipped")
+    max_joint_jump: float = opt("--max-joint-jump", type=float, default=safety.MAX_JOINT_JUMP, metavar="RAD",
+                                help="robot: farthest an arm joint's command may be from its measured position, rad "
+                                     "(default pi); a farther one is clipped")
+    watchdog: float = opt("--watchdog", type=float, default=safety.WATCHDOG_S, metavar="S",
+                          help="robot: hold the measured position when commands stop for this many seconds "
+                               "mid-chunk (0: no watchdog)")
+
+    def __post_init__(self) -> None:
+        if not (self.max_joint_speed > 0 and self.max_joint_jump > 0 and self.watchdog >= 0):
+            raise VPTwinError("--max-joint-speed and --max-joint-jump must be positive, --watchdog at least 0")
+
+    def limits(self) -> safety.SafetyLimits:
+        return safety.rig_limits(self.max_joint_speed, self.max_joint_jump, self.watchdog or None)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotOptions:
+    """Which driver runs the robot (`vptwin_rt/world/drivers.py`), what it needs, the rig's camera and the safety
+    layer. Keyed (`key_of`) only when set: a run on the default proxy-real world keeps the key it had before
+    these options existed."""
+
+    HELP_FORMAT = {"camera": "a real robot's camera (in process: record, plan)"}
+    KEYED_WHEN_SET = True
+
+    robot: str = opt("--robot", default="proxy-real", choices=drivers.ROBOTS,
+                     help="robot: the driver: proxy-real (the embedded simulated rig, default), piper (the two "
+                          "AgileX Piper arms over CAN; frames from --camera), replay (a recorded episode played "
+                          "back, for dry runs)")
+    can_left: str = opt("--can-left", default="can0", metavar="IFACE", help="robot piper: the left arm's CAN interface")
+    can_right: str = opt("--can-right", default="can1", metavar="IFACE",
+                         help="robot piper: the right arm's CAN interface")
+    piper_speed: int = opt("--piper-speed", type=int, default=100, metavar="PCT",
+                           help="robot piper: the arms' own speed percentage for each command (1-100; the safety "
+                                "layer's --max-joint-speed paces the commands themselves)")
+    piper_old_zero: bool = opt("--piper-old-zero", action="store_true", default=False,
+                                help="robot piper: the arms' firmware counts joints 2 and 3 from the rig model's "
+                                     "zero (before S-V1.6-3; `python -m vptwin_rt.world.piper check` tells)")
+    replay_log: str | None = opt("--replay-log", default=None, metavar="LOG",
+                                 help="robot replay: the episode log to play back")
+    camera: str = opt("--camera", default="0", metavar="SOURCE",
+                      help="{camera}: a device index, a video file or a stream URL (default 0)")
+    safety: SafetyOptions = group(SafetyOptions)
+
+    def __post_init__(self) -> None:
+        if self.robot == "replay" and not self.replay_log:
+            raise VPTwinError("--robot replay needs --replay-log LOG (the episode to play back)")
+        if not 1 <= self.piper_speed <= 100:
+            raise VPTwinError(f"--piper-speed is a percentage from 1 to 100, not {self.piper_speed}")
+        if self.robot == "piper" and self.can_left == self.can_right:
+            raise VPTwinError(f"--can-left and --can-right name two interfaces, not {self.can_left!r} twice")
+
+    def check(self) -> None:
+        """The driver can start here (one line if not: a missing log, CAN interface or SDK)."""
+        drivers.check(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LabelOptions:
+    """Who says, at the end of a trial or an episode, an outcome the robot does not measure (no object poses: a
+    real rig's; `world/label.py`). Keyed only when set."""
+
+    KEYED_WHEN_SET = True
+
+    label: str = opt("--label", default="ask", choices=("ask", "later"),
+                     help="an outcome the robot does not measure (no object poses): ask the operator at the end of "
+                          "each trial or episode (default; with no terminal it stays unlabelled), or leave it for "
+                          "`vptwin label LOG`")
+    operator: str | None = opt("--operator", default=None, metavar="NAME",
+                               help="who answers --label ask (recorded with the label; default: the login name)")
+
+    def labeller(self, terminal=None):
+        """The labeller these options ask for (None: later); `terminal`: shared with the layout's go."""
+        return label.OperatorLabel(terminal, self.operator) if self.label == "ask" else None

@@ -8,7 +8,7 @@ from typing import Any
 
 from schemas.records import PLANNING_FAMILIES
 from vptwin_rt.config import group, opt
-from vptwin_rt.config.common import BackendOptions, predictor_options
+from vptwin_rt.config.common import BackendOptions, LabelOptions, RobotOptions, predictor_options
 from vptwin_rt.errors import VPTwinError
 
 PLANNERS = ("vptwin", "sim-only", "open-loop")
@@ -18,7 +18,8 @@ DEFAULT_BUS = "tcp/127.0.0.1:7447"
 
 @dataclass(frozen=True, kw_only=True)
 class PlanConfig:
-    """Planning trials on the proxy-real world (staged planner, sim-only baseline or open-loop policy), one log each."""
+    """Planning trials on a robot (the proxy-real world by default; staged planner, sim-only baseline or open-loop
+    policy), one log each."""
 
     family: str = opt("--family", choices=PLANNING_FAMILIES)
     trials: int = opt("--trials", type=int, help="planning trials (layouts cycle over placements)")
@@ -57,6 +58,8 @@ class PlanConfig:
                               help="torch CPU threads of the predictor (default: torch's, every core; the open-loop "
                                    "policy: 1)", how=True)
     vlm: BackendOptions = group(BackendOptions)
+    robot: RobotOptions = group(RobotOptions)
+    label: LabelOptions = group(LabelOptions)
     overwrite: bool = opt("--overwrite", default=False, action="store_true", help="replace existing trial logs")
     json: bool = opt("--json", default=False, action="store_true", help="print the summary as JSON", how=True)
     bus: str | None = opt("--bus", default=None, metavar="ENDPOINT", nargs="?", const=DEFAULT_BUS,
@@ -70,6 +73,8 @@ class PlanConfig:
     def __post_init__(self) -> None:
         if self.threads is not None and self.threads < 1:
             raise VPTwinError(f"--threads must be >= 1, got {self.threads}")
+        if self.bus is not None and self.robot != RobotOptions():
+            raise VPTwinError("--robot and its options are the robot node's with --bus (`vptwin up --robot ...`)")
         if self.planner == "open-loop":
             if self.policy is None:
                 raise VPTwinError("--planner open-loop needs --policy DIR (a `vptwin train-policy` checkpoint)")

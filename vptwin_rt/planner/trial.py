@@ -1,7 +1,9 @@
-"""Planning trials on the proxy-real world, one typed log per trial, and their critic scores.
+"""Planning trials on a robot (the proxy-real world by default, any driver by name: `world.drivers.Robot`), one
+typed log per trial, and their critic scores.
 
-A trial resets the world to a layout, plans from the first observation I0, executes the trajectory when the
-plan is accepted (or always, in critic mode), checks the executed episode with `world.outcomes`, and writes
+A trial resets the robot to a layout, plans from the first observation I0, executes the trajectory when the
+plan is accepted (or always, in critic mode), checks the executed episode with `world.outcomes` (or, on a
+driver without object poses, writes it `unlabelled` and asks its labeller: `world.label`), and writes
 `<out>/<trial_id>.mcap`: the real frames / actions / joint states / object poses of the executed trajectory
 (only I0 and a hold action when nothing was executed), every SymbolicPlan, ActionChunk and JudgeVerdict, and
 one TrialOutcome.
@@ -19,7 +21,7 @@ from recorder import EpisodeWriter
 from replay import open_log
 from schemas import messages as m
 from schemas import topics
-from schemas.records import EpisodeMeta
+from schemas.records import UNLABELLED, EpisodeMeta
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import OfflineBackend, PlannerBackend, verdict_message
 from vptwin_rt.planner.loop import PlanResult, plan_staged
@@ -27,9 +29,10 @@ from vptwin_rt.predictor.interface import Predictor
 from vptwin_rt.progress import progress_bar
 from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import rig
+from vptwin_rt.world.drivers import Robot
 from vptwin_rt.world.families import episode_schedule, make_layout
+from vptwin_rt.world.label import Labeller, label_unmeasured
 from vptwin_rt.world.outcomes import Outcome, PoseTrajectory, check_outcome
-from vptwin_rt.world.proxy_real import ProxyRealWorld
 
 NOT_EXECUTED = "not_executed"
 
@@ -49,27 +52,42 @@ class TrialSummary:
     no_decision: bool = False  # executed without an acceptance decision (the open-loop policy)
     undecided: str = ""  # the VLM gave no usable reply after its retries: nothing executed, the batch goes on
 
+    @property
+    def unlabelled(self) -> bool:
+        """Executed where nothing measured the outcome, and not labelled yet (`vptwin label`)."""
+        return self.executed and self.failure_mode == UNLABELLED
 
-def execute(world: ProxyRealWorld, obs, actions: np.ndarray, writer: EpisodeWriter | None, family: str,
-            variant: str) -> Outcome:
+
+def execute(world, obs, actions: np.ndarray, writer: EpisodeWriter | None, family: str, variant: str,
+            frames: list | None = None) -> Outcome | None:
     """Run the trajectory on the world, logging each step (frame i is observed before action i) unless `writer`
     is None."""
-    return execute_closed_loop(world, obs, lambda _obs, i: actions[i], len(actions), writer, family, variant)
+    return execute_closed_loop(world, obs, lambda _obs, i: actions[i], len(actions), writer, family, variant,
+                               frames)
 
 
-def execute_closed_loop(world: ProxyRealWorld, obs, act, steps: int, writer: EpisodeWriter | None, family: str,
-                        variant: str) -> Outcome:
-    """Run `steps` actions on the world, `act(obs, i)` choosing action i from observation i (an open-loop policy;
-    `execute` for a planned trajectory), logging each step (frame i is observed before action i)."""
+def execute_closed_loop(world, obs, act, steps: int, writer: EpisodeWriter | None, family: str, variant: str,
+                        frames: list | None = None) -> Outcome | None:
+    """Run `steps` actions on the world (a `RobotDriver`; a `world.drivers.Robot`), `act(obs, i)` choosing action
+    i from observation i (an open-loop policy; `execute` for a planned trajectory), logging each step (frame i is
+    observed before action i, with the command the driver got: after the safety layer where it has one) and
+    collecting the frames into `frames`. The outcome from the object poses; None where the driver measures
+    none (a real rig's outcome is labelled: `world.label`)."""
     samples = []
     for i in range(steps):
         action = act(obs, i)
+        after = world.step(action)
+        sent = getattr(world, "sent", None)
         if writer is not None:
-            writer.add_step(obs.time_ns, frame=obs.frame, action=action, joint_state=obs.joint_state,
-                            object_poses=obs.object_poses)
+            writer.add_step(obs.time_ns, frame=obs.frame, action=action if sent is None else sent,
+                            joint_state=obs.joint_state, object_poses=obs.object_poses)
+        if frames is not None:
+            frames.append(obs.frame)
         samples.append(obs.object_poses)
-        obs = world.step(action)
+        obs = after
     samples.append(obs.object_poses)  # the state after the last action decides the outcome too
+    if any(poses is None for poses in samples):
+        return None
     return check_outcome(family, variant, PoseTrajectory.from_samples(samples))
 
 
@@ -128,12 +146,15 @@ def trial_name(planner: str, family: str, seed: int, index: int) -> str:
 
 def run_trial(index: int, family: str, placement: str, variant: str, out: Path, backend: PlannerBackend,
               predictor: Predictor | None, planner: str, critic: bool, seed: int, seeds: int, size: int,
-              kin: dict, overwrite: bool = False, note=None, strips=None) -> TrialSummary:
+              kin: dict, overwrite: bool = False, note=None, strips=None, robot: Robot | None = None,
+              labeller: Labeller | None = None) -> TrialSummary:
+    """One trial on `robot` (default: the proxy-real world); `labeller` says an outcome it does not measure."""
     trial_id = trial_name(planner, family, seed, index)
     path = out / f"{trial_id}.mcap"
-    world = ProxyRealWorld(size=(size, size))
+    own = robot is None
+    world = robot or Robot()
     try:
-        obs = world.reset(make_layout(family, placement, variant), seed=seed * 1000 + index)
+        obs = world.reset(make_layout(family, placement, variant), seed=seed * 1000 + index, size=(size, size))
         try:
             result = plan_staged(backend, predictor, family, variant, obs.frame, obs.joint_state, trial_id,
                                  seed * 1000 + index, out / "twins", planner, critic, seeds, (size, size), kin,
@@ -161,12 +182,18 @@ def run_trial(index: int, family: str, placement: str, variant: str, out: Path, 
             t0 = obs.time_ns
             _write_planning(writer, trial_id, result, t0, backend.backend_id, calls)
             executed = result.actions is not None
+            label = None
             if executed:
-                outcome = execute(world, obs, result.actions, writer, family, variant)
-                failure = outcome.failure_mode
-                writer.meta.outcome = "success" if outcome.success else "failure"
-                writer.meta.failure_mode = failure
-                writer.meta.provenance["outcome_reason"] = outcome.reason
+                frames: list = []
+                outcome = execute(world, obs, result.actions, writer, family, variant, frames)
+                if outcome is None:  # nobody measured it: unlabelled in the outcome record, the label beside it
+                    failure = UNLABELLED
+                    label = label_unmeasured(writer, trial_id, family, variant, frames, t0, labeller)
+                else:
+                    failure = outcome.failure_mode
+                    writer.meta.outcome = "success" if outcome.success else "failure"
+                    writer.meta.failure_mode = failure
+                    writer.meta.provenance["outcome_reason"] = outcome.reason
             else:  # I0 only: the observation the plan was made from, with the hold action
                 writer.add_step(t0, frame=obs.frame, action=obs.joint_state, joint_state=obs.joint_state,
                                 object_poses=obs.object_poses)
@@ -175,8 +202,11 @@ def run_trial(index: int, family: str, placement: str, variant: str, out: Path, 
             writer.add_message(topics.TRIAL_OUTCOME, t0, m.TrialOutcome(
                 timestamp=m.timestamp(t0), trial_id=trial_id, planner=planner, accepted=result.accepted,
                 executed_success=success, rounds=result.refinement_rounds, failure_mode=failure))
+            if label is not None:  # what the summary reports; the log keeps both and readers apply the label
+                success, failure = label.success, label.failure_mode
     finally:
-        world.close()
+        if own:
+            world.close()
     return TrialSummary(trial_id, path, placement, result.slot, result.accepted, executed, success,
                         result.refinement_rounds, failure, result.rejection)
 
@@ -198,25 +228,32 @@ def trial_setup(family: str, trials: int, out: Path, seeds: int, placement: str 
 def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None, planner: str = "vptwin",
                critic: bool = False, seed: int = 0, placement: str | None = None, variant: str | None = None,
                seeds: int = 10, size: int = 64, backend: PlannerBackend | None = None, overwrite: bool = False,
-               progress: bool = True, note=None, strips=None) -> list[TrialSummary]:
-    """`note` / `strips`: the family's cached motion note and teleop strips (`planner.derive`), for vptwin."""
+               progress: bool = True, note=None, strips=None, robot: Robot | None = None,
+               labeller: Labeller | None = None) -> list[TrialSummary]:
+    """`note` / `strips`: the family's cached motion note and teleop strips (`planner.derive`), for vptwin;
+    `robot`: the driver the trials run on (default: the proxy-real world), closed at the end."""
     schedule, kin, backend = trial_setup(family, trials, out, seeds, placement, variant, backend)
+    robot = robot or Robot()
     summaries = []
-    for i, (pl, var) in enumerate(progress_bar(schedule, desc=f"plan {family} ({planner})", unit="trial",
-                                               disable=not progress)):
-        summaries.append(run_trial(i, family, pl, var, out, backend, predictor, planner, critic, seed, seeds, size,
-                                   kin, overwrite, note, strips))
+    try:
+        for i, (pl, var) in enumerate(progress_bar(schedule, desc=f"plan {family} ({planner})", unit="trial",
+                                                   disable=not progress)):
+            summaries.append(run_trial(i, family, pl, var, out, backend, predictor, planner, critic, seed, seeds,
+                                       size, kin, overwrite, note, strips, robot, labeller))
+    finally:
+        robot.close()
     return summaries
 
 
 def outcomes_from_logs(paths: list[Path]) -> list[tuple[bool | None, bool]]:
-    """(accepted, executed_success) of every trial in the logs (`EpisodeLog.trial_outcomes`); accepted is None
-    for a trial without an acceptance decision (`TrialOutcome.no_decision`)."""
+    """(accepted, executed_success) of every trial in the logs (`EpisodeLog.trial_outcomes`, labels applied);
+    accepted is None for a trial without an acceptance decision (`TrialOutcome.no_decision`). An outcome nobody
+    measured or labelled is left out: it is neither a success nor a failure."""
     pairs = []
     for path in paths:
         with open_log(path) as log:
             pairs += [(None if msg.no_decision else msg.accepted, msg.executed_success)
-                      for _, msg in log.trial_outcomes()]
+                      for _, msg in log.trial_outcomes() if msg.failure_mode != UNLABELLED]
     return pairs
 
 

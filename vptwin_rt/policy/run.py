@@ -1,8 +1,10 @@
-"""Open-loop policy trials: the chunked-action policy runs on the proxy-real world without any verification.
+"""Open-loop policy trials: the chunked-action policy runs on a robot (the proxy-real world by default, any
+driver by name: `world.drivers.Robot`) without any verification.
 
 Same trial protocol as the planners (`planner.trial`): the family's placement schedule, world seed
 `seed * 1000 + index`, one log `<out>/<trial_id>.mcap` with the executed frames / actions / joint states /
-object poses, the outcome from `world.outcomes.check_outcome`, and one TrialOutcome with `no_decision = true`
+object poses, the outcome from `world.outcomes.check_outcome` (or, without object poses, `unlabelled` and the
+labeller's label), and one TrialOutcome with `no_decision = true`
 (the policy never accepts or rejects, so the critic scores it "na", like the paper's pi0.5 row).
 """
 
@@ -15,10 +17,12 @@ import numpy as np
 from recorder import EpisodeWriter
 from schemas import messages as m
 from schemas import topics
-from schemas.records import EpisodeMeta
+from schemas.records import UNLABELLED, EpisodeMeta
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.policy import checkpoint
 from vptwin_rt.progress import progress_bar
+from vptwin_rt.world.drivers import Robot
+from vptwin_rt.world.label import label_unmeasured
 
 PLANNER = "open-loop"
 EXECUTIONS = ("ensemble", "chunk")
@@ -73,59 +77,75 @@ class PolicyController:
 
 
 def run_policy_trial(index: int, family: str, placement: str, variant: str, out: Path, model, policy: str,
-                     execution: str, seed: int, size: int, overwrite: bool = False):
+                     execution: str, seed: int, size: int, overwrite: bool = False, robot=None, labeller=None):
+    """One trial on `robot` (a `world.drivers.Robot`; default: the proxy-real world); `labeller` says an
+    outcome it does not measure."""
     from vptwin_rt.planner.trial import (  # lazy: cv2, mujoco, pinocchio, pxr, scipy
         TrialSummary,
         execute_closed_loop,
         trial_name,
     )
     from vptwin_rt.world.families import make_layout  # lazy: mujoco
-    from vptwin_rt.world.proxy_real import ProxyRealWorld  # lazy: mujoco
 
     trial_id = trial_name(PLANNER, family, seed, index)
     path = out / f"{trial_id}.mcap"
     steps = model.config.horizon
-    world = ProxyRealWorld(size=(size, size))
+    own = robot is None
+    world = robot or Robot()
     try:
-        obs = world.reset(make_layout(family, placement, variant), seed=seed * 1000 + index)
+        obs = world.reset(make_layout(family, placement, variant), seed=seed * 1000 + index, size=(size, size))
         provenance = {"planner": PLANNER, "policy": policy, "execution": execution, "steps": str(steps),
                       "accepted": "no decision"}
         meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement,
                            fps=topics.FPS, world_seed=seed * 1000 + index, provenance=provenance)
         with EpisodeWriter(path, meta, overwrite=overwrite) as writer:
             t0 = obs.time_ns
+            frames: list = []
             outcome = execute_closed_loop(world, obs, PolicyController(model, execution), steps, writer, family,
-                                          variant)
-            writer.meta.outcome = "success" if outcome.success else "failure"
-            writer.meta.failure_mode = outcome.failure_mode
-            writer.meta.provenance["outcome_reason"] = outcome.reason
+                                          variant, frames)
+            label = None
+            if outcome is None:  # nobody measured it: unlabelled in the outcome record, the label beside it
+                success, failure = False, UNLABELLED
+                label = label_unmeasured(writer, trial_id, family, variant, frames, t0, labeller)
+            else:
+                success, failure = bool(outcome.success), outcome.failure_mode
+                writer.meta.outcome = "success" if outcome.success else "failure"
+                writer.meta.failure_mode = outcome.failure_mode
+                writer.meta.provenance["outcome_reason"] = outcome.reason
             writer.add_message(topics.TRIAL_OUTCOME, t0, m.TrialOutcome(
                 timestamp=m.timestamp(t0), trial_id=trial_id, planner=PLANNER, accepted=False,
-                executed_success=outcome.success, rounds=0, failure_mode=outcome.failure_mode, no_decision=True))
+                executed_success=success, rounds=0, failure_mode=failure, no_decision=True))
+            if label is not None:
+                success, failure = label.success, label.failure_mode
     finally:
-        world.close()
-    return TrialSummary(trial_id, path, placement, "", False, True, bool(outcome.success), 0, outcome.failure_mode,
-                        "", no_decision=True)
+        if own:
+            world.close()
+    return TrialSummary(trial_id, path, placement, "", False, True, success, 0, failure, "", no_decision=True)
 
 
 def run_policy_trials(policy_dir: str | Path, family: str, trials: int, out: Path, seed: int = 0,
                       placement: str | None = None, variant: str | None = None, size: int = 64,
-                      execution: str = "ensemble", overwrite: bool = False, progress: bool = True) -> list:
-    """Open-loop trials of the policy in `policy_dir` on the family's layouts (placements cycle unless given)."""
+                      execution: str = "ensemble", overwrite: bool = False, progress: bool = True, robot=None,
+                      labeller=None) -> list:
+    """Open-loop trials of the policy in `policy_dir` on the family's layouts (placements cycle unless given), on
+    `robot` (default: the proxy-real world), closed at the end."""
     from vptwin_rt.world.families import episode_schedule  # lazy: mujoco
 
-    if trials < 1:
-        raise VPTwinError(f"--trials must be at least 1, got {trials}")
-    if execution not in EXECUTIONS:
-        raise VPTwinError(f"--execution must be one of {', '.join(EXECUTIONS)}, got {execution!r}")
-    model, manifest = checkpoint.load(policy_dir)
-    if manifest.get("family") != family:
-        raise VPTwinError(f"{policy_dir}: the policy was trained on {manifest.get('family')!r}, not {family!r}")
-    schedule = episode_schedule(family, trials, placement, variant)
-    policy = checkpoint.policy_id(policy_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    summaries = []
-    for i, (pl, var) in enumerate(progress_bar(schedule, desc=f"plan {family} ({PLANNER})", unit="trial",
-                                               disable=not progress)):
-        summaries.append(run_policy_trial(i, family, pl, var, out, model, policy, execution, seed, size, overwrite))
-    return summaries
+    robot = robot or Robot()
+    try:
+        if trials < 1:
+            raise VPTwinError(f"--trials must be at least 1, got {trials}")
+        if execution not in EXECUTIONS:
+            raise VPTwinError(f"--execution must be one of {', '.join(EXECUTIONS)}, got {execution!r}")
+        model, manifest = checkpoint.load(policy_dir)
+        if manifest.get("family") != family:
+            raise VPTwinError(f"{policy_dir}: the policy was trained on {manifest.get('family')!r}, not {family!r}")
+        schedule = episode_schedule(family, trials, placement, variant)
+        policy = checkpoint.policy_id(policy_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        return [run_policy_trial(i, family, pl, var, out, model, policy, execution, seed, size, overwrite, robot,
+                                 labeller)
+                for i, (pl, var) in enumerate(progress_bar(schedule, desc=f"plan {family} ({PLANNER})", unit="trial",
+                                                           disable=not progress))]
+    finally:
+        robot.close()

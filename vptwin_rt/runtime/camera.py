@@ -13,18 +13,17 @@ publishing the camera channel at the rig's 15 Hz with capture timestamps.
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from schemas import messages as m
 from schemas import topics
 from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.bus.session import Stamp
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.world.drivers import open_camera  # noqa: F401  (re-exported: the camera node opens its source so)
 
 THIN_BELOW = 0.75  # of a tick: a frame this soon after the last published one is not published
 MAX_FAILED_GRABS = 30  # in a row, from a device or stream: it has stopped delivering
@@ -38,24 +37,6 @@ class CameraStats:
 
     def summary(self) -> str:
         return f"{self.published} frame(s) published, {self.dropped} dropped in {len(self.gaps)} gap(s)"
-
-
-def open_camera(source: str):
-    """(an opened cv2.VideoCapture, whether it is a file) for a device index (`0`), a file or a stream URL."""
-    import cv2  # lazy: OpenCV
-
-    from_file = not source.isdigit() and "://" not in source
-    if from_file and not Path(source).is_file():
-        raise VPTwinError(f"camera {source!r}: no such file (a source is a device index, a video file or a "
-                          "stream URL)")
-    # A source that does not open is our one line: quiet OpenCV's and FFmpeg's own warnings (unless asked for).
-    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
-    if "OPENCV_LOG_LEVEL" not in os.environ:
-        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-    capture = cv2.VideoCapture(int(source) if source.isdigit() else source)
-    if not capture.isOpened():
-        raise VPTwinError(f"camera {source!r} does not open")
-    return capture, from_file
 
 
 class CameraNode:

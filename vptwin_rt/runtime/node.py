@@ -36,7 +36,7 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime.drivers import BusRig, robot_service
 from vptwin_rt.runtime.services import serve_judge, serve_predict
 from vptwin_rt.runtime.simpool import SimPool
-from vptwin_rt.world.safety import ESTOP_TOPIC, EmergencyStop, estop_reason
+from vptwin_rt.world.safety import EmergencyStop
 
 IDLE_S = 0.1  # how often an idle robot node looks at its emergency stop and watchdog
 
@@ -107,13 +107,10 @@ def run_sim(node: Node, c: NodeConfig) -> None:
 def run_robot(node: Node, c: NodeConfig) -> None:
     publisher = BusPublisher(node.session, node.bus, node.name)
     latch = EmergencyStop()
-    # Zenoh's thread only trips the latch: the driver is commanded on this thread (its next poll or step).
-    estop = node.session.declare_subscriber(
-        key_for(node.bus, ESTOP_TOPIC), lambda sample: latch.trigger(estop_reason(sample.payload.to_bytes())))
     rig = BusRig(node.session, node.bus, latch)
     service = None
     try:
-        service = robot_service(c.robot, publisher, c.safety.limits(), frames=rig.frames, confirm=rig.confirm,
+        service = robot_service(c.robot, publisher, c.robot.safety.limits(), frames=rig.frames, confirm=rig.confirm,
                                 estop=latch)
         node.serve(topics.ROBOT_SERVICE, service.handle, idle=service.poll)
     except KeyboardInterrupt as exc:
@@ -122,7 +119,6 @@ def run_robot(node: Node, c: NodeConfig) -> None:
                 service.emergency_stop(f"the node was interrupted ({exc or 'SIGINT'})")
         raise
     finally:
-        estop.undeclare()
         rig.close()
         if service is not None:
             service.close()
@@ -132,13 +128,13 @@ def run_robot(node: Node, c: NodeConfig) -> None:
 def run_camera(node: Node, c: NodeConfig) -> None:
     from vptwin_rt.runtime.camera import CameraNode, open_camera  # lazy: cv2
 
-    capture, from_file = open_camera(c.camera)
+    capture, from_file = open_camera(c.robot.camera)
     publisher = BusPublisher(node.session, node.bus, node.name)
     camera = CameraNode(capture, publisher, from_file=from_file)
     try:
         node.ready()
         camera.run()
-        print(f"node {node.name}: end of {c.camera}", file=sys.stderr, flush=True)
+        print(f"node {node.name}: end of {c.robot.camera}", file=sys.stderr, flush=True)
         signal.pause()  # the end of a file is no failure: the node stays up until it is stopped
     finally:
         print(f"node {node.name}: {camera.stats.summary()}", file=sys.stderr, flush=True)

@@ -5,10 +5,10 @@ limits, workspace, watchdog, emergency stop).
 `reset` puts the driver in a layout and replies with the first observation; `execute` runs an action chunk,
 publishing each step on the bus as it happens (camera frame, the action the driver got, joint state, object
 poses, stamped with the driver's own clock) at 15 Hz of wall time at most (the proxy-real world may be slower
-on a busy machine), then acknowledges with the executed episode's outcome (none where the driver measures no
-object poses: a real rig's outcome is the operator's to label); `hold` publishes the current observation with
-a hold action (what a trial that executes nothing logs). Once the emergency stop has tripped, every request gets
-an error reply.
+on a busy machine), then acknowledges with the executed episode's outcome (`unlabelled` where the driver
+measures no object poses: a real rig's outcome is the operator's to label); `hold` publishes the current
+observation with a hold action (what a trial that executes nothing logs). Once the emergency stop has tripped,
+every request gets an error reply.
 
 A driver is made at every reset (`per_reset`: the proxy-real world renders at the size the reset asks for) or
 once for the node's life (a real rig: `open()` connects it as the node starts, a reset homes it). Frames of
@@ -19,7 +19,6 @@ not publish them again.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
@@ -27,10 +26,12 @@ import numpy as np
 from schemas import messages as m
 from schemas import topics
 from schemas.codec import encode_joint_states
+from schemas.records import UNLABELLED
 from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime import wire
 from vptwin_rt.runtime.services import _rows
+from vptwin_rt.world.drivers import fit_frame
 from vptwin_rt.world.safety import EmergencyStop, SafeDriver, SafetyLimits, rig_limits
 
 DEFAULT_SIZE = 64  # a reset that names no image size
@@ -117,18 +118,7 @@ class RobotService:
                             *observation_items(self.obs)])
 
     def _fit(self, obs):
-        """`obs` with its frame at the reset's size: centre-cropped to its aspect, then scaled."""
-        h, w = self._size
-        frame = obs.frame
-        if frame.shape[:2] == (h, w):
-            return obs
-        import cv2  # lazy: cv2
-
-        fh, fw = frame.shape[:2]
-        ch, cw = min(fh, round(fw * h / w)), min(fw, round(fh * w / h))
-        top, left = (fh - ch) // 2, (fw - cw) // 2
-        crop = frame[top:top + ch, left:left + cw]
-        return dataclasses.replace(obs, frame=cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA))
+        return fit_frame(obs, self._size)
 
     def _execute(self, cmd: m.RobotCommand, actions: np.ndarray) -> bytes:
         from vptwin_rt.world.outcomes import PoseTrajectory, check_outcome  # lazy: mujoco
@@ -149,7 +139,7 @@ class RobotService:
         self.driver.idle()  # the chunk is done: no command now is no reason to hold
         samples = [*self._samples, self.obs.object_poses]
         if any(poses is None for poses in samples):
-            return self._ack(cmd, steps, reason=NO_OUTCOME)
+            return self._ack(cmd, steps, reason=NO_OUTCOME, failure_mode=UNLABELLED)
         outcome = check_outcome(self._cmd.family, self._cmd.variant, PoseTrajectory.from_samples(samples))
         return self._ack(cmd, steps, outcome)
 
@@ -163,9 +153,10 @@ class RobotService:
             self.publisher.put(topic.name, topic.schema_name, obs.time_ns, payload)
         return items
 
-    def _ack(self, cmd: m.RobotCommand, steps: list, outcome=None, reason: str = "") -> bytes:
+    def _ack(self, cmd: m.RobotCommand, steps: list, outcome=None, reason: str = "", failure_mode: str = "") -> bytes:
         """The acknowledgement, followed by every executed step (what the caller's trial log records)."""
-        ack = m.RobotAck(trial_id=cmd.trial_id, op=cmd.op, steps=len(steps), time_ns=self.obs.time_ns, reason=reason)
+        ack = m.RobotAck(trial_id=cmd.trial_id, op=cmd.op, steps=len(steps), time_ns=self.obs.time_ns, reason=reason,
+                         failure_mode=failure_mode)
         if outcome is not None:
             ack.success, ack.failure_mode, ack.reason = outcome.success, outcome.failure_mode, outcome.reason
         return wire.encode([(topics.ROBOT_ACK, ack), *(item for step in steps for item in step)])

@@ -20,7 +20,7 @@ from recorder import EpisodeWriter
 from schemas import messages as m
 from schemas import topics
 from schemas.codec import image_array, joint_vector
-from schemas.records import EpisodeMeta
+from schemas.records import UNLABELLED, EpisodeMeta
 from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.bus.session import check_endpoint, open_session
 from vptwin_rt.errors import VPTwinError
@@ -29,6 +29,7 @@ from vptwin_rt.planner.loop import plan_staged
 from vptwin_rt.planner.trial import NOT_EXECUTED, TrialSummary, planning_records, trial_name, trial_setup, vlm_records
 from vptwin_rt.runtime.client import RemoteJudge, RemotePredictor, RuntimeClient
 from vptwin_rt.runtime.remote_twin import RemoteTwin
+from vptwin_rt.world.label import Labeller, label_unmeasured
 
 
 def _steps(items) -> list[tuple[int, np.ndarray, np.ndarray | None, np.ndarray, tuple | None]]:
@@ -64,7 +65,7 @@ def _ack(items) -> m.RobotAck:
 def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, family: str, placement: str,
                   variant: str, out: Path, backend: PlannerBackend, planner: str, critic: bool, seed: int,
                   seeds: int, size: int, kin: dict, overwrite: bool = False, note=None, strips=None,
-                  require_core: bool = False) -> TrialSummary:
+                  require_core: bool = False, labeller: Labeller | None = None) -> TrialSummary:
     trial_id, trial_seed = trial_name(planner, family, seed, index), seed * 1000 + index
     path = out / f"{trial_id}.mcap"
     meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement, fps=topics.FPS,
@@ -101,11 +102,15 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
             else:
                 reply = client.robot(m.RobotCommand(trial_id=trial_id, op="hold"))
             ack = _ack(reply)
-            for t, frame, action, q, poses in _steps(reply):
+            steps = _steps(reply)
+            for t, frame, action, q, poses in steps:
                 writer.add_step(t, frame=frame, action=action, joint_state=q, object_poses=poses)
             success = executed and ack.success
             failure = ack.failure_mode if executed else NOT_EXECUTED
-            if executed:
+            label = None
+            if executed and failure == UNLABELLED:  # the robot measures no object poses: its operator labels it
+                label = label_unmeasured(writer, trial_id, family, variant, [s[1] for s in steps], t0, labeller)
+            elif executed:
                 writer.meta.outcome = "success" if ack.success else "failure"
                 writer.meta.failure_mode = ack.failure_mode
                 writer.meta.provenance["outcome_reason"] = ack.reason
@@ -115,6 +120,8 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
             writer.add_message(topics.TRIAL_OUTCOME, t0, outcome)
             publisher.put(topics.TRIAL_OUTCOME.name, topics.TRIAL_OUTCOME.schema_name, t0,
                           outcome.SerializeToString(deterministic=True))
+            if label is not None:
+                success, failure = label.success, label.failure_mode
         except VPTwinError as exc:  # a dead node, a bad reply: finish the log now (not .partial), saying why
             for topic, msg in vlm_records(backend, trial_id, t0):  # the VLM exchanges not yet written
                 writer.add_message(topic, t0, msg)
@@ -132,7 +139,7 @@ def run_bus_trials(endpoint: str, bus: str, family: str, trials: int, out: Path,
                    critic: bool = False, seed: int = 0, placement: str | None = None, variant: str | None = None,
                    seeds: int = 10, size: int = 64, backend: PlannerBackend | None = None, overwrite: bool = False,
                    node_timeout_s: float = 120.0, note=None, strips=None,
-                   require_core: bool = False) -> list[TrialSummary]:
+                   require_core: bool = False, labeller: Labeller | None = None) -> list[TrialSummary]:
     """`vptwin plan --bus`: every trial of the schedule through the nodes; a dead node stops the run (NodeDied)
     after its trial's log is finished with the reason. With `require_core`, a predictor node that does not
     serve a VPTwin-Core checkpoint of `family` stops the first trial the same way."""
@@ -144,7 +151,7 @@ def run_bus_trials(endpoint: str, bus: str, family: str, trials: int, out: Path,
         try:
             client.wait_for(needed, node_timeout_s)
             return [run_bus_trial(client, publisher, i, family, pl, var, out, backend, planner, critic, seed, seeds,
-                                  size, kin, overwrite, note, strips, require_core)
+                                  size, kin, overwrite, note, strips, require_core, labeller)
                     for i, (pl, var) in enumerate(schedule)]
         finally:
             publisher.close()

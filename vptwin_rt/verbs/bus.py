@@ -6,10 +6,11 @@ import sys
 
 from recorder.signals import graceful_termination
 from replay.log import check_mcap_file, expand_logs
+from schemas import messages as m
+from schemas import topics
 from vptwin_rt.bus.session import key_for, open_session, wait_until
 from vptwin_rt.cli import verb
 from vptwin_rt.config.bus import BusEstopConfig, BusPlayConfig, BusRecordConfig
-from vptwin_rt.world.safety import ESTOP_TOPIC
 
 
 @verb("bus", "play", help="Publish logged episodes onto the Zenoh bus at their recorded pace", config=BusPlayConfig)
@@ -64,17 +65,22 @@ def _recorded(result) -> None:
 @verb("bus", "estop", help="Emergency stop: every robot node on the bus holds, then disables its driver",
       config=BusEstopConfig)
 def estop(c: BusEstopConfig) -> int:
-    import zenoh  # lazy: zenoh
+    import time
+
+    from vptwin_rt.bus.play import BusPublisher  # lazy: zenoh
 
     listen, connect = c.endpoints
+    topic = topics.ESTOP
     with open_session(listen, connect) as session:
-        key = key_for(c.session, ESTOP_TOPIC)
-        pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                        reliability=zenoh.Reliability.RELIABLE)
+        publisher = BusPublisher(session, c.session, "estop")
         try:
+            pub = publisher.publisher(topic.name, topic.schema_name)
+            key = key_for(c.session, topic.name)
             wait_until(lambda: pub.matching_status.matching, c.wait, f"a robot node listening on {key}")
-            pub.put(c.reason.encode())
+            t_ns = time.time_ns()  # stamped like any bus sample, so `vptwin bus record` logs the stop
+            publisher.put(topic.name, topic.schema_name, t_ns,
+                          m.EmergencyStop(timestamp=m.timestamp(t_ns), reason=c.reason).SerializeToString())
         finally:
-            pub.undeclare()
+            publisher.close()
     print(f"emergency stop sent on {key}", file=sys.stderr)
     return 0

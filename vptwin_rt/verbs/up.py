@@ -9,24 +9,21 @@ from vptwin_rt.cli import verb
 from vptwin_rt.config import to_argv
 from vptwin_rt.config.up import UpConfig
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.world.drivers import DRIVERS, open_camera
 
 
 @verb("up", help="Start runtime nodes (robot, sim pool, predictor, judge, camera) on the bus; report a node that "
                  "dies",
       config=UpConfig)
 def up(c: UpConfig) -> int:
-    from vptwin_rt.runtime.drivers import DRIVERS, check  # lazy: zenoh
     from vptwin_rt.runtime.supervisor import parse_nodes, runtime  # lazy: zenoh
 
-    specs = parse_nodes(c.nodes, c.predictor, c.workers, tuple(to_argv(c.vlm)),
-                        tuple(to_argv(c.robot) + to_argv(c.safety)), c.camera,
-                        operator=DRIVERS[c.robot.robot].operator)
+    specs = parse_nodes(c.nodes, c.predictor, c.workers, tuple(to_argv(c.vlm)), tuple(to_argv(c.robot)),
+                        c.robot.camera, operator=DRIVERS[c.robot.robot].operator)
     if any(s.kind == "robot" for s in specs):
-        check(c.robot)  # a driver that cannot start: one line before any node starts
+        c.robot.check()  # a driver that cannot start: one line before any node starts
     if any(s.kind == "camera" for s in specs):
-        from vptwin_rt.runtime.camera import open_camera  # lazy: cv2
-
-        open_camera(c.camera)[0].release()  # a camera that does not open: one line before any node starts
+        open_camera(c.robot.camera)[0].release()  # a camera that does not open: one line before any node starts
     listen = c.listen_endpoints()
     with graceful_termination():
         try:

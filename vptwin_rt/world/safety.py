@@ -16,7 +16,7 @@ pace, and the stream of commands goes on. A command that is not 14 finite number
 Watchdog: while commands stream in, `poll()` (the driver's owner calls it between commands; drivers are not
 thread-safe) holds the measured position once when none came for `watchdog_s`; `idle()` says the stream ended
 on purpose (a chunk executed in full), so nothing is held then. Emergency stop: an `EmergencyStop` latch
-(tripped by SIGINT / SIGTERM or a message on `ESTOP_TOPIC`); the next `step` or `poll` holds the measured
+(tripped by SIGINT / SIGTERM or a message on `topics.ESTOP`); the next `step` or `poll` holds the measured
 position, then disables the driver (its `disable()` where it has one, else `close()`), and every later command
 raises `EmergencyStopped`.
 """
@@ -33,16 +33,15 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from google.protobuf.message import DecodeError
 
+from schemas import messages as m
 from schemas import topics
 from vptwin_rt.errors import VPTwinError
 
 if TYPE_CHECKING:  # the world package loads MuJoCo
     from vptwin_rt.world.driver import Observation, RobotDriver
 
-# A control key outside the topic registry (no log records it): any sample on it stops the robot, its payload
-# (UTF-8 text, may be empty) the reason.
-ESTOP_TOPIC = "/safety/estop"
 TICK_S = 1.0 / topics.FPS
 # The defaults are wide enough for the scripted demonstrations, whose wrist flips move joints 4 and 6 by up to
 # 3.01 rad in one tick (grasp_cup relocate, the drawer families); the Piper's datasheet speeds are 3-4 rad/s,
@@ -135,8 +134,12 @@ class EmergencyStop:
 
 
 def estop_reason(payload: bytes) -> str:
-    """The reason an emergency stop message on `ESTOP_TOPIC` gives (any payload stops: it is never refused)."""
-    text = payload.decode(errors="replace").strip()
+    """The reason a sample on `topics.ESTOP` gives: its `EmergencyStop.reason`, or its bytes as text where they
+    do not decode (any sample stops: it is never refused)."""
+    try:
+        text = m.EmergencyStop.FromString(payload).reason.strip()
+    except DecodeError:
+        text = payload.decode(errors="replace").strip()
     return f"bus message: {text}" if text else "bus message"
 
 
