@@ -182,8 +182,12 @@ def _write_run(con, paths: list, started: dt.datetime, to_score: list[S.Stream],
 
     for path in trial_logs:
         con.execute("DELETE FROM critic_trials WHERE trial_path = ?", [str(path.resolve())])
-        D.insert_rows(con, CRITIC_TRIALS, S.trial_rows(path))
+        unlabelled: list[str] = []
+        D.insert_rows(con, CRITIC_TRIALS, S.trial_rows(path, unlabelled))
         report.trial_logs.append(str(path))
+        if unlabelled:
+            report.warnings.append(f"{path}: trial(s) {', '.join(unlabelled)} not scored: the robot measured no "
+                                   "outcome and nobody labelled it (`vptwin label LOG --success|--failure`)")
     refresh_critic_scores(con)
     finished = dt.datetime.now(dt.UTC).replace(tzinfo=None)
     D.insert_rows(con, EVAL_RUNS, [{

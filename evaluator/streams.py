@@ -13,7 +13,7 @@ import numpy as np
 
 from replay.log import expand_logs, open_log
 from schemas import topics
-from schemas.records import PredictionOptions, PredictionProvenance, format_seed_list
+from schemas.records import UNLABELLED, PredictionOptions, PredictionProvenance, format_seed_list
 from vptwin_rt.errors import SchemaError, VPTwinError
 from vptwin_rt.files import file_sha256
 
@@ -121,12 +121,17 @@ def load_frames(stream: Stream, size: int) -> None:
     stream.pred, stream.real = resize_frames(pred, size), resize_frames(real[index], size)
 
 
-def trial_rows(path: Path) -> list[dict[str, Any]]:
-    """The log's `critic_trials` rows."""
+def trial_rows(path: Path, unlabelled: list[str] | None = None) -> list[dict[str, Any]]:
+    """The log's `critic_trials` rows: each trial's outcome as measured, or as its label says (`/episode/label`);
+    a trial nobody measured or labelled has none (it is neither a success nor a failure) and is added to
+    `unlabelled` instead."""
     sha = file_sha256(path)
     with open_log(path) as log:
         meta = log.meta
         outcomes = log.trial_outcomes()
+    if unlabelled is not None:
+        unlabelled += [msg.trial_id for _, msg in outcomes if msg.failure_mode == UNLABELLED]
+    outcomes = [(t_ns, msg) for t_ns, msg in outcomes if msg.failure_mode != UNLABELLED]
     return [{"trial_path": str(path.resolve()), "trial_id": msg.trial_id, "planner": msg.planner,
              "family": meta.family, "setting": meta.setting, "episode_id": meta.source_episode or meta.episode_id,
              "accepted": None if msg.no_decision else bool(msg.accepted),

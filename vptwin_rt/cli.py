@@ -84,6 +84,7 @@ _VERB_MODULES: list[str] = [
     "vptwin_rt.verbs.bench",
     "vptwin_rt.verbs.demo",
     "vptwin_rt.verbs.record",
+    "vptwin_rt.verbs.label",
     "vptwin_rt.verbs.log",
     "vptwin_rt.verbs.data",
     "vptwin_rt.verbs.twin",

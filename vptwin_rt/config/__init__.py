@@ -10,9 +10,9 @@ set of options, e.g. the VLM backend's, laid out inline). From the class:
 * `to_argv(config)` spells it as arguments again, fields at their default left out (what `vptwin bench` runs
   and prints, and what a node process gets); `from_namespace(parse(to_argv(c))) == c`;
 * `key_of(config)` is what it computes, as plain JSON: every field but those marked `how=True` (threads, a
-  latent cache: how it runs, not what it makes), which the bench's cache keys on; a group whose class sets
-  `KEYED_WHEN_SET` (options added after the bench's keys were stamped, e.g. the robot's) only when it is not
-  at its defaults.
+  latent cache: how it runs, not what it makes), which the bench's cache keys on; a field marked
+  `keyed_when_set=True` (added after the bench's keys were stamped, e.g. the robot's options) only when it is
+  not at its default.
 
 The classes live beside this module, one module per verb module (`vptwin_rt/verbs/<area>.py` ->
 `vptwin_rt/config/<area>.py`); `common` holds the shared groups and options.
@@ -31,26 +31,29 @@ _VALUE_ACTIONS = (None, "store", "append")  # actions that take a value (and so 
 
 
 def opt(*flags: str, default: Any = REQUIRED, help: str | None = None, how: bool = False, shown: bool = False,
-        **argparse_kwargs: Any):
+        keyed_when_set: bool = False, **argparse_kwargs: Any):
     """A config field that is a command-line option (`"--seed"`) or a positional (`"logs"`, named as the field).
 
     `argparse_kwargs` go to `add_argument` as they are (type, choices, nargs, action, metavar, const); a list
     default becomes a tuple. `how=True`: how the step runs, not what it computes (left out of `key_of`).
     `shown=True`: `to_argv` spells it even at its default (a thread count: the logged command says how it ran,
-    and the bench can set it for steps run side by side)."""
+    and the bench can set it for steps run side by side). `keyed_when_set=True`: left out of `key_of` at its
+    default (an option added after the bench's keys were stamped, which a default run must keep)."""
     if not flags:
         raise TypeError("opt() needs a flag or a positional name")
-    meta = {"flags": flags, "help": help, "how": how, "shown": shown, "argparse": argparse_kwargs}
+    meta = {"flags": flags, "help": help, "how": how, "shown": shown, "keyed_when_set": keyed_when_set,
+            "argparse": argparse_kwargs}
     if isinstance(default, list):
         default = tuple(default)
     return dataclasses.field(default=default, metadata=meta)
 
 
-def group(cls: type, **help_format: str):
+def group(cls: type, keyed_when_set: bool = False, **help_format: str):
     """A field holding a shared options dataclass (its options appear here, in its field order); its help texts
     are `str.format` templates filled from `help_format` over the class's `HELP_FORMAT` (e.g. what the VLM
-    backend does for this verb)."""
-    return dataclasses.field(default_factory=cls, metadata={"group": cls, "help_format": help_format})
+    backend does for this verb). `keyed_when_set`: as `opt`'s, for the whole group."""
+    return dataclasses.field(default_factory=cls, metadata={"group": cls, "help_format": help_format,
+                                                            "keyed_when_set": keyed_when_set})
 
 
 def _cli_fields(cls: type):
@@ -144,13 +147,17 @@ def key_of(config) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in _cli_fields(type(config)):
         value = getattr(config, f.name)
+        if f.metadata.get("keyed_when_set") and value == _default(f):
+            continue  # added after keys were stamped: at its default it changes no key
         if "group" in f.metadata:
-            if getattr(value, "KEYED_WHEN_SET", False) and value == type(value)():
-                continue  # options added after keys were stamped: at their defaults they change no key
             out[f.name] = key_of(value)
         elif not f.metadata["how"]:
             out[f.name] = _plain(value)
     return out
+
+
+def _default(f: dataclasses.Field) -> Any:
+    return f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
 
 
 def _plain(value: Any) -> Any:

@@ -151,11 +151,9 @@ class SafetyOptions:
 @dataclass(frozen=True, kw_only=True)
 class RobotOptions:
     """Which driver runs the robot (`vptwin_rt/world/drivers.py`), what it needs, the rig's camera and the safety
-    layer. Keyed (`key_of`) only when set: a run on the default proxy-real world keeps the key it had before
-    these options existed."""
+    layer (record and plan group it `keyed_when_set`: a run on the default proxy-real world keeps its key)."""
 
     HELP_FORMAT = {"camera": "a real robot's camera (in process: record, plan)"}
-    KEYED_WHEN_SET = True
 
     robot: str = opt("--robot", default="proxy-real", choices=drivers.ROBOTS,
                      help="robot: the driver: proxy-real (the embedded simulated rig, default), piper (the two "
@@ -192,9 +190,7 @@ class RobotOptions:
 @dataclass(frozen=True, kw_only=True)
 class LabelOptions:
     """Who says, at the end of a trial or an episode, an outcome the robot does not measure (no object poses: a
-    real rig's; `world/label.py`). Keyed only when set."""
-
-    KEYED_WHEN_SET = True
+    real rig's; `world/label.py`)."""
 
     label: str = opt("--label", default="ask", choices=("ask", "later"),
                      help="an outcome the robot does not measure (no object poses): ask the operator at the end of "

@@ -58,8 +58,8 @@ class PlanConfig:
                               help="torch CPU threads of the predictor (default: torch's, every core; the open-loop "
                                    "policy: 1)", how=True)
     vlm: BackendOptions = group(BackendOptions)
-    robot: RobotOptions = group(RobotOptions)
-    label: LabelOptions = group(LabelOptions)
+    robot: RobotOptions = group(RobotOptions, keyed_when_set=True)
+    label: LabelOptions = group(LabelOptions, keyed_when_set=True)
     overwrite: bool = opt("--overwrite", default=False, action="store_true", help="replace existing trial logs")
     json: bool = opt("--json", default=False, action="store_true", help="print the summary as JSON", how=True)
     bus: str | None = opt("--bus", default=None, metavar="ENDPOINT", nargs="?", const=DEFAULT_BUS,

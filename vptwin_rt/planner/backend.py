@@ -42,9 +42,9 @@ def _load(name: str) -> str:
 
 
 PROMPTS: dict[str, str] = {k: _load(f"{k}.txt") for k in ("system", "retry", "propose", "judge", "refine", "locate",
-                                                          "motion_note", "substages")}
+                                                          "motion_note", "substages", "outcome")}
 SCHEMAS: dict[str, dict] = {k: json.loads(_load(f"{k}.json")) for k in ("plan", "verdict", "locate", "motion_note",
-                                                                       "substages")}
+                                                                       "substages", "outcome")}
 
 WHOLE_SKILL = -1  # substage index of a whole-skill (SIMPACT-style) plan
 BASELINE_SAMPLES = 10  # the baseline's whole-skill plans from I0

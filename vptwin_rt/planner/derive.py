@@ -12,7 +12,10 @@ paper's five grasp and three drawer teleoperation episodes. Everything metric co
   1 reach_standoff (every move before the last pre-contact move), 2 approach (the last pre-contact move),
   3 grip_<verb> (the grip and the first move with the object, then any hold), 4 <verb> (the remaining moves
   with the object until the jaw opens), 5 release (the jaw opening), 6 withdraw (the rest);
-* object poses (logged `/world/object_poses`): the object's displacement at the end of every phase.
+* object poses (logged `/world/object_poses`): the object's displacement at the end of every phase. A
+  demonstration whose robot measured none (a real rig's, teleoperated) has its object placed at the layout's
+  slot (its metadata's placement and variant, as the operator recorded them) and moved with the fingertip
+  while the jaw holds it, by the arm's kinematics (`held_track`).
 
 Waypoints are stored relative to the object, in the heading frame (x along the arm base -> object direction,
 y to its left, z up), per demo: before contact relative to the object's start; while the jaw holds the object
@@ -30,9 +33,11 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from replay import open_log
+from schemas import topics
 from schemas.artifacts import classify_path
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.notes import (
@@ -47,6 +52,9 @@ from vptwin_rt.planner.notes import (
 )
 from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import rig
+from vptwin_rt.world.families import make_layout
+from vptwin_rt.world.objects import Drawer
+from vptwin_rt.world.sim import nominal_poses
 
 FORMAT = "vptwin.motion-note/v1"
 CACHE_DIR = ".vptwin-cache"
@@ -144,18 +152,41 @@ def _verb(d: np.ndarray, head: np.ndarray) -> str:
     return "pull" if d[1] < 0 else "push"
 
 
+def held_track(actions: np.ndarray, arm: str, kin: ikm.ArmKinematics, contact: int, release: int, kind: str,
+               start_pos: np.ndarray, start_quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The object's track (positions (T, 3), quaternions wxyz (T, 4)) where nothing measured it: at its slot
+    until the jaw closes on it (`contact`), then held: it moves with the fingertip (a drawer's tray only along
+    its slide, toward the robot and back, within its travel; a cup turns with the wrist too), and it stays where
+    the jaw opens (`release`)."""
+    k = rig.ARMS.index(arm)
+    fk = [kin.fk(row) for row in actions[:, 7 * k:7 * k + 6]]
+    pos = np.tile(np.asarray(start_pos, float), (len(actions), 1))
+    quat = np.tile(np.asarray(start_quat, float), (len(actions), 1))
+    tip0, rot0 = fk[contact]
+    start_rot = np.zeros(9)
+    mujoco.mju_quat2Mat(start_rot, np.asarray(start_quat, float))
+    for t in range(contact, len(actions)):
+        held = min(t, release)
+        moved = fk[held][0] - tip0
+        if kind == "drawer":
+            pos[t, 1] = start_pos[1] - np.clip(-moved[1], 0.0, Drawer().travel)
+            continue
+        pos[t] = start_pos + moved
+        mujoco.mju_mat2Quat(quat[t], (fk[held][1] @ rot0.T @ start_rot.reshape(3, 3)).ravel())
+    return pos, quat
+
+
 def trace_episode(path: Path, kin: dict[str, ikm.ArmKinematics] | None = None) -> tuple[DemoTrace, list[str]]:
     """One demo -> its trace and the six substage names."""
     kin = kin or {a: ikm.ArmKinematics(a) for a in rig.ARMS}
     with open_log(path) as log:
         meta = log.meta
         _, actions = log.actions()
-        _, names, pos, quat = log.object_poses()
+        measured = topics.OBJECT_POSES.name in log.channels
+        if measured:
+            _, names, pos, quat = log.object_poses()
     family = meta.family
     kind = OBJECT_KIND[family]
-    if kind not in names:
-        raise VPTwinError(f"{path}: no {kind!r} in /world/object_poses (objects {names})")
-    obj = pos[:, names.index(kind)].astype(float)
     actions = actions.astype(float)
     arm = acting_arm(actions)
     ph = phases(actions, arm, kin[arm])
@@ -163,6 +194,14 @@ def trace_episode(path: Path, kin: dict[str, ikm.ArmKinematics] | None = None) -
         groups = cut_substages(ph)
     except VPTwinError as exc:
         raise VPTwinError(f"{path}: {exc}") from None
+    if not measured:  # a rig's demonstration: the object at its recorded slot, then in the jaw
+        names, pos0, quat0 = nominal_poses(make_layout(family, meta.placement, meta.variant or None).objects)
+        held = held_track(actions, arm, kin[arm], ph[groups[2][0]]["start"], ph[groups[4][0]]["start"], kind,
+                          pos0[names.index(kind)], quat0[names.index(kind)])
+        names, pos, quat = [kind], held[0][:, None], held[1][:, None]
+    if kind not in names:
+        raise VPTwinError(f"{path}: no {kind!r} in /world/object_poses (objects {names})")
+    obj = pos[:, names.index(kind)].astype(float)
     start = obj[0]
     head = heading_frame(arm, start)
     k = rig.ARMS.index(arm)
@@ -277,7 +316,7 @@ def select_demos(demo_dir: Path, family: str, count: int | None = None) -> list[
     if not demo_dir.is_dir():
         raise VPTwinError(f"--demos {demo_dir}: not a directory of recorded episodes")
     count = count or DEMO_COUNT[family]
-    found = []
+    found, unlabelled = [], 0
     for path in sorted(demo_dir.glob("*.mcap")):
         if classify_path(path) != "episode":  # rollout banks and predictions beside the episodes are no demos
             continue
@@ -286,9 +325,12 @@ def select_demos(demo_dir: Path, family: str, count: int | None = None) -> list[
             if meta.family == family and meta.split == "train" and meta.outcome == "success":
                 arm = acting_arm(log.actions()[1])
                 found.append((path, (arm, is_relocate(meta.variant)), (meta.placement, is_relocate(meta.variant))))
+            unlabelled += meta.family == family and meta.outcome == "" and not meta.source_episode
     if not found:
+        waiting = (f"; {unlabelled} of its episodes have no outcome yet (a rig's: `vptwin label LOG --success`)"
+                   if unlabelled else "")
         raise VPTwinError(f"--demos {demo_dir}: no recorded training success of {family} (record some with "
-                          f"`vptwin record --family {family} --out {demo_dir}`)")
+                          f"`vptwin record --family {family} --out {demo_dir}`){waiting}")
     chosen: list[Path] = []
     for cover in (1, 2):  # (arm, task) pairs, then (slot, task) pairs
         seen = {entry[cover] for entry in found if entry[0] in chosen}

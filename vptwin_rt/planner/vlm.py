@@ -46,6 +46,7 @@ from vptwin_rt.twin import perception as P
 from vptwin_rt.twin import ranges as R
 from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import rig
+from vptwin_rt.world.families import get_family
 
 PITCH_SWEEP_DEG = tuple(range(60, -1, -10))  # wrist pitches tried when a plan gives none
 PRIMITIVES = ("MOVE", "GRIP", "RELEASE", "HOLD", "HOME")
@@ -343,3 +344,33 @@ def _strip_content(strips: list[list[np.ndarray]]) -> list:
             pct = 100 * i / max(len(strip) - 1, 1)
             content += [f"Episode {e}, {pct:.0f} %:", frame]
     return content
+
+
+class VLMOutcomeJudge:
+    """Did an episode succeed, from its stills alone (`vptwin label LOG --vlm`, a real rig's outcome): the
+    paper's success prompt (twin/prompts/success.txt) turns the episode's stills into its success criterion,
+    then ours (prompts/outcome.txt) asks whether the stills meet it. `judge` returns (success, failure mode,
+    reason); every exchange is a VLMCall (`take_calls`)."""
+
+    def __init__(self, config: ChatConfig):
+        self.client = scene_client(config)
+        self.backend_id = self.client.backend_id
+
+    def take_calls(self) -> list:
+        return self.client.take_calls()
+
+    def judge(self, stills: dict[float, np.ndarray], family: str, variant: str) -> tuple[bool, str, str]:
+        fractions = sorted(stills)
+        images: list = []
+        for f in fractions:
+            images += [f"Image 01 at {f * 100:.0f} %:" if f else "Image 01 (0 %):", stills[f]]
+        doc = self.client.ask("success", [P.PROMPTS["success"], *images], P.SCHEMAS["success"], "success.json")
+        kinds = [k for k in doc["kinds"] if 1 in k["images"]] or doc["kinds"]
+        if not kinds:
+            raise VPTwinError(f"VLM success call to {self.client.config.model}: no kind holds Image 01")
+        task = f"{family} ({variant}): {get_family(family).description}"
+        prompt = PROMPTS["outcome"].format(task=task, criterion=kinds[0]["success"],
+                                           fractions=", ".join(f"{f * 100:.0f} %" for f in fractions))
+        verdict = self.client.ask("outcome", [prompt, *[stills[f] for f in fractions]], SCHEMAS["outcome"],
+                                  "outcome.json")
+        return bool(verdict["success"]), str(verdict.get("failure_mode", "")).strip(), str(verdict["reason"])

@@ -8,10 +8,11 @@ name for in-process use (`Robot`: `vptwin record`, `vptwin plan`, the open-loop 
 * `piper` (`world.piper.PiperDriver`): made once (an arm that does not answer stops the run before it starts);
   its frames are the rig camera's; it measures no object poses, so an outcome is the operator's to label.
 
-A driver's `make(options, size, frames, confirm, estop)` takes the robot options (`config.common.RobotOptions`),
-the reset's frame size, and for a real rig the camera's latest frame (`frames()`), the operator's go after a
-reset's homing (`confirm(layout)`) and the emergency-stop latch. `check(options)` turns bad input into one line
-before anything starts.
+A driver's `make(options, size, frames, confirm, estop, linked)` takes the robot options
+(`config.common.RobotOptions`), the reset's frame size, and for a real rig the camera's latest frame
+(`frames()`), the operator's go after a reset's homing (`confirm(layout)`), the emergency-stop latch, and
+whether leader arms move it (`linked`: a Piper follower in teleoperation, which takes no commands).
+`check(options)` turns bad input into one line before anything starts.
 """
 
 from __future__ import annotations
@@ -39,33 +40,34 @@ if TYPE_CHECKING:  # the world package loads MuJoCo
 
 @dataclass(frozen=True)
 class Driver:
-    make: Callable  # (options, size, frames, confirm, estop) -> RobotDriver
+    make: Callable  # (options, size, frames, confirm, estop, linked) -> RobotDriver
     per_reset: bool  # a new driver at every reset, else one for the run's life
     own_camera: bool  # its frames are its own (a robot node publishes them), else the rig camera's
     simulated: bool = False  # a simulation: in-process trials and recordings run it bare, as they always have
     operator: bool = False  # an operator sets out each layout and confirms it (on the terminal)
+    leader_arms: bool = False  # leader arms can move it by themselves (`linked`: teleoperation) and be read
     limits: Callable[[Any, SafetyLimits], SafetyLimits] = lambda options, limits: limits
     check: Callable[[Any], None] = lambda options: None
 
 
-def _proxy_real(options, size, frames, confirm, estop):
+def _proxy_real(options, size, frames, confirm, estop, linked=False):
     from vptwin_rt.world.proxy_real import ProxyRealWorld  # lazy: mujoco
 
     return ProxyRealWorld(size=size)
 
 
-def _replay(options, size, frames, confirm, estop):
+def _replay(options, size, frames, confirm, estop, linked=False):
     from vptwin_rt.world.playback import ReplayDriver  # lazy: mujoco
 
     return ReplayDriver(options.replay_log)
 
 
-def _piper(options, size, frames, confirm, estop):
+def _piper(options, size, frames, confirm, estop, linked=False):
     from vptwin_rt.world.piper import PiperDriver  # lazy: mujoco, the optional piper_sdk
 
     return PiperDriver(frames, confirm, can_left=options.can_left, can_right=options.can_right,
                        dh_offset=not options.piper_old_zero, speed_percent=options.piper_speed,
-                       interrupt=estop.check)
+                       interrupt=estop.check, linked=linked)
 
 
 def _piper_limits(options, limits: SafetyLimits) -> SafetyLimits:
@@ -94,8 +96,8 @@ def _check_replay(options) -> None:
 DRIVERS: dict[str, Driver] = {
     "proxy-real": Driver(_proxy_real, per_reset=True, own_camera=True, simulated=True),
     "replay": Driver(_replay, per_reset=False, own_camera=True, check=_check_replay),
-    "piper": Driver(_piper, per_reset=False, own_camera=False, operator=True, limits=_piper_limits,
-                    check=check_can),
+    "piper": Driver(_piper, per_reset=False, own_camera=False, operator=True, leader_arms=True,
+                    limits=_piper_limits, check=check_can),
 }
 ROBOTS: tuple[str, ...] = tuple(DRIVERS)  # the --robot choices
 
@@ -220,17 +222,23 @@ class Robot:
     every observation's frame at the reset's size. A real rig's camera is opened here (`options.camera`) and
     its operator confirms each layout on this terminal (`stdin`)."""
 
-    def __init__(self, options=None, limits: SafetyLimits | None = None, *, terminal=None, on_event=None) -> None:
+    def __init__(self, options=None, limits: SafetyLimits | None = None, *, terminal=None, on_event=None,
+                 linked: bool = False) -> None:
         """`options`: the robot options (`config.common.RobotOptions`; None: the proxy-real world); `terminal`:
-        where the operator answers (`world.label.Terminal`; default: this process's stdin)."""
+        where the operator answers (`world.label.Terminal`; default: this process's stdin); `linked`: leader arms
+        move the robot (teleoperation: `observe`, never `step`)."""
         self.spec, self.options = DRIVERS[options.robot if options is not None else "proxy-real"], options
+        if linked and not self.spec.leader_arms:
+            raise VPTwinError(f"--robot {options.robot} has no leader arms to follow")
+        self.linked = linked
         self.estop = EmergencyStop()
         self.camera = None if self.spec.own_camera else LocalCamera(options.camera)
         self.terminal = terminal or Terminal()
         self.confirm = OperatorConfirm(self.estop, terminal=self.terminal) if self.spec.operator else None
         self._limits = limits
         self._on_event = on_event
-        self._make = partial(self.spec.make, options, frames=self.camera, confirm=self.confirm, estop=self.estop)
+        self._make = partial(self.spec.make, options, frames=self.camera, confirm=self.confirm, estop=self.estop,
+                             linked=linked)
         self.driver = None
         self.size: tuple[int, int] | None = None
         try:
@@ -262,6 +270,15 @@ class Robot:
 
     def step(self, action: np.ndarray) -> Observation:
         return fit_frame(self.driver.step(action), self.size)
+
+    def observe(self) -> Observation:
+        """The next observation of a robot its leader arms move (`linked`), commanding nothing."""
+        return fit_frame(self.driver.observe(), self.size)
+
+    def leader(self) -> np.ndarray:
+        """The leader arms' 14-D joint state (`linked`): the action a teleoperated demonstration records."""
+        driver = self.driver.driver if isinstance(self.driver, SafeDriver) else self.driver
+        return driver.leader()
 
     @property
     def sent(self) -> np.ndarray | None:

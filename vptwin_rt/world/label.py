@@ -31,6 +31,7 @@ import numpy as np
 
 from recorder.label import relabel
 from replay import open_log
+from schemas import messages as m
 from schemas import topics
 from schemas.records import UNLABELLED, EpisodeMeta, OutcomeLabel
 from vptwin_rt.errors import VPTwinError
@@ -105,10 +106,9 @@ class OperatorLabel:
                 return None
             word, _, mode = line.strip().partition(" ")
             if word.lower() in ("s", "success"):
-                return OutcomeLabel(True, "operator", self.name, trial_id=trial_id, wall_time_ns=time.time_ns())
+                return operator_label(True, self.name, trial_id=trial_id)
             if word.lower() in ("f", "failure"):
-                return OutcomeLabel(False, "operator", self.name, failure_mode=mode.strip(), trial_id=trial_id,
-                                    wall_time_ns=time.time_ns())
+                return operator_label(False, self.name, failure_mode=mode.strip(), trial_id=trial_id)
             print(f"robot: {line.strip()!r} is not s, f or an empty line", file=sys.stderr, flush=True)
 
 
@@ -119,12 +119,26 @@ def _login() -> str:
         return "operator"
 
 
-def judged_label(judge, trial_id: str, family: str, variant: str, frames: list[np.ndarray]) -> OutcomeLabel:
-    """`--label vlm`: the judge's verdict on the episode's stills (`STILLS`) as a label."""
+def operator_label(success: bool, name: str | None = None, *, failure_mode: str = "", reason: str = "",
+                   trial_id: str | None = None) -> OutcomeLabel:
+    """The operator's label (`vptwin label LOG --success|--failure [--by NAME]`)."""
+    return OutcomeLabel(success, "operator", name or _login(), failure_mode=failure_mode, reason=reason,
+                        trial_id=trial_id or "", wall_time_ns=time.time_ns())
+
+
+def judge_log(judge, path: str | Path, trial_id: str | None = None) -> OutcomeLabel:
+    """`vptwin label LOG --vlm`: the judge's verdict (`planner.vlm.VLMOutcomeJudge`) on the log's camera frames
+    at `STILLS` of it, as a label."""
+    with open_log(path) as log:
+        meta = log.meta
+        times, frames = log.frames()
+    if not len(times):
+        raise VPTwinError(f"{path}: no camera frames for the VLM to judge")
     idx = [int(round(f * (len(frames) - 1))) for f in STILLS]
-    success, failure_mode, reason = judge.judge({f: frames[i] for f, i in zip(STILLS, idx)}, family, variant)
+    success, failure_mode, reason = judge.judge({f: frames[i] for f, i in zip(STILLS, idx)}, meta.family,
+                                                meta.variant)
     return OutcomeLabel(success, "vlm", judge.backend_id, failure_mode="" if success else failure_mode,
-                        reason=reason, trial_id=trial_id, wall_time_ns=time.time_ns())
+                        reason=reason, trial_id=trial_id or "", wall_time_ns=time.time_ns())
 
 
 def apply_label(meta: EpisodeMeta, label: OutcomeLabel) -> EpisodeMeta:
@@ -135,10 +149,11 @@ def apply_label(meta: EpisodeMeta, label: OutcomeLabel) -> EpisodeMeta:
 
 
 def label_log(path: str | Path, label: OutcomeLabel | None = None, *, placement: str | None = None,
-              variant: str | None = None) -> tuple[EpisodeMeta, list[str]]:
-    """Label a finished log: its outcome (`label`) and / or its layout. Returns its new metadata and the trials
-    the label decides. One line for a log that is no VPTwin episode, damaged or still being written, whose
-    outcome was measured from object poses, with no trial waiting for a label, or a layout its family lacks."""
+              variant: str | None = None, calls: list = ()) -> tuple[EpisodeMeta, list[str]]:
+    """Label a finished log: its outcome (`label`, with the VLM exchanges that made it: `calls`) and / or its
+    layout. Returns its new metadata and the trials the label decides. One line for a log that is no VPTwin
+    episode, damaged or still being written, whose outcome was measured from object poses, with no trial waiting
+    for a label, or a layout its family lacks."""
     from vptwin_rt.world.families import make_layout  # lazy: mujoco
 
     if label is None and placement is None and variant is None:
@@ -146,14 +161,15 @@ def label_log(path: str | Path, label: OutcomeLabel | None = None, *, placement:
     path = Path(path)
     with open_log(path) as log:  # one line for a missing, foreign or unreadable file
         meta = log.meta
+        t_end = log.summary.statistics.message_end_time if log.summary.statistics else 0
         measured = topics.OBJECT_POSES.name in log.channels
         trials = [msg.trial_id for _, msg in log.records(topics.TRIAL_OUTCOME)]
         waiting = [msg.trial_id for _, msg in log.records(topics.TRIAL_OUTCOME) if msg.failure_mode == UNLABELLED]
+    if measured:
+        raise VPTwinError(f"{path}: its robot measured the object poses it records (its outcome: "
+                          f"{meta.outcome or 'none'}); a label is for a log whose robot measured none (a real rig's)")
     decided: list[str] = []
     if label is not None:
-        if measured:
-            raise VPTwinError(f"{path}: its outcome ({meta.outcome or 'none'}) was measured from the object poses it "
-                              "records; a label is for an outcome nobody measured (a real rig's)")
         if trials:
             decided = [t for t in waiting if label.trial_id in ("", t)]
             if not decided:
@@ -164,7 +180,13 @@ def label_log(path: str | Path, label: OutcomeLabel | None = None, *, placement:
     if placement is not None or variant is not None:
         layout = make_layout(meta.family, placement or meta.placement, variant or meta.variant or None)
         meta.placement, meta.variant = layout.placement, layout.variant
-    relabel(path, meta, label)
+    added = []
+    if label is not None:
+        for call in calls:
+            call.timestamp.CopyFrom(m.timestamp(t_end))
+            added.append((topics.VLM_CALL, call, t_end))
+        added.append((topics.OUTCOME_LABEL, label.to_proto(t_end), t_end))
+    relabel(path, meta, added)
     return meta, decided
 
 

@@ -17,7 +17,13 @@ gripper target go out, then the driver waits out the 1/15 s tick and reads the f
 (a frame older than `FEEDBACK_TIMEOUT_S` is an error: the arm or its cable is gone). `reset` enables the motors
 (0x471, then waits for the driver status frames 0x261-0x266 to say so), homes both arms to `rig.home_q14()`
 at `HOME_SPEED_PERCENT`, then asks the operator to set out the layout (`confirm`). `disable` switches the
-motors off (the arms drop: see docs/rig.md), `close` disables and closes the CAN ports.
+motors off (the arms drop: see docs/rig.md), `close` disables what it enabled and closes the CAN ports.
+
+Teleoperation (`linked`): each follower sits on one CAN bus with a leader arm in AgileX's master-slave linkage
+(the leader set as the teaching arm, 0xFA; the follower as the motion arm, 0xFC), and follows it by itself. The
+driver then sends nothing: `reset` only waits for the operator's go, `observe` reads the follower's feedback
+each tick, and `leader()` reads the leader's joint and gripper targets off the same bus (frames 0x155-0x157,
+0x159: what the follower is told) as the 14-D action a demonstration records.
 
 Joint ranges: the tighter of the rig model's and AgileX's published ones (`piper_limits`, applied by the
 safety layer, which logs a clipped command); the driver clips again to the published ranges before it encodes.
@@ -168,6 +174,19 @@ class PiperArm:
         joints, grip = self.state()
         return from_sdk(joints, grip, self.dh_offset)
 
+    def leader_state(self) -> np.ndarray:
+        """Our 7 entries of the leader arm on this interface: the joint and gripper targets it sends the follower
+        (frames 0x155-0x157, 0x159, which the SDK parses as `GetArmJointCtrl` / `GetArmGripperCtrl`)."""
+        joint_msg, grip_msg = self.sdk.GetArmJointCtrl(), self.sdk.GetArmGripperCtrl()
+        for what, msg in (("joint", joint_msg), ("gripper", grip_msg)):
+            if not self._fresh(msg, FEEDBACK_TIMEOUT_S):
+                raise VPTwinError(f"piper: no {what} targets from a leader arm on {self.can_name} (the {self.side} "
+                                  f"side) for {FEEDBACK_TIMEOUT_S:g} s: is the leader powered, set as the teaching "
+                                  "arm (0xFA) and on this CAN bus? (docs/rig.md)")
+        jc = joint_msg.joint_ctrl
+        joints = [jc.joint_1, jc.joint_2, jc.joint_3, jc.joint_4, jc.joint_5, jc.joint_6]
+        return from_sdk(joints, grip_msg.gripper_ctrl.grippers_angle, self.dh_offset)
+
     def disable(self) -> None:
         self.sdk.DisableArm(ALL_MOTORS, DISABLE)
         self.sdk.GripperCtrl(self.state()[1], 0, GRIPPER_OFF, 0)
@@ -185,8 +204,11 @@ class PiperDriver:
     def __init__(self, frames: Callable[[], np.ndarray], confirm: Callable[[Layout], None], *,
                  can_left: str = "can0", can_right: str = "can1", interface: str = "socketcan", judge: bool = True,
                  dh_offset: bool = True, speed_percent: int = 100,
-                 interrupt: Callable[[], None] = lambda: None) -> None:
+                 interrupt: Callable[[], None] = lambda: None, linked: bool = False) -> None:
+        """`linked`: each follower follows a leader arm on its CAN bus (AgileX's master-slave linkage, for
+        teleoperation): the driver sends nothing, neither enabling nor homing; it observes (`observe`)."""
         self.frames, self.confirm, self.interrupt, self.speed_percent = frames, confirm, interrupt, speed_percent
+        self.linked = linked
         self.arms: list[PiperArm] = []
         try:
             for side, name in zip(rig.ARMS, (can_left, can_right)):
@@ -197,7 +219,11 @@ class PiperDriver:
         self._due = time.monotonic()
 
     def reset(self, layout: Layout, seed: int | None = None) -> Observation:
-        """Enable, home both arms, then wait for the operator to set out `layout` (`seed` has no say here)."""
+        """Enable, home both arms, then wait for the operator to set out `layout` (`seed` has no say here);
+        linked to leaders: only the operator's go (they bring the leaders, and so the followers, home)."""
+        if self.linked:
+            self.confirm(layout)
+            return self.observe()
         for arm in self.arms:
             if not arm.enabled:
                 arm.enable()
@@ -218,8 +244,21 @@ class PiperDriver:
         return self._observe()
 
     def step(self, action14: np.ndarray) -> Observation:
+        if self.linked:
+            raise VPTwinError("piper: the followers follow their leader arms; the driver sends them nothing")
         self._send(np.asarray(action14, float), self.speed_percent)
         return self._observe()
+
+    def observe(self) -> Observation:
+        """The next tick's observation without a command (linked followers move with their leaders)."""
+        wait = self._due - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        return self._observe()
+
+    def leader(self) -> np.ndarray:
+        """The 14-D joint state of the leader arms (one on each follower's CAN bus): a teleoperation's action."""
+        return np.concatenate([arm.leader_state() for arm in self.arms])
 
     def _send(self, q14: np.ndarray, speed_percent: int) -> None:
         for k, arm in enumerate(self.arms):

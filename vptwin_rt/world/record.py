@@ -67,9 +67,11 @@ def record_attempt(path: Path, meta: EpisodeMeta, run) -> DemoEpisode:
 
 
 def record(families: list[str], episodes: int, out_dir: str | Path, placement: str | None = None,
-           seed: int = 0, size: int = 128, progress: bool = True, gap: float = 1.0) -> RecordSummary:
-    """`episodes` attempts per family (cycling through its placements and variants); keeps the successes.
-    `gap` scales the proxy-real world's sim-to-real gap (`RealityDistribution.with_gap`; 1: as designed)."""
+           seed: int = 0, size: int = 128, progress: bool = True, gap: float = 1.0,
+           variant: str | None = None) -> RecordSummary:
+    """`episodes` attempts per family (cycling through its placements and variants, or the one given); keeps the
+    successes. `gap` scales the proxy-real world's sim-to-real gap (`RealityDistribution.with_gap`; 1: as
+    designed)."""
     if episodes < 1:
         raise VPTwinError(f"--episodes must be at least 1 (got {episodes})")
     if not 16 <= size <= 1024:
@@ -82,7 +84,10 @@ def record(families: list[str], episodes: int, out_dir: str | Path, placement: s
         if placement is not None and placement not in FAMILIES[family].placements:
             raise VPTwinError(f"{family}: placement {placement!r} is not listed; expected one of "
                               f"{', '.join(FAMILIES[family].placements)}")
-        schedule = episode_schedule(family, episodes, placement)
+        if variant is not None and variant not in FAMILIES[family].variants:
+            raise VPTwinError(f"{family}: variant {variant!r} is not listed; expected one of "
+                              f"{', '.join(FAMILIES[family].variants)}")
+        schedule = episode_schedule(family, episodes, placement, variant)
         for i, ((pl, var), split) in enumerate(zip(schedule, assign_splits(family, schedule))):
             plans.append((family, i, pl, var, split))
     REALITY.with_gap(gap)  # a bad gap is refused before anything is written

@@ -177,6 +177,13 @@ class SafeDriver:
             raise VPTwinError("robot: a command before the first reset")
         return self._send(self.check(action14), arm_watchdog=True)
 
+    def observe(self) -> Observation:
+        """The next observation without a command (a follower moved by its leader arm, not by us)."""
+        self._refuse_if_stopped()
+        self.obs = self.driver.observe()
+        self.sent, self._sent_ns = np.asarray(self.obs.joint_state, float).copy(), self.obs.time_ns
+        return self.obs
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True

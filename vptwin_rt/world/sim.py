@@ -196,3 +196,14 @@ def _load_llvm_users_in_safe_order() -> None:
         import torch._dynamo  # noqa: F401  (imports triton when it is installed)
     except ImportError:
         pass
+
+
+def nominal_poses(objects: Sequence[SceneObject]) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """The object poses of a layout as its catalog places them, at rest (`Simulator.object_poses` after a reset):
+    where an operator sets them out, for a robot that measures none."""
+    sim = Simulator.from_objects(objects, size=(16, 16))
+    try:
+        sim.reset()
+        return sim.object_poses()
+    finally:
+        sim.close()
