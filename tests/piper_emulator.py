@@ -9,7 +9,8 @@ effort, status byte whose bit 6 is "enabled") and, every `low_speed_every` ticks
 motion mode (0x151) is CAN control + MOVE J, toward the last joint targets (0x155-0x157) at `max_speed` x the
 commanded speed percentage; the gripper (0x159) moves while its own enable code is on. With `firmware_dh_offset`
 (0 or 1) it also sends the end pose 0x2A2-0x2A4 its controller would compute, by the SDK's DH table for that
-firmware (the calibration check reads it).
+firmware (the calibration check reads it). For teleoperation, a `leader` and a `follower` on one channel play
+AgileX's master-slave linkage: the leader sends its position as control frames, the follower follows them.
 """
 
 from __future__ import annotations
@@ -33,8 +34,13 @@ ENABLED_BIT = 1 << 6
 
 class PiperEmulator:
     def __init__(self, channel: str, joints_mdeg=(0, 0, 0, 0, 0, 0), gripper_um: int = 0, rate_hz: float = 100.0,
-                 max_speed: float = 3.0, low_speed_every: int = 5, firmware_dh_offset: int | None = None) -> None:
-        """`max_speed`: rad/s of each joint at 100 % (the gripper: 0.1 m/s)."""
+                 max_speed: float = 3.0, low_speed_every: int = 5, firmware_dh_offset: int | None = None,
+                 role: str = "arm") -> None:
+        """`max_speed`: rad/s of each joint at 100 % (the gripper: 0.1 m/s). `role`: "arm" (answers the SDK),
+        "leader" (a teaching arm in AgileX's master-slave linkage: it only sends its position as the control
+        frames 0x155-0x157 and 0x159, for the follower on its bus), or "follower" (the motion arm of that
+        linkage: enabled and in CAN control by the linkage, it follows those frames by itself)."""
+        self.role = role
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.joints = np.asarray(joints_mdeg, float)  # 0.001 degree
         self.gripper = float(gripper_um)  # 0.001 mm
@@ -48,6 +54,8 @@ class PiperEmulator:
         self.hold_still = False  # an arm held where it is (by hand, or stalled): it does not move
         self._period, self._max_speed, self._low_every = 1.0 / rate_hz, max_speed, low_speed_every
         self._fk = None if firmware_dh_offset is None else C_PiperForwardKinematics(firmware_dh_offset)
+        if role == "follower":
+            self.enabled[:], self.gripper_enabled, self.mode = True, True, (0x01, 0x01, 100)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True, name=f"piper-emulator-{channel}")
@@ -118,6 +126,10 @@ class PiperEmulator:
 
     def _feedback(self, tick: int) -> list[can.Message]:
         q = [round(v) for v in self.joints]
+        if self.role == "leader":  # what a teaching arm tells its follower: joint and gripper targets
+            out = [(fid, struct.pack(">ii", q[2 * k], q[2 * k + 1])) for k, fid in enumerate(JOINT_CTRL)]
+            out.append((GRIPPER_CTRL, struct.pack(">iHBB", round(self.gripper), 1000, 0x01, 0)))
+            return [can.Message(arbitration_id=i, data=d, is_extended_id=False) for i, d in out]
         out = [(STATUS, bytes([self.mode[0], 0x00, self.mode[1], 0x00, 0x00, 0x00, 0x00, 0x00]))]
         out += [(fid, struct.pack(">ii", q[2 * k], q[2 * k + 1])) for k, fid in enumerate(JOINT_FEEDBACK)]
         grip_status = ENABLED_BIT if self.gripper_enabled else 0
@@ -133,16 +145,13 @@ class PiperEmulator:
     def _run(self) -> None:
         tick, next_t = 0, time.monotonic()
         while not self._stop.is_set():
-            wait = next_t - time.monotonic()
-            msg = self.bus.recv(timeout=max(wait, 0.0))
+            if time.monotonic() >= next_t:  # the tick first: a stream of frames on the bus never delays it
+                with self._lock:
+                    self._move(self._period)
+                    frames = self._feedback(tick)
+                for frame in frames:
+                    self.bus.send(frame)
+                tick, next_t = tick + 1, max(next_t + self._period, time.monotonic() - self._period)
+            msg = self.bus.recv(timeout=max(next_t - time.monotonic(), 0.0))
             if msg is not None:
                 self._handle(msg)
-                continue
-            if time.monotonic() < next_t:
-                continue
-            with self._lock:
-                self._move(self._period)
-                frames = self._feedback(tick)
-            for frame in frames:
-                self.bus.send(frame)
-            tick, next_t = tick + 1, max(next_t + self._period, time.monotonic() - self._period)

@@ -336,3 +336,49 @@ def test_the_robot_node_stops_on_sigterm_and_on_a_bus_message(tmp_path, capfd):
     assert "safety: emergency stop (the node was interrupted (signal 15))" in err
     assert "safety: emergency stop (bus message: operator pressed stop)" in err
     assert sorted(actions) == ["robot", "robot2"]  # one hold each, nothing else was executed
+
+
+def test_a_bus_emergency_stop_is_a_registry_message_the_robot_node_trips_on_and_the_recorder_keeps(tmp_path):
+    """`vptwin bus estop` on a hub: the robot node's subscription (`BusRig`) trips its latch with the reason, and
+    `vptwin bus record` logs the stop in the episode it interrupts. Fails if the stop's key or message is not the
+    registry's, if its reason is lost, or if the recorder drops it."""
+    from tests.conftest import FakeBytes, FakeSample
+    from vptwin_rt.bus.record import BusRecorder
+    from vptwin_rt.cli import main
+    from vptwin_rt.runtime.drivers import BusRig
+    from vptwin_rt.world.safety import EmergencyStop
+
+    endpoint = f"unixsock-stream/{tmp_path}/hub.sock"
+    heard: list = []
+    with open_session(listen=[endpoint], mode="router"), open_session(connect=[endpoint], mode="client") as node:
+        latch = EmergencyStop()
+        bus_rig = BusRig(node, "rt", latch)
+        sub = node.declare_subscriber(key_for("rt", topics.ESTOP.name), heard.append)
+        try:
+            assert main(["bus", "estop", "--connect", endpoint, "--session", "rt", "--reason", "operator pressed stop",
+                         "--wait", "30"]) == 0
+            deadline = time.monotonic() + 10
+            while latch.reason is None or not heard:
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+        finally:
+            sub.undeclare()
+            bus_rig.close()
+    assert latch.reason == "bus message: operator pressed stop"
+    (sample,) = heard
+    stop = m.EmergencyStop.FromString(sample.payload.to_bytes())
+    stamp = Stamp.from_sample(sample)
+    assert stop.reason == "operator pressed stop" and stamp.publisher == "estop"
+
+    recorder = BusRecorder("rt", tmp_path / "out")
+    meta = m.EpisodeMetaMsg(episode_id="trial", family="grasp_cup").SerializeToString()
+    for topic, payload, at in ((topics.EPISODE_META, meta, Stamp(stamp.t_ns - 1, 0, "planner", 1, "start")),
+                               (topics.ESTOP, sample.payload.to_bytes(), stamp),
+                               (topics.EPISODE_META, meta, Stamp(stamp.t_ns + 1, 1, "planner", 1, "end"))):
+        recorder.handle(FakeSample(key_for("rt", topic.name), FakeBytes(payload), FakeBytes(at.to_bytes())))
+    recorder.close()
+    from replay import open_log
+
+    with open_log(tmp_path / "out" / "trial.mcap") as log:
+        ((t_ns, logged),) = log.records(topics.ESTOP)
+    assert (t_ns, logged.reason) == (stamp.t_ns, "operator pressed stop")

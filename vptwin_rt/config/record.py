@@ -19,8 +19,8 @@ class TeleopOptions:
                                   "(--robot piper: the Piper leader arms on the followers' CAN buses; or "
                                   "--leader-log)")
     leader_log: str | None = opt("--leader-log", default=None, metavar="LOG",
-                                 help="with --teleop leader: a recorded episode whose joint states stand in for the "
-                                      "leader arms (played by the replay driver), commanding the --robot")
+                                 help="with --teleop leader: a recorded episode whose actions stand in for the leader "
+                                      "arms' joint states, commanding the --robot")
     seconds: float | None = opt("--seconds", type=float, default=None,
                                 help="with --teleop leader: end each episode after this long (default: when the "
                                      "leader log ends, or when the operator presses Enter)")

@@ -240,6 +240,9 @@ def run_trials(family: str, trials: int, out: Path, predictor: Predictor | None,
                                                    disable=not progress)):
             summaries.append(run_trial(i, family, pl, var, out, backend, predictor, planner, critic, seed, seeds,
                                        size, kin, overwrite, note, strips, robot, labeller))
+    except KeyboardInterrupt:  # Ctrl-C, SIGTERM: a rig holds, then is disabled
+        robot.halt("the run was interrupted")
+        raise
     finally:
         robot.close()
     return summaries

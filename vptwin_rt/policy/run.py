@@ -147,5 +147,8 @@ def run_policy_trials(policy_dir: str | Path, family: str, trials: int, out: Pat
                                  labeller)
                 for i, (pl, var) in enumerate(progress_bar(schedule, desc=f"plan {family} ({PLANNER})", unit="trial",
                                                            disable=not progress))]
+    except KeyboardInterrupt:  # Ctrl-C, SIGTERM: a rig holds, then is disabled
+        robot.halt("the run was interrupted")
+        raise
     finally:
         robot.close()

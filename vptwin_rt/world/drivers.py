@@ -286,7 +286,7 @@ class Robot:
         return self.driver.sent if isinstance(self.driver, SafeDriver) else None
 
     def halt(self, reason: str) -> None:
-        """Emergency stop: hold, then disable (a guarded driver); a simulation is closed."""
+        """Emergency stop (Ctrl-C, SIGTERM in process): a guarded driver holds, then is disabled."""
         if isinstance(self.driver, SafeDriver):
             self.driver.halt(reason)
 

@@ -174,15 +174,22 @@ class PiperArm:
         joints, grip = self.state()
         return from_sdk(joints, grip, self.dh_offset)
 
+    LEADER_HINT = "is the leader powered, set as the teaching arm (0xFA) and on this CAN bus? (docs/rig.md)"
+
+    def wait_for_leader(self) -> None:
+        """Until the leader arm's targets come (they are not awaited at connection: no leader, no teleoperation)."""
+        self._wait(lambda: self._fresh(self.sdk.GetArmJointCtrl()) and self._fresh(self.sdk.GetArmGripperCtrl()),
+                   CONNECT_TIMEOUT_S, f"has no leader arm sending it targets: {self.LEADER_HINT}")
+
     def leader_state(self) -> np.ndarray:
         """Our 7 entries of the leader arm on this interface: the joint and gripper targets it sends the follower
         (frames 0x155-0x157, 0x159, which the SDK parses as `GetArmJointCtrl` / `GetArmGripperCtrl`)."""
         joint_msg, grip_msg = self.sdk.GetArmJointCtrl(), self.sdk.GetArmGripperCtrl()
         for what, msg in (("joint", joint_msg), ("gripper", grip_msg)):
             if not self._fresh(msg, FEEDBACK_TIMEOUT_S):
-                raise VPTwinError(f"piper: no {what} targets from a leader arm on {self.can_name} (the {self.side} "
-                                  f"side) for {FEEDBACK_TIMEOUT_S:g} s: is the leader powered, set as the teaching "
-                                  "arm (0xFA) and on this CAN bus? (docs/rig.md)")
+                raise VPTwinError(f"piper: no {what} targets from the leader arm on {self.can_name} (the "
+                                  f"{self.side} side) for {time.time() - msg.time_stamp:.2f} s (limit "
+                                  f"{FEEDBACK_TIMEOUT_S:g} s): {self.LEADER_HINT}")
         jc = joint_msg.joint_ctrl
         joints = [jc.joint_1, jc.joint_2, jc.joint_3, jc.joint_4, jc.joint_5, jc.joint_6]
         return from_sdk(joints, grip_msg.gripper_ctrl.grippers_angle, self.dh_offset)
@@ -223,6 +230,8 @@ class PiperDriver:
         linked to leaders: only the operator's go (they bring the leaders, and so the followers, home)."""
         if self.linked:
             self.confirm(layout)
+            for arm in self.arms:
+                arm.wait_for_leader()
             return self.observe()
         for arm in self.arms:
             if not arm.enabled:

@@ -14,8 +14,9 @@ measures them) with the action:
 * `--teleop leader` on a Piper rig: the leader arms' joint state (`PiperLeader`: each leader sits on its
   follower's CAN bus in AgileX's master-slave linkage, and the follower follows it by itself; the driver
   commands nothing and only observes);
-* `--teleop leader --leader-log LOG`: a recorded episode's joint states, played by the replay driver, stand in
-  for the leader arms (`ReplayLeader`); the follower (any robot) is commanded with them.
+* `--teleop leader --leader-log LOG`: a recorded episode's actions (a teleoperated one's: its leader arms'
+  joint states) stand in for the leader arms (`ReplayLeader`); the follower (any robot: the replay driver for
+  a dry run without one) is commanded with them.
 
 A teleoperated episode ends when the leader log does, after `--seconds`, or when the operator presses Enter;
 Ctrl-C / SIGTERM keeps what was recorded (flagged interrupted) and stops the robot (held, then disabled). Every
@@ -33,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from recorder import EpisodeWriter, partial_path
+from replay import open_log
 from schemas import topics
 from schemas.records import EpisodeMeta
 from vptwin_rt.errors import VPTwinError
@@ -42,7 +44,6 @@ from vptwin_rt.world.drivers import Robot
 from vptwin_rt.world.families import Layout, assign_splits, episode_schedule, make_layout
 from vptwin_rt.world.label import Labeller, Terminal, label_unmeasured
 from vptwin_rt.world.outcomes import PoseTrajectory, check_outcome
-from vptwin_rt.world.playback import ReplayDriver
 from vptwin_rt.world.record import episode_seed
 from vptwin_rt.world.sim import nominal_poses
 
@@ -64,25 +65,31 @@ class PiperLeader:
 
 
 class ReplayLeader:
-    """A recorded episode standing in for the leader arms: the replay driver's joint states (the one measured at
-    or last before each of its frames), one per tick, until the log ends."""
+    """A recorded episode played back as the leader arms: its actions (a teleoperated one's are its leader arms'
+    joint states), one per tick, until the log ends; a log of another family than the episode's is refused."""
 
     live = False
 
     def __init__(self, path: str | Path) -> None:
-        self.driver = ReplayDriver(path)
-        self.what = f"teleop: the joint states of {self.driver.path.name} (standing in for the leader arms)"
+        self.path = Path(path)
+        with open_log(self.path) as log:
+            self.family = log.meta.family
+            _, self.actions = log.actions()
+        if not len(self.actions):
+            raise VPTwinError(f"--leader-log {self.path}: no actions to play as the leader arms")
+        self.what = f"teleop: the actions of {self.path.name} (standing in for the leader arms)"
         self.i = 0
 
     def start(self, layout: Layout) -> None:
-        self.driver.reset(layout)  # a log of another family is refused
+        if layout.family != self.family:
+            raise VPTwinError(f"--leader-log {self.path.name} is a {self.family} episode; this one is {layout.family}")
         self.i = 0
 
     def read(self) -> np.ndarray | None:
-        if self.i >= len(self.driver.joints):
+        if self.i >= len(self.actions):
             return None
         self.i += 1
-        return self.driver.joints[self.i - 1].astype(float)
+        return self.actions[self.i - 1].astype(float)
 
 
 @dataclass
