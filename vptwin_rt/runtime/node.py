@@ -4,7 +4,7 @@ The node connects to the hub (`vptwin up`'s router) as a Zenoh client, declares 
 liveliness token (so "alive" means "ready to serve"), and serves until SIGTERM/SIGINT. Kinds:
   predictor  a queryable around any predictor plugin (`--predictor` spec: checkpoint dir, copy-last, ...)
   sim        the sim pool: a queryable in front of `--workers` worker processes (spawned, never forked)
-  robot      a robot driver by name (`--robot proxy-real|piper|replay`, runtime/drivers.py) executing
+  robot      a robot driver by name (`--robot proxy-real|piper|replay`, world/drivers.py) executing
              action chunks through the safety layer, publishing each step on the bus; SIGINT / SIGTERM or a
              message on /safety/estop stop it (hold, then disable)
   judge      a queryable around a planner backend's JUDGE (`--backend offline|openai ...`): stills and the

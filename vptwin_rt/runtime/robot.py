@@ -1,5 +1,5 @@
 """The robot node's service: any `RobotDriver` (the proxy-real world by default; by name:
-`runtime/drivers.py`) behind a queryable, every command through the safety layer (`world.safety.SafeDriver`:
+`world/drivers.py`) behind a queryable, every command through the safety layer (`world.safety.SafeDriver`:
 limits, workspace, watchdog, emergency stop).
 
 `reset` puts the driver in a layout and replies with the first observation; `execute` runs an action chunk,
