@@ -90,6 +90,13 @@ def test_a_rig_demonstration_is_labelled_by_its_operator_and_gives_a_motion_note
         assert (label.by, label.labeller, log.meta.outcome) == ("operator", "gus", "success")
     trace, names = trace_episode(Path(path))
     assert names[2] == "grip_lift" and max(w.object_disp[2] for w in trace.waypoints[2]) > 0.05
+    # and the twin is built from the layout it records: the bank's seed 0 replays the demonstration there
+    from vptwin_rt.twin.bank import build_banks
+
+    (bank,) = build_banks([Path(path)], "measured-catalog", seeds=1, workers=1, progress=False)
+    assert bank.accepted, bank.reason
+    with open_log(bank.path) as log:
+        assert np.array_equal(log.seed_frames(0)[0], log.frames()[0])
 
 
 def test_the_piper_leader_arms_drive_the_recording_through_the_linkage(tmp_path, monkeypatch):

@@ -91,7 +91,7 @@ def _robot(c: PlanConfig) -> tuple[Robot, Labeller | None]:
     """The robot the trials run on in this process (connected now: a rig that does not answer stops the run
     before its first trial) and who labels what it does not measure, sharing its operator's terminal."""
     c.robot.check()
-    robot = Robot(c.robot, c.robot.safety.limits())
+    robot = Robot(c.robot)
     return robot, c.label.labeller(robot.terminal)
 
 

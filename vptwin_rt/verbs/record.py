@@ -23,7 +23,7 @@ def record_cmd(c: RecordConfig) -> int:
         with graceful_termination():  # SIGTERM like Ctrl-C: the episode kept, flagged; the robot held, disabled
             summary = record_rig(c.robot, parse_families(c.family), c.episodes, c.out, teleop=bool(c.teleop.teleop),
                                  leader_log=c.teleop.leader_log, labeller_for=c.label.labeller,
-                                 limits=c.robot.safety.limits(), placement=c.placement, variant=c.variant,
+                                 placement=c.placement, variant=c.variant,
                                  seed=c.seed, size=c.size, seconds=c.teleop.seconds)
         if c.json:
             print(json.dumps(summary.as_dict(), indent=2))

@@ -128,8 +128,9 @@ class OperatorConfirm:
     emergency stop while it waits ends the wait with its error."""
 
     def __init__(self, estop: EmergencyStop, stdin: TextIO | None = None, poll_s: float = 0.1, *,
-                 terminal: Terminal | None = None) -> None:
-        self.estop, self._poll_s = estop, poll_s
+                 terminal: Terminal | None = None, bus: bool = True) -> None:
+        """`bus`: a message on the bus confirms too (the robot node's), else only the terminal (a run in process)."""
+        self.estop, self._poll_s, self._bus = estop, poll_s, bus
         self.terminal = terminal or Terminal(stdin)
         self._ready = threading.Event()
 
@@ -139,9 +140,9 @@ class OperatorConfirm:
     def __call__(self, layout: Layout) -> None:
         self._ready.clear()  # a go given before the arms were home does not count
         self.terminal.discard()
+        bus = f" or send any message on vptwin/<session>{topics.LAYOUT_READY.name}" if self._bus else ""
         print(f"robot: the arms are home. Set out {layout.family} at the {layout.placement} marker "
-              f"({layout.variant}), then press Enter here or send any message on "
-              f"vptwin/<session>{topics.LAYOUT_READY.name}", file=sys.stderr, flush=True)
+              f"({layout.variant}), then press Enter here{bus}", file=sys.stderr, flush=True)
         while not self._ready.is_set():  # each line is a go; without a terminal only the bus confirms
             if self.terminal.line(self._poll_s) is not None:
                 break
@@ -222,9 +223,9 @@ class Robot:
     every observation's frame at the reset's size. A real rig's camera is opened here (`options.camera`) and
     its operator confirms each layout on this terminal (`stdin`)."""
 
-    def __init__(self, options=None, limits: SafetyLimits | None = None, *, terminal=None, on_event=None,
-                 linked: bool = False) -> None:
-        """`options`: the robot options (`config.common.RobotOptions`; None: the proxy-real world); `terminal`:
+    def __init__(self, options=None, *, terminal=None, on_event=None, linked: bool = False) -> None:
+        """`options`: the robot options (`config.common.RobotOptions`, its safety limits among them; None: the
+        proxy-real world); `terminal`:
         where the operator answers (`world.label.Terminal`; default: this process's stdin); `linked`: leader arms
         move the robot (teleoperation: `observe`, never `step`)."""
         self.spec, self.options = DRIVERS[options.robot if options is not None else "proxy-real"], options
@@ -234,8 +235,7 @@ class Robot:
         self.estop = EmergencyStop()
         self.camera = None if self.spec.own_camera else LocalCamera(options.camera)
         self.terminal = terminal or Terminal()
-        self.confirm = OperatorConfirm(self.estop, terminal=self.terminal) if self.spec.operator else None
-        self._limits = limits
+        self.confirm = OperatorConfirm(self.estop, terminal=self.terminal, bus=False) if self.spec.operator else None
         self._on_event = on_event
         self._make = partial(self.spec.make, options, frames=self.camera, confirm=self.confirm, estop=self.estop,
                              linked=linked)
@@ -256,7 +256,7 @@ class Robot:
         driver = self._make(size)
         if not self.guarded:
             return driver
-        limits = self.spec.limits(self.options, self._limits or rig_limits())
+        limits = self.spec.limits(self.options, self.options.safety.limits() if self.options else rig_limits())
         return SafeDriver(driver, limits, estop=self.estop, on_event=self._on_event or print_event)
 
     def reset(self, layout: Layout, seed: int | None = None, size: tuple[int, int] = (64, 64)) -> Observation:

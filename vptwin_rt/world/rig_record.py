@@ -209,13 +209,13 @@ def _record_episode(robot: Robot, path: Path, meta: EpisodeMeta, layout: Layout,
 
 
 def record_rig(options, families: list[str], episodes: int, out_dir: str | Path, *, leader_log: str | None = None,
-               teleop: bool = False, labeller_for=lambda terminal: None, limits=None, **kwargs) -> RigSummary:
+               teleop: bool = False, labeller_for=lambda terminal: None, **kwargs) -> RigSummary:
     """`vptwin record` on the robot `options` names (`config.common.RobotOptions`): connected first (a rig that
     does not answer stops here), teleoperated by its leader arms (`teleop`, no `leader_log`) or by a recorded
     log's joint states, else scripted; `labeller_for(terminal)`: who labels what it does not measure, on the
     terminal the operator confirms layouts on; `kwargs`: `record_on_robot`'s."""
     leader = ReplayLeader(leader_log) if teleop and leader_log else None
-    robot = Robot(options, limits, linked=teleop and leader is None)
+    robot = Robot(options, linked=teleop and leader is None)
     try:
         if teleop and leader is None:
             leader = PiperLeader(robot)
