@@ -16,11 +16,12 @@ import pytest
 from schemas import topics
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime import wire
-from vptwin_rt.runtime.robot import NO_OUTCOME, RobotService
+from vptwin_rt.runtime.robot import RobotService
 from vptwin_rt.runtime.trial import _ack, _steps
 from vptwin_rt.world import rig
 from vptwin_rt.world.families import make_layout
 from vptwin_rt.world.ik import ArmKinematics
+from vptwin_rt.world.label import NO_POSES
 from vptwin_rt.world.safety import EmergencyStopped, SafeDriver, rig_limits
 
 piper_sdk = pytest.importorskip("piper_sdk")  # the [piper] extra: scripts/setup.sh installs it, so CI runs these
@@ -303,6 +304,6 @@ def test_the_robot_service_keeps_one_piper_across_resets(make_rig):
         (topics.ROBOT_SERVICE, m.RobotCommand(op="execute")),
         (topics.ACTION_CHUNK, m.ActionChunk(values=np.tile(rig.home_q14(), (2, 1)).ravel().tolist(), frames=2))])))
     ack = _ack(reply)
-    assert ack.steps == 2 and ack.reason == NO_OUTCOME and not ack.success
+    assert ack.steps == 2 and ack.reason == NO_POSES and not ack.success
     assert topics.CAMERA.name not in publisher.topics and topics.JOINT_STATE.name in publisher.topics
     service.close()

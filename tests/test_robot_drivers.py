@@ -22,12 +22,12 @@ from vptwin_rt.config.common import RobotOptions
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime import drivers, wire
 from vptwin_rt.runtime.client import RuntimeClient
-from vptwin_rt.runtime.robot import NO_OUTCOME
 from vptwin_rt.runtime.supervisor import parse_nodes, runtime
 from vptwin_rt.runtime.trial import _ack, _steps
 from vptwin_rt.world import drivers as registry
 from vptwin_rt.world import rig
 from vptwin_rt.world.families import make_layout
+from vptwin_rt.world.label import NO_POSES
 from vptwin_rt.world.playback import TICK_NS, ReplayDriver
 from vptwin_rt.world.safety import EmergencyStop, EmergencyStopped, SafeDriver, rig_limits
 
@@ -117,7 +117,7 @@ def test_the_robot_service_runs_the_replay_driver_by_name(tmp_path):
         chunk = m.ActionChunk(values=np.tile(_joint(0), (3, 1)).ravel().tolist(), frames=3)
         ack = _ack(wire.decode_batch(service.handle(wire.encode([
             (topics.ROBOT_SERVICE, m.RobotCommand(op="execute")), (topics.ACTION_CHUNK, chunk)]))))
-        assert ack.steps == 3 and (ack.reason == NO_OUTCOME) is not poses
+        assert ack.steps == 3 and (ack.reason == NO_POSES) is not poses
         assert publisher.topics.count(topics.CAMERA.name) == 3
         service.close()
 

@@ -32,10 +32,10 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime import wire
 from vptwin_rt.runtime.services import _rows
 from vptwin_rt.world.drivers import fit_frame
+from vptwin_rt.world.label import NO_POSES
 from vptwin_rt.world.safety import EmergencyStop, SafeDriver, SafetyLimits, rig_limits
 
 DEFAULT_SIZE = 64  # a reset that names no image size
-NO_OUTCOME = "no object poses on this rig: the outcome is not measured (label it)"
 
 
 def frame_transforms(t_ns: int, poses) -> m.FrameTransforms:
@@ -139,7 +139,7 @@ class RobotService:
         self.driver.idle()  # the chunk is done: no command now is no reason to hold
         samples = [*self._samples, self.obs.object_poses]
         if any(poses is None for poses in samples):
-            return self._ack(cmd, steps, reason=NO_OUTCOME, failure_mode=UNLABELLED)
+            return self._ack(cmd, steps, reason=NO_POSES, failure_mode=UNLABELLED)
         outcome = check_outcome(self._cmd.family, self._cmd.variant, PoseTrajectory.from_samples(samples))
         return self._ack(cmd, steps, outcome)
 

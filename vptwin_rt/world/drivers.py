@@ -221,13 +221,12 @@ class Robot:
     reset's size) or once, as the run starts (a rig); behind the safety layer unless it is a simulation (whose
     in-process results are pinned: the robot node of `vptwin up` runs it behind the layer like any driver);
     every observation's frame at the reset's size. A real rig's camera is opened here (`options.camera`) and
-    its operator confirms each layout on this terminal (`stdin`)."""
+    its operator confirms each layout on this process's terminal."""
 
     def __init__(self, options=None, *, terminal=None, on_event=None, linked: bool = False) -> None:
         """`options`: the robot options (`config.common.RobotOptions`, its safety limits among them; None: the
-        proxy-real world); `terminal`:
-        where the operator answers (`world.label.Terminal`; default: this process's stdin); `linked`: leader arms
-        move the robot (teleoperation: `observe`, never `step`)."""
+        proxy-real world); `terminal`: where the operator answers (`world.label.Terminal`; default: stdin);
+        `linked`: leader arms move the robot (teleoperation: `observe`, never `step`)."""
         self.spec, self.options = DRIVERS[options.robot if options is not None else "proxy-real"], options
         if linked and not self.spec.leader_arms:
             raise VPTwinError(f"--robot {options.robot} has no leader arms to follow")
@@ -260,10 +259,10 @@ class Robot:
         return SafeDriver(driver, limits, estop=self.estop, on_event=self._on_event or print_event)
 
     def reset(self, layout: Layout, seed: int | None = None, size: tuple[int, int] = (64, 64)) -> Observation:
-        if self.spec.per_reset:
+        if self.spec.per_reset:  # a simulation renders at the reset's size: a new one each time
             if self.driver is not None:
                 self.driver.close()
-            self.driver = None
+                self.driver = None
             self.driver = self._open(size)
         self.size = size
         return fit_frame(self.driver.reset(layout, seed=seed), size)

@@ -7,7 +7,7 @@ or a failure computed from poses it does not have), then asks its labeller (`--l
 * `ask`: the operator on this terminal (`OperatorLabel`): `s` for a success, `f` (optionally a failure mode,
   `f tipped_over`) for a failure, an empty line to leave it; no terminal (the end of the input) leaves it too;
 * `later`: nobody now; `vptwin label LOG --success|--failure`, or `--vlm` (the VLM backend judges the
-  episode's stills: `judged_label`, `planner.vlm.VLMOutcomeJudge`), labels it afterwards.
+  episode's stills: `judge_log`, `planner.vlm.VLMOutcomeJudge`), labels it afterwards.
 
 The label (`schemas.records.OutcomeLabel`, on `/episode/label`) is written into the log while it is open;
 `label_log` adds one to a finished log (`recorder.label.relabel`: a new file, moved over the old one whole) and
