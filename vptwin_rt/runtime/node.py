@@ -4,7 +4,7 @@ The node connects to the hub (`vptwin up`'s router) as a Zenoh client, declares 
 liveliness token (so "alive" means "ready to serve"), and serves until SIGTERM/SIGINT. Kinds:
   predictor  a queryable around any predictor plugin (`--predictor` spec: checkpoint dir, copy-last, ...)
   sim        the sim pool: a queryable in front of `--workers` worker processes (spawned, never forked)
-  robot      a robot driver by name (`--robot proxy-real|piper|replay`, runtime/drivers.py) executing
+  robot      a robot driver by name (`--robot proxy-real|piper|replay`, world/drivers.py) executing
              action chunks through the safety layer, publishing each step on the bus; SIGINT / SIGTERM or a
              message on /safety/estop stop it (hold, then disable)
   judge      a queryable around a planner backend's JUDGE (`--backend offline|openai ...`): stills and the
@@ -38,7 +38,7 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime.drivers import BusRig, robot_service
 from vptwin_rt.runtime.services import serve_judge, serve_policy, serve_predict
 from vptwin_rt.runtime.simpool import SimPool
-from vptwin_rt.world.safety import ESTOP_TOPIC, EmergencyStop, estop_reason
+from vptwin_rt.world.safety import EmergencyStop
 
 IDLE_S = 0.1  # how often an idle robot node looks at its emergency stop and watchdog
 
@@ -109,13 +109,10 @@ def run_sim(node: Node, c: NodeConfig) -> None:
 def run_robot(node: Node, c: NodeConfig) -> None:
     publisher = BusPublisher(node.session, node.bus, node.name)
     latch = EmergencyStop()
-    # Zenoh's thread only trips the latch: the driver is commanded on this thread (its next poll or step).
-    estop = node.session.declare_subscriber(
-        key_for(node.bus, ESTOP_TOPIC), lambda sample: latch.trigger(estop_reason(sample.payload.to_bytes())))
     rig = BusRig(node.session, node.bus, latch)
     service = None
     try:
-        service = robot_service(c.robot, publisher, c.safety.limits(), frames=rig.frames, confirm=rig.confirm,
+        service = robot_service(c.robot, publisher, c.robot.safety.limits(), frames=rig.frames, confirm=rig.confirm,
                                 estop=latch)
         node.serve(topics.ROBOT_SERVICE, service.handle, idle=service.poll)
     except KeyboardInterrupt as exc:
@@ -124,7 +121,6 @@ def run_robot(node: Node, c: NodeConfig) -> None:
                 service.emergency_stop(f"the node was interrupted ({exc or 'SIGINT'})")
         raise
     finally:
-        estop.undeclare()
         rig.close()
         if service is not None:
             service.close()
@@ -134,13 +130,13 @@ def run_robot(node: Node, c: NodeConfig) -> None:
 def run_camera(node: Node, c: NodeConfig) -> None:
     from vptwin_rt.runtime.camera import CameraNode, open_camera  # lazy: cv2
 
-    capture, from_file = open_camera(c.camera)
+    capture, from_file = open_camera(c.robot.camera)
     publisher = BusPublisher(node.session, node.bus, node.name)
     camera = CameraNode(capture, publisher, from_file=from_file)
     try:
         node.ready()
         camera.run()
-        print(f"node {node.name}: end of {c.camera}", file=sys.stderr, flush=True)
+        print(f"node {node.name}: end of {c.robot.camera}", file=sys.stderr, flush=True)
         signal.pause()  # the end of a file is no failure: the node stays up until it is stopped
     finally:
         print(f"node {node.name}: {camera.stats.summary()}", file=sys.stderr, flush=True)
