@@ -36,6 +36,7 @@ from evaluator.metrics import FeatureCache, I3DFeatures, InceptionFeatures, Lpip
 from evaluator.metrics.availability import PIXEL_METRICS
 from evaluator.sql import connect
 from schemas.tables import CRITIC_TRIALS, EPISODE_METRICS, EVAL_RUNS, FRAME_METRICS, POOLED_METRICS, PREDICTIONS
+from vptwin_rt.device import resolve_device
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.progress import progress_bar
 from vptwin_rt.scaleout import run_jobs
@@ -54,6 +55,7 @@ class EvalConfig:
     cache_dir: Path | None = None  # real-data network features (default: <db>.features/)
     progress: bool = True
     ray: str | None = None  # score the streams as Ray tasks (an address or scaleout.LOCAL_RAY)
+    device: str = "cpu"  # where the LPIPS, FID and FVD networks run (`vptwin_rt.device`'s names)
 
 
 @dataclass
@@ -88,7 +90,8 @@ def _scored(to_score: list[S.Stream], lpips: LpipsScorer | None, lpips_skip: str
         return
     import torch  # lazy: only the Ray path asks torch for its thread count
 
-    jobs = [(stream, config.size, config.weights if lpips is not None else None, lpips_skip) for stream in to_score]
+    jobs = [(stream, config.size, config.weights if lpips is not None else None, lpips_skip, config.device)
+            for stream in to_score]
     for stream, (row, f_rows, e_rows) in zip(to_score, run_jobs(scoring.score_stream_job, jobs, ray=config.ray,
                                                                  threads=torch.get_num_threads()), strict=True):
         stream.row = row
@@ -110,7 +113,8 @@ def evaluate(paths: Iterable[str | os.PathLike], config: EvalConfig) -> EvalRepo
     if not config.fid_fvd:
         skipped.update({m: "not requested (--no-fid-fvd)" for m in ("fid", "fvd")})
     report.skipped_metrics = dict(skipped)
-    lpips = LpipsScorer(config.weights) if plan and "lpips" in plan.run else None
+    device = resolve_device(config.device)
+    lpips = LpipsScorer(config.weights, device=device) if plan and "lpips" in plan.run else None
 
     con = connect(config.db, read_only=False)
     try:
@@ -141,7 +145,7 @@ def evaluate(paths: Iterable[str | os.PathLike], config: EvalConfig) -> EvalRepo
         con.begin()
         try:
             _write_run(con, paths, started, to_score, streams, frame_rows, episode_rows, trial_logs, skipped, plan,
-                       config, report)
+                       config, report, device)
             con.commit()
         except BaseException:
             con.rollback()
@@ -155,7 +159,8 @@ def evaluate(paths: Iterable[str | os.PathLike], config: EvalConfig) -> EvalRepo
 
 def _write_run(con, paths: list, started: dt.datetime, to_score: list[S.Stream],
                streams: dict[tuple[str, str], S.Stream], frame_rows: list[dict], episode_rows: list[dict],
-               trial_logs: list[Path], skipped: dict[str, str], plan, config: EvalConfig, report: EvalReport) -> None:
+               trial_logs: list[Path], skipped: dict[str, str], plan, config: EvalConfig, report: EvalReport,
+               device) -> None:
     """Every write of one run (the caller holds the transaction)."""
     where = D.GROUP_WHERE
     # Groups a rescored stream leaves (its options changed) lose a member: they are inputs that changed too.
@@ -175,7 +180,7 @@ def _write_run(con, paths: list, started: dt.datetime, to_score: list[S.Stream],
         stored = con.execute(f"SELECT DISTINCT inputs_sha256 FROM pooled_metrics WHERE {where}", list(key)).fetchall()
         if stored != [(_group_inputs(con, key),)]:
             pooled_keys.add(key)
-    pooled_rows = _pool(con, sorted(pooled_keys, key=str), streams, skipped, plan, config, report)
+    pooled_rows = _pool(con, sorted(pooled_keys, key=str), streams, skipped, plan, config, report, device)
     for key in pooled_keys:
         con.execute(f"DELETE FROM pooled_metrics WHERE {where}", list(key))
     D.insert_rows(con, POOLED_METRICS, pooled_rows)
@@ -190,7 +195,8 @@ def _write_run(con, paths: list, started: dt.datetime, to_score: list[S.Stream],
         "run_id": report.run_id, "started_at": started, "finished_at": finished, "inputs": [str(p) for p in paths],
         "metrics_run": list(plan.run) if plan else [], "metrics_skipped": json.dumps(skipped, sort_keys=True),
         "eval_size": config.size, "n_scored": len(report.scored), "n_unchanged": len(report.unchanged),
-        "n_trial_logs": len(trial_logs), "n_pooled_groups": report.pooled_groups, "warnings": report.warnings}])
+        "n_trial_logs": len(trial_logs), "n_pooled_groups": report.pooled_groups, "warnings": report.warnings,
+        "device": str(device)}])
 
 
 def _group_inputs(con, key: tuple) -> str:
@@ -202,14 +208,14 @@ def _group_inputs(con, key: tuple) -> str:
 
 
 def _pool(con, keys: list[tuple], streams: dict[tuple[str, str], S.Stream], skipped: dict[str, str], plan,
-          config: EvalConfig, report: EvalReport) -> list[dict]:
+          config: EvalConfig, report: EvalReport, device) -> list[dict]:
     if not keys:
         return []
     extractors: dict[str, Any] = {}
     if plan is not None and "fid" in plan.run:
-        extractors["fid"] = InceptionFeatures(config.weights, progress=config.progress)
+        extractors["fid"] = InceptionFeatures(config.weights, progress=config.progress, device=device)
     if plan is not None and "fvd" in plan.run:
-        extractors["fvd"] = I3DFeatures(config.weights, progress=config.progress)
+        extractors["fvd"] = I3DFeatures(config.weights, progress=config.progress, device=device)
     cache = FeatureCache(config.cache_dir or Path(str(config.db) + ".features"))
     rows = []
     where = D.GROUP_WHERE

@@ -20,6 +20,7 @@ from evaluator.metrics import (
 from evaluator.metrics.frechet import PooledScore
 from evaluator.streams import Stream, load_frames
 from schemas.tables import GROUP_COLUMNS
+from vptwin_rt.device import resolve_device
 from vptwin_rt.errors import VPTwinError
 
 PREFIX_FRAMES = 30  # the failure ablation's "30 frames" horizon
@@ -56,11 +57,12 @@ def score_stream(stream: Stream, lpips: LpipsScorer | None, lpips_skip: str) -> 
     return frames, episodes
 
 
-def score_stream_job(stream: Stream, size: int, lpips_weights: WeightsConfig | None, lpips_skip: str
-                     ) -> tuple[dict[str, Any], list[dict], list[dict]]:
-    """Load and score one stream in a worker (a Ray task): (its updated row, frame rows, episode rows)."""
+def score_stream_job(stream: Stream, size: int, lpips_weights: WeightsConfig | None, lpips_skip: str,
+                     device: str = "cpu") -> tuple[dict[str, Any], list[dict], list[dict]]:
+    """Load and score one stream in a worker (a Ray task; LPIPS on `device`, as the worker resolves it): (its
+    updated row, frame rows, episode rows)."""
     load_frames(stream, size)
-    lpips = LpipsScorer(lpips_weights) if lpips_weights is not None else None
+    lpips = LpipsScorer(lpips_weights, device=resolve_device(device)) if lpips_weights is not None else None
     frames, episodes = score_stream(stream, lpips, lpips_skip)
     return stream.row, frames, episodes
 

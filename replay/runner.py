@@ -183,7 +183,9 @@ class Replayer:
             options = {}
             if config.predictor_options:
                 raise VPTwinError(f"built-in predictor {config.predictor!r} takes no options")
-        self.predictor = load_predictor(config.predictor, **options)
+        self.predictor = load_predictor(config.predictor, device=config.device, **options)
+        # a checkpoint's networks: where they run (`--device`) and in which precision (an option)
+        self.device = getattr(self.predictor, "device", None)
 
     # -- identity ------------------------------------------------------------------------------------------
     def replay_key(self, source_sha: str) -> str:
@@ -193,6 +195,8 @@ class Replayer:
                  "spec": c.predictor, "context_k": c.context_k, "start": c.start, "seed": c.seed,
                  "context_frames": c.context_frames, "context_seeds": c.seed_pool,
                  "options": c.predictor_options, "source_sha256": source_sha}
+        if self.device is not None and self.device.type != "cpu":  # the CPU's keys are those made before devices
+            parts["device"] = self.device.type
         return content_key(parts)
 
     # -- one episode ---------------------------------------------------------------------------------------
@@ -307,7 +311,8 @@ class Replayer:
             rollouts_path=str(source.rollouts_path.resolve()) if source.rollouts_path else "",
             rollouts_sha256=rollouts_sha, predictor_spec=c.predictor, model_id=self.predictor.model_id,
             checkpoint_hash=self.predictor.checkpoint_hash, replay_name=c.name,
-            failure_onset=failure_onset(base.provenance))
+            failure_onset=failure_onset(base.provenance), device=str(self.device or "cpu"),
+            precision=getattr(self.predictor, "precision", "float32"))
         return EpisodeMeta(
             episode_id=f"{source.episode_id}{PREDICTION_MARK}{c.name}", family=base.family, variant=base.variant,
             placement=base.placement, split=base.split, setting=base.setting, outcome=base.outcome,

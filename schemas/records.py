@@ -247,6 +247,8 @@ _PREDICTION_KEYS = {"source_path": "source.path", "source_sha256": "source.sha25
                     "rollouts_path": "rollouts.path", "rollouts_sha256": "rollouts.sha256",
                     "predictor_spec": "predictor.spec", "model_id": "model.id",
                     "checkpoint_hash": "model.checkpoint_hash", "replay_name": REPLAY_NAME_KEY}
+# ... and how it ran, field -> (key, the default that is not written)
+_PREDICTION_HOW = {"device": ("predictor.device", "cpu"), "precision": ("predictor.precision", "float32")}
 
 
 @dataclass(frozen=True)
@@ -264,17 +266,25 @@ class PredictionProvenance:
     checkpoint_hash: str
     replay_name: str
     failure_onset: int | None = None  # the source failure log's, carried over
+    # Where the predictor's networks ran, in which precision: written only when not the CPU's float32, so the
+    # logs of CPU runs (every log before the option) keep their bytes; absent reads as the defaults.
+    device: str = "cpu"
+    precision: str = "float32"
 
     def to_provenance(self) -> dict[str, str]:
         out = {key: getattr(self, name) for name, key in _PREDICTION_KEYS.items()}
         if self.failure_onset is not None:
             out[ONSET_KEY] = str(self.failure_onset)
+        for name, (key, default) in _PREDICTION_HOW.items():
+            if getattr(self, name) != default:
+                out[key] = getattr(self, name)
         return out
 
     @classmethod
     def from_provenance(cls, provenance: Mapping[str, str]) -> PredictionProvenance:
         return cls(**{name: provenance.get(key, "") for name, key in _PREDICTION_KEYS.items()},
-                   failure_onset=failure_onset(provenance))
+                   failure_onset=failure_onset(provenance),
+                   **{name: provenance.get(key, default) for name, (key, default) in _PREDICTION_HOW.items()})
 
 
 # -- a prediction stream's options: `PredictionInfo.options`, what the stream was replayed with ---------------

@@ -97,7 +97,9 @@ CRITIC_SCORES = Table("critic_scores", _columns("""
 EVAL_RUNS = Table("eval_runs", _columns("""
     run_id VARCHAR, started_at TIMESTAMP, finished_at TIMESTAMP, inputs VARCHAR[], metrics_run VARCHAR[],
     metrics_skipped JSON, eval_size INTEGER, n_scored INTEGER, n_unchanged INTEGER, n_trial_logs INTEGER,
-    n_pooled_groups INTEGER, warnings VARCHAR[]"""), key=("run_id",))
+    n_pooled_groups INTEGER, warnings VARCHAR[], device VARCHAR""", added={
+    "device": "written before the networks could run off the CPU: NULL (those runs were on the CPU)"}),
+    key=("run_id",))
 EVAL_TABLES: tuple[Table, ...] = (PREDICTIONS, FRAME_METRICS, EPISODE_METRICS, POOLED_METRICS, CRITIC_TRIALS,
                                   CRITIC_SCORES, EVAL_RUNS)
 

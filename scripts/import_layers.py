@@ -28,8 +28,9 @@ LAYERS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("format", ("schemas",),
      "the log format: messages, topics, records, tables, file names, the codec, MCAP framing, the log's errors"),
     ("base", ("vptwin_rt", "vptwin_rt.errors", "vptwin_rt.files", "vptwin_rt.progress", "vptwin_rt.provenance",
-              "vptwin_rt.schema_check", "vptwin_rt.scaleout", "vptwin_rt.weights_io"),
-     "helpers every part shares: errors, content hashes and atomic files, progress, provenance, job fan-out"),
+              "vptwin_rt.schema_check", "vptwin_rt.scaleout", "vptwin_rt.weights_io", "vptwin_rt.device"),
+     "helpers every part shares: errors, content hashes and atomic files, progress, provenance, job fan-out, "
+     "the torch device"),
     ("write", ("recorder",), "writes logs: the crash-safe writer, signals, recovery, importers"),
     ("read", ("replay",), "reads logs: the bounded reader, typed decoding, validation, info, exporters"),
     ("libraries", ("vptwin_rt.world", "vptwin_rt.predictor", "vptwin_rt.twin", "vptwin_rt.bus", "evaluator",

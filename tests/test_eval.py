@@ -106,6 +106,7 @@ def test_rerun_is_idempotent_and_changed_logs_replace_rows(tmp_path: Path, no_we
     assert len(after["predictions"]) == 4
     con = duckdb.connect(str(tmp_path / "m.duckdb"), read_only=True)
     assert con.execute("SELECT count(*) FROM eval_runs").fetchone()[0] == 4
+    assert con.execute("SELECT DISTINCT device FROM eval_runs").fetchall() == [("cpu",)]  # where the networks ran
     con.close()
 
 

@@ -87,6 +87,30 @@ def test_nodes_serve_a_rollout_and_a_prediction(hub):
             client.close()
 
 
+def test_nodes_joined_to_a_hub_elsewhere_serve_its_callers(tmp_path):
+    """`vptwin up --connect`: a predictor node started around no hub of its own (as on a GPU machine) serves a
+    caller of another machine's hub. Catches nodes that only ever reach a hub their own `up` started."""
+    with runtime([], [f"unixsock-stream/{tmp_path}/hub.sock"], "rt") as hub, \
+            runtime(parse_nodes("predictor", predictor="copy-last"), None, "rt", ready_timeout_s=240,
+                    connect=hub.endpoint) as joined, \
+            open_session(connect=[hub.endpoint], mode="client") as session:
+        assert joined.endpoint == hub.endpoint and list(joined.procs) == ["predictor"]
+        client = RuntimeClient(session, "rt", timeout_s=120)
+        try:
+            client.wait_for(["predictor"], 60)
+            request = _request()
+            assert np.array_equal(RemotePredictor(client).predict(request)[0], request.context_frames[0])
+        finally:
+            client.close()
+
+
+def test_up_starts_a_hub_or_joins_one_not_both(capsys):
+    from vptwin_rt.cli import main
+
+    assert main(["up", "--listen", "tcp/127.0.0.1:7460", "--connect", "tcp/10.0.0.5:7447"]) == 1
+    assert "give one of them" in capsys.readouterr().err
+
+
 def test_node_killed_mid_request_is_reported_by_name(tmp_path, monkeypatch):
     marker = tmp_path / "predicting"
     monkeypatch.setenv("VPTWIN_TEST_MARKER", str(marker))

@@ -25,6 +25,7 @@ from evaluator.metrics import weights
 from evaluator.metrics.cache import FeatureCache
 from evaluator.metrics.frames import check_frames, to_uint8
 from evaluator.metrics.frechet import PooledScore, pooled_frechet
+from vptwin_rt.device import key_mark
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
 from vptwin_rt.progress import progress_bar
@@ -48,6 +49,7 @@ class InceptionFeatures:
         antialias: bool = DEFAULT_ANTIALIAS,
         batch_size: int = DEFAULT_BATCH_SIZE,
         progress: bool = False,
+        device: torch.device | None = None,
     ) -> None:
         from torchmetrics.image.fid import NoTrainInceptionV3
 
@@ -64,6 +66,8 @@ class InceptionFeatures:
         except LOAD_ERRORS as exc:  # torch.load / load_state_dict failures of a wrong or corrupt file
             raise VPTwinError(f"{self.weights_path} is not a usable {spec.description} state dict: "
                               f"{load_error_line(exc)}") from exc
+        self.device = device or torch.device("cpu")
+        self._net = self._net.to(self.device)
         self.antialias = antialias
         self.batch_size = batch_size
         self.progress = progress
@@ -75,8 +79,9 @@ class InceptionFeatures:
 
     @cached_property
     def identity(self) -> str:
-        """What the features depend on (network, weights content, preprocessing): the feature-cache key."""
-        return f"fid|{self.protocol}|weights-sha256={file_sha256(self.weights_path)}"
+        """What the features depend on (network, weights content, preprocessing, and a device other than the
+        CPU, whose features differ in their last bits): the feature-cache key."""
+        return f"fid|{self.protocol}|weights-sha256={file_sha256(self.weights_path)}" + key_mark(self.device)
 
     def __call__(self, frames: np.ndarray) -> np.ndarray:
         """(N, H, W, 3) uint8 (or [0, 1] float) frames -> (N, 2048) float32 features."""
@@ -87,7 +92,8 @@ class InceptionFeatures:
             for start in progress_bar(starts, desc="FID features", unit="batch",
                                       disable=not self.progress, leave=False):
                 batch = torch.from_numpy(np.ascontiguousarray(frames[start : start + self.batch_size]))
-                parts.append(self._net(batch.permute(0, 3, 1, 2).contiguous()).to(torch.float32).numpy())
+                batch = batch.permute(0, 3, 1, 2).contiguous().to(self.device)
+                parts.append(self._net(batch).cpu().to(torch.float32).numpy())
         return np.concatenate(parts)
 
     def features(self, frames: np.ndarray, cache: FeatureCache | None = None) -> np.ndarray:

@@ -14,8 +14,8 @@ Protocol:
 - Per family, the clips of all test episodes are pooled for each model; the covariance is the N (biased)
   estimate StyleGAN-V's FeatureStats uses; the distance is `frechet.frechet_distance`.
 
-The detector file (`i3d_torchscript.pt`) is TorchScript, loaded with torch.jit.load on the CPU; it is
-resolved through weights.py and never downloaded.
+The detector file (`i3d_torchscript.pt`) is TorchScript, loaded with torch.jit.load on the CPU and moved to the
+device asked for; it is resolved through weights.py and never downloaded.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from evaluator.metrics import weights
 from evaluator.metrics.cache import FeatureCache
 from evaluator.metrics.frames import check_frames, to_uint8
 from evaluator.metrics.frechet import PooledScore, pooled_frechet
+from vptwin_rt.device import key_mark
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
 from vptwin_rt.progress import progress_bar
@@ -67,6 +68,7 @@ class I3DFeatures:
         *,
         batch_size: int = DEFAULT_BATCH_SIZE,
         progress: bool = False,
+        device: torch.device | None = None,
     ) -> None:
         spec = weights.FVD_I3D
         self.weights_path = weights.require([spec], config)[spec.key]
@@ -78,6 +80,8 @@ class I3DFeatures:
         except LOAD_ERRORS as exc:
             raise VPTwinError(f"{self.weights_path} is not a usable {spec.description}: "
                               f"{load_error_line(exc)}") from exc
+        self.device = device or torch.device("cpu")
+        self._detector = self._detector.to(self.device)
         self.batch_size = batch_size
         self.progress = progress
 
@@ -90,8 +94,9 @@ class I3DFeatures:
 
     @cached_property
     def identity(self) -> str:
-        """What the features depend on (network, weights content, protocol): the feature-cache key."""
-        return f"fvd|{self.protocol}|weights-sha256={file_sha256(self.weights_path)}"
+        """What the features depend on (network, weights content, protocol, and a device other than the CPU):
+        the feature-cache key."""
+        return f"fvd|{self.protocol}|weights-sha256={file_sha256(self.weights_path)}" + key_mark(self.device)
 
     def __call__(self, episode_frames: np.ndarray) -> np.ndarray:
         """(T, H, W, 3) frames of ONE episode -> (n_clips, 400) float32, clips in `clip_starts(T)` order."""
@@ -115,8 +120,8 @@ class I3DFeatures:
     def _detect(self, clips_uint8: np.ndarray) -> np.ndarray:
         # (B, T, H, W, 3) uint8 -> (B, 3, T, H, W) float32 in [-1, 1], contiguous (the detector reshapes it)
         clips = torch.from_numpy(clips_uint8).to(torch.float32) / 127.5 - 1.0
-        clips = clips.permute(0, 4, 1, 2, 3).contiguous()
-        output = self._detector(clips, **DETECTOR_CALL)
+        clips = clips.permute(0, 4, 1, 2, 3).contiguous().to(self.device)
+        output = self._detector(clips, **DETECTOR_CALL).cpu()
         if tuple(output.shape) != (len(clips_uint8), FEATURE_DIM):
             raise VPTwinError(
                 f"{self.weights_path}: detector returned shape {tuple(output.shape)},"

@@ -5,7 +5,8 @@ TorchMetrics builds the AlexNet backbone through torchvision, which reads
 file first (weights.require: a configured path or folder, $VPTWIN_WEIGHTS_DIR, or the hub cache) and raise
 MissingWeightsError before TorchMetrics is ever constructed, so nothing is downloaded. A file outside the
 hub cache is served to torchvision through a temporary hub folder that links to it. The linear heads are
-the ones TorchMetrics ships. Loading is forced to weights_only.
+the ones TorchMetrics ships. Loading is forced to weights_only; the network is built on the CPU and moved to
+`device` (`vptwin_rt.device`), the scores come back to the CPU as float64.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ DEFAULT_BATCH_SIZE = 32
 class LpipsScorer:
     """LPIPS distance of each predicted frame to its target (lower is closer; 0 for identical frames)."""
 
-    def __init__(self, config: weights.WeightsConfig | None = None, *, batch_size: int = DEFAULT_BATCH_SIZE):
+    def __init__(self, config: weights.WeightsConfig | None = None, *, batch_size: int = DEFAULT_BATCH_SIZE,
+                 device: torch.device | None = None):
         from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
 
         spec = weights.LPIPS_ALEXNET
@@ -42,6 +44,8 @@ class LpipsScorer:
                 )
         except LOAD_ERRORS as exc:  # torch.load / load_state_dict failures of a wrong or corrupt file
             raise VPTwinError(f"{path} is not a usable {spec.description} checkpoint: {load_error_line(exc)}") from exc
+        self.device = device or torch.device("cpu")
+        self._metric = self._metric.to(self.device)
         self.weights_path = path
         self.batch_size = batch_size
 
@@ -53,8 +57,9 @@ class LpipsScorer:
             for start in range(0, len(pred), self.batch_size):
                 stop = start + self.batch_size
                 self._metric.reset()
-                self._metric.update(to_unit_tensor(pred[start:stop]), to_unit_tensor(target[start:stop]))
-                scores.append(self._metric.compute().reshape(-1).to(torch.float64).numpy())
+                self._metric.update(to_unit_tensor(pred[start:stop]).to(self.device),
+                                    to_unit_tensor(target[start:stop]).to(self.device))
+                scores.append(self._metric.compute().reshape(-1).cpu().to(torch.float64).numpy())
         return np.concatenate(scores)
 
 

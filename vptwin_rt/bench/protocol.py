@@ -37,6 +37,7 @@ from vptwin_rt.config.record import RecordConfig
 from vptwin_rt.config.train import TrainConfig, TrainPolicyConfig
 from vptwin_rt.config.twin import FailuresConfig, RolloutsConfig
 from vptwin_rt.config.view import ViewConfig
+from vptwin_rt.device import resolve_device
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text
 from vptwin_rt.predictor import checkpoint as ckpt
@@ -115,10 +116,13 @@ class Bench(Executor):
     """The protocol of one scale into one output folder (see module doc)."""
 
     def __init__(self, scale: Scale, out: Path, *, planner_trials: int = 0, recording: bool = False,
-                 command_line: str = "", **executor) -> None:
+                 command_line: str = "", device: str = "cpu", **executor) -> None:
         super().__init__(out, **executor)
         self.scale, self.layout = scale, Layout(self.root)
         self.planner_trials, self.recording = planner_trials, recording
+        # where the training, replay, planning and eval steps run their networks: how, not what (out of the keys,
+        # so a GPU run finds the CPU runs' steps done and the other way round, as with --threads)
+        self.device = device
         self.command_line = command_line  # how the run was asked for (the shard names it)
         self._meta: dict[tuple[str, str], object] = {}
 
@@ -242,8 +246,8 @@ class Bench(Executor):
 
     def _train(self, step_id: str, title: str, config: TrainConfig, logs: Callable[[], list[Path]],
                needs: list[str]) -> Step:
-        # How it runs, not what it computes (out of the key): the thread count and the latent cache
-        config = replace(config, threads=self.job_threads,
+        # How it runs, not what it computes (out of the key): the thread count, the latent cache and the device
+        config = replace(config, threads=self.job_threads, device=self.device,
                          latent_cache=_shown(self.layout.latents) if config.stage1 else None)
         out = Path(config.out)
 
@@ -328,7 +332,7 @@ class Bench(Executor):
         out = self.layout.predictions(folder)
         cache = _shown(self.layout.latents) if model_step else None  # changes no frame (out of the key)
         config = ReplayConfig(logs=(), predictor=predictor, name=name, out=_shown(out), latent_cache=cache,
-                              overwrite=True, **options)
+                              overwrite=True, device=self.device, **options)
 
         def items():
             result = {}
@@ -445,9 +449,9 @@ class Bench(Executor):
                 ckpt_dir, train = self._model(family, s.failmix_setting, "failmix-s0")
             else:
                 ckpt_dir, train = self._model(family, s.settings[0], "vptwin-s0")
-            # threads: how it runs, not what it computes (out of the key)
+            # threads, device: how it runs, not what it computes (out of the key)
             common = {"family": family, "trials": self.planner_trials, "size": s.size, "seed": 0,
-                      "threads": self.threads}
+                      "threads": self.threads, "device": self.device}
             for planner in ("vptwin", "sim-only"):
                 # VPTwin derives its motion note from the recorded demos and judges with the trained model;
                 # the SIMPACT-style baseline gets neither
@@ -473,7 +477,7 @@ class Bench(Executor):
         L = self.layout
         policy, out = L.root / "policies" / family, L.trials / family / "open-loop"
         train = TrainPolicyConfig(family=family, logs=(), out=_shown(policy), steps=self.scale.policy_steps,
-                                  threads=self.threads)
+                                  threads=self.threads, device=self.device)
         plan = PlanConfig(**common, planner="open-loop", policy=_shown(policy), out=_shown(out), overwrite=True)
 
         def train_logs() -> list[Path]:
@@ -505,7 +509,7 @@ class Bench(Executor):
 
         targets = [L.root / "predictions"] + ([L.trials] if self.plans else [])
         config = EvalConfig(logs=_paths(targets), db=_shown(L.db), skip_unavailable=True, size=s.eval_size,
-                            no_fid_fvd=not s.fid_fvd)
+                            no_fid_fvd=not s.fid_fvd, device=self.device)
         return Step("eval", "score every prediction (and planner critic) into DuckDB (LPIPS / FID / FVD skipped "
                     "unless their weights are installed)", key_of(config), lambda _: command(config),
                     inputs=lambda: self.cache.hashes(scored()), outputs=lambda: [L.db])
@@ -542,9 +546,9 @@ def _key(config) -> dict:
     return key
 
 
-def check_config(scale: Scale, echo: Callable[[str], None] = print) -> dict:
+def check_config(scale: Scale, echo: Callable[[str], None] = print, device: str = "cpu") -> dict:
     """`--dry-run`: the scale's predictor config at its frame size, checked by one training step per stage on
-    synthetic episodes (shapes, parameter counts, seconds per step), without any recorded data."""
+    synthetic episodes (shapes, parameter counts, seconds per step) on `device`, without any recorded data."""
     config = make_config(scale.config, image_size=scale.size, checkpoint_every=10**9)
     if config.image_size % 2 ** config.latent_downsample:
         raise VPTwinError(f"scale {scale.name}: {scale.size} px is not divisible by {2 ** config.latent_downsample}")
@@ -553,16 +557,17 @@ def check_config(scale: Scale, echo: Callable[[str], None] = print) -> dict:
     episodes = synthetic_episodes(2, frames=config.horizon + 2, size=scale.size, seeds=scale.seeds)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        train_stage1(episodes, tmp, config, scale.families[0], steps=1, progress=False)
+        on = resolve_device(device)
+        train_stage1(episodes, tmp, config, scale.families[0], steps=1, progress=False, device=on)
         t1 = time.perf_counter()
-        result = train_stage2(episodes, tmp, steps=1, context="sim", progress=False)
+        result = train_stage2(episodes, tmp, steps=1, context="sim", progress=False, device=on)
         t2 = time.perf_counter()
     facts = {"config": config.name, "image_size": config.image_size, "latent": [config.latent_channels,
              config.latent_size, config.latent_size], "horizon": config.horizon, "context_slots":
              config.context_slots, "parameters": n_params, "stage1_steps": scale.stage1_steps,
              "stage2_steps": scale.stage2_steps, "stage1_seconds_per_step": round(t1 - t0, 2),
              "stage2_seconds_per_step": round(t2 - t1, 2), "stage2_loss": result.losses[-1],
-             "threads": torch.get_num_threads()}
+             "threads": torch.get_num_threads(), "device": str(on)}
     models = sum(2 * len(scale.train_seeds_of(f, st)) for st in scale.settings for f in scale.families_of(st))
     facts["stage2_models"] = models
     echo(f"\nconfiguration check ({scale.name}): " + json.dumps(facts))

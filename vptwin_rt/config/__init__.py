@@ -10,7 +10,9 @@ set of options, e.g. the VLM backend's, laid out inline). From the class:
 * `to_argv(config)` spells it as arguments again, fields at their default left out (what `vptwin bench` runs
   and prints, and what a node process gets); `from_namespace(parse(to_argv(c))) == c`;
 * `key_of(config)` is what it computes, as plain JSON: every field but those marked `how=True` (threads, a
-  latent cache: how it runs, not what it makes), which the bench's cache keys on.
+  latent cache, the device: how it runs, not what it makes), which the bench's cache keys on; a field marked
+  `keyed_when_set=True` (added after keys were made, its default computing what ran before it) only when it is
+  not at its default, so those keys stay valid.
 
 The classes live beside this module, one module per verb module (`vptwin_rt/verbs/<area>.py` ->
 `vptwin_rt/config/<area>.py`); `common` holds the shared groups and options.
@@ -29,16 +31,18 @@ _VALUE_ACTIONS = (None, "store", "append")  # actions that take a value (and so 
 
 
 def opt(*flags: str, default: Any = REQUIRED, help: str | None = None, how: bool = False, shown: bool = False,
-        **argparse_kwargs: Any):
+        keyed_when_set: bool = False, **argparse_kwargs: Any):
     """A config field that is a command-line option (`"--seed"`) or a positional (`"logs"`, named as the field).
 
     `argparse_kwargs` go to `add_argument` as they are (type, choices, nargs, action, metavar, const); a list
     default becomes a tuple. `how=True`: how the step runs, not what it computes (left out of `key_of`).
     `shown=True`: `to_argv` spells it even at its default (a thread count: the logged command says how it ran,
-    and the bench can set it for steps run side by side)."""
+    and the bench can set it for steps run side by side). `keyed_when_set=True`: in `key_of` only away from its
+    default (a field whose default computes what the step computed before the field existed)."""
     if not flags:
         raise TypeError("opt() needs a flag or a positional name")
-    meta = {"flags": flags, "help": help, "how": how, "shown": shown, "argparse": argparse_kwargs}
+    meta = {"flags": flags, "help": help, "how": how, "shown": shown, "keyed_when_set": keyed_when_set,
+            "argparse": argparse_kwargs}
     if isinstance(default, list):
         default = tuple(default)
     return dataclasses.field(default=default, metadata=meta)
@@ -138,13 +142,14 @@ def to_argv(config) -> list[str]:
 
 
 def key_of(config) -> dict[str, Any]:
-    """What `config` computes, as JSON-ready values: every field but the `how=True` ones."""
+    """What `config` computes, as JSON-ready values: every field but the `how=True` ones (and the
+    `keyed_when_set=True` ones at their default)."""
     out: dict[str, Any] = {}
     for f in _cli_fields(type(config)):
         value = getattr(config, f.name)
         if "group" in f.metadata:
             out[f.name] = key_of(value)
-        elif not f.metadata["how"]:
+        elif not f.metadata["how"] and not (f.metadata["keyed_when_set"] and value == f.default):
             out[f.name] = _plain(value)
     return out
 

@@ -1,4 +1,5 @@
-"""Options several verbs share: the VLM backend's, the bench's jobs and threads, the latent cache, Ray."""
+"""Options several verbs share: the VLM backend's, the bench's jobs and threads, the torch device and precision,
+the latent cache, Ray."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 
 from replay.log import expand_logs
 from vptwin_rt.config import opt
+from vptwin_rt.device import PRECISIONS, check_device, check_precision
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.chat import API_KEY_ENV, BACKENDS, ChatConfig
 from vptwin_rt.scaleout import LOCAL_RAY
@@ -67,9 +69,37 @@ class BackendOptions:
 DEFAULT_JOBS = min(2, os.cpu_count() or 1)
 
 
+def device(what: str = "the networks run"):
+    """`--device cpu|cuda[:N]|auto` of every verb that runs a network (`vptwin_rt.device` resolves it), declared
+    here once. How a step runs, not what it computes (`how=True`, like --threads, which also moves the numbers in
+    their last bits): out of the bench's keys, so the keys and caches made on the CPU stay valid and a GPU run
+    finds the CPU run's steps done; the default CPU computes bit for bit what it did before the option
+    (`check_devices` checks the value's spelling)."""
+    return opt("--device", default="cpu", how=True, metavar="DEVICE",
+               help=f"where {what}: cpu (default, so results do not change with the machine), cuda, cuda:N, or "
+                    "auto (cuda when torch sees a GPU, else cpu)")
+
+
+def precision():
+    """`--precision float32|bf16` of `vptwin train` (bf16 autocast; the weights stay float32)."""
+    # bf16 changes the weights (a what, not a how), but its default is what training computed before the option
+    # existed, so at float32 it stays out of the bench's keys and the keys made before it stay valid
+    return opt("--precision", default="float32", choices=PRECISIONS, keyed_when_set=True,
+               help="float32 (default) or bf16 autocast of the forward passes (the weights, the optimizer and the "
+                    "checkpoint stay float32; docs/predictor.md says what runs in which precision)")
+
+
+def check_devices(config) -> None:
+    """The --device (and --precision) of `config`, checked when it is made: a bad name is one line before
+    anything runs (whether the device exists is asked when the step resolves it)."""
+    check_device(config.device)
+    if hasattr(config, "precision"):
+        check_precision(config.precision)
+
+
 @dataclass(frozen=True, kw_only=True)
 class JobsOptions:
-    """`--jobs N --threads T` of `vptwin bench` and `vptwin demo`."""
+    """`--jobs N --threads T --device D` of `vptwin bench` and `vptwin demo`: how the steps run."""
 
     jobs: int = opt("--jobs", default=DEFAULT_JOBS, type=int, metavar="N",
                     help="run the training steps N at a time, each in its own process (its output in "
@@ -77,8 +107,10 @@ class JobsOptions:
                          "one on a one-core machine)")
     threads: int | None = opt("--threads", default=None, type=int,
                               help="torch CPU threads of each training step (default: the cores divided by --jobs)")
+    device: str = device("the training, replay, planning and evaluation steps run their networks")
 
     def __post_init__(self) -> None:
+        check_devices(self)
         if self.threads is not None and self.threads < 1:
             raise VPTwinError(f"--threads must be at least 1, got {self.threads}")
         if self.jobs < 1:
@@ -106,6 +138,8 @@ def predictor_options(pairs: tuple[str, ...]) -> dict:
         key, sep, value = pair.partition("=")
         if not sep or not key:
             raise VPTwinError(f"--predictor-option: expected KEY=VALUE, got {pair!r}")
+        if key == "device":
+            raise VPTwinError("--predictor-option device: give the device with --device")
         try:
             options[key] = json.loads(value)
         except json.JSONDecodeError:

@@ -8,7 +8,7 @@ from typing import Any
 
 from schemas.records import SETTINGS, parse_seed_list
 from vptwin_rt.config import opt
-from vptwin_rt.config.common import latent_cache, predictor_options, ray
+from vptwin_rt.config.common import check_devices, device, latent_cache, predictor_options, ray
 from vptwin_rt.errors import VPTwinError
 
 START_MODES = ("first", "perturbed")
@@ -52,10 +52,12 @@ class ReplayConfig:
                           help="replace prediction logs made with other settings")
     latent_cache: str | None = latent_cache()
     ray: str | None = ray()
+    device: str = device("a checkpoint predictor's networks run")
     json: bool = opt("--json", default=False, action="store_true", help="print one JSON object per episode",
                      how=True)
 
     def __post_init__(self) -> None:
+        check_devices(self)
         self.seed_pool  # noqa: B018 - a bad list is one line when the config is made
         self.predictor_options  # noqa: B018
 
@@ -123,7 +125,11 @@ class EvalConfig:
     cache: str | None = opt("--cache", default=None,
                             help="folder for cached real-data features (default: DB.features/)", how=True)
     ray: str | None = ray()
+    device: str = device("the LPIPS, FID and FVD networks run")
     json: bool = opt("--json", default=False, action="store_true", help="print the run report as JSON", how=True)
+
+    def __post_init__(self) -> None:
+        check_devices(self)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -8,7 +8,7 @@ from typing import Any
 
 from schemas.records import PLANNING_FAMILIES
 from vptwin_rt.config import group, opt
-from vptwin_rt.config.common import BackendOptions, predictor_options
+from vptwin_rt.config.common import BackendOptions, check_devices, device, predictor_options
 from vptwin_rt.errors import VPTwinError
 
 PLANNERS = ("vptwin", "sim-only", "open-loop")
@@ -56,6 +56,7 @@ class PlanConfig:
     threads: int | None = opt("--threads", default=None, type=int,
                               help="torch CPU threads of the predictor (default: torch's, every core; the open-loop "
                                    "policy: 1)", how=True)
+    device: str = device("the predictor (a checkpoint) or the open-loop policy runs")
     vlm: BackendOptions = group(BackendOptions)
     overwrite: bool = opt("--overwrite", default=False, action="store_true", help="replace existing trial logs")
     json: bool = opt("--json", default=False, action="store_true", help="print the summary as JSON", how=True)
@@ -68,6 +69,7 @@ class PlanConfig:
                               help="seconds to wait for the nodes with --bus", how=True)
 
     def __post_init__(self) -> None:
+        check_devices(self)
         if self.threads is not None and self.threads < 1:
             raise VPTwinError(f"--threads must be >= 1, got {self.threads}")
         if self.planner == "open-loop":
@@ -82,6 +84,9 @@ class PlanConfig:
         if self.bus is not None and self.predictor_option:
             raise VPTwinError("--predictor-option is for the in-process predictor; with --bus the predictor node "
                               "(`vptwin up`) loads its own")
+        if self.bus is not None and self.device != "cpu":
+            raise VPTwinError("--device is for the in-process predictor; with --bus the predictor node runs on the "
+                              "device `vptwin up --device` gave it")
         # without --reference-predictor, `planner.derive.check_checkpoint` names what a missing --predictor needs
         if self.planner == "vptwin" and self.predictor is None and self.bus is None and self.reference_predictor:
             raise VPTwinError("--predictor is required with --planner vptwin")

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from schemas.records import FAMILIES
 from vptwin_rt.config import opt
-from vptwin_rt.config.common import latent_cache
+from vptwin_rt.config.common import check_devices, device, latent_cache, precision
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.predictor.config import CONFIGS
 
@@ -54,10 +54,13 @@ class TrainConfig:
     threads: int = opt("--threads", default=1, type=int,
                        help="torch CPU threads (default 1: the tiny nets gain little from more, and on a shared "
                             "2-core machine extra threads contend badly)", how=True, shown=True)
+    device: str = device("the encoder, decoder and dynamics train")
+    precision: str = precision()
     quiet: bool = opt("--quiet", default=False, action="store_true", help="no progress bar", how=True)
     json: bool = opt("--json", default=False, action="store_true", help="print the result as JSON", how=True)
 
     def __post_init__(self) -> None:
+        check_devices(self)
         if self.steps is not None and self.steps < 1:
             raise VPTwinError(f"--steps must be at least 1, got {self.steps}")
         if self.stage == 2 and self.image_size is not None:
@@ -117,10 +120,12 @@ class TrainPolicyConfig:
     split: str = opt("--split", default="train",
                      help="train on successful episodes of this split only (default train; 'any' for every split)")
     threads: int = opt("--threads", default=1, type=int, help="torch CPU threads (default 1)", how=True, shown=True)
+    device: str = device("the policy trains")
     quiet: bool = opt("--quiet", default=False, action="store_true", help="no progress bar", how=True)
     json: bool = opt("--json", default=False, action="store_true", help="print the result as JSON", how=True)
 
     def __post_init__(self) -> None:
+        check_devices(self)
         for name in ("steps", "batch", "chunk", "threads"):
             if getattr(self, name) < 1:
                 raise VPTwinError(f"--{name} must be at least 1, got {getattr(self, name)}")

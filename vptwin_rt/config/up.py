@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from schemas import topics
 from vptwin_rt.bus.session import DEFAULT_ENDPOINT, check_endpoint, check_wire_name
 from vptwin_rt.config import group, opt
-from vptwin_rt.config.common import BackendOptions
+from vptwin_rt.config.common import BackendOptions, check_devices, device
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.world import safety
 
@@ -79,10 +79,15 @@ class UpConfig:
                                          help=f"where the hub listens (default {DEFAULT_ENDPOINT}, loopback only; "
                                               "e.g. unixsock-stream/PATH, or tcp/0.0.0.0:7447 to accept other "
                                               "machines)")
+    connect: str | None = opt("--connect", default=None, metavar="ENDPOINT",
+                              help="start no hub here: the nodes join the hub at ENDPOINT, another machine's "
+                                   "`vptwin up --listen tcp/0.0.0.0:7447` (e.g. tcp/10.0.0.5:7447; a GPU machine's "
+                                   "predictor node for the rest of the runtime)")
     session: str = opt("--session", default="default", help="bus session name (key prefix vptwin/<session>/)")
     predictor: str = opt("--predictor", default="copy-last",
                          help="predictor spec of predictor nodes: copy-last, sim-seed0, a checkpoint dir, "
                               "module:factory")
+    device: str = device("predictor nodes run a checkpoint's networks")
     workers: int = opt("--workers", type=int, default=1, help="worker processes of each sim node")
     vlm: BackendOptions = group(BackendOptions, what="judge nodes' verdicts")
     robot: RobotOptions = group(RobotOptions)
@@ -93,6 +98,13 @@ class UpConfig:
                                  help="stop after this many seconds (default: never)")
     ready_timeout: float = opt("--ready-timeout", type=float, default=300.0,
                                help="seconds to wait for every node")
+
+    def __post_init__(self) -> None:
+        check_devices(self)
+        if self.connect is not None:
+            check_endpoint(self.connect)
+            if self.listen:
+                raise VPTwinError("--listen starts a hub here and --connect joins one elsewhere: give one of them")
 
     def listen_endpoints(self) -> list[str]:
         """Where the hub listens: as given (checked), else the loopback default."""
@@ -108,6 +120,7 @@ class NodeConfig:
     connect: str = opt("--connect", help="the hub's endpoint")
     session: str = opt("--session", default="default", help="bus session name")
     predictor: str = opt("--predictor", default="copy-last", help="predictor spec (predictor nodes)")
+    device: str = device("the predictor node runs a checkpoint's networks")
     workers: int = opt("--workers", type=int, default=1, help="worker processes (sim nodes)")
     vlm: BackendOptions = group(BackendOptions, what="the judge node's verdicts")
     robot: RobotOptions = group(RobotOptions)
@@ -115,5 +128,6 @@ class NodeConfig:
     camera: str = opt("--camera", default="0", help="the source (camera nodes)")
 
     def __post_init__(self) -> None:
+        check_devices(self)
         topics.check_name(check_wire_name(self.name, "node name"))
         check_wire_name(self.session, "bus session name")

@@ -325,8 +325,8 @@ def stills_of(current: np.ndarray, predicted: np.ndarray) -> list[np.ndarray]:
     return [frames[int(round(f * (len(frames) - 1)))] for f in STILLS]
 
 
-def load_judge_predictor(spec: str, options: dict | None = None):
-    """The predictor whose stills b_vp judges: a checkpoint gets JUDGE_PREDICTOR_OPTIONS under `options`;
-    built-ins and plugins get `options` only."""
+def load_judge_predictor(spec: str, options: dict | None = None, device: str = "cpu"):
+    """The predictor whose stills b_vp judges: a checkpoint gets JUDGE_PREDICTOR_OPTIONS under `options`, on
+    `device`; built-ins and plugins get `options` only."""
     base = JUDGE_PREDICTOR_OPTIONS if Path(spec).is_dir() else {}
-    return load_predictor(spec, **{**base, **(options or {})})
+    return load_predictor(spec, device=device, **{**base, **(options or {})})

@@ -11,6 +11,7 @@ from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
 from recorder.signals import graceful_termination
+from vptwin_rt.device import resolve_device
 from vptwin_rt.planner.derive import check_checkpoint, derive_note, load_strips
 from vptwin_rt.planner.judge import load_judge_predictor
 from vptwin_rt.planner.trial import TrialSummary, critic_from_logs, run_trials
@@ -47,7 +48,8 @@ def run_plan(c: PlanConfig, progress: bool = True) -> dict[str, Any]:
                                     overwrite=c.overwrite, node_timeout_s=c.node_timeout, note=note, strips=strips,
                                     require_core=c.planner == "vptwin" and not c.reference_predictor)
     else:
-        predictor = load_judge_predictor(c.predictor, c.predictor_options) if c.planner == "vptwin" else None
+        predictor = load_judge_predictor(c.predictor, c.predictor_options, c.device) if c.planner == "vptwin" \
+            else None
         trials = run_trials(c.family, c.trials, c.out_dir, predictor, c.planner, c.critic, c.seed, c.placement,
                             seeds=c.seeds, size=c.size, backend=backend, overwrite=c.overwrite, progress=progress,
                             note=note, strips=strips)
@@ -69,7 +71,8 @@ def _open_loop(c: PlanConfig, progress: bool) -> dict[str, Any]:
 
     torch.set_num_threads(c.threads or 1)
     trials = run_policy_trials(c.policy, c.family, c.trials, c.out_dir, c.seed, c.placement, size=c.size,
-                               execution=c.execution, overwrite=c.overwrite, progress=progress)
+                               execution=c.execution, overwrite=c.overwrite, progress=progress,
+                               device=resolve_device(c.device))
     scores = critic_from_logs([t.path for t in trials])
     return {"planner": c.planner, "policy": c.policy, "trials": len(trials), "accepted": None,
             "executed": len(trials), "executed_successes": sum(t.executed_success for t in trials),

@@ -44,14 +44,15 @@ def save(directory: str | Path, model, manifest: dict) -> None:
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}  # loads on any device
     with atomic_path(directory / WEIGHTS_FILE) as tmp:
         save_file(tensors, str(tmp))
     atomic_write_text(directory / CONFIG_FILE, json.dumps(manifest, indent=2, sort_keys=True))
 
 
-def load(directory: str | Path):
-    """(ChunkPolicy in eval mode, manifest) from a checkpoint directory, or VPTwinError with one line."""
+def load(directory: str | Path, device=None):
+    """(ChunkPolicy in eval mode on `device`, default the CPU, manifest) from a checkpoint directory, or
+    VPTwinError with one line."""
     from vptwin_rt.policy.model import ChunkPolicy, PolicyConfig  # lazy: torch
 
     directory = Path(directory)
@@ -68,7 +69,7 @@ def load(directory: str | Path):
     except RuntimeError as exc:
         first = str(exc).splitlines()[0]
         raise VPTwinError(f"{path}: weights do not match the config in {CONFIG_FILE} ({first})") from exc
-    return model.eval(), manifest
+    return model.to(device or "cpu").eval(), manifest
 
 
 def policy_id(directory: str | Path) -> str:

@@ -85,6 +85,11 @@ class ChunkPolicy(nn.Module):
         for name in ("action_mean", "action_std", "state_mean", "state_std"):
             self.register_buffer(name, torch.zeros(dim) if name.endswith("mean") else torch.ones(dim))
 
+    @property
+    def device(self) -> torch.device:
+        """The device the weights are on."""
+        return self.action_mean.device
+
     def set_normalisation(self, actions: torch.Tensor, states: torch.Tensor) -> None:
         """Per-dimension mean / std of the training actions and joint states (std floored: a joint that never
         moves in the demos, like the idle arm, must not blow up)."""
@@ -119,7 +124,9 @@ class ChunkPolicy(nn.Module):
 
     @torch.no_grad()
     def predict(self, frames: torch.Tensor, states: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
-        """Raw inputs (uint8 frames (B, H, W, 3), joint states (B, 14), step indices (B,)) -> actions (B, K, 14)."""
+        """Raw inputs (uint8 frames (B, H, W, 3), joint states (B, 14), step indices (B,)) -> actions (B, K, 14),
+        computed on the model's device (the inputs are moved there; the actions are on it too)."""
+        frames, states, steps = frames.to(self.device), states.to(self.device), steps.to(self.device)
         phase = steps.float() / self.config.horizon
         out = self(self.prepare_image(frames), self.normalise_state(states.float()), phase)
         return self.denormalise_actions(out)

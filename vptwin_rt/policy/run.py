@@ -16,6 +16,7 @@ from recorder import EpisodeWriter
 from schemas import messages as m
 from schemas import topics
 from schemas.records import EpisodeMeta
+from vptwin_rt.device import recorded
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.policy import checkpoint
 from vptwin_rt.progress import progress_bar
@@ -61,7 +62,7 @@ class PolicyController:
         out = self.model.predict(torch.from_numpy(np.ascontiguousarray(obs.frame))[None],
                                  torch.from_numpy(np.asarray(obs.joint_state, np.float32))[None],
                                  torch.tensor([i]))
-        return out[0].double().numpy()
+        return out[0].cpu().double().numpy()
 
     def __call__(self, obs, i: int) -> np.ndarray:
         if self.execution == "chunk":
@@ -89,7 +90,7 @@ def run_policy_trial(index: int, family: str, placement: str, variant: str, out:
     try:
         obs = world.reset(make_layout(family, placement, variant), seed=seed * 1000 + index)
         provenance = {"planner": PLANNER, "policy": policy, "execution": execution, "steps": str(steps),
-                      "accepted": "no decision"}
+                      "accepted": "no decision", **recorded(model.device, prefix="policy_")}
         meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement,
                            fps=topics.FPS, world_seed=seed * 1000 + index, provenance=provenance)
         with EpisodeWriter(path, meta, overwrite=overwrite) as writer:
@@ -110,15 +111,17 @@ def run_policy_trial(index: int, family: str, placement: str, variant: str, out:
 
 def run_policy_trials(policy_dir: str | Path, family: str, trials: int, out: Path, seed: int = 0,
                       placement: str | None = None, variant: str | None = None, size: int = 64,
-                      execution: str = "ensemble", overwrite: bool = False, progress: bool = True) -> list:
-    """Open-loop trials of the policy in `policy_dir` on the family's layouts (placements cycle unless given)."""
+                      execution: str = "ensemble", overwrite: bool = False, progress: bool = True,
+                      device=None) -> list:
+    """Open-loop trials of the policy in `policy_dir` (run on `device`, default the CPU) on the family's layouts
+    (placements cycle unless given)."""
     from vptwin_rt.world.families import episode_schedule  # lazy: mujoco
 
     if trials < 1:
         raise VPTwinError(f"--trials must be at least 1, got {trials}")
     if execution not in EXECUTIONS:
         raise VPTwinError(f"--execution must be one of {', '.join(EXECUTIONS)}, got {execution!r}")
-    model, manifest = checkpoint.load(policy_dir)
+    model, manifest = checkpoint.load(policy_dir, device)
     if manifest.get("family") != family:
         raise VPTwinError(f"{policy_dir}: the policy was trained on {manifest.get('family')!r}, not {family!r}")
     schedule = episode_schedule(family, trials, placement, variant)

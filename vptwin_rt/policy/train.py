@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from replay import expand_logs, open_log
+from vptwin_rt.device import recorded
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
 from vptwin_rt.policy import checkpoint
@@ -77,8 +78,9 @@ def demos_from_logs(paths: Iterable[str | os.PathLike], family: str,
 
 def train_policy(demos: list[Demo], out_dir: str | Path, family: str, config=None, steps: int = 2000,
                  seed: int = 0, batch: int = 32, lr: float = 1e-3, data_hashes: dict | None = None,
-                 progress: bool = True) -> TrainResult:
-    """Train a ChunkPolicy on the demos and save it (weights + manifest) to `out_dir`."""
+                 progress: bool = True, device=None) -> TrainResult:
+    """Train a ChunkPolicy on the demos on `device` (default the CPU; the samples are drawn there and moved) and
+    save it (weights + manifest) to `out_dir`."""
     import dataclasses
 
     import torch
@@ -106,6 +108,9 @@ def train_policy(demos: list[Demo], out_dir: str | Path, family: str, config=Non
         actions_n = model.normalise_actions(torch.from_numpy(np.concatenate([d.actions for d in demos])))
         targets = actions_n[torch.from_numpy(np.concatenate(targets))]  # (samples, K, 14)
         phases = torch.from_numpy(np.concatenate(phases)).float()
+    device = device or torch.device("cpu")
+    model.to(device)  # the inputs above are small enough to sit on the device whole
+    images, states, targets, phases = (x.to(device) for x in (images, states, targets, phases))
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     schedule = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda s: min(1.0, (s + 1) / 50) * 0.5 * (1 + np.cos(np.pi * min(s, steps) / steps)))
@@ -114,7 +119,7 @@ def train_policy(demos: list[Demo], out_dir: str | Path, family: str, config=Non
     model.train()
     bar = progress_bar(range(steps), desc="train-policy", unit="step", disable=not progress)
     for _ in bar:
-        pick = torch.randint(len(images), (min(batch, len(images)),), generator=generator)
+        pick = torch.randint(len(images), (min(batch, len(images)),), generator=generator).to(device)
         pred = model(images[pick], states[pick], phases[pick])
         loss = (pred - targets[pick]).abs().mean()
         optimizer.zero_grad(set_to_none=True)
@@ -129,6 +134,6 @@ def train_policy(demos: list[Demo], out_dir: str | Path, family: str, config=Non
     manifest = {"format": checkpoint.FORMAT, "family": family, "config": config.to_dict(),
                 "training": {"steps": steps, "seed": seed, "batch": batch, "lr": lr, "episodes": len(demos),
                              "samples": len(images), "first_loss": losses[0], "final_loss": losses[-1],
-                             "data": dict(sorted((data_hashes or {}).items()))}}
+                             "data": dict(sorted((data_hashes or {}).items())), **recorded(device)}}
     checkpoint.save(out_dir, model, manifest)
     return TrainResult(Path(out_dir), steps, len(demos), losses, seconds)

@@ -1,10 +1,13 @@
 """Checkpoint directories written by `vptwin train` and read by `load_predictor`.
 
     DIR/config.json          model config, family, and per stage: steps done, seed, context mode, data hashes
+                             (and the device and precision when they were not the CPU's float32)
     DIR/stage1.safetensors   encoder + decoder weights
     DIR/stage2.safetensors   dynamics weights (with the action normalisation bounds)
     DIR/stage{1,2}_state.pt  optimizer + RNG state for --resume (plain tensors/containers: weights_only=True)
-Every file is written to a temporary name and renamed, so an interrupted save never leaves a torn file.
+Every file is written to a temporary name and renamed, so an interrupted save never leaves a torn file. Weights
+are written from CPU copies, float32 as trained whatever the device, and read onto the CPU, then moved: a
+checkpoint loads on any device, whichever trained it.
 """
 
 from __future__ import annotations
@@ -74,8 +77,10 @@ def manifest_config(manifest: dict) -> PredictorConfig:
 
 
 def module_state(model: VPTwinCore, stage: int) -> dict[str, torch.Tensor]:
+    """The stage's tensors by name, on the CPU."""
     modules = {"encoder": model.encoder, "decoder": model.decoder} if stage == 1 else {"dynamics": model.dynamics}
-    return {f"{name}.{k}": v.detach().contiguous() for name, m in modules.items() for k, v in m.state_dict().items()}
+    return {f"{name}.{k}": v.detach().cpu().contiguous() for name, m in modules.items()
+            for k, v in m.state_dict().items()}
 
 
 def save_weights(directory: Path, model: VPTwinCore, stage: int) -> None:
@@ -98,18 +103,23 @@ def load_weights(directory: Path, model: VPTwinCore, stage: int) -> None:
 
 
 def save_state(directory: Path, stage: int, optimizer: torch.optim.Optimizer, generator: torch.Generator,
-               step: int) -> None:
+               step: int, device: torch.device | None = None) -> None:
+    """The optimizer and the generators (a GPU run's generator of that GPU too, for its dropout)."""
     state = {"optimizer": optimizer.state_dict(), "generator": generator.get_state(),
              "torch_rng": torch.get_rng_state(), "step": step}
+    if device is not None and device.type == "cuda":
+        state["cuda_rng"] = torch.cuda.get_rng_state(device)
     _atomic(Path(directory) / state_file(stage), lambda p: torch.save(state, p))
 
 
 def load_state(directory: Path, stage: int) -> dict:
+    """The training state, on the CPU (a GPU run's optimizer moments go back to its parameters' device when the
+    optimizer loads them)."""
     path = Path(directory) / state_file(stage)
     if not path.is_file():
         raise VPTwinError(f"{directory}: nothing to resume for stage {stage} (no {state_file(stage)})")
     try:
-        return torch.load(path, weights_only=True)
+        return torch.load(path, weights_only=True, map_location="cpu")
     except LOAD_ERRORS as exc:
         raise VPTwinError(f"{path}: unreadable training state ({load_error_line(exc)})") from exc
 
@@ -138,11 +148,12 @@ def checkpoint_hash(directory: Path) -> str:
     return digest.hexdigest()
 
 
-def load_model(directory: Path) -> tuple[VPTwinCore, dict]:
-    """A trained predictor (both stages) from a checkpoint directory, in eval mode."""
+def load_model(directory: Path, device: torch.device | None = None) -> tuple[VPTwinCore, dict]:
+    """A trained predictor (both stages) from a checkpoint directory, in eval mode, on `device` (default the
+    CPU)."""
     directory = Path(directory)
     manifest = read_manifest(directory)
     model = VPTwinCore(manifest_config(manifest), with_dynamics=True)
     load_weights(directory, model, 1)
     load_weights(directory, model, 2)
-    return model.eval(), manifest
+    return model.to(device or "cpu").eval(), manifest

@@ -6,6 +6,11 @@ reconstructs and Stage 2 predicts), its 14-D actions and its conditioning rollou
   synthesized failure (outcome "failure" with a seed-0 channel): observation = the seed-0 render of the
   perturbed actions, conditioning = seeds 1..10 (seed 0 never conditions).
 With fewer seeds on disk the present ones are cycled over the slots (`context.cycle_slots`).
+
+The episodes are decoded into memory once and a batch is a few index operations on them, drawn with the
+training generator on the CPU, so there is no loader to run in worker processes: a batch for a GPU is assembled
+on the CPU and copied from pinned memory without waiting (`vptwin_rt.device.to_device`; Stage 1's frames as
+uint8, converted on the device), while the step before it runs.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import torch
 
 from replay import expand_logs, open_log
 from schemas import topics
+from vptwin_rt.device import to_device
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
 from vptwin_rt.predictor.config import PredictorConfig
@@ -149,40 +155,44 @@ class EpisodeSampler:
 
 
 class Stage1Data:
-    """Random observation frames (real success frames and seed-0 failure frames; never conditioning seeds)."""
+    """Random observation frames (real success frames and seed-0 failure frames; never conditioning seeds), as
+    model images on `device`."""
 
-    def __init__(self, episodes: list[Episode], config: PredictorConfig):
+    def __init__(self, episodes: list[Episode], config: PredictorConfig, device: torch.device | None = None):
         self.sampler = EpisodeSampler(episodes, 1)
         self.config = config
+        self.device = device or torch.device("cpu")
 
     def batch(self, size: int, generator: torch.Generator) -> torch.Tensor:
         frames = []
         for _ in range(size):
             ep = self.sampler.episodes[self.sampler.pick(generator)]
             frames.append(ep.observation[int(torch.randint(len(ep.observation), (1,), generator=generator))])
-        return to_model_images(torch.from_numpy(np.stack(frames)), self.config.image_size)
+        return to_model_images(to_device(torch.from_numpy(np.stack(frames)), self.device), self.config.image_size)
 
 
 class Stage2Data:
     """Aligned H-frame windows of latents encoded up front: observation, actions, conditioning clips per slot.
-    With `cache`, clips another model already encoded with the same Stage 1 are read back instead."""
+    With `cache`, clips another model already encoded with the same Stage 1 are read back instead. The latents
+    are kept on the CPU (a family's clips can outgrow a GPU's memory); a batch is moved to the model's device."""
 
     def __init__(self, episodes: list[Episode], model: VPTwinCore, progress: bool = False,
                  cache: LatentCache | None = None):
         config = model.config
         encode = encoder_for(model, cache)
         self.config = config
+        self.device = model.device
         self.sampler = EpisodeSampler(episodes, config.horizon)
         self.latents, self.actions, self.context = [], [], []
         for ep in progress_bar(self.sampler.episodes, desc="encoding latents", unit="episode",
                                disable=not progress):
-            self.latents.append(encode(ep.observation))
+            self.latents.append(encode(ep.observation).cpu())
             self.actions.append(torch.from_numpy(np.asarray(ep.actions, np.float32)))
             if config.context_slots:
                 if not ep.conditioning_order:
                     raise VPTwinError(f"episode {ep.episode_id} has no rollout seeds for the sim-conditioned "
                                       "model (train with --context none, or add rollouts)")
-                encoded = {k: encode(ep.conditioning[k]) for k in ep.conditioning_order}
+                encoded = {k: encode(ep.conditioning[k]).cpu() for k in ep.conditioning_order}
                 slots = cycle_slots(ep.conditioning_order, config.context_slots)
                 self.context.append(torch.stack([encoded[k] for k in slots]))  # (slots, N, C, h, w)
 
@@ -204,4 +214,5 @@ class Stage2Data:
             anchor.append(self.latents[i][0])
             if self.context:
                 ctx.append(self.context[i][:, window])
-        return torch.stack(lat), torch.stack(act), (torch.stack(ctx) if ctx else None), torch.stack(anchor)
+        batch = torch.stack(lat), torch.stack(act), (torch.stack(ctx) if ctx else None), torch.stack(anchor)
+        return tuple(None if x is None else to_device(x, self.device) for x in batch)

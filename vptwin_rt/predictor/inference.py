@@ -57,7 +57,7 @@ def rollout_latents(model: VPTwinCore, observed: torch.Tensor, actions: torch.Te
             # the history slots, and their renormalisation, change nothing.
             new, lo = window[:, cache.length :], cache.length
             for t_idx, s_idx in jumps:
-                t = torch.full((b, new.shape[1]), level, dtype=torch.long)
+                t = torch.full((b, new.shape[1]), level, dtype=torch.long, device=observed.device)
                 s = t.clone()
                 t[:, -1], s[:, -1] = t_idx, s_idx
                 ctx = window_context[:, :, lo:] if window_context is not None else None
@@ -67,7 +67,7 @@ def rollout_latents(model: VPTwinCore, observed: torch.Tensor, actions: torch.Te
             window = torch.cat([window[:, :-1], model.renormalize(new)], dim=1)
         else:
             cache = None  # the window slides: every slot's features change, run it whole from here on
-            history = torch.full((b, length), level, dtype=torch.long)
+            history = torch.full((b, length), level, dtype=torch.long, device=observed.device)
             for t_idx, s_idx in jumps:
                 t, s = history.clone(), history.clone()
                 t[:, -1], s[:, -1] = t_idx, s_idx

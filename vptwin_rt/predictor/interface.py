@@ -1,7 +1,8 @@
 """The predictor plugin interface the replay tool calls, and `load_predictor` to get one from a spec.
 
-A spec is a built-in name (`copy-last`, `sim-seed0`), a checkpoint directory written by `vptwin train`,
-or `package.module:factory` (a callable taking the options as keywords and returning a Predictor). The
+A spec is a built-in name (`copy-last`, `sim-seed0`), a checkpoint directory written by `vptwin train` (its
+networks on the `device` asked for), or `package.module:factory` (a callable taking the options as keywords and
+returning a Predictor; a plugin picks its own device, and the built-ins run no network). The
 contract itself (`PredictionRequest`, `Predictor`, the model-id prefixes) is `request`'s, re-exported here.
 """
 
@@ -22,8 +23,9 @@ from vptwin_rt.predictor.request import (  # noqa: F401  (re-exported: the contr
 BUILTIN = ("copy-last", "sim-seed0")
 
 
-def load_predictor(spec: str, **options) -> Predictor:
-    """Predictor from a built-in name, a checkpoint directory, or `package.module:factory`."""
+def load_predictor(spec: str, *, device: str = "cpu", **options) -> Predictor:
+    """Predictor from a built-in name, a checkpoint directory (on `device`, `--device`'s names), or
+    `package.module:factory`."""
     from vptwin_rt.predictor.predictors import (  # lazy: torch (the CLI and the runtime's clients start without it)
         CopyLastPredictor,
         LearnedPredictor,
@@ -36,7 +38,8 @@ def load_predictor(spec: str, **options) -> Predictor:
         return SimSeed0Predictor(**_checked(spec, SimSeed0Predictor, options))
     if Path(spec).is_dir():  # options go to __init__ after what the checkpoint fixes
         fixed = ("model", "model_id", "checkpoint_hash")
-        return LearnedPredictor.from_checkpoint(Path(spec), **_checked(spec, LearnedPredictor, options, fixed))
+        return LearnedPredictor.from_checkpoint(Path(spec), device=device,
+                                                **_checked(spec, LearnedPredictor, options, fixed))
     if ":" in spec and not Path(spec).exists():
         module_name, _, factory_name = spec.partition(":")
         try:

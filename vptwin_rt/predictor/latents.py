@@ -23,29 +23,37 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vptwin_rt.device import FLOAT32, key_mark, to_device
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.predictor.encoder import to_model_images
 from vptwin_rt.weights_io import LOAD_ERRORS, load_error_line
 
+GPU_BATCH = 64  # frames per encoder call on a GPU, which wants wide batches
+
 
 @torch.no_grad()
-def encode_video(model, frames: np.ndarray, batch: int = 2) -> torch.Tensor:
-    """uint8 (N, H, W, 3) -> latents (N, C, h, w) with the (frozen) encoder. Small batches keep the
-    full-resolution activations in cache: on one CPU thread, 2 frames at a time encode ~1.6x faster than 8
-    and 2-3x faster than 64 (the seed clips are most of VPTwin-Core's inference time)."""
+def encode_video(model, frames: np.ndarray, batch: int | None = None) -> torch.Tensor:
+    """uint8 (N, H, W, 3) -> latents (N, C, h, w) with the (frozen) encoder, on the model's device. Small batches
+    keep the full-resolution activations in cache: on one CPU thread, 2 frames at a time (the CPU's default)
+    encode ~1.6x faster than 8 and 2-3x faster than 64 (the seed clips are most of VPTwin-Core's inference
+    time); a GPU gets GPU_BATCH, the frames copied as uint8 and converted there."""
+    device = model.device
+    batch = batch or (2 if device.type == "cpu" else GPU_BATCH)
     out = []
     for start in range(0, len(frames), batch):
-        chunk = torch.from_numpy(frames[start : start + batch])
+        chunk = to_device(torch.from_numpy(frames[start : start + batch]), device)
         out.append(model.encode(to_model_images(chunk, model.config.image_size)))
     return torch.cat(out)
 
 
-def encoder_fingerprint(model: torch.nn.Module, image_size: int) -> str:
-    """SHA-256 of the encoder's tensors (names, shapes, bytes) and the frame size it is fed."""
-    digest = hashlib.sha256(f"image_size={image_size}".encode())
+def encoder_fingerprint(model: torch.nn.Module, image_size: int, precision: str = FLOAT32) -> str:
+    """SHA-256 of the encoder's tensors (names, shapes, bytes) and the frame size it is fed, and of the device type
+    and precision it runs in when these are not the CPU's float32 (another device's latents differ in their last
+    bits; the CPU's keys are those of the entries written before devices were told apart)."""
+    digest = hashlib.sha256(f"image_size={image_size}{key_mark(model.device, precision)}".encode())
     for name, tensor in sorted(model.encoder.state_dict().items()):
         digest.update(f"{name}:{tuple(tensor.shape)}:{tensor.dtype}".encode())
-        digest.update(tensor.detach().contiguous().cpu().numpy().tobytes())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
     return digest.hexdigest()
 
 
@@ -53,12 +61,12 @@ class LatentCache:
     """Clips encoded by `model`'s encoder, stored under `root`, one file per (encoder, clip). The encoder is
     fingerprinted once, here: it must stay frozen while the cache is in use (Stage 2 and inference)."""
 
-    def __init__(self, root: str | os.PathLike, model):
+    def __init__(self, root: str | os.PathLike, model, precision: str = FLOAT32):
         self.root = Path(root)
         if self.root.exists() and not self.root.is_dir():
             raise VPTwinError(f"--latent-cache {self.root}: exists and is not a directory")
         self.model = model
-        self.fingerprint = encoder_fingerprint(model, model.config.image_size)
+        self.fingerprint = encoder_fingerprint(model, model.config.image_size, precision)
         self.hits = 0
         self.misses = 0
 
@@ -102,15 +110,15 @@ class LatentCache:
                 os.unlink(tmp)
 
     def encode(self, frames: np.ndarray) -> torch.Tensor:
-        """The latents of `frames`: read back, or encoded and stored."""
+        """The latents of `frames` on the model's device: read back, or encoded and stored (from the CPU)."""
         path = self.path(frames)
         latents = self.read(path, len(frames))
         if latents is not None:
             self.hits += 1
-            return latents
+            return latents.to(self.model.device)
         self.misses += 1
         latents = encode_video(self.model, frames)
-        self.write(path, latents)
+        self.write(path, latents.cpu())
         return latents
 
 

@@ -2,6 +2,8 @@
 
 The model takes tensors only; where they came from (logs, synthetic scenes) is the dataset module's concern.
 Latent windows are (B, L, C, h, w); rollout context is (B, slots, L, C, h, w); actions are raw (B, L, 14).
+The losses draw their noise levels and noise from the caller's CPU generator and move them to the data's device
+(`vptwin_rt.device`), so the draws are the same on every device.
 """
 
 from __future__ import annotations
@@ -25,6 +27,11 @@ class VPTwinCore(nn.Module):
         self.encoder = Encoder(config)
         self.decoder = make_decoder(config)
         self.dynamics = DynamicsNet(config) if with_dynamics else None
+
+    @property
+    def device(self) -> torch.device:
+        """The device the weights are on."""
+        return next(self.encoder.parameters()).device
 
     # ---------------------------------------------------------------- Stage 1
     def encode(self, images: torch.Tensor) -> torch.Tensor:
@@ -62,8 +69,8 @@ class VPTwinCore(nn.Module):
         MSE(G(x_t, t, s), x_s) with x_t and x_s from the same noise (the paper's objective), plus the jump to
         s = 0 from the same x_t, MSE + stage1_l1 * L1 against the clean frame (x0_hat does not depend on s)."""
         z = self.encode(images)
-        t, s = self.stage1_pairs(images.shape[0], generator)
-        eps = self.schedule.noise(images.shape, generator)
+        t, s = (x.to(images.device) for x in self.stage1_pairs(images.shape[0], generator))
+        eps = self.schedule.noise(images.shape, generator).to(images.device)
         x_t = self.schedule.add_noise(images, t, eps)
         x_s = self.schedule.add_noise(images, s, eps)
         x0_hat = self.decoder.predict_x0(x_t, t, z)
@@ -114,9 +121,10 @@ class VPTwinCore(nn.Module):
         b, length = latents.shape[:2]
         t = torch.randint(1, self.config.history_noise_max + 1, (b, length), generator=generator)
         t[:, -1] = self.config.timesteps - 1
+        t = t.to(latents.device)
         s = t.clone()
         s[:, -1] = 0
-        eps = self.schedule.noise(latents.shape, generator)
+        eps = self.schedule.noise(latents.shape, generator).to(latents.device)
         x_t = self.schedule.add_noise(latents, t, eps)
         target = self.schedule.add_noise(latents, s, eps)  # history: = x_t; terminal: clean
         return F.mse_loss(self.dynamics_window(x_t, t, s, actions, context, anchor), target)

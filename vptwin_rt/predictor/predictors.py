@@ -9,6 +9,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from vptwin_rt.device import FLOAT32, autocast, check_precision, resolve_device
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.predictor import checkpoint as ckpt
 from vptwin_rt.predictor.context import cycle_slots
@@ -57,12 +58,14 @@ class LearnedPredictor:
     latent_cache is a folder where encoded seed clips are kept (`latents.LatentCache`; it changes no frame);
     pixel_residual (default on) composes each predicted frame as the last observed frame plus the decoded
     change since it (`inference.decode_change`), so what the model keeps still is shown as observed rather
-    than as the decoder redraws it (off: the decoded frames themselves, as the paper; docs/predictor.md).
+    than as the decoder redraws it (off: the decoded frames themselves, as the paper; docs/predictor.md);
+    precision "bf16" runs the networks under bf16 autocast. The model runs on the device it is on (a checkpoint's
+    is loaded onto `device`, `vptwin_rt.device`); its noise is drawn on the CPU whatever the device.
     """
 
     def __init__(self, model: VPTwinCore, model_id: str, checkpoint_hash: str, noise_seed: int = 0,
                  decoder_steps: int | None = None, stabilization_level: int | None = None,
-                 latent_cache: str | Path | None = None, pixel_residual: bool = True):
+                 latent_cache: str | Path | None = None, pixel_residual: bool = True, precision: str = FLOAT32):
         if decoder_steps is not None and not 1 <= int(decoder_steps) <= model.config.timesteps - 1:
             raise VPTwinError(f"decoder_steps must be between 1 and {model.config.timesteps - 1}, got {decoder_steps}")
         top = model.config.history_noise_max  # history tags outside what Stage 2 trained on mean nothing to F
@@ -80,11 +83,15 @@ class LearnedPredictor:
         if not isinstance(pixel_residual, bool):
             raise VPTwinError(f"pixel_residual must be true or false, got {pixel_residual!r}")
         self.pixel_residual = pixel_residual
-        self.encode_clip = encoder_for(model, None if latent_cache is None else LatentCache(latent_cache, model))
+        self.precision = check_precision(precision)
+        self.device = model.device
+        cache = None if latent_cache is None else LatentCache(latent_cache, model, precision)
+        self.encode_clip = encoder_for(model, cache)
 
     @classmethod
-    def from_checkpoint(cls, directory: Path, **options) -> LearnedPredictor:
-        model, manifest = ckpt.load_model(directory)
+    def from_checkpoint(cls, directory: Path, *, device: str = "cpu", **options) -> LearnedPredictor:
+        """The checkpoint in `directory` on `device` (`--device`'s names)."""
+        model, manifest = ckpt.load_model(directory, resolve_device(device))
         kind = VPTWIN_CORE if model.config.context_slots else ACTION_ONLY
         predictor = cls(model, f"{kind}:{manifest.get('family', '')}:{directory.name}",
                         ckpt.checkpoint_hash(directory), **options)
@@ -96,11 +103,15 @@ class LearnedPredictor:
     @torch.no_grad()
     def predict(self, request: PredictionRequest) -> np.ndarray:
         request.validate(needs_seeds=self.uses_seeds)
-        model = self.model
+        with autocast(self.device, self.precision):
+            return self._predict(request)
+
+    def _predict(self, request: PredictionRequest) -> np.ndarray:
+        model, device = self.model, self.device
         generator = torch.Generator().manual_seed(self.noise_seed)
         height, width = request.context_frames.shape[1:3]
         observed = encode_video(model, request.context_frames)[None]
-        actions = torch.from_numpy(np.asarray(request.actions, np.float32))[None]
+        actions = torch.from_numpy(np.asarray(request.actions, np.float32))[None].to(device)
         context = None
         if self.uses_seeds:
             slots = cycle_slots(list(request.seed_ids or []), model.config.context_slots)
@@ -115,10 +126,10 @@ class LearnedPredictor:
                                   anchor=anchor, history_level=self.stabilization_level)
         if not self.pixel_residual:
             images = decode_latents(model, latents[0], generator, steps=self.decoder_steps)
-            return to_uint8_frames(images, height, width).numpy()
+            return to_uint8_frames(images, height, width).cpu().numpy()
         change = decode_change(model, latents[0], observed[0, -1], generator, steps=self.decoder_steps)
         if change.shape[-2:] != (height, width):
             change = F.interpolate(change, size=(height, width), mode="bilinear", antialias=True, align_corners=False)
-        last = torch.from_numpy(request.context_frames[-1]).permute(2, 0, 1).float() / 127.5 - 1
-        return to_uint8_frames(last[None] + change, height, width).numpy()
+        last = torch.from_numpy(request.context_frames[-1]).to(device).permute(2, 0, 1).float() / 127.5 - 1
+        return to_uint8_frames(last[None] + change, height, width).cpu().numpy()
 

@@ -1,7 +1,10 @@
 """Training loops for both stages: AdamW, linear warm-up, gradient clipping, FP32, seeded, resumable.
 
-All randomness (batch sampling, noise levels, Gaussian noise) is drawn from one torch.Generator whose state
-is checkpointed with the optimizer, so N steps in one go and N/2 + resume + N/2 give identical weights.
+All randomness (batch sampling, noise levels, Gaussian noise) is drawn from one CPU torch.Generator whose state
+is checkpointed with the optimizer, so N steps in one go and N/2 + resume + N/2 give identical weights. On a GPU
+(`device`) the draws are the same, moved there; dropout (the paper's decoder) draws from the GPU's generator,
+checkpointed too, and cuDNN's kernels are not bit-reproducible, so a GPU run is seeded, not bit-identical.
+`precision="bf16"` runs the forward passes under bf16 autocast; weights, optimizer and checkpoints stay float32.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from pathlib import Path
 
 import torch
 
+from vptwin_rt.device import CPU, FLOAT32, autocast, recorded
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import file_sha256
 from vptwin_rt.predictor import checkpoint as ckpt
@@ -23,6 +27,8 @@ from vptwin_rt.predictor.inference import rollout_latents
 from vptwin_rt.predictor.latents import LatentCache
 from vptwin_rt.predictor.model import VPTwinCore
 from vptwin_rt.progress import progress_bar
+
+LOSS_EVERY = 10  # steps between reading the loss off the device (and showing it)
 
 
 @dataclass
@@ -67,45 +73,59 @@ def check_resume(out_dir: Path, manifest: dict, stage: int, data_hashes: dict[st
 
 def _loop(stage: int, model: VPTwinCore, params: list[torch.nn.Parameter], loss_fn, out_dir: Path,
           manifest: dict, total_steps: int, seed: int, resume: bool, data_hashes: dict[str, str],
-          progress: bool) -> TrainResult:
-    config = model.config
+          progress: bool, precision: str) -> TrainResult:
+    config, device = model.config, model.device
     optimizer = make_optimizer(params, config)
     generator = torch.Generator().manual_seed(seed)
-    torch.manual_seed(seed)
+    torch.manual_seed(seed)  # every device's generator (the GPU's for dropout)
     done = 0
     if resume:
         ckpt.load_weights(out_dir, model, stage)
         state = ckpt.load_state(out_dir, stage)
-        optimizer.load_state_dict(state["optimizer"])
+        optimizer.load_state_dict(state["optimizer"])  # its tensors go to the parameters' device
         generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
+        if "cuda_rng" in state and device.type == "cuda":
+            torch.cuda.set_rng_state(state["cuda_rng"], device)
         done = int(state["step"])
 
     def save(step: int) -> None:
         ckpt.save_weights(out_dir, model, stage)
-        ckpt.save_state(out_dir, stage, optimizer, generator, step)
-        manifest["stages"][str(stage)] = {**manifest["stages"].get(str(stage), {}), "steps": step,
-                                          "total_steps": total_steps, "seed": seed, "data": data_hashes}
+        ckpt.save_state(out_dir, stage, optimizer, generator, step, device)
+        record = {k: v for k, v in manifest["stages"].get(str(stage), {}).items() if k not in ("device", "precision")}
+        manifest["stages"][str(stage)] = {**record, "steps": step, "total_steps": total_steps, "seed": seed,
+                                          "data": data_hashes, **recorded(device, precision)}
         ckpt.write_manifest(out_dir, manifest)
 
     model.train()
     losses: list[float] = []
+    pending: list[torch.Tensor] = []  # the losses since they were last read
+
+    def read_losses() -> None:
+        # float() waits for the device: read every LOSS_EVERY steps, a GPU keeps computing while the next
+        # batches are queued (the values are the same as reading each step)
+        losses.extend(float(x) for x in pending)
+        pending.clear()
+
     start = time.perf_counter()
     bar = progress_bar(range(done, total_steps), desc=f"stage {stage}", disable=not progress,
                initial=done, total=total_steps)
     for step in bar:
         for group in optimizer.param_groups:
             group["lr"] = config.lr * lr_factor(step, config, total_steps)
-        loss = loss_fn(generator)
+        with autocast(device, precision):
+            loss = loss_fn(generator)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
         optimizer.step()
-        losses.append(float(loss.detach()))
-        if step % 10 == 0:
+        pending.append(loss.detach())
+        if step % LOSS_EVERY == 0:
+            read_losses()
             bar.set_postfix(loss=f"{losses[-1]:.4f}")
         if (step + 1) % config.checkpoint_every == 0 and step + 1 < total_steps:
             save(step + 1)
+    read_losses()
     seconds = time.perf_counter() - start
     save(max(done, total_steps))
     model.eval()
@@ -114,8 +134,10 @@ def _loop(stage: int, model: VPTwinCore, params: list[torch.nn.Parameter], loss_
 
 def train_stage1(episodes: list[Episode], out_dir: str | Path, config: PredictorConfig, family: str,
                  steps: int | None = None, seed: int = 0, resume: bool = False,
-                 data_hashes: dict[str, str] | None = None, progress: bool = True) -> TrainResult:
-    """Train E and D to reconstruct the episodes' observation frames; writes stage1.* into out_dir."""
+                 data_hashes: dict[str, str] | None = None, progress: bool = True,
+                 device: torch.device | None = None, precision: str = FLOAT32) -> TrainResult:
+    """Train E and D to reconstruct the episodes' observation frames on `device` (default the CPU); writes
+    stage1.* into out_dir."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if resume:
@@ -124,12 +146,13 @@ def train_stage1(episodes: list[Episode], out_dir: str | Path, config: Predictor
         config = ckpt.manifest_config(manifest)
     else:
         manifest = ckpt.new_manifest(config, family)
-    torch.manual_seed(seed)  # parameter initialisation
-    model = VPTwinCore(config, with_dynamics=False)
-    data = Stage1Data(episodes, config)
+    torch.manual_seed(seed)  # parameter initialisation, on the CPU whatever the device
+    model = VPTwinCore(config, with_dynamics=False).to(device or CPU)
+    data = Stage1Data(episodes, config, model.device)
     params = [p for p in model.parameters() if p.requires_grad]
     return _loop(1, model, params, lambda g: model.stage1_loss(data.batch(config.stage1_batch, g), g),
-                 out_dir, manifest, steps or config.stage1_steps, seed, resume, data_hashes or {}, progress)
+                 out_dir, manifest, steps or config.stage1_steps, seed, resume, data_hashes or {}, progress,
+                 precision)
 
 
 def with_own_history(model: VPTwinCore, latents: torch.Tensor, actions: torch.Tensor, context: torch.Tensor | None,
@@ -162,9 +185,11 @@ def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None
                  resume: bool = False, context: str = "sim", context_slots: int | None = None,
                  anchor: bool | None = None, stage1_from: str | Path | None = None,
                  data_hashes: dict[str, str] | None = None, progress: bool = True,
-                 latent_cache: str | Path | None = None) -> TrainResult:
-    """Train F with E and D frozen (read from out_dir, or copied there from `stage1_from`); with
-    `latent_cache`, clips already encoded by the same Stage 1 are read back (`latents.LatentCache`)."""
+                 latent_cache: str | Path | None = None, device: torch.device | None = None,
+                 precision: str = FLOAT32) -> TrainResult:
+    """Train F on `device` (default the CPU) with E and D frozen (read from out_dir, or copied there from
+    `stage1_from`); with `latent_cache`, clips already encoded by the same Stage 1 are read back
+    (`latents.LatentCache`; the clips are encoded in float32 whatever `precision`)."""
     out_dir = Path(out_dir)
     if context not in ("sim", "none"):
         raise VPTwinError(f"--context must be sim or none, not {context!r}")
@@ -201,6 +226,7 @@ def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None
     torch.manual_seed(seed)
     model = VPTwinCore(config, with_dynamics=True)
     ckpt.load_weights(out_dir, model, 1)
+    model.to(device or CPU)
     for p in [*model.encoder.parameters(), *model.decoder.parameters()]:
         p.requires_grad_(False)
     model.encoder.eval()
@@ -209,4 +235,4 @@ def train_stage2(episodes: list[Episode], out_dir: str | Path, steps: int | None
     model.dynamics.set_action_bounds(*data.action_bounds())
 
     return _loop(2, model, list(model.dynamics.parameters()), lambda g: stage2_batch_loss(model, data, g), out_dir,
-                 manifest, steps or config.stage2_steps, seed, resume, data_hashes or {}, progress)
+                 manifest, steps or config.stage2_steps, seed, resume, data_hashes or {}, progress, precision)

@@ -90,7 +90,9 @@ def _answer(query: zenoh.Query, handle: Callable[[bytes], bytes]) -> None:
 def run_predictor(node: Node, c: NodeConfig) -> None:
     from vptwin_rt.planner.judge import load_judge_predictor  # lazy: cv2, mujoco
 
-    predictor = load_judge_predictor(c.predictor)  # the node serves the planner's judge
+    predictor = load_judge_predictor(c.predictor, device=c.device)  # the node serves the planner's judge
+    if getattr(predictor, "device", None) is not None:
+        print(f"node {node.name}: {c.predictor} on {predictor.device}", file=sys.stderr, flush=True)
     node.serve(topics.PREDICT_SERVICE, lambda data: serve_predict(predictor, data, c.predictor))
 
 

@@ -1,4 +1,5 @@
-"""`vptwin up`: the hub (a Zenoh router on loopback) and the runtime nodes, each its own OS process.
+"""`vptwin up`: the hub (a Zenoh router on loopback) and the runtime nodes, each its own OS process; or, with
+`connect`, the nodes joined to a hub another machine runs (a GPU machine's predictor node, say).
 
 The supervisor waits for every node's liveliness token, then reports each node that exits without being
 asked to, by name, as soon as its process ends (a thread waits on each process: no polling).
@@ -39,17 +40,18 @@ class NodeSpec:
 
 
 def parse_nodes(text: str, predictor: str = "copy-last", workers: int = 1, judge: tuple[str, ...] = (),
-                robot: tuple[str, ...] = (), camera: str = "0", operator: bool = False) -> list[NodeSpec]:
+                robot: tuple[str, ...] = (), camera: str = "0", operator: bool = False,
+                device: str = "cpu") -> list[NodeSpec]:
     """`predictor,sim` or `name=kind,...` into node specs; `judge`, `robot`: the judge nodes' backend arguments,
     the robot nodes' driver and safety arguments; `camera`: the camera nodes' source; `operator`: the robot
-    nodes read the terminal (a real rig's operator confirms each layout there)."""
+    nodes read the terminal (a real rig's operator confirms each layout there); `device`: the predictor nodes'."""
     specs = []
     for item in filter(None, (s.strip() for s in text.split(","))):
         name, _, kind = item.partition("=")
         kind = kind or name
         if kind not in KINDS:
             raise VPTwinError(f"node kind {kind!r} is not one of {', '.join(KINDS)}")
-        options = {"predictor": ("--predictor", predictor), "sim": ("--workers", str(workers)),
+        options = {"predictor": ("--predictor", predictor, "--device", device), "sim": ("--workers", str(workers)),
                    "judge": tuple(judge), "robot": tuple(robot), "camera": ("--camera", camera)}[kind]
         specs.append(NodeSpec(topics.check_name(check_wire_name(name, "node name")), kind, options,
                               stdin=operator and kind == "robot"))
@@ -135,12 +137,15 @@ class Runtime:
 
 
 @contextmanager
-def runtime(specs: list[NodeSpec], listen: list[str], bus: str = "default",
-            ready_timeout_s: float = 300.0) -> Iterator[Runtime]:
-    """The hub listening on `listen`, with every node started and ready; all stopped on exit."""
+def runtime(specs: list[NodeSpec], listen: list[str] | None, bus: str = "default",
+            ready_timeout_s: float = 300.0, connect: str | None = None) -> Iterator[Runtime]:
+    """The hub listening on `listen`, or with `connect` the hub at that endpoint (this process then joins it as a
+    client, to see the nodes' tokens), with every node started and ready; the nodes stopped on exit."""
     check_wire_name(bus, "bus session name")
-    with open_session(listen=listen, mode="router") as hub:
-        rt = Runtime(hub, bus, connect_endpoint(listen[0]))
+    hub_session = open_session(connect=[connect], mode="client") if connect else open_session(listen=listen,
+                                                                                            mode="router")
+    with hub_session as hub:
+        rt = Runtime(hub, bus, connect or connect_endpoint(listen[0]))
         try:
             for spec in specs:
                 rt.start(spec)

@@ -17,12 +17,12 @@ def bench(c: BenchConfig) -> int:
 
     return run_bench(c.scale, c.out, families=c.family_list, dry_run=c.dry_run, stream=sys.stdout,
                      threads=c.run.threads, jobs=c.run.jobs, planner_trials=c.planner_trials,
-                     command_line=what_was_asked(c))
+                     command_line=what_was_asked(c), device=c.run.device)
 
 
 def what_was_asked(c) -> str:
-    """The command of a bench or demo config without how it runs (--jobs, --threads): a cached re-run with
-    other jobs asks for the same results, so its shard is not packed again."""
+    """The command of a bench or demo config without how it runs (--jobs, --threads, --device): a cached re-run
+    with other jobs asks for the same results, so its shard is not packed again."""
     return " ".join(["vptwin", *command(replace(c, run=type(c.run)()))])
 
 

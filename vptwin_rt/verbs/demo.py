@@ -33,4 +33,4 @@ def demo(c: DemoConfig) -> int:
     return run_bench(scale, c.out, families=None if c.quick else (DEMO_FAMILY,),
                      planner_trials=DEMO_TRIALS[scale], recording=True, stream=sys.stdout,
                      train_seeds=DEMO_TRAIN_SEEDS, jobs=c.run.jobs, threads=c.run.threads,
-                     command_line=what_was_asked(c))
+                     command_line=what_was_asked(c), device=c.run.device)

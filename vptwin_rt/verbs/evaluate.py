@@ -35,7 +35,7 @@ def eval_(c: EvalConfig) -> int:
     run = scoring.EvalConfig(
         db=Path(c.db), weights=WeightsConfig(weights_dir=Path(c.weights_dir) if c.weights_dir else None),
         skip_unavailable=c.skip_unavailable, fid_fvd=not c.no_fid_fvd, size=c.size, force=c.force,
-        cache_dir=Path(c.cache) if c.cache else None, progress=not c.json, ray=c.ray,
+        cache_dir=Path(c.cache) if c.cache else None, progress=not c.json, ray=c.ray, device=c.device,
     )
     report = scoring.evaluate(c.logs, run)
     print(json.dumps(report.to_json(), indent=2) if c.json else report.summary_line())

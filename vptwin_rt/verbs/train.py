@@ -6,6 +6,7 @@ import json
 
 from vptwin_rt.cli import verb
 from vptwin_rt.config.train import TrainConfig, TrainPolicyConfig
+from vptwin_rt.device import resolve_device
 from vptwin_rt.policy.train import demos_from_logs, train_policy
 from vptwin_rt.predictor.config import make_config
 
@@ -18,19 +19,21 @@ def train(c: TrainConfig) -> int:
     from vptwin_rt.predictor.training import train_stage1, train_stage2  # lazy: torch
 
     torch.set_num_threads(c.threads)
+    device = resolve_device(c.device)  # a missing GPU is one line before the logs are read
     episodes, hashes = episodes_from_logs(c.logs, c.family, c.with_context, c.failmix, c.split_filter)
     progress = not c.quiet
     if c.stage == 1:
         result = train_stage1(episodes, c.out, make_config(c.model_config, image_size=c.image_side(episodes)),
-                              c.family, c.steps, c.seed, c.resume, hashes, progress)
+                              c.family, c.steps, c.seed, c.resume, hashes, progress, device, c.precision)
     else:
         result = train_stage2(episodes, c.out, c.steps, c.seed, c.resume, c.stage2_context, c.context_slots, c.anchor,
-                              c.stage1, hashes, progress, c.latent_cache)
+                              c.stage1, hashes, progress, c.latent_cache, device, c.precision)
     summary = {"stage": result.stage, "out": str(result.out_dir), "steps": result.steps_done,
                "episodes": len(episodes), "failures": sum(ep.is_failure for ep in episodes),
                "first_loss": result.losses[0] if result.losses else None,
                "final_loss": result.losses[-1] if result.losses else None,
-               "steps_per_second": round(result.steps_per_second, 3)}
+               "steps_per_second": round(result.steps_per_second, 3), "device": str(device),
+               "precision": c.precision}
     if c.json:
         print(json.dumps(summary))
     else:
@@ -47,10 +50,11 @@ def train_policy_cmd(c: TrainPolicyConfig) -> int:
     from vptwin_rt.policy.model import PolicyConfig  # lazy: torch
 
     torch.set_num_threads(c.threads)
+    device = resolve_device(c.device)
     demos, hashes = demos_from_logs(c.logs, c.family, c.split_filter)
     config = PolicyConfig(image_size=c.image_size, chunk=c.chunk)
     result = train_policy(demos, c.out, c.family, config, c.steps, c.seed, c.batch, data_hashes=hashes,
-                          progress=not c.quiet)
+                          progress=not c.quiet, device=device)
     summary = {"out": str(result.out_dir), "steps": result.steps, "episodes": result.episodes,
                "first_loss": result.losses[0], "final_loss": result.losses[-1],
                "seconds": round(result.seconds, 1)}

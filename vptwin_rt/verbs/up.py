@@ -1,4 +1,5 @@
-"""`vptwin up`: start the runtime nodes on loopback and report any that dies, by name."""
+"""`vptwin up`: start the runtime nodes around a hub on loopback (or joined to one elsewhere: `--connect`) and
+report any that dies, by name."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from recorder.signals import graceful_termination
 from vptwin_rt.cli import verb
 from vptwin_rt.config import to_argv
 from vptwin_rt.config.up import UpConfig
+from vptwin_rt.device import resolve_device
 from vptwin_rt.errors import VPTwinError
 
 
@@ -20,18 +22,21 @@ def up(c: UpConfig) -> int:
 
     specs = parse_nodes(c.nodes, c.predictor, c.workers, tuple(to_argv(c.vlm)),
                         tuple(to_argv(c.robot) + to_argv(c.safety)), c.camera,
-                        operator=DRIVERS[c.robot.robot].operator)
+                        operator=DRIVERS[c.robot.robot].operator, device=c.device)
+    if any(s.kind == "predictor" for s in specs) and c.device != "cpu":
+        resolve_device(c.device)  # a GPU that is not there: one line before any node starts
     if any(s.kind == "robot" for s in specs):
         check(c.robot)  # a driver that cannot start: one line before any node starts
     if any(s.kind == "camera" for s in specs):
         from vptwin_rt.runtime.camera import open_camera  # lazy: cv2
 
         open_camera(c.camera)[0].release()  # a camera that does not open: one line before any node starts
-    listen = c.listen_endpoints()
+    listen = None if c.connect else c.listen_endpoints()
     with graceful_termination():
         try:
-            with runtime(specs, listen, c.session, c.ready_timeout) as rt:
-                print(f"up: {', '.join(s.name for s in specs)} on {rt.endpoint} (session {c.session})",
+            with runtime(specs, listen, c.session, c.ready_timeout, connect=c.connect) as rt:
+                where = f"joined the hub at {rt.endpoint}" if c.connect else f"on {rt.endpoint}"
+                print(f"up: {', '.join(s.name for s in specs)} {where} (session {c.session})",
                       file=sys.stderr, flush=True)
                 death = rt.next_death(c.duration)
                 if death is not None:
