@@ -62,9 +62,9 @@ def resolve_device(text: str) -> torch.device:
 
 
 def autocast(device: torch.device, precision: str):
-    """The context a forward pass runs in: bf16 autocast (convolutions, linear layers and attention in bf16;
-    norms, softmax and losses in float32, the weights float32) or nothing at all for float32. Allowed on the CPU
-    too: a CPU with bf16 instructions (AVX512-BF16, AMX) runs it faster, as it measures itself (docs/predictor.md)."""
+    """The context a forward pass runs in: bf16 autocast (convolutions, linear layers and attention in bf16; on
+    CUDA norms, softmax and losses in float32; the weights float32) or nothing at all for float32. Allowed on the
+    CPU too: one with bf16 instructions (AVX512-BF16, AMX) runs it faster (docs/predictor.md)."""
     if check_precision(precision) == FLOAT32:
         return nullcontext()
     import torch  # lazy: torch
