@@ -10,9 +10,9 @@ set of options, e.g. the VLM backend's, laid out inline). From the class:
 * `to_argv(config)` spells it as arguments again, fields at their default left out (what `vptwin bench` runs
   and prints, and what a node process gets); `from_namespace(parse(to_argv(c))) == c`;
 * `key_of(config)` is what it computes, as plain JSON: every field but those marked `how=True` (threads, a
-  latent cache: how it runs, not what it makes), which the bench's cache keys on; a field marked
-  `keyed_when_set=True` (added after the bench's keys were stamped, e.g. the robot's options) only when it is
-  not at its default.
+latent cache, the device: how it runs, not what it makes), which the bench's cache keys on; a field marked
+`keyed_when_set=True` (added after the bench's keys were stamped, its default computing what ran before it:
+the robot's options, the training precision) only when it is not at its default, so those keys stay valid.
 
 The classes live beside this module, one module per verb module (`vptwin_rt/verbs/<area>.py` ->
 `vptwin_rt/config/<area>.py`); `common` holds the shared groups and options.
@@ -37,8 +37,8 @@ def opt(*flags: str, default: Any = REQUIRED, help: str | None = None, how: bool
     `argparse_kwargs` go to `add_argument` as they are (type, choices, nargs, action, metavar, const); a list
     default becomes a tuple. `how=True`: how the step runs, not what it computes (left out of `key_of`).
     `shown=True`: `to_argv` spells it even at its default (a thread count: the logged command says how it ran,
-    and the bench can set it for steps run side by side). `keyed_when_set=True`: left out of `key_of` at its
-    default (an option added after the bench's keys were stamped, which a default run must keep)."""
+    and the bench can set it for steps run side by side). `keyed_when_set=True`: in `key_of` only away from its
+    default (a field whose default computes what the step computed before the field existed)."""
     if not flags:
         raise TypeError("opt() needs a flag or a positional name")
     meta = {"flags": flags, "help": help, "how": how, "shown": shown, "keyed_when_set": keyed_when_set,
@@ -143,7 +143,8 @@ def to_argv(config) -> list[str]:
 
 
 def key_of(config) -> dict[str, Any]:
-    """What `config` computes, as JSON-ready values: every field but the `how=True` ones."""
+    """What `config` computes, as JSON-ready values: every field but the `how=True` ones (and the
+    `keyed_when_set=True` ones at their default)."""
     out: dict[str, Any] = {}
     for f in _cli_fields(type(config)):
         value = getattr(config, f.name)

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 from schemas import topics
 from vptwin_rt.bus.session import DEFAULT_ENDPOINT, check_endpoint, check_wire_name
 from vptwin_rt.config import group, opt
-from vptwin_rt.config.common import BackendOptions, RobotOptions
+from vptwin_rt.config.common import BackendOptions, RobotOptions, check_devices, device
+from vptwin_rt.errors import VPTwinError
 
 KINDS = ("predictor", "sim", "robot", "judge", "camera", "policy")
 
@@ -23,10 +24,15 @@ class UpConfig:
                                          help=f"where the hub listens (default {DEFAULT_ENDPOINT}, loopback only; "
                                               "e.g. unixsock-stream/PATH, or tcp/0.0.0.0:7447 to accept other "
                                               "machines)")
+    connect: str | None = opt("--connect", default=None, metavar="ENDPOINT",
+                              help="start no hub here: the nodes join the hub at ENDPOINT, another machine's "
+                                   "`vptwin up --listen tcp/0.0.0.0:7447` (e.g. tcp/10.0.0.5:7447; a GPU machine's "
+                                   "predictor node for the rest of the runtime)")
     session: str = opt("--session", default="default", help="bus session name (key prefix vptwin/<session>/)")
     predictor: str = opt("--predictor", default="copy-last",
                          help="predictor spec of predictor nodes: copy-last, sim-seed0, a checkpoint dir, "
                               "module:factory")
+    device: str = device("predictor nodes run a checkpoint's networks")
     workers: int = opt("--workers", type=int, default=1, help="worker processes of each sim node")
     vlm: BackendOptions = group(BackendOptions, what="judge nodes' verdicts")
     robot: RobotOptions = group(RobotOptions, camera="camera nodes' source")
@@ -36,6 +42,13 @@ class UpConfig:
                                  help="stop after this many seconds (default: never)")
     ready_timeout: float = opt("--ready-timeout", type=float, default=300.0,
                                help="seconds to wait for every node")
+
+    def __post_init__(self) -> None:
+        check_devices(self)
+        if self.connect is not None:
+            check_endpoint(self.connect)
+            if self.listen:
+                raise VPTwinError("--listen starts a hub here and --connect joins one elsewhere: give one of them")
 
     def listen_endpoints(self) -> list[str]:
         """Where the hub listens: as given (checked), else the loopback default."""
@@ -51,11 +64,13 @@ class NodeConfig:
     connect: str = opt("--connect", help="the hub's endpoint")
     session: str = opt("--session", default="default", help="bus session name")
     predictor: str = opt("--predictor", default="copy-last", help="predictor spec (predictor nodes)")
+    device: str = device("the predictor node runs a checkpoint's networks")
     workers: int = opt("--workers", type=int, default=1, help="worker processes (sim nodes)")
     vlm: BackendOptions = group(BackendOptions, what="the judge node's verdicts")
     robot: RobotOptions = group(RobotOptions, camera="the source (camera nodes)")
     policy: str | None = opt("--policy", default=None, metavar="DIR", help="the checkpoint (policy nodes)")
 
     def __post_init__(self) -> None:
+        check_devices(self)
         topics.check_name(check_wire_name(self.name, "node name"))
         check_wire_name(self.session, "bus session name")

@@ -11,6 +11,7 @@ from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
 from recorder.signals import graceful_termination
+from vptwin_rt.device import resolve_device
 from vptwin_rt.planner.derive import check_checkpoint, derive_note, load_strips
 from vptwin_rt.planner.judge import load_judge_predictor
 from vptwin_rt.planner.trial import TrialSummary, critic_from_logs, run_trials
@@ -50,7 +51,8 @@ def run_plan(c: PlanConfig, progress: bool = True) -> dict[str, Any]:
                                     require_core=c.planner == "vptwin" and not c.reference_predictor,
                                     labeller=c.label.labeller())
     else:
-        predictor = load_judge_predictor(c.predictor, c.predictor_options) if c.planner == "vptwin" else None
+        predictor = load_judge_predictor(c.predictor, c.predictor_options, c.device) if c.planner == "vptwin" \
+            else None
         robot, labeller = _robot(c)
         with graceful_termination():  # SIGTERM stops a rig like Ctrl-C: held, then disabled
             trials = run_trials(c.family, c.trials, c.out_dir, predictor, c.planner, c.critic, c.seed, c.placement,
@@ -88,7 +90,8 @@ def _open_loop(c: PlanConfig, progress: bool) -> dict[str, Any]:
         with graceful_termination():  # SIGTERM stops a rig like Ctrl-C: held, then disabled
             trials = run_policy_trials(c.policy, c.family, c.trials, c.out_dir, c.seed, c.placement, size=c.size,
                                        execution=c.execution, overwrite=c.overwrite, progress=progress,
-                                       robot=robot, labeller=labeller)
+                                       robot=robot, labeller=labeller,
+                                       device=resolve_device(c.device))
     scores = critic_from_logs([t.path for t in trials]) if any(not t.unlabelled for t in trials) else None
     return {"planner": c.planner, "policy": c.policy or "bus", "trials": len(trials), "accepted": None,
             "executed": len(trials), "executed_successes": sum(t.executed_success for t in trials),
