@@ -11,6 +11,7 @@
 #    bank vote's m, on val), `vptwin critic run --split test`, `vptwin critic report`
 #
 # THREADS (default 2) sets the torch threads of training and of the predictor: 1 when two of these run side by side.
+# DEVICE (default: none given, the CPU) is the --device of training and of the predictor, e.g. cuda or auto.
 # VAL_TRIALS (default 30, the protocol's all) runs the protocol's first N val trials (a shorter val split when the
 # session's time is short; the test split always runs whole).
 # SMOKE=1 runs every step at a toy size (a few training steps, 2 trials a split, 2 candidates) to check the chain.
@@ -23,6 +24,7 @@ V="${VPTWIN:-$HERE/.venv/bin/vptwin}"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 D="$OUT/$FAMILY/g$GAP"
 mkdir -p "$D"
+dev=(); [ -n "${DEVICE:-}" ] && dev=(--device "$DEVICE")
 if [ "${SMOKE:-0}" = 1 ]; then
     ATTEMPTS=20; S1=4; S2=4; CONFIG=micro; TRIALS=(--trials 2 --candidates 2)  # 20: every variant has a train demo
 else
@@ -52,7 +54,7 @@ if ! done_mark stage1; then
     say "stage 1"
     resume=(); [ -f "$D/models/failmix/config.json" ] && resume=(--resume)
     "$V" train --stage 1 --family "$FAMILY" --logs "$D"/real/*-[0-9][0-9][0-9][0-9].mcap --out "$D/models/failmix" --config "$CONFIG" \
-        --steps "$S1" --image-size 64 --seed 0 --threads "$T" --quiet "${resume[@]}"
+        --steps "$S1" --image-size 64 --seed 0 --threads "$T" --quiet "${dev[@]}" "${resume[@]}"
     mark stage1
 fi
 if ! done_mark stage2; then
@@ -61,7 +63,7 @@ if ! done_mark stage2; then
     touch "$D/.started-stage2"
     "$V" train --stage 2 --family "$FAMILY" --logs "$D"/real/*.rollouts-measured-catalog.mcap "$D/failures" --out "$D/models/failmix" \
         --context sim --failmix --steps "$S2" --seed 0 --threads "$T" --latent-cache "$D/latents" --quiet \
-        "${resume[@]}"
+        "${dev[@]}" "${resume[@]}"
     mark stage2
 fi
 [ "${STOP_AFTER_MODEL:-0}" = 1 ] && { say "model built"; exit 0; }
@@ -75,11 +77,11 @@ if ! done_mark spread; then
 fi
 say "critic experiment: val"
 val=(); [ -n "${VAL_TRIALS:-}" ] && val=(--trials "$VAL_TRIALS")
-"$V" critic run "${common[@]}" "${pool[@]}" --predictor "$D/models/failmix" --threads "$T" --split val "${val[@]}"
+"$V" critic run "${common[@]}" "${pool[@]}" --predictor "$D/models/failmix" --threads "$T" "${dev[@]}" --split val "${val[@]}"
 say "thresholds from val"
 "$V" critic choose "${common[@]}"
 say "critic experiment: test"
-"$V" critic run "${common[@]}" "${pool[@]}" --predictor "$D/models/failmix" --threads "$T" --split test
+"$V" critic run "${common[@]}" "${pool[@]}" --predictor "$D/models/failmix" --threads "$T" "${dev[@]}" --split test
 say "report"
 "$V" critic report "$D/critic" --out "$D/report"
 say "done: $D/report"

@@ -48,3 +48,14 @@ class InProcessNodes(RuntimeClient):
 
     def close(self) -> None:
         pass
+
+
+class OnDevice:
+    """A model (a predictor or a policy) that computes on the CPU but says it runs on `device`, as a GPU node's
+    model does: what a node's reply and the trial log say of it is tested on a machine without a GPU."""
+
+    def __init__(self, model, device: str = "cuda:0") -> None:
+        self.model, self.device = model, device
+
+    def __getattr__(self, name: str):
+        return getattr(self.model, name)

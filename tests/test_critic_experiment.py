@@ -13,7 +13,9 @@ import pytest
 from scipy.stats import mannwhitneyu
 
 from evaluator.critic import bootstrap_over_groups, confusion_scores, roc_auc
-from tests.conftest import run_cli
+from tests.conftest import run_cli, write_episode
+from tests.runtime_nodes import OnDevice
+from tests.test_device import NO_GPU, _train
 from tests.test_vlm_backend import Script
 from vptwin_rt.config.critic import CriticRunConfig
 from vptwin_rt.critic import pool as P
@@ -336,6 +338,60 @@ def test_the_critic_run_verb_counts_undecided_candidates_apart(tmp_path, demos, 
         server.close()
     assert code == 0
     assert "1 trials, 2 candidates (2 undecided), 0 of the judged succeed" in capsys.readouterr().out
+
+
+# ---- --device: the predictor b_vp judges with ----------------------------------------------------------------
+@NO_GPU
+def test_a_gpu_that_is_not_there_is_one_line_before_anything_is_read_or_written(tmp_path, capsys):
+    from vptwin_rt.cli import main
+
+    (tmp_path / "demos").mkdir()
+    code = main(["critic", "run", "--family", "grasp_cup", "--work", str(tmp_path / "w"), "--demos",
+                 str(tmp_path / "demos"), "--predictor", str(tmp_path / "no-checkpoint-yet"), "--device", "cuda"])
+    err = capsys.readouterr().err
+    assert code == 1 and len(err.strip().splitlines()) == 1 and "--device cuda: no CUDA device" in err, err
+    assert not (tmp_path / "w").exists()
+
+
+@NO_GPU
+def test_auto_without_a_gpu_judges_with_the_default_runs_rows_and_logs(tmp_path, demos):
+    """A learned checkpoint on `--device auto` (the CPU here): the trial's rows and every candidate's log byte for
+    byte the default run's. Catches a device path that changes the predictor's numbers, and rows or logs that
+    name the CPU (a CPU run's files keep the bytes they had before the option)."""
+    from vptwin_rt.cli import main
+
+    episodes = tmp_path / "episodes"
+    for i in range(2):
+        write_episode(episodes / f"ep{i}.mcap", n=8, seeds=2, episode_id=f"ep{i}")
+    _train(episodes, tmp_path / "ckpt")
+    for name, flags in (("default", ()), ("auto", ("--device", "auto"))):
+        assert main(["critic", "run", "--family", "grasp_cup", "--work", str(tmp_path / name), "--demos", str(demos),
+                     "--predictor", str(tmp_path / "ckpt"), "--trials", "1", "--candidates", "2", "--seeds", "1",
+                     "--size", str(SIZE), "--spread", "1", *flags]) == 0
+    written = sorted(p.relative_to(tmp_path / "default") for p in (tmp_path / "default" / "val").iterdir())
+    assert sorted(p.suffix for p in written) == [".json", ".mcap", ".mcap"]  # the trial's rows, two candidates
+    for path in written:
+        assert (tmp_path / "auto" / path).read_bytes() == (tmp_path / "default" / path).read_bytes(), path
+    (rows_file,) = [p for p in written if p.suffix == ".json"]
+    rows = json.loads((tmp_path / "default" / rows_file).read_text())["rows"]
+    assert not any("predictor_device" in r for r in rows)
+
+
+def test_a_run_off_the_cpu_names_its_device_and_a_cpu_run_continues_its_work_folder(tmp_path, demos):
+    """The rows and each candidate's log say where the predictor ran (as `vptwin plan` does); the device stays
+    out of build.json, so a CPU run resumes a work folder a GPU run began instead of refusing its build."""
+    cfg = CriticRunConfig(family="grasp_cup", gap=1.0, split="val", work=str(tmp_path / "w"), demos=str(demos),
+                          predictor=None, trials=1, candidates=2, seeds=1, size=SIZE, spread=1.0)
+    sim0 = load_predictor("sim-seed0")
+    rows = run_split(cfg, predictor=OnDevice(sim0, "cuda:1"), progress=False)
+    assert len(rows) == 2 and {r["predictor_device"] for r in rows} == {"cuda:1"}
+    from replay import open_log
+
+    for log_path in sorted((tmp_path / "w" / "val").glob("*.mcap")):
+        with open_log(log_path, require_meta=True) as log:
+            assert log.meta.provenance["predictor_device"] == "cuda:1"
+    assert "device" not in (tmp_path / "w" / "build.json").read_text()
+    assert run_split(cfg, predictor=sim0, progress=False) == rows  # resumed: the build is the same
 
 
 def test_a_damaged_work_folder_gets_one_line(tmp_path):

@@ -16,7 +16,7 @@ from replay import open_log
 from schemas import topics
 from tests.conftest import REPO
 from tests.planner_notes import tiny_note
-from tests.runtime_nodes import Bus, InProcessNodes
+from tests.runtime_nodes import Bus, InProcessNodes, OnDevice
 from vptwin_rt.planner.backend import OfflineBackend
 from vptwin_rt.planner.trial import trial_setup
 from vptwin_rt.predictor.interface import load_predictor
@@ -35,12 +35,10 @@ class OtherJudge(OfflineBackend):
     backend_id = JUDGE_ID
 
 
-@pytest.fixture(scope="module")
-def trial(tmp_path_factory):
-    out = tmp_path_factory.mktemp("live")
+def _bus_trial(out, predictor):
+    """One vptwin trial planned through the nodes, `predictor` served by the predictor node: (summary, bus)."""
     bus = Bus(BUS)
     robot, sim = RobotService(bus, rate_hz=1000.0), services.RolloutService()
-    predictor = load_predictor("sim-seed0")
     schedule, kin, backend = trial_setup("grasp_cup", 1, out, SEEDS, "left", None, None)
     judge = OtherJudge(kin)
     client = InProcessNodes({
@@ -55,6 +53,24 @@ def trial(tmp_path_factory):
         robot.close()
         sim.close()
     return summary, bus
+
+
+@pytest.fixture(scope="module")
+def trial(tmp_path_factory):
+    # the node's predictor says it runs on the CPU, as a checkpoint's does by default
+    return _bus_trial(tmp_path_factory.mktemp("live"), OnDevice(load_predictor("sim-seed0"), "cpu"))
+
+
+def test_the_trial_log_names_the_predictor_nodes_device_only_off_the_cpu(trial, tmp_path):
+    """`vptwin plan --bus` records the device the predictor node ran on, as an in-process plan records its own:
+    fails while the node's reply does not say it, or the orchestrator drops it; a CPU node's trial log keeps
+    the keys it always had."""
+    with open_log(trial[0].path) as log:
+        assert not {"predictor_device", "predictor_precision"} & set(log.meta.provenance)
+    summary, _ = _bus_trial(tmp_path, OnDevice(load_predictor("sim-seed0"), "cuda:1"))
+    with open_log(summary.path) as log:
+        assert log.meta.provenance["predictor_device"] == "cuda:1"
+        assert "predictor_precision" not in log.meta.provenance
 
 
 def test_the_judge_nodes_backend_id_reaches_the_logged_verdicts(trial):

@@ -12,6 +12,7 @@ import pytest
 
 from schemas import topics
 from tests.conftest import synthetic_frame
+from tests.test_device import NO_GPU
 from vptwin_rt.bus.session import open_session
 from vptwin_rt.errors import NodeDied, SchemaError, VPTwinError
 from vptwin_rt.predictor.interface import PredictionRequest, load_predictor
@@ -109,6 +110,17 @@ def test_up_starts_a_hub_or_joins_one_not_both(capsys):
 
     assert main(["up", "--listen", "tcp/127.0.0.1:7460", "--connect", "tcp/10.0.0.5:7447"]) == 1
     assert "give one of them" in capsys.readouterr().err
+
+
+@NO_GPU
+def test_up_on_a_gpu_that_is_not_there_is_one_line_before_any_node_starts(capsys):
+    """For the predictor and the policy nodes alike: a node must not start only to die on a missing GPU."""
+    from vptwin_rt.cli import main
+
+    for nodes in (["--nodes", "predictor"], ["--nodes", "robot,policy", "--policy", "no-such-policy"]):
+        assert main(["up", *nodes, "--device", "cuda"]) == 1
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "--device cuda: no CUDA device" in err, err
 
 
 def test_node_killed_mid_request_is_reported_by_name(tmp_path, monkeypatch):

@@ -10,7 +10,7 @@ import pytest
 from replay import open_log
 from schemas import messages as m
 from schemas import topics
-from tests.runtime_nodes import Bus, InProcessNodes
+from tests.runtime_nodes import Bus, InProcessNodes, OnDevice
 from tests.test_policy import _checkpoint
 from vptwin_rt.errors import SchemaError, VPTwinError
 from vptwin_rt.policy import checkpoint
@@ -82,6 +82,23 @@ def test_the_policy_through_the_nodes_runs_the_in_process_trial(policy, tmp_path
     assert len(published) == model.config.horizon
 
 
+def test_the_trial_log_names_the_policy_nodes_device_off_the_cpu(policy, tmp_path):
+    """The policy node's reply says where it ran the policy, and the bus trial's log records it as the in-process
+    trial records its own (`policy_device`); on the CPU neither says anything (the test above: the logs match)."""
+    directory, model, manifest = policy
+    bus = Bus()
+    robot = RobotService(bus, rate_hz=1000.0)
+    on_gpu = OnDevice(model, "cuda:1")
+    client = InProcessNodes({topics.ROBOT_SERVICE.name: robot.handle, topics.POLICY_SERVICE.name: lambda data:
+                             services.serve_policy(on_gpu, manifest, checkpoint.policy_id(directory), data)})
+    try:
+        remote = run_bus_policy_trial(client, bus, 0, "grasp_cup", "center", "green", tmp_path, "chunk", 0, SIZE)
+    finally:
+        robot.close()
+    with open_log(remote.path) as log:
+        assert log.meta.provenance["policy_device"] == "cuda:1"
+
+
 def test_a_policy_node_of_another_family_or_a_foreign_op_is_one_line(policy, tmp_path):
     bus = Bus()
     robot, client = _nodes(policy, bus)
@@ -104,7 +121,8 @@ def test_the_policy_node_and_plan_over_the_bus_refuse_what_cannot_run():
 
     with pytest.raises(VPTwinError, match="a policy node needs --policy DIR"):
         parse_nodes("robot,policy")
-    assert parse_nodes("robot,policy", policy="data/policy")[1].options == ("--policy", "data/policy")
+    assert parse_nodes("robot,policy", policy="data/policy", device="cuda:1")[1].options == (
+        "--policy", "data/policy", "--device", "cuda:1")  # `vptwin up --device` reaches the policy node
     base = dict(family="grasp_cup", trials=1, out="t", planner="open-loop")
     with pytest.raises(VPTwinError, match="give no --policy"):
         PlanConfig(**base, policy="p", bus="tcp/127.0.0.1:7447")

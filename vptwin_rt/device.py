@@ -91,6 +91,12 @@ def recorded(device: torch.device | str | None, precision: str = FLOAT32, prefix
     return out
 
 
+def recorded_of(model, prefix: str = "") -> dict[str, str]:
+    """`recorded` of a predictor or a policy, from its `device` and `precision` where it has them (copy-last,
+    sim-seed0 and a plugin have neither, so nothing is recorded of them; a remote one has them from its node)."""
+    return recorded(getattr(model, "device", None), getattr(model, "precision", FLOAT32), prefix)
+
+
 def key_mark(device: torch.device, precision: str = FLOAT32) -> str:
     """What a content key (a cache's) adds for numbers computed off the CPU or in bf16, which differ in their last
     bits: "" for the CPU's float32, so the keys made before devices were told apart stay valid."""

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from schemas.records import PLANNING_FAMILIES
 from vptwin_rt.config import group, opt
-from vptwin_rt.config.common import BackendOptions
+from vptwin_rt.config.common import BackendOptions, check_devices, device
 from vptwin_rt.errors import VPTwinError
 
 
@@ -61,9 +61,12 @@ class CriticRunConfig(_CriticPool):
                                help="val only: the proposal spread (default: the one `vptwin critic spread` chose)")
     threads: int | None = opt("--threads", default=None, type=int, help="torch CPU threads of the predictor",
                               how=True)
+    # out of the build record val and test compare (a how): a GPU run continues a work folder the CPU began
+    device: str = device("the predictor (the --predictor checkpoint) runs")
     vlm: BackendOptions = group(BackendOptions)
 
     def __post_init__(self) -> None:
+        check_devices(self)
         if self.threads is not None and self.threads < 1:
             raise VPTwinError(f"--threads must be >= 1, got {self.threads}")
         if self.spread is not None and self.split != "val":

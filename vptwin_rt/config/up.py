@@ -32,7 +32,7 @@ class UpConfig:
     predictor: str = opt("--predictor", default="copy-last",
                          help="predictor spec of predictor nodes: copy-last, sim-seed0, a checkpoint dir, "
                               "module:factory")
-    device: str = device("predictor nodes run a checkpoint's networks")
+    device: str = device("predictor nodes run a checkpoint's networks and policy nodes the policy")
     workers: int = opt("--workers", type=int, default=1, help="worker processes of each sim node")
     vlm: BackendOptions = group(BackendOptions, what="judge nodes' verdicts")
     robot: RobotOptions = group(RobotOptions, camera="camera nodes' source")
@@ -64,7 +64,7 @@ class NodeConfig:
     connect: str = opt("--connect", help="the hub's endpoint")
     session: str = opt("--session", default="default", help="bus session name")
     predictor: str = opt("--predictor", default="copy-last", help="predictor spec (predictor nodes)")
-    device: str = device("the predictor node runs a checkpoint's networks")
+    device: str = device("the predictor node runs a checkpoint's networks, or the policy node the policy")
     workers: int = opt("--workers", type=int, default=1, help="worker processes (sim nodes)")
     vlm: BackendOptions = group(BackendOptions, what="the judge node's verdicts")
     robot: RobotOptions = group(RobotOptions, camera="the source (camera nodes)")

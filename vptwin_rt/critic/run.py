@@ -25,6 +25,7 @@ import numpy as np
 from evaluator.critic import confusion_scores
 from vptwin_rt.critic import pool as P
 from vptwin_rt.critic import protocol
+from vptwin_rt.device import recorded_of, resolve_device
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.files import atomic_write_text, file_sha256
 from vptwin_rt.planner.backend import OfflineBackend
@@ -208,13 +209,16 @@ def run_split(cfg: CriticRunConfig, backend=None, predictor=None, echo=print, pr
     """Every trial of the split (resuming: a trial whose rows are on disk is skipped), then all the rows.
 
     `backend` (default: the one `cfg.vlm` asks for) proposes and judges; `predictor` (default: the --predictor
-    checkpoint, or with --reference-predictor the reference predictor it names) is what b_vp judges with."""
+    checkpoint on --device, or with --reference-predictor the reference predictor it names) is what b_vp judges
+    with. The device is how the predictor runs, not what the work folder holds: it stays out of build.json, and
+    the rows and logs of a run off the CPU name it (`predictor_device`)."""
+    resolve_device(cfg.device)  # a GPU that is not there: one line before anything is read or written
     if cfg.threads is not None:
         import torch
 
         torch.set_num_threads(cfg.threads)
     if predictor is None and cfg.reference_predictor:
-        predictor = load_predictor(cfg.predictor)
+        predictor = load_predictor(cfg.predictor, device=cfg.device)
     _check(cfg, cfg.seeds, cfg.spread)
     work = cfg.work_dir
     choices = read_choices(work)
@@ -232,7 +236,7 @@ def run_split(cfg: CriticRunConfig, backend=None, predictor=None, echo=print, pr
         if cfg.predictor is None:
             raise VPTwinError("--predictor is required: the failure-aware VPTwin-Core checkpoint b_vp judges with")
         check_checkpoint(cfg.predictor, cfg.family)
-        predictor = load_judge_predictor(cfg.predictor)
+        predictor = load_judge_predictor(cfg.predictor, device=cfg.device)
     checkpoint = _checkpoint_hash(cfg.checkpoint) if cfg.checkpoint else predictor.model_id
     backend, kin = _backend(spread, backend, cfg.vlm)
     build = _build_record(cfg, spread, predictor.model_id, checkpoint)
@@ -257,10 +261,11 @@ def run_split(cfg: CriticRunConfig, backend=None, predictor=None, echo=print, pr
     bar = progress_bar(total=len(todo) * cfg.candidates, desc=f"critic {cfg.family} g{cfg.gap:g} {cfg.split}",
                        unit="cand", disable=not progress)
     versions = package_versions()
+    ran = recorded_of(predictor, prefix="predictor_")  # empty on the CPU: its rows and logs keep their bytes
     try:
         for trial in todo:
             provenance = {"experiment": "critic", "gap": f"{cfg.gap:g}", "spread": f"{spread:g}",
-                          "predictor": predictor.model_id, "backend": backend.backend_id}
+                          "predictor": predictor.model_id, "backend": backend.backend_id, **ran}
             try:
                 setup = P.setup_trial(trial, cfg.size, cfg.gap, backend, work / "twins")
             except VPTwinError as exc:  # a VLM that gave up on RECONSTRUCT: the trial is undecided, the batch goes on
@@ -269,7 +274,7 @@ def run_split(cfg: CriticRunConfig, backend=None, predictor=None, echo=print, pr
                     raise
                 P.write_undecided(folder / f"{trial.trial_id}-c0.mcap", trial, str(exc), calls, provenance,
                                   cfg.size, cfg.gap)
-                rows = [_base_row(cfg, trial, c, str(exc), versions) for c in range(cfg.candidates)]
+                rows = [_base_row(cfg, trial, c, str(exc), versions, ran) for c in range(cfg.candidates)]
                 atomic_write_text(folder / f"{trial.trial_id}.json", json.dumps({"rows": rows}, indent=1) + "\n")
                 bar.update(cfg.candidates)
                 continue
@@ -279,25 +284,27 @@ def run_split(cfg: CriticRunConfig, backend=None, predictor=None, echo=print, pr
             for cand in pool:
                 path = folder / f"{trial.trial_id}-c{cand.index}.mcap"
                 outcome = P.run_real(setup, cand, cfg.size, cfg.gap, path, backend.backend_id, provenance)
-                rows.append(_row(cfg, setup, cand, outcome, versions))
+                rows.append(_row(cfg, setup, cand, outcome, versions, ran))
             atomic_write_text(folder / f"{trial.trial_id}.json", json.dumps({"rows": rows}, indent=1) + "\n")
     finally:
         bar.close()
     return read_rows(work, cfg.split)
 
 
-def _base_row(cfg: CriticRunConfig, t: protocol.Trial, candidate: int, undecided: str,
-              versions: dict[str, str]) -> dict:
+def _base_row(cfg: CriticRunConfig, t: protocol.Trial, candidate: int, undecided: str, versions: dict[str, str],
+              ran: dict[str, str]) -> dict:
     return {"family": t.family, "gap": cfg.gap, "split": t.split, "trial": t.trial_id, "trial_seed": t.seed,
             "placement": t.placement, "variant": t.variant, "slot": "", "perception_gap_mm": None,
             "candidate": candidate, "real_success": None, "real_failure_mode": "", "undecided": undecided,
             "bank_seeds": 0, "bank_successes": 0, **{f"{k}_{name}": None for name in P.CRITICS
                                                      for k in ("decision", "score")},
-            "vptwin_feedback": "", "code_version": code_version(), **{f"pkg_{k}": v for k, v in versions.items()}}
+            "vptwin_feedback": "", "code_version": code_version(), **{f"pkg_{k}": v for k, v in versions.items()},
+            **ran}
 
 
-def _row(cfg: CriticRunConfig, setup: P.TrialSetup, cand: P.Candidate, outcome, versions: dict[str, str]) -> dict:
-    row = _base_row(cfg, setup.trial, cand.index, cand.undecided, versions)
+def _row(cfg: CriticRunConfig, setup: P.TrialSetup, cand: P.Candidate, outcome, versions: dict[str, str],
+         ran: dict[str, str]) -> dict:
+    row = _base_row(cfg, setup.trial, cand.index, cand.undecided, versions, ran)
     row.update({"slot": setup.slot, "perception_gap_mm": round(setup.perception_gap_mm, 3),
                 "bank_seeds": len(cand.bank), "bank_successes": int(sum(cand.bank))})
     if outcome is not None:

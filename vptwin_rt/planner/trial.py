@@ -22,7 +22,7 @@ from replay import open_log
 from schemas import messages as m
 from schemas import topics
 from schemas.records import UNLABELLED, EpisodeMeta
-from vptwin_rt.device import FLOAT32, recorded
+from vptwin_rt.device import recorded_of
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import OfflineBackend, PlannerBackend, verdict_message
 from vptwin_rt.planner.loop import PlanResult, plan_staged
@@ -181,8 +181,7 @@ def run_trial(index: int, family: str, placement: str, variant: str, out: Path, 
                       "predictor": predictor.model_id if predictor is not None else "",
                       "reconstructed_slot": result.slot, "seeds": str(seeds), "accepted": str(result.accepted).lower(),
                       "rejection": result.rejection,  # a learned predictor off the CPU or in bf16 says so:
-                      **recorded(getattr(predictor, "device", None), getattr(predictor, "precision", FLOAT32),
-                                 prefix="predictor_")}
+                      **recorded_of(predictor, prefix="predictor_")}
         meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement,
                            fps=topics.FPS, world_seed=seed * 1000 + index, provenance=provenance)
         with EpisodeWriter(path, meta, overwrite=overwrite) as writer:

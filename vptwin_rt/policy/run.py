@@ -18,7 +18,7 @@ from recorder import EpisodeWriter
 from schemas import messages as m
 from schemas import topics
 from schemas.records import UNLABELLED, EpisodeMeta
-from vptwin_rt.device import recorded
+from vptwin_rt.device import recorded_of
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.policy import checkpoint
 from vptwin_rt.progress import progress_bar
@@ -96,7 +96,7 @@ def run_policy_trial(index: int, family: str, placement: str, variant: str, out:
     try:
         obs = world.reset(make_layout(family, placement, variant), seed=seed * 1000 + index, size=(size, size))
         provenance = {"planner": PLANNER, "policy": policy, "execution": execution, "steps": str(steps),
-                      "accepted": "no decision", **recorded(model.device, prefix="policy_")}
+                      "accepted": "no decision", **recorded_of(model, prefix="policy_")}
         meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement,
                            fps=topics.FPS, world_seed=seed * 1000 + index, provenance=provenance)
         with EpisodeWriter(path, meta, overwrite=overwrite) as writer:

@@ -11,6 +11,7 @@ import zenoh
 
 from schemas import topics
 from vptwin_rt.bus.session import key_for, topic_of
+from vptwin_rt.device import FLOAT32
 from vptwin_rt.errors import NodeDied, VPTwinError
 from vptwin_rt.predictor.interface import VPTWIN_CORE, PredictionRequest
 from vptwin_rt.runtime import services, wire
@@ -125,7 +126,8 @@ class RuntimeClient:
 class RemotePredictor:
     """A `Predictor` whose `predict` runs in the predictor node: the planner uses it unchanged. With
     `require_family`, a node that does not serve a VPTwin-Core checkpoint of that family is refused at its first
-    reply (the bus form of `plan --predictor`'s checkpoint check; the node's model id says what it serves)."""
+    reply (the bus form of `plan --predictor`'s checkpoint check; the node's model id says what it serves). Its
+    `device` and `precision` are the node's, from its last reply (named there only off the CPU's float32)."""
 
     uses_seeds = True
 
@@ -133,11 +135,13 @@ class RemotePredictor:
                  require_family: str | None = None) -> None:
         self.client, self.node, self.name = client, node, name
         self.model_id, self.checkpoint_hash = f"remote:{node}", ""
+        self.device, self.precision = None, FLOAT32
         self.require_family = require_family
 
     def predict(self, request: PredictionRequest) -> np.ndarray:
         info, frames = self.client.predict(request, self.name, self.node)
         self.model_id, self.checkpoint_hash = info.model_id, info.checkpoint_hash
+        self.device, self.precision = info.options.get("device"), info.options.get("precision", FLOAT32)
         family = self.require_family
         if family is not None and not info.model_id.startswith(f"{VPTWIN_CORE}:{family}:"):
             raise VPTwinError(f"predictor node {self.node!r} serves {info.model_id!r}, not a VPTwin-Core checkpoint "

@@ -34,6 +34,7 @@ from vptwin_rt.bus.session import Inbox, key_for, open_session
 from vptwin_rt.config import add_arguments, from_namespace
 from vptwin_rt.config.up import KINDS as KINDS  # the node kinds, here where the supervisor has them from
 from vptwin_rt.config.up import NodeConfig
+from vptwin_rt.device import resolve_device
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.runtime.drivers import BusRig, robot_service
 from vptwin_rt.runtime.services import serve_judge, serve_policy, serve_predict
@@ -157,7 +158,8 @@ def run_policy(node: Node, c: NodeConfig) -> None:
     from vptwin_rt.policy import checkpoint  # lazy: torch
 
     torch.set_num_threads(1)  # as `vptwin plan --planner open-loop` runs it in process
-    model, manifest = checkpoint.load(c.policy)
+    model, manifest = checkpoint.load(c.policy, resolve_device(c.device))
+    print(f"node {node.name}: {c.policy} on {model.device}", file=sys.stderr, flush=True)
     policy_id = checkpoint.policy_id(c.policy)
     node.serve(topics.POLICY_SERVICE, lambda data: serve_policy(model, manifest, policy_id, data))
 

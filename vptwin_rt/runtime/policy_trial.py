@@ -23,6 +23,7 @@ from schemas import topics
 from schemas.records import EpisodeMeta
 from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.bus.session import check_endpoint, open_session
+from vptwin_rt.device import recorded_of
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.trial import TrialSummary, trial_name
 from vptwin_rt.policy.model import PolicyConfig
@@ -33,7 +34,8 @@ from vptwin_rt.world.driver import Observation
 
 
 class RemotePolicy:
-    """The policy node's policy, as `PolicyController` uses a model: `config` (the node's) and `predict`."""
+    """The policy node's policy, as `PolicyController` uses a model: `config` (the node's) and `predict`; its
+    `device` is the node's (named in the node's reply only off the CPU)."""
 
     def __init__(self, client: RuntimeClient, trial_id: str, family: str, node: str = POLICY) -> None:
         self.client, self.trial_id, self.node = client, trial_id, node
@@ -42,6 +44,7 @@ class RemotePolicy:
             raise VPTwinError(f"policy node {node!r} serves a policy trained on {info.options.get('family')!r}, "
                               f"not {family!r}")
         self.policy_id, self.config = info.model_id, PolicyConfig.from_dict(json.loads(info.options["config"]))
+        self.device = info.options.get("device")
 
     def predict(self, frames, states, steps):
         import torch  # lazy: torch
@@ -65,7 +68,8 @@ def run_bus_policy_trial(client: RuntimeClient, publisher: BusPublisher, index: 
     meta = EpisodeMeta(episode_id=trial_id, family=family, variant=variant, placement=placement, fps=topics.FPS,
                        world_seed=trial_seed, provenance={"planner": PLANNER, "policy": policy.policy_id,
                                                           "execution": execution, "steps": str(steps),
-                                                          "accepted": "no decision", "runtime": "bus"})
+                                                          "accepted": "no decision", "runtime": "bus",
+                                                          **recorded_of(policy, prefix="policy_")})
     meta_topic = topics.EPISODE_META
     with EpisodeWriter(path, meta, overwrite=overwrite) as writer:
         t0 = 0

@@ -14,6 +14,7 @@ from schemas import messages as m
 from schemas import topics
 from schemas.codec import encode_joint_states, image_array, joint_vector
 from schemas.records import PredictionOptions
+from vptwin_rt.device import recorded_of
 from vptwin_rt.errors import SchemaError, VPTwinError
 from vptwin_rt.predictor.interface import PredictionRequest, Predictor
 from vptwin_rt.runtime import wire
@@ -72,8 +73,10 @@ def serve_predict(predictor: Predictor, data: bytes, spec: str = "") -> bytes:
     shown = tuple(ids) if predictor.uses_seeds else ()  # the distinct rollouts shown, what context_k counts
     options = PredictionOptions(observed_frames=request.n_context, context_seeds=shown,
                                 uses_seeds=bool(predictor.uses_seeds))
+    # where the node ran it, beside the options only off the CPU (a CPU node's replies keep their bytes)
     info = m.PredictionInfo(name=name, model_id=predictor.model_id, checkpoint_hash=predictor.checkpoint_hash,
-                            context_k=len(shown), predictor_spec=spec, options=options.to_options())
+                            context_k=len(shown), predictor_spec=spec,
+                            options={**options.to_options(), **recorded_of(predictor)})
     return wire.encode([(topics.prediction_info(name), info),
                         *((topics.prediction_camera(name), m.raw_image(f)) for f in frames)])
 
@@ -213,14 +216,15 @@ def policy_request(trial_id: str, step: int | None = None, frame: np.ndarray | N
 
 
 def serve_policy(model, manifest: dict, policy_id: str, data: bytes) -> bytes:
-    """The policy node's answer: which policy it is (id, family, config), and for `act` the chunk the model
-    predicts for the observation (float32, the model's own precision)."""
+    """The policy node's answer: which policy it is (id, family, config and, off the CPU, its device), and for
+    `act` the chunk the model predicts for the observation (float32, the model's own precision)."""
     import torch  # lazy: torch
 
     items = wire.decode_batch(data)
     head = _head(items, topics.POLICY_SERVICE)
     info = m.PredictionInfo(name=POLICY_STREAM, model_id=policy_id, options={
-        "family": str(manifest.get("family")), "config": json.dumps(model.config.to_dict(), sort_keys=True)})
+        "family": str(manifest.get("family")), "config": json.dumps(model.config.to_dict(), sort_keys=True),
+        **recorded_of(model)})
     out: list = [(topics.prediction_info(POLICY_STREAM), info)]
     if head.op == "act":
         frames = [image_array(msg, t.name) for t, msg in items if t is topics.CAMERA]
@@ -228,7 +232,7 @@ def serve_policy(model, manifest: dict, policy_id: str, data: bytes) -> bytes:
         if len(frames) != 1 or len(states) != 1:
             raise SchemaError("policy request: expected one camera frame and one joint state")
         chunk = model.predict(torch.from_numpy(np.array(frames[0]))[None], torch.from_numpy(states[0])[None],
-                              torch.tensor([int(head.steps)]))[0].numpy()
+                              torch.tensor([int(head.steps)]))[0].cpu().numpy()
         out.append((topics.ACTION_CHUNK, m.ActionChunk(trial_id=head.trial_id, joint_names=list(topics.JOINT_NAMES),
                                                        values=chunk.ravel().tolist(), frames=len(chunk),
                                                        fps=topics.FPS)))

@@ -45,7 +45,7 @@ def parse_nodes(text: str, predictor: str = "copy-last", workers: int = 1, judge
     """`predictor,sim` or `name=kind,...` into node specs; `judge`, `robot`: the judge nodes' backend arguments,
     the robot nodes' driver and safety arguments; `camera`: the camera nodes' source; `operator`: the robot
     nodes read the terminal (a real rig's operator confirms each layout there); `policy`: the policy nodes'
-    checkpoint; `device`: the predictor nodes'."""
+    checkpoint; `device`: the predictor and policy nodes'."""
     specs = []
     for item in filter(None, (s.strip() for s in text.split(","))):
         name, _, kind = item.partition("=")
@@ -56,7 +56,7 @@ def parse_nodes(text: str, predictor: str = "copy-last", workers: int = 1, judge
             raise VPTwinError("a policy node needs --policy DIR (a `vptwin train-policy` checkpoint)")
         options = {"predictor": ("--predictor", predictor, "--device", device), "sim": ("--workers", str(workers)),
                    "judge": tuple(judge), "robot": tuple(robot), "camera": ("--camera", camera),
-                   "policy": ("--policy", str(policy))}[kind]
+                   "policy": ("--policy", str(policy), "--device", device)}[kind]
         specs.append(NodeSpec(topics.check_name(check_wire_name(name, "node name")), kind, options,
                               stdin=operator and kind == "robot"))
     if not specs or len({s.name for s in specs}) != len(specs):

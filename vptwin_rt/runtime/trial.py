@@ -24,6 +24,7 @@ from schemas.codec import image_array, joint_vector
 from schemas.records import UNLABELLED, EpisodeMeta
 from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.bus.session import check_endpoint, open_session
+from vptwin_rt.device import recorded_of
 from vptwin_rt.errors import VPTwinError
 from vptwin_rt.planner.backend import PlannerBackend
 from vptwin_rt.planner.loop import plan_staged
@@ -91,7 +92,9 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
                                  twin_factory=live.twin_factory(partial(RemoteTwin, client)), note=note, strips=strips)
             writer.meta.provenance.update({"predictor": predictor.model_id if predictor else "",
                                            "reconstructed_slot": result.slot,
-                                           "accepted": str(result.accepted).lower(), "rejection": result.rejection})
+                                           "accepted": str(result.accepted).lower(), "rejection": result.rejection,
+                                           # the node's device, as an in-process run records its own
+                                           **recorded_of(predictor, prefix="predictor_")})
             calls = vlm_records(backend, trial_id, t0)
             records = planning_records(trial_id, result, t0, backend.backend_id, calls)
             for topic, msg in records:

@@ -23,7 +23,7 @@ def up(c: UpConfig) -> int:
 
     specs = parse_nodes(c.nodes, c.predictor, c.workers, tuple(to_argv(c.vlm)), tuple(to_argv(c.robot)),
                         c.robot.camera, operator=DRIVERS[c.robot.robot].operator, policy=c.policy, device=c.device)
-    if any(s.kind == "predictor" for s in specs) and c.device != "cpu":
+    if any(s.kind in ("predictor", "policy") for s in specs) and c.device != "cpu":
         resolve_device(c.device)  # a GPU that is not there: one line before any node starts
     if any(s.kind == "robot" for s in specs):
         c.robot.check()  # a driver that cannot start: one line before any node starts
