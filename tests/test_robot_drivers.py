@@ -1,6 +1,7 @@
 """Robot drivers by name (`vptwin up --robot proxy-real|piper|replay`, vptwin_rt/runtime/drivers.py): the replay
 driver playing a recorded log as the robot, behind the safety layer and the robot node's service; what a real
-rig's driver takes from the bus (camera frames, the operator's go); and each bad input as one line."""
+rig's driver takes from the bus (camera frames, the operator's go: `vptwin bus layout-ready`); and each bad input
+as one line."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import io
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -155,6 +157,52 @@ def test_the_operator_confirms_on_stdin_or_the_bus_and_an_emergency_stop_ends_th
     threading.Timer(0.1, lambda: estop.trigger("operator pressed stop")).start()
     with pytest.raises(EmergencyStopped, match="operator pressed stop"):
         confirm(LAYOUT)
+
+
+def test_vptwin_bus_layout_ready_lets_a_robot_node_waiting_for_the_layout_go_on(tmp_path, capsys, monkeypatch):
+    """The robot node's `BusRig` waiting after a reset (its `confirm`, as a Piper driver's reset calls it) goes on
+    when `vptwin bus layout-ready` is sent on the hub, and says who confirmed; the message is the registry's,
+    stamped like any bus sample. Fails if the verb's key or message is not the one the node listens to, if the
+    operator's name is lost, or if the wait does not end; with no robot node listening the verb is one line."""
+    from vptwin_rt.bus.session import Stamp, key_for
+    from vptwin_rt.cli import main
+
+    endpoint = f"unixsock-stream/{tmp_path}/hub.sock"
+    heard: list = []
+    monkeypatch.setattr(sys, "stdin", io.StringIO(""))  # the node's terminal: nobody types (only the bus confirms)
+    with open_session(listen=[endpoint], mode="router"), open_session(connect=[endpoint], mode="client") as node:
+        latch = EmergencyStop()
+        bus_rig = drivers.BusRig(node, "rt", latch)
+        sub = node.declare_subscriber(key_for("rt", topics.LAYOUT_READY.name), heard.append)
+        waiting = threading.Thread(target=bus_rig.confirm, args=(LAYOUT,), daemon=True)
+        err, deadline = "", time.monotonic() + 30
+        try:
+            waiting.start()
+            while "Set out grasp_cup" not in err:  # it waits (a go sent before it asked would not count)
+                assert time.monotonic() < deadline
+                err += capsys.readouterr().err
+                time.sleep(0.01)
+            assert "or run `vptwin bus layout-ready --session rt`" in err
+            assert main(["bus", "layout-ready", "--connect", endpoint, "--session", "rt", "--operator", "alice",
+                         "--wait", "30"]) == 0
+            waiting.join(timeout=30)
+            assert not waiting.is_alive()
+        finally:
+            latch.trigger("the test is over")  # ends a wait that did not end
+            waiting.join(timeout=5)
+            sub.undeclare()
+            bus_rig.close()
+        err += capsys.readouterr().err
+        assert "robot: layout confirmed on the bus by alice" in err
+        assert "layout ready sent on vptwin/rt/operator/layout_ready (by alice)" in err
+        (sample,) = heard
+        ready, stamp = m.LayoutReady.FromString(sample.payload.to_bytes()), Stamp.from_sample(sample)
+        assert ready.operator == "alice" and stamp.publisher == "operator"
+        assert ready.timestamp.seconds * 10**9 + ready.timestamp.nanos == stamp.t_ns
+
+        assert main(["bus", "layout-ready", "--connect", endpoint, "--session", "rt", "--wait", "0.5"]) == 1
+        assert capsys.readouterr().err == ("vptwin bus layout-ready: timed out after 0.5 s waiting for a robot node "
+                                           "listening on vptwin/rt/operator/layout_ready\n")
 
 
 def test_only_a_real_rig_robot_node_reads_the_terminal():

@@ -1,4 +1,4 @@
-"""`vptwin bus play|record`'s configs."""
+"""`vptwin bus play|record|estop|layout-ready`'s configs."""
 
 from __future__ import annotations
 
@@ -78,10 +78,9 @@ class BusRecordConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class BusEstopConfig:
-    """An emergency stop sent to the robot nodes on the bus."""
+class _ToRobotNode:
+    """A control message to the robot nodes on the bus (sent once one listens)."""
 
-    reason: str = opt("--reason", default="", help="why (shown in the robot's log lines and its error replies)")
     wait: float = opt("--wait", type=float, default=5.0, help="seconds to wait for a robot node to hear it")
     listen: tuple[str, ...] | None = _endpoint("listen", default=False)
     connect: tuple[str, ...] | None = _endpoint("connect", default=True)
@@ -91,3 +90,19 @@ class BusEstopConfig:
     def endpoints(self) -> tuple[list[str], list[str]]:
         """(listen, connect): as given, else connecting to the default endpoint."""
         return _endpoints(self.listen, self.connect, "connect")
+
+
+@dataclass(frozen=True, kw_only=True)
+class BusEstopConfig(_ToRobotNode):
+    """An emergency stop sent to the robot nodes on the bus."""
+
+    reason: str = opt("--reason", default="", help="why (shown in the robot's log lines and its error replies)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class BusLayoutReadyConfig(_ToRobotNode):
+    """The operator's go after a reset: the layout the robot node asked for is set out."""
+
+    operator: str | None = opt("--operator", default=None, metavar="NAME",
+                               help="who set it out (in the message and the robot's log line; default: the login "
+                                    "name)")

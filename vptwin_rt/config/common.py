@@ -204,7 +204,8 @@ class RobotOptions:
     replay_log: str | None = opt("--replay-log", default=None, metavar="LOG",
                                  help="robot replay: the episode log to play back")
     camera: str = opt("--camera", default="0", metavar="SOURCE",
-                      help="{camera}: a device index, a video file or a stream URL (default 0)")
+                      help="{camera}: a device index, a video file, a stream URL or realsense[:SERIAL] (a RealSense "
+                           "camera: the realsense extra; default 0)")
     safety: SafetyOptions = group(SafetyOptions)
 
     def __post_init__(self) -> None:

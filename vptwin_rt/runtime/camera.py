@@ -1,8 +1,10 @@
-"""The camera node's capture: OpenCV (`cv2.VideoCapture`) from a device index, a video file or a stream URL,
-publishing the camera channel at the rig's 15 Hz with capture timestamps.
+"""The camera node's capture: OpenCV (`cv2.VideoCapture`) from a device index, a video file or a stream URL, or a
+RealSense camera (`world/realsense.py`, the `realsense` extra), publishing the camera channel at the rig's 15 Hz
+with capture timestamps.
 
-* A device or a stream is stamped with the wall clock when its frame was grabbed; a file is played at its own
-  pace (the wall-clock start plus each frame's time in the file), as a camera would deliver it.
+* A device or a stream is stamped with the wall clock when its frame was grabbed, a RealSense with its frame's
+  own time; a file is played at its own pace (the wall-clock start plus each frame's time in the file), as a
+  camera would deliver it.
 * A source faster than the rig is thinned to it: a frame is published once 3/4 of a tick has passed since the
   last one published (the rest are grabbed and never decoded).
 * A frame the device drops leaves a hole in the 15 Hz grid. The node counts it, prints the gap (how many
@@ -40,12 +42,15 @@ class CameraStats:
 
 
 class CameraNode:
-    """Publishes what `capture` delivers on the camera topic through `publisher` (its id and epoch)."""
+    """Publishes what `capture` delivers on the camera topic through `publisher` (its id and epoch). `capture` is
+    what `open_camera` opens: `grab()`, `retrieve()` (a BGR frame) and, from a file, `get(CAP_PROP_POS_MSEC)`,
+    as a cv2.VideoCapture has them; a capture with `capture_ns()` (a RealSense's) stamps its frames itself."""
 
     def __init__(self, capture, publisher: BusPublisher, *, from_file: bool, rate_hz: float = topics.FPS,
                  wall_ns: Callable[[], int] = time.time_ns, sleep: Callable[[float], None] = time.sleep,
                  on_gap: Callable[[str], None] | None = None) -> None:
         self.capture, self.from_file = capture, from_file
+        self._own_times = hasattr(capture, "capture_ns")
         self.period_ns = 1e9 / rate_hz
         self.stats = CameraStats()
         self._publisher = publisher
@@ -75,7 +80,7 @@ class CameraNode:
                 if delay > 0:
                     self._sleep(delay)  # pacing a file to its frame times, not waiting for anything
             else:
-                t_ns = self._wall_ns()
+                t_ns = self.capture.capture_ns() if self._own_times else self._wall_ns()
             ticks = 0  # grid slots since the last frame published
             if last_ns is not None:
                 if t_ns - last_ns < THIN_BELOW * self.period_ns:

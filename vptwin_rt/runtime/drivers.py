@@ -4,8 +4,8 @@ driver takes from the bus.
 The node makes its driver at every reset (a simulation) or once, as it starts (a rig: an arm that does not
 answer stops the node before it is ready). A real rig's driver gets from the bus (`BusRig`) the camera node's
 latest frame and the operator's go after a reset's homing (a line on the node's stdin, which `vptwin up` hands
-a piper robot node, or any message on `/operator/layout_ready`); the node's emergency stop trips on any message
-on `/safety/estop` (`vptwin bus estop`).
+a piper robot node, or any message on `/operator/layout_ready`: `vptwin bus layout-ready`); the node's emergency
+stop trips on any message on `/safety/estop` (`vptwin bus estop`).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from collections.abc import Callable
 from functools import partial
 
 import numpy as np
+from google.protobuf.message import DecodeError
 
 from schemas import messages as m
 from schemas import topics
@@ -64,16 +65,25 @@ class BusFrames:
         return image_array(m.RawImage.FromString(latest[1]), topics.CAMERA.name)
 
 
+def layout_ready_by(payload: bytes) -> str:
+    """Who a sample on `topics.LAYOUT_READY` says set out the layout: its `LayoutReady.operator`, or "" (any
+    sample confirms: one that does not decode too)."""
+    try:
+        return m.LayoutReady.FromString(payload).operator.strip()
+    except DecodeError:
+        return ""
+
+
 class BusRig:
     """What the robot node takes from the bus: the camera node's frames, the operator's go, and the emergency
     stop (Zenoh's thread only trips the latch: the driver is commanded on the node's thread, at its next poll or
     step)."""
 
     def __init__(self, session, bus: str, estop: EmergencyStop) -> None:
-        self.frames, self.confirm = BusFrames(), OperatorConfirm(estop)
+        self.frames, self.confirm = BusFrames(), OperatorConfirm(estop, session=bus)
         self._subs = [session.declare_subscriber(key_for(bus, topics.CAMERA.name), self.frames.put),
-                      session.declare_subscriber(key_for(bus, topics.LAYOUT_READY.name),
-                                                 lambda sample: self.confirm.go()),
+                      session.declare_subscriber(key_for(bus, topics.LAYOUT_READY.name), lambda sample: self.confirm.go(
+                          layout_ready_by(sample.payload.to_bytes()))),
                       session.declare_subscriber(key_for(bus, topics.ESTOP.name), lambda sample: estop.trigger(
                           estop_reason(sample.payload.to_bytes())))]
 

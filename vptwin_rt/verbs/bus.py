@@ -1,8 +1,10 @@
-"""`vptwin bus play|record|estop`: put logged episodes on the Zenoh bus, record episodes from it, stop the robot."""
+"""`vptwin bus play|record|estop|layout-ready`: put logged episodes on the Zenoh bus, record episodes from it, stop
+the robot, confirm a reset's layout."""
 
 from __future__ import annotations
 
 import sys
+import time
 
 from recorder.signals import graceful_termination
 from replay.log import check_mcap_file, expand_logs
@@ -10,7 +12,8 @@ from schemas import messages as m
 from schemas import topics
 from vptwin_rt.bus.session import key_for, open_session, wait_until
 from vptwin_rt.cli import verb
-from vptwin_rt.config.bus import BusEstopConfig, BusPlayConfig, BusRecordConfig
+from vptwin_rt.config.bus import BusEstopConfig, BusLayoutReadyConfig, BusPlayConfig, BusRecordConfig
+from vptwin_rt.world.label import login_name
 
 
 @verb("bus", "play", help="Publish logged episodes onto the Zenoh bus at their recorded pace", config=BusPlayConfig)
@@ -65,22 +68,36 @@ def _recorded(result) -> None:
 @verb("bus", "estop", help="Emergency stop: every robot node on the bus holds, then disables its driver",
       config=BusEstopConfig)
 def estop(c: BusEstopConfig) -> int:
-    import time
+    key = _send_to_robot(c, topics.ESTOP, "estop",
+                         lambda t_ns: m.EmergencyStop(timestamp=m.timestamp(t_ns), reason=c.reason))
+    print(f"emergency stop sent on {key}", file=sys.stderr)
+    return 0
 
+
+@verb("bus", "layout-ready", help="The operator's go after a reset: a real rig's robot node waiting for the layout "
+                                  "goes on", config=BusLayoutReadyConfig)
+def layout_ready(c: BusLayoutReadyConfig) -> int:
+    operator = c.operator or login_name()
+    key = _send_to_robot(c, topics.LAYOUT_READY, "operator",
+                         lambda t_ns: m.LayoutReady(timestamp=m.timestamp(t_ns), operator=operator))
+    print(f"layout ready sent on {key} (by {operator})", file=sys.stderr)
+    return 0
+
+
+def _send_to_robot(c, topic, publisher_id: str, message) -> str:
+    """Publishes `message(t_ns)` on `topic` once a robot node listens to it (exit 1 if none does within
+    `c.wait`), stamped like any bus sample (`vptwin bus record` logs one sent within an episode); returns its key."""
     from vptwin_rt.bus.play import BusPublisher  # lazy: zenoh
 
     listen, connect = c.endpoints
-    topic = topics.ESTOP
     with open_session(listen, connect) as session:
-        publisher = BusPublisher(session, c.session, "estop")
+        publisher = BusPublisher(session, c.session, publisher_id)
         try:
             pub = publisher.publisher(topic.name, topic.schema_name)
             key = key_for(c.session, topic.name)
             wait_until(lambda: pub.matching_status.matching, c.wait, f"a robot node listening on {key}")
-            t_ns = time.time_ns()  # stamped like any bus sample, so `vptwin bus record` logs the stop
-            publisher.put(topic.name, topic.schema_name, t_ns,
-                          m.EmergencyStop(timestamp=m.timestamp(t_ns), reason=c.reason).SerializeToString())
+            t_ns = time.time_ns()
+            publisher.put(topic.name, topic.schema_name, t_ns, message(t_ns).SerializeToString())
         finally:
             publisher.close()
-    print(f"emergency stop sent on {key}", file=sys.stderr)
-    return 0
+    return key

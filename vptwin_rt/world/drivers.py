@@ -28,8 +28,8 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
-from schemas import topics
 from vptwin_rt.errors import VPTwinError
+from vptwin_rt.world import realsense
 from vptwin_rt.world.label import Terminal
 from vptwin_rt.world.safety import EmergencyStop, SafeDriver, SafetyLimits, print_event, rig_limits
 
@@ -124,37 +124,43 @@ def fit_frame(obs: Observation, size: tuple[int, int]) -> Observation:
 
 class OperatorConfirm:
     """`confirm(layout)` for a real rig: prints what to set out, then waits for a line on the terminal (`stdin`,
-    or a `world.label.Terminal` shared with other prompts) or `go()` (a message on `topics.LAYOUT_READY`); an
-    emergency stop while it waits ends the wait with its error."""
+    or a `world.label.Terminal` shared with other prompts) or `go()` (a message on `topics.LAYOUT_READY`: `vptwin
+    bus layout-ready`); an emergency stop while it waits ends the wait with its error."""
 
     def __init__(self, estop: EmergencyStop, stdin: TextIO | None = None, poll_s: float = 0.1, *,
-                 terminal: Terminal | None = None, bus: bool = True) -> None:
-        """`bus`: a message on the bus confirms too (the robot node's), else only the terminal (a run in process)."""
-        self.estop, self._poll_s, self._bus = estop, poll_s, bus
+                 terminal: Terminal | None = None, session: str | None = None) -> None:
+        """`session`: the bus session on which a message confirms too (the robot node's); None: only the
+        terminal confirms (a run in process)."""
+        self.estop, self._poll_s, self._session = estop, poll_s, session
         self.terminal = terminal or Terminal(stdin)
         self._ready = threading.Event()
+        self._by = ""
 
-    def go(self) -> None:
+    def go(self, by: str = "") -> None:
+        """The go from the bus; `by`: who gave it (the message's operator)."""
+        self._by = by
         self._ready.set()
 
     def __call__(self, layout: Layout) -> None:
         self._ready.clear()  # a go given before the arms were home does not count
         self.terminal.discard()
-        bus = f" or send any message on vptwin/<session>{topics.LAYOUT_READY.name}" if self._bus else ""
+        bus = f" or run `vptwin bus layout-ready --session {self._session}`" if self._session is not None else ""
         print(f"robot: the arms are home. Set out {layout.family} at the {layout.placement} marker "
               f"({layout.variant}), then press Enter here{bus}", file=sys.stderr, flush=True)
-        while not self._ready.is_set():  # each line is a go; without a terminal only the bus confirms
-            if self.terminal.line(self._poll_s) is not None:
-                break
+        on_terminal = False  # each line is a go; without a terminal only the bus confirms
+        while not (on_terminal or self._ready.is_set()):
+            on_terminal = self.terminal.line(self._poll_s) is not None
             self.estop.check()
         self.estop.check()
-        print("robot: layout confirmed", file=sys.stderr, flush=True)
+        how = "" if on_terminal else f" on the bus{f' by {self._by}' if self._by else ''}"
+        print(f"robot: layout confirmed{how}", file=sys.stderr, flush=True)
 
 
 class LocalCamera:
-    """`frames()` for a real rig run in process: the camera opened here with OpenCV (a device index, a file or
-    a stream URL; `vptwin up` runs a camera node instead). A device or a stream is read on its own thread and
-    the newest frame taken; a file gives its frames one per call, in order, holding its last one."""
+    """`frames()` for a real rig run in process: the camera opened here (`open_camera`: a device index, a file,
+    a stream URL or a RealSense; `vptwin up` runs a camera node instead). A device or a stream is read on its
+    own thread and the newest frame taken; a file gives its frames one per call, in order, holding its last
+    one."""
 
     def __init__(self, source: str) -> None:
         self.capture, self.from_file = open_camera(source)
@@ -197,15 +203,18 @@ class LocalCamera:
 
 
 def open_camera(source: str):
-    """(an opened cv2.VideoCapture, whether it is a file) for a device index (`0`), a file or a stream URL."""
+    """(an opened capture, whether it is a file) for a device index (`0`), a file or a stream URL (a
+    cv2.VideoCapture), or a RealSense camera (`realsense[:SERIAL]`: a `world.realsense.RealSenseCapture`)."""
     import os
 
+    if realsense.is_realsense(source):
+        return realsense.open_realsense(source), False
     import cv2  # lazy: OpenCV
 
     from_file = not source.isdigit() and "://" not in source
     if from_file and not Path(source).is_file():
-        raise VPTwinError(f"camera {source!r}: no such file (a source is a device index, a video file or a "
-                          "stream URL)")
+        raise VPTwinError(f"camera {source!r}: no such file (a source is a device index, a video file, a "
+                          "stream URL or realsense[:SERIAL])")
     # A source that does not open is our one line: quiet OpenCV's and FFmpeg's own warnings (unless asked for).
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     if "OPENCV_LOG_LEVEL" not in os.environ:
@@ -234,7 +243,7 @@ class Robot:
         self.estop = EmergencyStop()
         self.camera = None if self.spec.own_camera else LocalCamera(options.camera)
         self.terminal = terminal or Terminal()
-        self.confirm = OperatorConfirm(self.estop, terminal=self.terminal, bus=False) if self.spec.operator else None
+        self.confirm = OperatorConfirm(self.estop, terminal=self.terminal) if self.spec.operator else None
         self._on_event = on_event
         self._make = partial(self.spec.make, options, frames=self.camera, confirm=self.confirm, estop=self.estop,
                              linked=linked)

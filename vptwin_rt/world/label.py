@@ -92,7 +92,7 @@ class OperatorLabel:
 
     def __init__(self, terminal: Terminal | None = None, name: str | None = None) -> None:
         self.terminal = terminal or Terminal()
-        self.name = name or _login()
+        self.name = name or login_name()
 
     def __call__(self, trial_id: str, family: str, variant: str, frames: list[np.ndarray]) -> OutcomeLabel | None:
         what = f"trial {trial_id}" if trial_id else f"the {family} episode"
@@ -112,7 +112,7 @@ class OperatorLabel:
             print(f"robot: {line.strip()!r} is not s, f or an empty line", file=sys.stderr, flush=True)
 
 
-def _login() -> str:
+def login_name() -> str:
     try:
         return getpass.getuser()
     except (KeyError, OSError):
@@ -122,7 +122,7 @@ def _login() -> str:
 def operator_label(success: bool, name: str | None = None, *, failure_mode: str = "", reason: str = "",
                    trial_id: str | None = None) -> OutcomeLabel:
     """The operator's label (`vptwin label LOG --success|--failure [--by NAME]`)."""
-    return OutcomeLabel(success, "operator", name or _login(), failure_mode=failure_mode, reason=reason,
+    return OutcomeLabel(success, "operator", name or login_name(), failure_mode=failure_mode, reason=reason,
                         trial_id=trial_id or "", wall_time_ns=time.time_ns())
 
 
