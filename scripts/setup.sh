@@ -16,16 +16,9 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     # piper and realsense extras too, so the Piper driver's emulator tests and the RealSense software-device tests
     # run here and in CI rather than skip
     .venv/bin/pip install -q -c constraints.txt -e ".[dev,ray,piper,realsense]"
-    # pyrealsense2 links libusb, a system library: installed where this runs as root with apt (CI, the dev image)
+    # pyrealsense2 links libusb, a system library this script does not install (apt install libusb-1.0-0)
     if ! ldconfig -p 2>/dev/null | grep 'libusb-1\.0\.so\.0' >/dev/null; then
-        if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-            export DEBIAN_FRONTEND=noninteractive
-            apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1 \
-                || { apt-get update -qq >/dev/null && apt-get install -y -qq libusb-1.0-0 >/dev/null; } \
-                || echo "setup: libusb-1.0-0 did not install: the RealSense tests will skip" >&2
-        else
-            echo "setup: libusb-1.0.so.0 is missing (apt install libusb-1.0-0): the RealSense tests will skip" >&2
-        fi
+        echo "setup: libusb-1.0.so.0 is missing (apt install libusb-1.0-0): the RealSense tests will skip" >&2
     fi
     echo "$want" > "$stamp"
 fi
