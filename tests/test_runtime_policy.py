@@ -99,6 +99,64 @@ def test_the_trial_log_names_the_policy_nodes_device_off_the_cpu(policy, tmp_pat
         assert log.meta.provenance["policy_device"] == "cuda:1"
 
 
+def _rig_log(path, steps: int = 5):
+    """An episode as a rig without object poses records it (frames, actions and joint states at home)."""
+    from recorder import EpisodeWriter
+    from schemas.records import EpisodeMeta
+    from tests.conftest import frame_time, synthetic_frame
+    from vptwin_rt.world.rig import home_q14
+
+    meta = EpisodeMeta("rig", "grasp_cup", variant="green", placement="center", fps=topics.FPS)
+    with EpisodeWriter(path, meta) as w:
+        for i in range(steps):
+            w.add_step(frame_time(i), frame=synthetic_frame(i, SIZE), action=home_q14(), joint_state=home_q14())
+    return path
+
+
+def test_the_policy_over_the_bus_on_a_robot_without_poses_asks_its_labeller_as_in_process(policy, tmp_path):
+    """A robot node that measures no object poses: the bus trial leaves the outcome `unlabelled`, asks the
+    labeller with the executed frames and writes its label, as the in-process trial on the same driver does.
+    Catches the bus path forgetting the labeller (its log would then say `failure`, a measured-looking outcome
+    nobody measured, and nobody would be asked)."""
+    from schemas.records import UNLABELLED
+    from vptwin_rt.config.common import RobotOptions
+    from vptwin_rt.world import label as L
+    from vptwin_rt.world.drivers import Robot
+    from vptwin_rt.world.playback import ReplayDriver
+
+    directory, model, manifest = policy
+    rig = _rig_log(tmp_path / "rig.mcap")
+    asked = []
+
+    def labeller(trial_id, family, variant, frames):
+        asked.append((trial_id, family, variant, len(frames)))
+        return L.operator_label(True, "alice", trial_id=trial_id)
+
+    robot = Robot(RobotOptions(robot="replay", replay_log=str(rig)))
+    local = run_policy_trial(0, "grasp_cup", "center", "green", tmp_path / "local", model,
+                             checkpoint.policy_id(directory), "chunk", 0, SIZE, robot=robot, labeller=labeller)
+    robot.close()
+    bus = Bus()
+    node = RobotService(bus, make_driver=lambda size: ReplayDriver(rig), rate_hz=1000.0)
+    client = InProcessNodes({topics.ROBOT_SERVICE.name: node.handle, topics.POLICY_SERVICE.name: lambda data:
+                             services.serve_policy(model, manifest, checkpoint.policy_id(directory), data)})
+    try:
+        remote = run_bus_policy_trial(client, bus, 0, "grasp_cup", "center", "green", tmp_path / "bus", "chunk", 0,
+                                      SIZE, labeller=labeller)
+    finally:
+        node.close()
+    steps = model.config.horizon
+    assert asked == [(local.trial_id, "grasp_cup", "green", steps)] * 2
+    assert (remote.executed_success, remote.failure_mode) == (local.executed_success, local.failure_mode) == (True, "")
+    for summary in (local, remote):
+        with open_log(summary.path) as log:
+            (outcome,) = [msg for _, msg in log.records(topics.TRIAL_OUTCOME)]
+            assert (outcome.executed_success, outcome.failure_mode) == (False, UNLABELLED)
+            assert (log.meta.outcome, log.meta.provenance["outcome_label"]) == ("success", "operator:alice")
+            assert log.meta.provenance["outcome_reason"] == L.NO_POSES
+            assert [lb.labeller for lb in log.labels()] == ["alice"]
+
+
 def test_a_policy_node_of_another_family_or_a_foreign_op_is_one_line(policy, tmp_path):
     bus = Bus()
     robot, client = _nodes(policy, bus)

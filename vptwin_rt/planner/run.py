@@ -81,7 +81,7 @@ def _open_loop(c: PlanConfig, progress: bool) -> dict[str, Any]:
         with graceful_termination():  # SIGTERM finishes the running trial's log, flagged, instead of killing it
             trials = run_bus_policy_trials(c.bus, c.session, c.family, c.trials, c.out_dir, c.seed, c.placement,
                                            size=c.size, execution=c.execution, overwrite=c.overwrite,
-                                           node_timeout_s=c.node_timeout)
+                                           node_timeout_s=c.node_timeout, labeller=c.label.labeller())
     else:
         import torch
 

@@ -5,7 +5,8 @@ The same trial as in process (`policy.run.run_policy_trial`): the same controlle
 ensembling or chunk by chunk), the policy's horizon of steps, one log `<out>/<trial_id>.mcap` with the executed
 frames / actions / joint states / object poses and one TrialOutcome with `no_decision`. Each step is one
 `execute` of a one-action chunk followed by an `observe` of the state it left, so the controller sees observation
-i + 1 before it chooses action i + 1; the outcome is the robot's check of the executed episode. The log's
+i + 1 before it chooses action i + 1; the outcome is the robot's check of the executed episode (on a robot
+without object poses, `unlabelled` and the labeller's label, as in process). The log's
 actions are what the robot executed: an ActionChunk's float32, so an ensembled action (a float64 average) is
 rounded where in process it is not; chunk by chunk the policy's float32 actions go through unchanged.
 """
@@ -20,7 +21,7 @@ import numpy as np
 from recorder import EpisodeWriter
 from schemas import messages as m
 from schemas import topics
-from schemas.records import EpisodeMeta
+from schemas.records import UNLABELLED, EpisodeMeta
 from vptwin_rt.bus.play import BusPublisher
 from vptwin_rt.bus.session import check_endpoint, open_session
 from vptwin_rt.device import recorded_of
@@ -31,6 +32,7 @@ from vptwin_rt.policy.run import EXECUTIONS, PLANNER, PolicyController
 from vptwin_rt.runtime.client import POLICY, RuntimeClient
 from vptwin_rt.runtime.trial import _ack, _steps
 from vptwin_rt.world.driver import Observation
+from vptwin_rt.world.label import Labeller, label_unmeasured
 
 
 class RemotePolicy:
@@ -60,7 +62,7 @@ def _observation(reply) -> Observation:
 
 def run_bus_policy_trial(client: RuntimeClient, publisher: BusPublisher, index: int, family: str, placement: str,
                          variant: str, out: Path, execution: str, seed: int, size: int,
-                         overwrite: bool = False) -> TrialSummary:
+                         overwrite: bool = False, labeller: Labeller | None = None) -> TrialSummary:
     trial_id, trial_seed = trial_name(PLANNER, family, seed, index), seed * 1000 + index
     path = out / f"{trial_id}.mcap"
     policy = RemotePolicy(client, trial_id, family)
@@ -80,23 +82,31 @@ def run_bus_policy_trial(client: RuntimeClient, publisher: BusPublisher, index: 
             t0 = obs.time_ns
             publisher.put(meta_topic.name, meta_topic.schema_name, t0, meta.to_proto(t0).SerializeToString(), "start")
             act = PolicyController(policy, execution)
+            frames: list = []
             for i in range(steps):
                 chunk = m.ActionChunk(trial_id=trial_id, joint_names=list(topics.JOINT_NAMES), fps=topics.FPS,
                                       frames=1, values=np.asarray(act(obs, i), np.float32).tolist())
                 reply = client.robot(m.RobotCommand(trial_id=trial_id, op="execute"), chunk)
                 for t, frame, action, q, poses in _steps(reply):
                     writer.add_step(t, frame=frame, action=action, joint_state=q, object_poses=poses)
+                    frames.append(frame)
                 ack = _ack(reply)  # the outcome of the episode executed so far
                 obs = _observation(client.robot(m.RobotCommand(trial_id=trial_id, op="observe")))
-            writer.meta.outcome = "success" if ack.success else "failure"
-            writer.meta.failure_mode = ack.failure_mode
-            writer.meta.provenance["outcome_reason"] = ack.reason
+            success, failure, label = bool(ack.success), ack.failure_mode, None
+            if failure == UNLABELLED:  # the robot measures no object poses: its operator labels it
+                label = label_unmeasured(writer, trial_id, family, variant, frames, t0, labeller)
+            else:
+                writer.meta.outcome = "success" if ack.success else "failure"
+                writer.meta.failure_mode = ack.failure_mode
+                writer.meta.provenance["outcome_reason"] = ack.reason
             outcome = m.TrialOutcome(timestamp=m.timestamp(t0), trial_id=trial_id, planner=PLANNER, accepted=False,
                                      executed_success=ack.success, rounds=0, failure_mode=ack.failure_mode,
                                      no_decision=True)
             writer.add_message(topics.TRIAL_OUTCOME, t0, outcome)
             publisher.put(topics.TRIAL_OUTCOME.name, topics.TRIAL_OUTCOME.schema_name, t0,
                           outcome.SerializeToString(deterministic=True))
+            if label is not None:  # what the summary reports; the log keeps both and readers apply the label
+                success, failure = label.success, label.failure_mode
         except VPTwinError as exc:  # a dead node, a bad reply: finish the log now (not .partial), saying why
             writer.meta.provenance["stopped"] = str(exc)
             writer.close(interrupted=f"trial stopped: {exc}")
@@ -104,15 +114,15 @@ def run_bus_policy_trial(client: RuntimeClient, publisher: BusPublisher, index: 
         finally:
             publisher.put(meta_topic.name, meta_topic.schema_name, t0, writer.meta.to_proto(t0).SerializeToString(),
                           "end")
-    return TrialSummary(trial_id, path, placement, "", False, True, bool(ack.success), 0, ack.failure_mode, "",
-                        no_decision=True)
+    return TrialSummary(trial_id, path, placement, "", False, True, success, 0, failure, "", no_decision=True)
 
 
 def run_bus_policy_trials(endpoint: str, bus: str, family: str, trials: int, out: Path, seed: int = 0,
                           placement: str | None = None, variant: str | None = None, size: int = 64,
-                          execution: str = "ensemble", overwrite: bool = False,
-                          node_timeout_s: float = 120.0) -> list[TrialSummary]:
-    """`vptwin plan --planner open-loop --bus`: every trial of the schedule through the robot and policy nodes."""
+                          execution: str = "ensemble", overwrite: bool = False, node_timeout_s: float = 120.0,
+                          labeller: Labeller | None = None) -> list[TrialSummary]:
+    """`vptwin plan --planner open-loop --bus`: every trial of the schedule through the robot and policy nodes;
+    `labeller` says an outcome the robot node does not measure."""
     from vptwin_rt.world.families import episode_schedule  # lazy: mujoco
 
     if trials < 1:
@@ -126,7 +136,8 @@ def run_bus_policy_trials(endpoint: str, bus: str, family: str, trials: int, out
         publisher = BusPublisher(session, bus, "planner")
         try:
             client.wait_for(["robot", POLICY], node_timeout_s)
-            return [run_bus_policy_trial(client, publisher, i, family, pl, var, out, execution, seed, size, overwrite)
+            return [run_bus_policy_trial(client, publisher, i, family, pl, var, out, execution, seed, size, overwrite,
+                                         labeller)
                     for i, (pl, var) in enumerate(schedule)]
         finally:
             publisher.close()
