@@ -187,4 +187,6 @@ def test_the_policy_node_and_plan_over_the_bus_refuse_what_cannot_run():
     with pytest.raises(VPTwinError, match="needs --policy DIR"):
         PlanConfig(**base)
     assert PlanConfig(**base, bus="tcp/127.0.0.1:7447").policy is None
+    with pytest.raises(VPTwinError, match="--device is for the in-process predictor or policy"):
+        PlanConfig(**base, bus="tcp/127.0.0.1:7447", device="cuda")  # the policy node's device, not ignored
 

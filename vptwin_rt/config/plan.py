@@ -78,6 +78,9 @@ class PlanConfig:
             raise VPTwinError(f"--threads must be >= 1, got {self.threads}")
         if self.bus is not None and self.robot != RobotOptions():
             raise VPTwinError("--robot and its options are the robot node's with --bus (`vptwin up --robot ...`)")
+        if self.bus is not None and self.device != "cpu":
+            raise VPTwinError("--device is for the in-process predictor or policy; with --bus the predictor and "
+                              "policy nodes run on the device `vptwin up --device` gave them")
         if self.planner == "open-loop":
             if self.policy is None and self.bus is None:
                 raise VPTwinError("--planner open-loop needs --policy DIR (a `vptwin train-policy` checkpoint), or "
@@ -94,9 +97,6 @@ class PlanConfig:
         if self.bus is not None and self.predictor_option:
             raise VPTwinError("--predictor-option is for the in-process predictor; with --bus the predictor node "
                               "(`vptwin up`) loads its own")
-        if self.bus is not None and self.device != "cpu":
-            raise VPTwinError("--device is for the in-process predictor; with --bus the predictor node runs on the "
-                              "device `vptwin up --device` gave it")
         # without --reference-predictor, `planner.derive.check_checkpoint` names what a missing --predictor needs
         if self.planner == "vptwin" and self.predictor is None and self.bus is None and self.reference_predictor:
             raise VPTwinError("--predictor is required with --planner vptwin")
