@@ -10,9 +10,9 @@ set of options, e.g. the VLM backend's, laid out inline). From the class:
 * `to_argv(config)` spells it as arguments again, fields at their default left out (what `vptwin bench` runs
   and prints, and what a node process gets); `from_namespace(parse(to_argv(c))) == c`;
 * `key_of(config)` is what it computes, as plain JSON: every field but those marked `how=True` (threads, a
-latent cache, the device: how it runs, not what it makes), which the bench's cache keys on; a field marked
-`keyed_when_set=True` (added after the bench's keys were stamped, its default computing what ran before it:
-the robot's options, the training precision) only when it is not at its default, so those keys stay valid.
+  latent cache, the device: how it runs, not what it makes), which the bench's cache keys on; a field marked
+  `keyed_when_set=True` (added after the bench's keys were stamped, its default computing what ran before it:
+  the robot's options, the training precision) only when it is not at its default, so those keys stay valid.
 
 The classes live beside this module, one module per verb module (`vptwin_rt/verbs/<area>.py` ->
 `vptwin_rt/config/<area>.py`); `common` holds the shared groups and options.

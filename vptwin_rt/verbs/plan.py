@@ -8,7 +8,8 @@ from vptwin_rt.cli import verb
 from vptwin_rt.config.plan import PlanConfig
 
 
-@verb("plan", help="Plan and execute trials with the staged Real-Sim-Real planner (or the sim-only baseline)",
+@verb("plan", help="Plan and execute trials with the staged Real-Sim-Real planner (or the sim-only or open-loop "
+                 "policy baseline)",
       config=PlanConfig)
 def plan_cmd(c: PlanConfig) -> int:
     from vptwin_rt.planner.run import run_plan, summary_text  # lazy: cv2, mujoco, pinocchio, pxr, scipy

@@ -297,7 +297,6 @@ class LiveView:
         else:
             self.rec.log(entity, _text_log(msg))
 
-
     def show(self, session_name: str, sample) -> None:
         """One bus sample of session `session_name`, at its stamp's time."""
         name = topic_of(session_name, str(sample.key_expr))
