@@ -42,6 +42,7 @@ from vptwin_rt.planner.trial import execute, planning_records, vlm_records, writ
 from vptwin_rt.planner.twin import Rollout, TwinRollouts
 from vptwin_rt.world import outcomes as OC
 from vptwin_rt.world.families import make_layout
+from vptwin_rt.world.label import write_measured
 from vptwin_rt.world.proxy_real import T0_NS, ProxyRealWorld
 
 # The critics, in the table's order: name -> what it reads. The bank vote's decision needs its m (chosen on
@@ -275,9 +276,7 @@ def run_real(setup: TrialSetup, cand: Candidate, size: int, gap: float, path: Pa
                 for label, still in cand.whole_stills:
                     writer.add_message(topics.JUDGE_STILL, t0, m.raw_image(still, t0, label))
             outcome = execute(world, obs, cand.actions, writer, trial.family, trial.variant)
-            writer.meta.outcome = "success" if outcome.success else "failure"
-            writer.meta.failure_mode = outcome.failure_mode
-            writer.meta.provenance["outcome_reason"] = outcome.reason
+            write_measured(writer.meta, outcome)
             writer.add_message(topics.TRIAL_OUTCOME, t0, m.TrialOutcome(
                 timestamp=m.timestamp(t0), trial_id=path.stem, planner="critic-candidate",
                 accepted=bool(decision), executed_success=outcome.success, rounds=0,

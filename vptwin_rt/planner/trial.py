@@ -32,7 +32,7 @@ from vptwin_rt.world import ik as ikm
 from vptwin_rt.world import rig
 from vptwin_rt.world.drivers import Robot
 from vptwin_rt.world.families import episode_schedule, make_layout
-from vptwin_rt.world.label import Labeller, label_unmeasured
+from vptwin_rt.world.label import Labeller, label_unmeasured, write_measured
 from vptwin_rt.world.outcomes import Outcome, PoseTrajectory, check_outcome
 
 NOT_EXECUTED = "not_executed"
@@ -197,9 +197,7 @@ def run_trial(index: int, family: str, placement: str, variant: str, out: Path, 
                     label = label_unmeasured(writer, trial_id, family, variant, frames, t0, labeller)
                 else:
                     failure = outcome.failure_mode
-                    writer.meta.outcome = "success" if outcome.success else "failure"
-                    writer.meta.failure_mode = failure
-                    writer.meta.provenance["outcome_reason"] = outcome.reason
+                    write_measured(writer.meta, outcome)
             else:  # I0 only: the observation the plan was made from, with the hold action
                 writer.add_step(t0, frame=obs.frame, action=obs.joint_state, joint_state=obs.joint_state,
                                 object_poses=obs.object_poses)

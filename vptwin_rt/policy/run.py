@@ -23,7 +23,7 @@ from vptwin_rt.errors import VPTwinError
 from vptwin_rt.policy import checkpoint
 from vptwin_rt.progress import progress_bar
 from vptwin_rt.world.drivers import Robot
-from vptwin_rt.world.label import label_unmeasured
+from vptwin_rt.world.label import label_unmeasured, write_measured
 
 PLANNER = "open-loop"
 EXECUTIONS = ("ensemble", "chunk")
@@ -110,9 +110,7 @@ def run_policy_trial(index: int, family: str, placement: str, variant: str, out:
                 label = label_unmeasured(writer, trial_id, family, variant, frames, t0, labeller)
             else:
                 success, failure = bool(outcome.success), outcome.failure_mode
-                writer.meta.outcome = "success" if outcome.success else "failure"
-                writer.meta.failure_mode = outcome.failure_mode
-                writer.meta.provenance["outcome_reason"] = outcome.reason
+                write_measured(writer.meta, outcome)
             writer.add_message(topics.TRIAL_OUTCOME, t0, m.TrialOutcome(
                 timestamp=m.timestamp(t0), trial_id=trial_id, planner=PLANNER, accepted=False,
                 executed_success=success, rounds=0, failure_mode=failure, no_decision=True))

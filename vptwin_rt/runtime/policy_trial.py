@@ -32,7 +32,7 @@ from vptwin_rt.policy.run import EXECUTIONS, PLANNER, PolicyController
 from vptwin_rt.runtime.client import POLICY, RuntimeClient
 from vptwin_rt.runtime.trial import _ack, _steps
 from vptwin_rt.world.driver import Observation
-from vptwin_rt.world.label import Labeller, label_unmeasured
+from vptwin_rt.world.label import Labeller, label_unmeasured, write_measured
 
 
 class RemotePolicy:
@@ -96,9 +96,7 @@ def run_bus_policy_trial(client: RuntimeClient, publisher: BusPublisher, index: 
             if failure == UNLABELLED:  # the robot measures no object poses: its operator labels it
                 label = label_unmeasured(writer, trial_id, family, variant, frames, t0, labeller)
             else:
-                writer.meta.outcome = "success" if ack.success else "failure"
-                writer.meta.failure_mode = ack.failure_mode
-                writer.meta.provenance["outcome_reason"] = ack.reason
+                write_measured(writer.meta, ack)
             outcome = m.TrialOutcome(timestamp=m.timestamp(t0), trial_id=trial_id, planner=PLANNER, accepted=False,
                                      executed_success=ack.success, rounds=0, failure_mode=ack.failure_mode,
                                      no_decision=True)

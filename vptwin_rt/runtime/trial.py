@@ -32,7 +32,7 @@ from vptwin_rt.planner.trial import NOT_EXECUTED, TrialSummary, planning_records
 from vptwin_rt.runtime.client import RemoteJudge, RemotePredictor, RuntimeClient
 from vptwin_rt.runtime.live import LivePlanning
 from vptwin_rt.runtime.remote_twin import RemoteTwin
-from vptwin_rt.world.label import Labeller, label_unmeasured
+from vptwin_rt.world.label import Labeller, label_unmeasured, write_measured
 
 
 def _steps(items) -> list[tuple[int, np.ndarray, np.ndarray | None, np.ndarray, tuple | None]]:
@@ -118,9 +118,7 @@ def run_bus_trial(client: RuntimeClient, publisher: BusPublisher, index: int, fa
             if executed and failure == UNLABELLED:  # the robot measures no object poses: its operator labels it
                 label = label_unmeasured(writer, trial_id, family, variant, [s[1] for s in steps], t0, labeller)
             elif executed:
-                writer.meta.outcome = "success" if ack.success else "failure"
-                writer.meta.failure_mode = ack.failure_mode
-                writer.meta.provenance["outcome_reason"] = ack.reason
+                write_measured(writer.meta, ack)
             outcome = m.TrialOutcome(timestamp=m.timestamp(t0), trial_id=trial_id, planner=planner,
                                      accepted=result.accepted, executed_success=success,
                                      rounds=result.refinement_rounds, failure_mode=failure)

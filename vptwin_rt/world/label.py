@@ -190,6 +190,14 @@ def label_log(path: str | Path, label: OutcomeLabel | None = None, *, placement:
     return meta, decided
 
 
+def write_measured(meta: EpisodeMeta, outcome) -> None:
+    """An outcome object poses measured (`world.outcomes.Outcome`, or a robot node's ack of one) into `meta`: its
+    success or failure, failure mode and reason (`label_unmeasured`: where nothing measured it)."""
+    meta.outcome = "success" if outcome.success else "failure"
+    meta.failure_mode = outcome.failure_mode
+    meta.provenance["outcome_reason"] = outcome.reason
+
+
 def label_unmeasured(writer, trial_id: str, family: str, variant: str, frames: list[np.ndarray], t_ns: int,
                      labeller: Labeller | None) -> OutcomeLabel | None:
     """An executed trial or episode whose outcome nobody measured: say so in its metadata, ask `labeller`, and

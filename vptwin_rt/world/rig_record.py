@@ -42,7 +42,7 @@ from vptwin_rt.progress import progress_bar
 from vptwin_rt.world.demos import plan_demo
 from vptwin_rt.world.drivers import Robot
 from vptwin_rt.world.families import Layout, assign_splits, episode_schedule, make_layout
-from vptwin_rt.world.label import Labeller, Terminal, label_unmeasured
+from vptwin_rt.world.label import Labeller, Terminal, label_unmeasured, write_measured
 from vptwin_rt.world.outcomes import PoseTrajectory, check_outcome
 from vptwin_rt.world.record import episode_seed
 from vptwin_rt.world.sim import nominal_poses
@@ -201,9 +201,7 @@ def _record_episode(robot: Robot, path: Path, meta: EpisodeMeta, layout: Layout,
         writer.close()
         return label.outcome if label is not None else "unlabelled"
     outcome = check_outcome(meta.family, meta.variant, PoseTrajectory.from_samples(samples))
-    writer.meta.outcome, writer.meta.failure_mode = ("success", "") if outcome.success else \
-        ("failure", outcome.failure_mode)
-    writer.meta.provenance["outcome_reason"] = outcome.reason
+    write_measured(writer.meta, outcome)
     writer.close()
     return writer.meta.outcome
 
