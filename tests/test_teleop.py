@@ -201,6 +201,8 @@ def test_bad_robot_input_is_one_line(tmp_path, demo):
           "--replay-log", rig_log), "--robot and its options are the robot node's with --bus"),
         (("record", *base, "--robot", "replay", "--replay-log", rig_log, "--variant", "purple"),
          "variant 'purple' is not listed"),
+        (("record", *base, "--robot", "replay", "--replay-log", rig_log, "--size", "8"),
+         "--size must be between 16 and 1024 pixels (got 8)"),  # as the scripted recording refuses it
     ]
     for args, line in cases:
         if "piper" in args and not _has_sdk():

@@ -66,12 +66,9 @@ def record_attempt(path: Path, meta: EpisodeMeta, run) -> DemoEpisode:
     return ep
 
 
-def record(families: list[str], episodes: int, out_dir: str | Path, placement: str | None = None,
-           seed: int = 0, size: int = 128, progress: bool = True, gap: float = 1.0,
-           variant: str | None = None) -> RecordSummary:
-    """`episodes` attempts per family (cycling through its placements and variants, or the one given); keeps the
-    successes. `gap` scales the proxy-real world's sim-to-real gap (`RealityDistribution.with_gap`; 1: as
-    designed)."""
+def check_recording(episodes: int, size: int, out_dir: str | Path) -> Path:
+    """The output folder of a recording (scripted here, or on a robot: `world.rig_record`); one line for a bad
+    episode count, frame size or folder."""
     if episodes < 1:
         raise VPTwinError(f"--episodes must be at least 1 (got {episodes})")
     if not 16 <= size <= 1024:
@@ -79,6 +76,16 @@ def record(families: list[str], episodes: int, out_dir: str | Path, placement: s
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise VPTwinError(f"{out}: exists and is not a directory")
+    return out
+
+
+def record(families: list[str], episodes: int, out_dir: str | Path, placement: str | None = None,
+           seed: int = 0, size: int = 128, progress: bool = True, gap: float = 1.0,
+           variant: str | None = None) -> RecordSummary:
+    """`episodes` attempts per family (cycling through its placements and variants, or the one given); keeps the
+    successes. `gap` scales the proxy-real world's sim-to-real gap (`RealityDistribution.with_gap`; 1: as
+    designed)."""
+    out = check_recording(episodes, size, out_dir)
     plans = []
     for family in families:
         if placement is not None and placement not in FAMILIES[family].placements:

@@ -44,7 +44,7 @@ from vptwin_rt.world.drivers import Robot
 from vptwin_rt.world.families import Layout, assign_splits, episode_schedule, make_layout
 from vptwin_rt.world.label import Labeller, Terminal, label_unmeasured, write_measured
 from vptwin_rt.world.outcomes import PoseTrajectory, check_outcome
-from vptwin_rt.world.record import episode_seed
+from vptwin_rt.world.record import check_recording, episode_seed
 from vptwin_rt.world.sim import nominal_poses
 
 
@@ -118,11 +118,7 @@ def record_on_robot(robot: Robot, robot_name: str, families: list[str], episodes
                     terminal: Terminal | None = None, progress: bool = True) -> RigSummary:
     """`episodes` episodes per family on `robot` (see the module doc); `leader`: a `PiperLeader` or a
     `ReplayLeader` (teleoperation), else scripted."""
-    if episodes < 1:
-        raise VPTwinError(f"--episodes must be at least 1 (got {episodes})")
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise VPTwinError(f"{out}: exists and is not a directory")
+    out = check_recording(episodes, size, out_dir)
     plans = []
     for family in families:
         schedule = episode_schedule(family, episodes, placement, variant)
