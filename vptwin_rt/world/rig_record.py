@@ -42,9 +42,9 @@ from vptwin_rt.progress import progress_bar
 from vptwin_rt.world.demos import plan_demo
 from vptwin_rt.world.drivers import Robot
 from vptwin_rt.world.families import Layout, assign_splits, episode_schedule, make_layout
-from vptwin_rt.world.label import Labeller, Terminal, label_unmeasured
+from vptwin_rt.world.label import Labeller, Terminal, label_unmeasured, write_measured
 from vptwin_rt.world.outcomes import PoseTrajectory, check_outcome
-from vptwin_rt.world.record import episode_seed
+from vptwin_rt.world.record import check_recording, episode_seed
 from vptwin_rt.world.sim import nominal_poses
 
 
@@ -118,11 +118,7 @@ def record_on_robot(robot: Robot, robot_name: str, families: list[str], episodes
                     terminal: Terminal | None = None, progress: bool = True) -> RigSummary:
     """`episodes` episodes per family on `robot` (see the module doc); `leader`: a `PiperLeader` or a
     `ReplayLeader` (teleoperation), else scripted."""
-    if episodes < 1:
-        raise VPTwinError(f"--episodes must be at least 1 (got {episodes})")
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise VPTwinError(f"{out}: exists and is not a directory")
+    out = check_recording(episodes, size, out_dir)
     plans = []
     for family in families:
         schedule = episode_schedule(family, episodes, placement, variant)
@@ -201,9 +197,7 @@ def _record_episode(robot: Robot, path: Path, meta: EpisodeMeta, layout: Layout,
         writer.close()
         return label.outcome if label is not None else "unlabelled"
     outcome = check_outcome(meta.family, meta.variant, PoseTrajectory.from_samples(samples))
-    writer.meta.outcome, writer.meta.failure_mode = ("success", "") if outcome.success else \
-        ("failure", outcome.failure_mode)
-    writer.meta.provenance["outcome_reason"] = outcome.reason
+    write_measured(writer.meta, outcome)
     writer.close()
     return writer.meta.outcome
 
