@@ -15,7 +15,6 @@ uint8, converted on the device), while the step before it runs.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -56,18 +55,6 @@ class Episode:
                 raise VPTwinError(f"episode {self.episode_id}: seed {k} has {len(clip)} frames, expected {n}")
 
 
-
-def episodes_sha256(episodes: list[Episode]) -> str:
-    """Fingerprint of in-memory episodes (for runs that do not read files)."""
-    digest = hashlib.sha256()
-    for ep in episodes:
-        digest.update(ep.episode_id.encode())
-        digest.update(np.ascontiguousarray(ep.observation).tobytes())
-        digest.update(np.ascontiguousarray(ep.actions).tobytes())
-        for k in ep.conditioning_order:
-            digest.update(str(k).encode())
-            digest.update(np.ascontiguousarray(ep.conditioning[k]).tobytes())
-    return digest.hexdigest()
 
 
 def episode_from_log(path: str | os.PathLike, with_context: bool = True) -> Episode:
