@@ -55,8 +55,6 @@ class Episode:
                 raise VPTwinError(f"episode {self.episode_id}: seed {k} has {len(clip)} frames, expected {n}")
 
 
-
-
 def episode_from_log(path: str | os.PathLike, with_context: bool = True) -> Episode:
     """Read one typed log (via `replay.open_log`) into an Episode; raises VPTwinError subclasses on bad logs."""
     with open_log(path) as log:
