@@ -20,13 +20,17 @@ def _rows(path) -> dict[str, int]:
     return rows
 
 
+def _view_objects(node) -> list:
+    if isinstance(node, rrb.Blueprint):
+        return _view_objects(node.root_container)
+    if hasattr(node, "origin"):
+        return [node]
+    return [v for child in node.contents for v in _view_objects(child)]
+
+
 def _views(node) -> list[tuple[str, str]]:
     """(view class, origin) of every view under a blueprint or container."""
-    if isinstance(node, rrb.Blueprint):
-        return _views(node.root_container)
-    if hasattr(node, "origin"):
-        return [(type(node).__name__, node.origin)]
-    return [v for child in node.contents for v in _views(child)]
+    return [(type(v).__name__, v.origin) for v in _view_objects(node)]
 
 
 def test_view_saves_rrd_with_all_channels(tmp_path):
@@ -180,6 +184,8 @@ def test_a_bench_episode_reads_at_a_glance():
     assert len(psnr_plots) == 1 and sorted(psnr_plots[0].contents) == sorted(f"+ {psnr_entity(p)}" for p in streams)
     origins = {origin for _, origin in _views(bp)}
     assert topics.JOINT_STATE.name not in origins and topics.VERDICT.name not in origins  # not in this recording
+    ids = [v.id for v in _view_objects(bp)]
+    assert len(ids) == len(set(ids))  # a view placed in two tabs shows in one; the other is an empty panel
 
 
 def test_streams_that_are_not_the_benchs_share_one_grid_and_episodes_keep_their_prefix():

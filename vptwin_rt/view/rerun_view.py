@@ -80,19 +80,25 @@ def episode_views(topic_names: Iterable[str], prefix: str = "", name: str = "") 
     plot under them with every stream's series. Rollout seeds: a grid beside the real camera (a tab of their
     own when predictions are shown too). At the side: the action and joint-state plots and the verdict log."""
     names = set(topic_names)
-    truth = rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="ground truth")
-    real = [truth] if topics.CAMERA.name in names else []
+
+    def real() -> list[rrb.Spatial2DView]:
+        # A view of its own in each grid: Rerun shows a view once, so one shared between tabs is an empty panel.
+        return [rrb.Spatial2DView(origin=prefix + topics.CAMERA.name, name="ground truth")] \
+            if topics.CAMERA.name in names else []
+
     seeds = sorted({k for n in names if (k := topics.seed_of(n)) is not None and n == topics.seed_camera(k).name})
-    seed_grid = rrb.Grid(*real, *(rrb.Spatial2DView(origin=prefix + topics.seed_camera(k).name, name=f"seed {k}")
-                                  for k in seeds), name="simulation seeds")
-    candidates = _candidate_grid(names, prefix, real)
+    seed_grid = rrb.Grid(*real(), *(rrb.Spatial2DView(origin=prefix + topics.seed_camera(k).name, name=f"seed {k}")
+                                    for k in seeds), name="simulation seeds")
+    candidates = _candidate_grid(names, prefix, real())
     predictions = sorted({p for n in names if (p := _prediction_name(n)) and n == topics.prediction_camera(p).name})
     main = [p for p in MAIN_MODELS if p in predictions] or predictions
     others = [p for p in predictions if p not in main]
 
     def grid(streams: list[str], label: str) -> rrb.Grid:
-        return rrb.Grid(*real, *(rrb.Spatial2DView(origin=prefix + topics.prediction_camera(p).name, name=p)
-                                 for p in streams), name=label)
+        views = [*real(), *(rrb.Spatial2DView(origin=prefix + topics.prediction_camera(p).name, name=p)
+                            for p in streams)]
+        # Rerun's own choice for many views is five narrow columns, whose titles ("vptwin-k1-e0") it cuts short.
+        return rrb.Grid(*views, grid_columns=4 if len(views) > 12 else None, name=label)
 
     if predictions:
         tabs = [grid(main, "main models")] + ([grid(others, "training seeds and ablations")] if others else []) \
