@@ -965,3 +965,16 @@ def test_sigterm_stops_the_bench_with_the_training_steps_running_beside_it(tmp_p
             pytest.fail("the training step outlived the bench")
     except (ProcessLookupError, FileNotFoundError):
         pass
+
+
+def test_a_scale_whose_attempts_give_a_family_no_test_episode_stops_before_anything_runs(tmp_path):
+    """Micro's six attempts over place_cube_drawer's variants put no episode in its test split: the bench must say
+    so up front, not record, train and replay to stop at eval with 'predictions: no such file'."""
+    out = tmp_path / "out"
+    r = run_cli("bench", "--scale", "micro", "--families", "place_cube_drawer", "--out", out)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines() == [
+        "vptwin bench: --families place_cube_drawer: the micro scale's 6 attempts give place_cube_drawer no test "
+        "episode to score; use --scale small"]
+    assert not out.exists()
+    assert run_cli("bench", "--scale", "micro", "--families", "grasp_cup", "--out", out, "--dry-run").returncode == 0

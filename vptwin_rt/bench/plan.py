@@ -104,7 +104,20 @@ class Scale:
         # A family keeps the role the scale gives it: a shard of a family without ablations runs none, so the
         # six shards together run what one six-family bench runs.
         ablation = tuple(f for f in ordered if f in self.ablation_families)
-        return replace(self, families=ordered, attempts=attempts, ablation_families=ablation)
+        scale = replace(self, families=ordered, attempts=attempts, ablation_families=ablation)
+        for family in ordered:
+            scale.check_test_split(family)
+        return scale
+
+    def check_test_split(self, family: str) -> None:
+        """Stop before anything runs when the attempts give `family` no test episode (splits are drawn per
+        variant from the attempts' schedule, so a few attempts over many variants can leave none)."""
+        from vptwin_rt.world.families import assign_splits, episode_schedule  # lazy: mujoco
+
+        n = self.attempts_of(family)
+        if "test" not in assign_splits(family, episode_schedule(family, n)):
+            raise VPTwinError(f"--families {family}: the {self.name} scale's {n} attempts give {family} no test "
+                              "episode to score; use --scale small")
 
 
 def _paper_attempts() -> tuple[tuple[str, int], ...]:
