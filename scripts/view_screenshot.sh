@@ -25,9 +25,12 @@ CHROMIUM="${CHROMIUM:-/usr/bin/chromium}"
 free_port() { "$PY" -c "import socket; s=socket.socket(); s.bind(('127.0.0.1', 0)); print(s.getsockname()[1])"; }
 GRPC=$(free_port); WEB=$(free_port)
 LOG="$(mktemp)"
-"$RERUN" --serve-web --bind 127.0.0.1 --port "$GRPC" --web-viewer-port "$WEB" --renderer webgl "$REC" >"$LOG" 2>&1 &
+# A process group of its own: the venv's `rerun` is a Python launcher whose child, the viewer binary, would
+# outlive a kill of the launcher alone and go on serving (and spinning) after the script.
+setsid "$RERUN" --serve-web --bind 127.0.0.1 --port "$GRPC" --web-viewer-port "$WEB" --renderer webgl "$REC" \
+    >"$LOG" 2>&1 &
 server=$!
-trap 'kill $server 2>/dev/null || true; wait 2>/dev/null; rm -f "$LOG"' EXIT
+trap 'kill -- -$server 2>/dev/null || true; wait 2>/dev/null; rm -f "$LOG"' EXIT
 until grep -q "Hosting a web-viewer" "$LOG"; do
     kill -0 $server 2>/dev/null || { cat "$LOG" >&2; exit 1; }
     sleep 0.5
