@@ -103,7 +103,8 @@ print(f"replay + eval ({n['episode_metrics']} episode rows, {n['frame_metrics']}
 # This checkout's scores of RUN's model against the ones RUN itself recorded for it.
 con = duckdb.connect(sys.argv[3], read_only=True)
 mine = duckdb.connect(sys.argv[2], read_only=True).execute(QUERIES["episode_metrics"]).fetchall()
-key = lambda r: r[:9]  # name, horizon, episode, family, setting, model, context_k, start, eval seed
+def key(row):  # name, horizon, episode, family, setting, model, context_k, start, eval seed
+    return row[:9]
 keys = {key(r) for r in mine}
 theirs = [r for r in con.execute(QUERIES["episode_metrics"] + " where name = 'vptwin' and setting = 'measured-catalog'")
           .fetchall() if key(r) in keys]
