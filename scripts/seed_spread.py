@@ -53,7 +53,8 @@ def run(commands: list[list[str]], marker: Path, vptwin: str) -> None:
 
 def main() -> int:
     if len(sys.argv) < 4:
-        print(__doc__.strip().splitlines()[2].strip(), file=sys.stderr)
+        print("usage: " + next(line.strip() for line in __doc__.splitlines() if "seed_spread.py RUN" in line),
+              file=sys.stderr)
         return 2
     run_dir, shard = Path(sys.argv[1]).resolve(), Path(sys.argv[2]).resolve()
     try:
@@ -62,8 +63,18 @@ def main() -> int:
     except (ValueError, OSError, json.JSONDecodeError) as err:
         print(f"seed_spread: {err}", file=sys.stderr)
         return 2
-    (family,) = meta["families"]
+    families = meta.get("families") or []
+    if len(families) != 1 or not (run_dir / "real").is_dir():
+        print(f"seed_spread: want one family's shard and its bench folder with real/ ({shard}, {run_dir})",
+              file=sys.stderr)
+        return 2
+    family = families[0]
     steps = {s["id"]: s["command"] for s in meta["steps"]}
+    wanted = [f"train/{family}/stage1", *(f"train/{family}/measured-catalog/{m}-s0" for m in MODELS),
+              *(f"replay/measured-catalog/{family}/{m}" for m in MODELS)]
+    if missing := [w for w in wanted if w not in steps]:
+        print(f"seed_spread: {shard / 'shard.json'} has no step {missing[0]}", file=sys.stderr)
+        return 2
     work = run_dir.parent / f"seed-spread-{family}"
     work.mkdir(exist_ok=True)
     if not (work / "real").exists():
