@@ -45,7 +45,7 @@ def run(commands: list[list[str]], marker: Path, vptwin: str) -> None:
     for argv in commands:
         print("$", " ".join(argv[:4]), " ".join(argv[argv.index("--out"):argv.index("--out") + 2]), flush=True)
     procs = [subprocess.Popen([vptwin, *argv[1:]]) for argv in commands]
-    if any(p.wait() for p in procs):
+    if any([p.wait() for p in procs]):  # wait for every one, not only up to the first failure
         raise SystemExit(f"seed_spread: a step failed ({marker.name})")
     marker.parent.mkdir(parents=True, exist_ok=True)
     marker.touch()
