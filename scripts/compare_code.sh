@@ -26,24 +26,29 @@ trap 'git -C "$HERE" worktree remove --force "$WORK/rev" >/dev/null 2>&1 || true
 git -C "$HERE" worktree add --detach "$WORK/rev" "$REV" >/dev/null 2>&1 \
   || { echo "compare_code: cannot check out $REV" >&2; exit 2; }
 
-# The run's episode logs by split, from each recording's metadata.
-splits() { "$PY" - "$RUN/real" "$1" <<'EOF'
+# The run's episode logs and their measured-catalog banks by split, read once from each recording's metadata.
+mapfile -t EPISODES < <("$PY" - "$RUN/real" <<'EOF'
 import sys
 from pathlib import Path
 from replay import expand_logs, open_log
-from schemas.artifacts import is_derived
-real, split = Path(sys.argv[1]), sys.argv[2]
+from schemas.artifacts import bank_path, is_derived
+real = Path(sys.argv[1])
 for path in expand_logs([real]):
     if not is_derived(path) and path.parent == real:
         with open_log(path) as log:
-            if log.meta.split == split:
-                print(path)
+            print(log.meta.split, path, bank_path(path, "measured-catalog"))
 EOF
-}
-mapfile -t TRAIN < <(splits train)
-mapfile -t TEST < <(splits test)
-[ ${#TRAIN[@]} -gt 0 ] && [ ${#TEST[@]} -gt 0 ] || { echo "compare_code: no train and test episodes in $RUN/real" >&2; exit 2; }
-bank() { echo "${1%.mcap}.rollouts-measured-catalog.mcap"; }
+)
+TRAIN=() TRAIN_BANKS=() TEST_BANKS=()
+for row in "${EPISODES[@]}"; do
+  read -r split log bank <<<"$row"
+  case $split in
+    train) TRAIN+=("$log"); TRAIN_BANKS+=("$bank") ;;
+    test) TEST_BANKS+=("$bank") ;;
+  esac
+done
+[ ${#TRAIN[@]} -gt 0 ] && [ ${#TEST_BANKS[@]} -gt 0 ] \
+  || { echo "compare_code: no train and test episodes in $RUN/real" >&2; exit 2; }
 
 run_with() {  # run_with CODE_ROOT OUT: every step with the code at CODE_ROOT
   local out=$2 v=(env PYTHONPATH="$1" "$PY" -m vptwin_rt.cli)
@@ -56,12 +61,10 @@ print(p.code_version(), q.Path(p.__file__).parent.parent)')
   "${v[@]}" record --family "$FAMILY" --episodes 1 --out "$out/real" --seed 0 --size 64 >/dev/null
   cp "${TRAIN[0]}" "$out/bank/"
   "${v[@]}" rollouts "$out/bank" --setting measured-catalog --seeds 3 --workers 1 >/dev/null
-  local logs=() t; for t in "${TRAIN[@]}"; do logs+=("$(bank "$t")"); done
   "${v[@]}" train --stage 1 --family "$FAMILY" --logs "${TRAIN[@]}" --out "$out/s1" --steps 20 --seed 0 --quiet >/dev/null
-  "${v[@]}" train --stage 2 --family "$FAMILY" --logs "${logs[@]}" --out "$out/s2" --context sim --steps 20 --seed 0 \
+  "${v[@]}" train --stage 2 --family "$FAMILY" --logs "${TRAIN_BANKS[@]}" --out "$out/s2" --context sim --steps 20 --seed 0 \
     --stage1 "$out/s1" --latent-cache "$out/latents" --quiet >/dev/null
-  local tests=(); for t in "${TEST[@]}"; do tests+=("$(bank "$t")"); done
-  "${v[@]}" replay "${tests[@]}" --predictor "$MODEL" --name vptwin --out "$out/pred" --setting measured-catalog \
+  "${v[@]}" replay "${TEST_BANKS[@]}" --predictor "$MODEL" --name vptwin --out "$out/pred" --setting measured-catalog \
     --split test --model vptwin --latent-cache "$out/latents" >/dev/null
   "${v[@]}" eval "$out/pred" --db "$out/metrics.duckdb" --skip-unavailable --size 64 >/dev/null
 }

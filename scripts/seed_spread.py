@@ -37,6 +37,13 @@ def seeded(command: str, family: str, seed: int) -> list[str]:
     return shlex.split(command)
 
 
+def seed0_commands(steps: dict[str, str], family: str) -> dict[str, list[str]]:
+    """{step name: the shard's seed-0 commands run side by side for it}, in order; KeyError names a missing step."""
+    return {"stage1": [steps[f"train/{family}/stage1"]],
+            "stage2": [steps[f"train/{family}/measured-catalog/{m}-s0"] for m in MODELS],
+            **{f"replay-{m}": [steps[f"replay/measured-catalog/{family}/{m}"]] for m in MODELS}}
+
+
 def run(commands: list[list[str]], marker: Path, vptwin: str) -> None:
     """Run `commands` side by side (the bench's two stage-2 models share the two cores the same way), unless
     `marker` says they finished; a checkpoint on disk does not, as training writes one every 500 steps."""
@@ -69,11 +76,10 @@ def main() -> int:
               file=sys.stderr)
         return 2
     family = families[0]
-    steps = {s["id"]: s["command"] for s in meta["steps"]}
-    wanted = [f"train/{family}/stage1", *(f"train/{family}/measured-catalog/{m}-s0" for m in MODELS),
-              *(f"replay/measured-catalog/{family}/{m}" for m in MODELS)]
-    if missing := [w for w in wanted if w not in steps]:
-        print(f"seed_spread: {shard / 'shard.json'} has no step {missing[0]}", file=sys.stderr)
+    try:
+        plan = seed0_commands({s["id"]: s["command"] for s in meta["steps"]}, family)
+    except KeyError as missing:
+        print(f"seed_spread: {shard / 'shard.json'} has no step {missing}", file=sys.stderr)
         return 2
     work = run_dir.parent / f"seed-spread-{family}"
     work.mkdir(exist_ok=True)
@@ -81,14 +87,9 @@ def main() -> int:
         (work / "real").symlink_to(run_dir / "real")
     os.chdir(work)
     vptwin = str(Path(sys.executable).with_name("vptwin"))
-    done = work / "done"
     for seed in seeds:
-        run([seeded(steps[f"train/{family}/stage1"], family, seed)], done / f"stage1-s{seed}", vptwin)
-        run([seeded(steps[f"train/{family}/measured-catalog/{m}-s0"], family, seed) for m in MODELS],
-            done / f"stage2-s{seed}", vptwin)
-        for model in MODELS:
-            run([seeded(steps[f"replay/measured-catalog/{family}/{model}"], family, seed)],
-                done / f"replay-{model}-s{seed}", vptwin)
+        for name, commands in plan.items():
+            run([seeded(c, family, seed) for c in commands], work / "done" / f"{name}-s{seed}", vptwin)
     subprocess.run([vptwin, "eval", "predictions", "--db", "metrics.duckdb", "--skip-unavailable", "--size", "64"],
                    check=True, stdout=subprocess.DEVNULL)
     return report(work / "metrics.duckdb", shard / "tables/episode_metrics.csv", family, seeds)

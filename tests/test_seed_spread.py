@@ -31,10 +31,9 @@ def test_every_output_of_a_seeded_command_is_its_own(shard):
     spread = _load()
     meta = json.loads(shard.read_text())
     (family,) = meta["families"]
-    steps = {s["id"]: s["command"] for s in meta["steps"]}
-    commands = [steps[f"train/{family}/stage1"]]
-    commands += [steps[f"train/{family}/measured-catalog/{m}-s0"] for m in spread.MODELS]
-    commands += [steps[f"replay/measured-catalog/{family}/{m}"] for m in spread.MODELS]
+    plan = spread.seed0_commands({s["id"]: s["command"] for s in meta["steps"]}, family)
+    commands = [c for step in plan.values() for c in step]
+    assert len(commands) == 5  # stage 1, both stage-2 models, both replays
     for command in commands:
         before, after = shlex.split(command), spread.seeded(command, family, 3)
         assert [a for a in after if a.startswith("real/")] == [b for b in before if b.startswith("real/")]
